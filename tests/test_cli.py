@@ -1,0 +1,47 @@
+"""The ``eddy-gym`` command: physics subcommands and one-line errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import eddy_gym
+from eddy_cli.main import main
+from eddy_gym.physics import sphere_alpha
+
+
+def test_field_prints_the_force_of_the_system(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["field", "--system", "5coil", "--at", "0,0,25", "--currents", "0,0,0,0,60"]) == 0
+    out = capsys.readouterr().out
+    s = eddy_gym.load_system("5coil")
+    f = s.force([0, 0, 0.025], [0, 0, 0, 0, 60], sphere_alpha(0.01, 3.5e7, 14.5e3)) * 1e6
+    line = next(li for li in out.splitlines() if li.startswith("force (uN)"))
+    printed = np.array(line.split("[")[1].rstrip("]").split(), dtype=float)
+    np.testing.assert_allclose(printed, f, atol=1e-3)
+
+
+def test_export_writes_a_loadable_calibration(tmp_path: Path) -> None:
+    out = tmp_path / "five.yaml"
+    assert main(["export", "5coil", str(out)]) == 0
+    again = eddy_gym.load_system(out)
+    np.testing.assert_array_equal(again.actuation([0, 0, 0.02]), eddy_gym.load_system("5coil").actuation([0, 0, 0.02]))
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["field", "--system", "7coil"], "unknown coil system '7coil'"),
+        (["field", "--at", "1,2"], "--at (mm): expected 3 values"),
+        (["field", "--currents", "1,2,3,4,500"], "must be <= 100 A"),
+        (["info", "--system", "missing.yaml"], "does not exist"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line_and_no_traceback(argv: list[str], message: str) -> None:
+    proc = subprocess.run([sys.executable, "-m", "eddy_cli", *argv], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert message in proc.stderr
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
