@@ -1,0 +1,89 @@
+"""Coil-current actuator model: first-order lag with a slew-rate limit, cross-coupling, saturation.
+
+Each coil's actual current ``i`` follows its target ``u`` (the commanded
+currents mixed by the coupling matrix and saturated at the current limit) as
+
+    di/dt = clip((u - i) / tau, -S, S),
+
+a first-order lag of time constant ``tau`` whose rate is capped at the slew
+limit ``S``.  With ``u`` held over a control period the solution is exact and
+closed form (a ramp at ``S`` until the error falls to ``S tau``, then the
+exponential), so the plant integrates the current lag exactly instead of
+shrinking its step for it.  :func:`current_at` is compiled with numba so the
+plant kernel can call it; it is also a plain Python function for tests.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["ActuatorParams", "current_at", "currents_at", "coil_targets", "cross_coupling"]
+
+
+@dataclass(frozen=True)
+class ActuatorParams:
+    """Nominal actuator settings.
+
+    :param lag: first-order time constant tau (s); the paper's coils settle in ~0.1 s
+    :param slew_rate: largest |dI/dt| (A/s); ``inf`` disables the limit
+    :param coupling: n x n matrix, actual target = coupling @ commanded; None uses the
+        coil system's ``coupling`` (identity for the bundled systems)
+    """
+
+    lag: float = 0.1
+    slew_rate: float = 1000.0
+    coupling: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.lag) and self.lag > 0):
+            raise ValueError(f"lag must be finite and > 0 (s), got {self.lag!r}")
+        if not self.slew_rate > 0:
+            raise ValueError(f"slew_rate must be > 0 (A/s), got {self.slew_rate!r}")
+
+
+@njit(cache=True)
+def current_at(i0: float, target: float, tau: float, slew: float, t: float) -> float:
+    """Actual current (A) a time ``t`` (s) after the target changed, from ``i0`` (A).
+
+    Exact solution of ``di/dt = clip((target - i)/tau, -slew, slew)`` for constant target.
+    """
+    e0 = target - i0
+    band = slew * tau
+    if abs(e0) <= band:
+        return target - e0 * math.exp(-t / tau)
+    sign = 1.0 if e0 > 0 else -1.0
+    t_ramp = (abs(e0) - band) / slew
+    if t <= t_ramp:
+        return i0 + sign * slew * t
+    return target - sign * band * math.exp(-(t - t_ramp) / tau)
+
+
+def currents_at(i0: ArrayLike, target: ArrayLike, tau: ArrayLike, slew: ArrayLike, t: ArrayLike) -> NDArray[np.float64]:
+    """Vectorised :func:`current_at` over broadcast arrays (A)."""
+    args = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (i0, target, tau, slew, t)))
+    flat = [a.ravel() for a in args]
+    out = np.array([current_at(*vals) for vals in zip(*flat)])
+    return out.reshape(args[0].shape)
+
+
+def coil_targets(commanded: NDArray[np.float64], coupling: NDArray[np.float64], limit: float) -> NDArray[np.float64]:
+    """Targets the coils settle to: ``clip(coupling @ commanded, -limit, limit)`` (A), batched (..., n)."""
+    return np.clip(np.einsum("...ij,...j->...i", coupling, commanded), -limit, limit)
+
+
+def cross_coupling(
+    n_coils: int, strength: float = 0.03, strongest: int = -1, factor: float = 3.0
+) -> NDArray[np.float64]:
+    """A simple symmetric cross-coupling matrix: ``strength`` between every pair of coils,
+    ``factor`` times stronger for every pair involving coil ``strongest`` (default the last,
+    coil 5 of the five-coil array, which sits closest to the others' cores)."""
+    c = np.full((n_coils, n_coils), strength)
+    c[strongest, :] *= factor
+    c[:, strongest] *= factor
+    np.fill_diagonal(c, 1.0)
+    return c

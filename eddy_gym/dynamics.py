@@ -1,0 +1,170 @@
+"""Compiled inner loop of the plant: magnetic force on N spheres and one RK4 control period.
+
+The only hand-written compiled code in the core (numba, ``cache=True``).
+docs/benchmarks.md shows why: the plant needs 4-8 force evaluations per
+control step, and numpy's per-call overhead made one evaluation of a single
+sphere cost ~20 us, which alone exceeds the single-env step budget.  Both the
+single and the batched environment call these kernels (N = 1 and N >= 1): one
+code path.  ``tests/test_plant.py`` checks them against
+:meth:`eddy_gym.CoilSystem.force`.
+
+Units: m, s, A, N, kg.  The force is ``scale * G B`` with ``scale = alpha *
+convention factor * force scale`` (see :mod:`eddy_gym.physics.force`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from eddy_gym.actuators import current_at
+from eddy_gym.physics import MU0
+
+__all__ = ["magnetic_force", "integrate_period"]
+
+_C = MU0 / (4.0 * math.pi)
+
+
+@njit(cache=True)
+def _force_one(p, src_pos, src_mom, src_coil, currents, scale, out):
+    """Force (N) on one sphere at p (3,) from sources (S, 3) driven by currents (n,)."""
+    bx = by = bz = 0.0
+    gxx = gxy = gxz = gyy = gyz = 0.0
+    for s in range(src_pos.shape[0]):
+        cur = currents[src_coil[s]]
+        if cur == 0.0:
+            continue
+        rx = p[0] - src_pos[s, 0]
+        ry = p[1] - src_pos[s, 1]
+        rz = p[2] - src_pos[s, 2]
+        mx = src_mom[s, 0] * cur
+        my = src_mom[s, 1] * cur
+        mz = src_mom[s, 2] * cur
+        r2 = rx * rx + ry * ry + rz * rz
+        inv_r2 = 1.0 / r2
+        inv_r3 = inv_r2 / math.sqrt(r2)
+        inv_r5 = inv_r3 * inv_r2
+        mr = mx * rx + my * ry + mz * rz
+        k = 3.0 * mr * inv_r5
+        bx += _C * (k * rx - mx * inv_r3)
+        by += _C * (k * ry - my * inv_r3)
+        bz += _C * (k * rz - mz * inv_r3)
+        c3 = 3.0 * _C * inv_r5
+        q = 5.0 * mr * inv_r2
+        gxx += c3 * (2.0 * mx * rx + mr - q * rx * rx)
+        gxy += c3 * (mx * ry + rx * my - q * rx * ry)
+        gxz += c3 * (mx * rz + rx * mz - q * rx * rz)
+        gyy += c3 * (2.0 * my * ry + mr - q * ry * ry)
+        gyz += c3 * (my * rz + ry * mz - q * ry * rz)
+    gzz = -(gxx + gyy)
+    out[0] = scale * (gxx * bx + gxy * by + gxz * bz)
+    out[1] = scale * (gxy * bx + gyy * by + gyz * bz)
+    out[2] = scale * (gxz * bx + gyz * by + gzz * bz)
+
+
+@njit(cache=True)
+def magnetic_force(positions, src_pos, src_mom, src_coil, currents, scale):
+    """Force (N, 3) on N spheres: positions (N, 3), per-env sources (N, S, 3), currents (N, n), scale (N,)."""
+    n = positions.shape[0]
+    out = np.empty((n, 3))
+    for e in range(n):
+        _force_one(positions[e], src_pos[e], src_mom[e], src_coil, currents[e], scale[e], out[e])
+    return out
+
+
+@njit(cache=True)
+def _accel(p, v, cur, src_pos, src_mom, src_coil, scale, weight, mass, radius, mu, rho, drag_scale, fbuf, out):
+    """Acceleration (m/s^2): (F_mag + weight + drag) / mass, Schiller-Naumann drag."""
+    _force_one(p, src_pos, src_mom, src_coil, cur, scale, fbuf)
+    speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    re = rho * speed * 2.0 * radius / mu
+    c = drag_scale * 6.0 * math.pi * mu * radius * (1.0 + 0.15 * re**0.687)
+    out[0] = (fbuf[0] - c * v[0]) / mass
+    out[1] = (fbuf[1] - c * v[1]) / mass
+    out[2] = (fbuf[2] - weight - c * v[2]) / mass
+
+
+@njit(cache=True)
+def integrate_period(
+    active, pos, vel, cur, target, tau, slew, dt, n_sub,
+    src_pos, src_mom, src_coil, scale, weight, mass, radius, mu, rho, drag_scale, box_lo, box_hi,
+    force_end, contact,
+):  # fmt: skip
+    """Advance the ``active`` of N spheres over one control period ``dt`` (s) with ``n_sub`` RK4 steps.
+
+    The coil currents follow the exact lag/slew solution toward ``target``
+    (evaluated at each RK stage time); position and velocity use classical RK4.
+    Hard walls: the centre is kept within [box_lo + radius, box_hi - radius] and
+    the velocity into a wall is removed.  Arrays are updated in place, including
+    ``force_end`` (N, 3), the magnetic force at the end state, and ``contact`` (N,).
+    """
+    n_env, n_coil = cur.shape
+    h = dt / n_sub
+    fbuf = np.empty(3)
+    k1 = np.empty(3)
+    k2 = np.empty(3)
+    k3 = np.empty(3)
+    k4 = np.empty(3)
+    kv2 = np.empty(3)
+    kv3 = np.empty(3)
+    kv4 = np.empty(3)
+    ptmp = np.empty(3)
+    np.empty(3)
+    i0 = np.empty(n_coil)
+    c_start = np.empty(n_coil)
+    c_half = np.empty(n_coil)
+    c_end = np.empty(n_coil)
+    for e in range(n_env):
+        if not active[e]:
+            continue
+        contact[e] = False
+        p = pos[e]
+        v = vel[e]
+        sp, sm, sc = src_pos[e], src_mom[e], scale[e]
+        we, me, re_, de = weight[e], mass[e], radius[e], drag_scale[e]
+        for j in range(n_coil):
+            i0[j] = cur[e, j]
+            c_start[j] = cur[e, j]
+        for k in range(n_sub):
+            t0 = k * h
+            for j in range(n_coil):
+                c_half[j] = current_at(i0[j], target[e, j], tau[e], slew[e], t0 + 0.5 * h)
+                c_end[j] = current_at(i0[j], target[e, j], tau[e], slew[e], t0 + h)
+            _accel(p, v, c_start, sp, sm, src_coil, sc, we, me, re_, mu, rho, de, fbuf, k1)
+            for d in range(3):
+                ptmp[d] = p[d] + 0.5 * h * v[d]
+                kv2[d] = v[d] + 0.5 * h * k1[d]
+            _accel(ptmp, kv2, c_half, sp, sm, src_coil, sc, we, me, re_, mu, rho, de, fbuf, k2)
+            for d in range(3):
+                ptmp[d] = p[d] + 0.5 * h * kv2[d]
+                kv3[d] = v[d] + 0.5 * h * k2[d]
+            _accel(ptmp, kv3, c_half, sp, sm, src_coil, sc, we, me, re_, mu, rho, de, fbuf, k3)
+            for d in range(3):
+                ptmp[d] = p[d] + h * kv3[d]
+                kv4[d] = v[d] + h * k3[d]
+            _accel(ptmp, kv4, c_end, sp, sm, src_coil, sc, we, me, re_, mu, rho, de, fbuf, k4)
+            for d in range(3):
+                p[d] += h / 6.0 * (v[d] + 2.0 * kv2[d] + 2.0 * kv3[d] + kv4[d])
+                v[d] += h / 6.0 * (k1[d] + 2.0 * k2[d] + 2.0 * k3[d] + k4[d])
+                lo = box_lo[d] + re_
+                hi = box_hi[d] - re_
+                if p[d] <= lo:
+                    p[d] = lo
+                    contact[e] = True
+                    if v[d] < 0.0:
+                        v[d] = 0.0
+                elif p[d] >= hi:
+                    p[d] = hi
+                    contact[e] = True
+                    if v[d] > 0.0:
+                        v[d] = 0.0
+            for j in range(n_coil):
+                c_start[j] = c_end[j]
+        for j in range(n_coil):
+            cur[e, j] = c_start[j]
+        _force_one(p, sp, sm, src_coil, c_start, sc, fbuf)
+        force_end[e, 0] = fbuf[0]
+        force_end[e, 1] = fbuf[1]
+        force_end[e, 2] = fbuf[2]
