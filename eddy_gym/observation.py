@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from gymnasium import spaces
+from numba import njit
 from numpy.typing import NDArray
 
 __all__ = ["ObservationLayout", "MeasurementTracker", "OBS_CLIP"]
@@ -95,20 +96,21 @@ class ObservationLayout:
         time: NDArray[np.float64],
     ) -> NDArray[np.float32]:
         """Observations (N, size) float32 from SI inputs with leading dimension N."""
-        sl = self.slices
-        out = np.empty((len(time), self.size))
-        out[:, sl["meas_pos"]] = (meas_pos - self.centre) / POSITION_SCALE
-        out[:, sl["meas_vel"]] = meas_vel / VELOCITY_SCALE
-        out[:, sl["pos_error"]] = (ref_pos - meas_pos) / ERROR_SCALE
-        out[:, sl["ref_pos"]] = (ref_pos - self.centre) / POSITION_SCALE
-        out[:, sl["ref_vel"]] = ref_vel / VELOCITY_SCALE
-        out[:, sl["currents"]] = currents / self.current_limit
-        out[:, sl["meas_age"].start] = meas_age / AGE_SCALE
-        out[:, sl["meas_fresh"].start] = meas_fresh
-        out[:, sl["time"].start] = time / TIME_SCALE
-        np.minimum(out, OBS_CLIP, out=out)
-        np.maximum(out, -OBS_CLIP, out=out)
-        return out.astype(np.float32)
+        out = np.empty((len(time), self.size), dtype=np.float32)
+        _build(
+            out,
+            self.centre,
+            self.current_limit,
+            meas_pos,
+            meas_vel,
+            ref_pos,
+            ref_vel,
+            currents,
+            meas_age,
+            meas_fresh,
+            time,
+        )
+        return out
 
     def decode(self, obs: NDArray[np.floating]) -> dict[str, NDArray[np.float64]]:
         """SI values by name from observations (..., size): positions absolute (m), currents (A)."""
@@ -124,6 +126,32 @@ class ObservationLayout:
                 value = value[..., 0]
             out[name] = value
         return out
+
+
+@njit(cache=True)
+def _build(
+    out, centre, limit, meas_pos, meas_vel, ref_pos, ref_vel, currents, meas_age, meas_fresh, time
+):  # pragma: no cover
+    """Fill ``out`` (N, size) in the order of :attr:`ObservationLayout.fields`, clipped to +-OBS_CLIP.
+
+    Compiled: as numpy calls this cost ~15 us per single-env step (docs/benchmarks.md).
+    """
+    n_coil = currents.shape[1]
+    for e in range(out.shape[0]):
+        row = np.empty(out.shape[1])
+        for j in range(3):
+            row[j] = (meas_pos[e, j] - centre[j]) / POSITION_SCALE
+            row[3 + j] = meas_vel[e, j] / VELOCITY_SCALE
+            row[6 + j] = (ref_pos[e, j] - meas_pos[e, j]) / ERROR_SCALE
+            row[9 + j] = (ref_pos[e, j] - centre[j]) / POSITION_SCALE
+            row[12 + j] = ref_vel[e, j] / VELOCITY_SCALE
+        for j in range(n_coil):
+            row[15 + j] = currents[e, j] / limit
+        row[15 + n_coil] = meas_age[e] / AGE_SCALE
+        row[16 + n_coil] = 1.0 if meas_fresh[e] else 0.0
+        row[17 + n_coil] = time[e] / TIME_SCALE
+        for j in range(out.shape[1]):
+            out[e, j] = min(max(row[j], -OBS_CLIP), OBS_CLIP)
 
 
 class MeasurementTracker:

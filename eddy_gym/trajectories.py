@@ -168,6 +168,9 @@ def random_path(
         leg = max(dist / rng.uniform(*speed), 1.0)
         remaining = duration - times[-1]
         if leg > remaining:  # the last leg ends exactly at `duration`, no faster than allowed
+            if remaining < 1.0 and len(times) > 2:
+                times[-1] = duration  # too short for a leg of its own: stretch the previous one
+                break
             nxt = points[-1] + (nxt - points[-1]) * min(1.0, remaining * speed[1] / max(dist, 1e-12))
             leg = remaining
         times.append(times[-1] + leg)

@@ -63,3 +63,10 @@ def test_import_eddy_gym_pulls_in_neither_torch_nor_sb3() -> None:
     code = "import sys, eddy_gym; print(sorted(m for m in ('torch', 'stable_baselines3') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_ruff_finds_nothing() -> None:
+    """The lint configuration in pyproject.toml holds for the whole tree."""
+    ruff = shutil.which("ruff") or str(Path(sys.executable).parent / "ruff")
+    result = subprocess.run([ruff, "check", "--no-cache", str(ROOT)], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stdout

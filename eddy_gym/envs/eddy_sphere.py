@@ -36,7 +36,7 @@ class EddySphereEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     | i | commanded current of coil i+1 | -1 | 1 | current limit (100 A) |
 
     ## Observation Space
-    ``Box(-10, 10, (21 + n_coils,), float32)`` built by :mod:`eddy_gym.observation`
+    ``Box(-10, 10, (18 + n_coils,), float32)`` built by :mod:`eddy_gym.observation`
     (``env.unwrapped.layout`` names the slices and decodes them to SI):
 
     | slice | meaning | unit |

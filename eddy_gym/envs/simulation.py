@@ -366,13 +366,20 @@ class EddySimulation:
     def _uniforms(self, active: NDArray[np.bool_], rngs: list[np.random.Generator]) -> NDArray[np.float64]:
         """This update's uniforms (N, R), drawn from each trial's Generator in blocks of
         ``RANDOM_BLOCK`` updates (one Generator call per block, not per update)."""
-        empty = active & (self._ublock_pos >= RANDOM_BLOCK)
-        if empty.any():
-            for i in np.nonzero(empty)[0]:
-                self._ublock[i] = rngs[i].random((RANDOM_BLOCK, self.n_rand))
-            self._ublock_pos[empty] = 0
-        u = self._ublock[self._rows, np.minimum(self._ublock_pos, RANDOM_BLOCK - 1)]
-        self._ublock_pos[active] += 1
+        pos = self._ublock_pos
+        if active is self._all:
+            if pos.max() >= RANDOM_BLOCK:
+                for i in np.nonzero(pos >= RANDOM_BLOCK)[0]:
+                    self._ublock[i] = rngs[i].random((RANDOM_BLOCK, self.n_rand))
+                    pos[i] = 0
+            u = self._ublock[self._rows, pos]
+            pos += 1
+            return u
+        for i in np.nonzero(active & (pos >= RANDOM_BLOCK))[0]:
+            self._ublock[i] = rngs[i].random((RANDOM_BLOCK, self.n_rand))
+            pos[i] = 0
+        u = self._ublock[self._rows, np.minimum(pos, RANDOM_BLOCK - 1)]
+        pos[active] += 1
         return u
 
     def step(
@@ -406,8 +413,12 @@ class EddySimulation:
             self.radius, self.sample.viscosity, self.sample.fluid_density, self.drag_scale,
             self.box_lo, self.box_hi, self.force, self.contact,
         )  # fmt: skip
-        self.t[active] += self.dt
-        self.k[active] += 1
+        if active is self._all:
+            self.t += self.dt
+            self.k += 1
+        else:
+            self.t[active] += self.dt
+            self.k[active] += 1
         pos_ref, vel_ref = self.reference()
         w, tr = self.reward_weights, self.tracker
         sense_and_score(

@@ -114,21 +114,24 @@ class EddySphereVectorEnv(VectorEnv):
         terminated, truncated = res.terminated, res.truncated
         if self.max_episode_steps is not None:
             truncated = truncated | (~resetting & ~terminated & (self._steps >= self.max_episode_steps))
-        obs, reward, info = res.obs, res.reward, self._vector_info(self.sim.batch_info())
+        obs, reward = res.obs, res.reward
         done = terminated | truncated
         if np.any(resetting):
             reset_res = self.sim.reset(resetting, self._rngs)
             obs = np.where(resetting[:, None], reset_res.obs, obs)
             reward = np.where(resetting, 0.0, reward)
             self._steps[resetting] = 0
+        info = self._vector_info(self.sim.batch_info())
         if self.autoreset_mode == AutoresetMode.SAME_STEP and np.any(done):
-            info["final_obs"] = np.where(done[:, None], obs, 0.0).astype(np.float32)
-            info["_final_obs"] = done.copy()
-            info["final_info"] = {k: v for k, v in info.items() if not k.startswith("_") and k not in ("final_obs",)}
-            info["_final_info"] = done.copy()
+            final_obs, final_info = obs, info
             reset_res = self.sim.reset(done, self._rngs)
             obs = np.where(done[:, None], reset_res.obs, obs)
             self._steps[done] = 0
+            info = self._vector_info(self.sim.batch_info())
+            info["final_obs"] = np.where(done[:, None], final_obs, 0.0).astype(np.float32)
+            info["_final_obs"] = done.copy()
+            info["final_info"] = final_info
+            info["_final_info"] = done.copy()
         self._autoreset = done & (self.autoreset_mode == AutoresetMode.NEXT_STEP)
         return obs, reward, terminated, truncated, info
 

@@ -1,0 +1,228 @@
+"""The Gymnasium environments (DESIGN.md section 6): API conformance, spaces, errors, reward, variation."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import eddy_gym
+from eddy_gym.randomization import DomainRandomization
+
+ENV_IDS = ["EddySphere-5coil-v0", "EddySphere-4coil-v0"]
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_gymnasium_and_sb3_check_env_pass(env_id: str) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any checker warning fails the test
+        check_env(gym.make(env_id).unwrapped, skip_render_check=True)
+        sb3_check_env(gym.make(env_id).unwrapped, warn=True)
+        check_env(gym.make(env_id, randomize=True).unwrapped, skip_render_check=True)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_defaults_of_make(env_id: str) -> None:
+    env = gym.make(env_id)
+    assert env.spec.max_episode_steps == 3270  # 109 s x 30 Hz
+    inner = env.unwrapped
+    n = 5 if "5coil" in env_id else 4
+    assert env.action_space == gym.spaces.Box(-1, 1, (n,), np.float32)
+    assert env.observation_space.shape == (18 + n,) and env.observation_space.dtype == np.float32
+    assert inner.trajectory.name == "cube" and inner.sim.domain is None and inner.sim.control_hz == 30
+    assert inner.metadata["render_fps"] == 30 and set(inner.metadata["render_modes"]) == {"rgb_array", "human"}
+
+
+def test_make_with_module_prefix_works_without_importing_eddy_gym() -> None:
+    code = (
+        "import gymnasium as gym, sys; "
+        "assert 'eddy_gym' not in sys.modules; "
+        "env = gym.make('eddy_gym:EddySphere-4coil-v0'); obs, _ = env.reset(seed=0); print(obs.shape)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "(22,)"
+
+
+def rollout(env: gym.Env, seed: int, steps: int, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    obs, _ = env.reset(seed=seed)
+    out, pos = [obs], []
+    for k in range(steps):
+        obs, _, terminated, truncated, info = env.step(actions[k])
+        out.append(obs)
+        pos.append(info["position"])
+        if terminated or truncated:
+            break
+    return np.array(out), np.array(pos)
+
+
+def test_same_seed_same_rollout_and_different_seed_different() -> None:
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-0.4, 0.4, (60, 5)).astype(np.float32)
+    env = gym.make("EddySphere-5coil-v0", randomize=True)
+    a = rollout(env, 5, 60, actions)
+    b = rollout(gym.make("EddySphere-5coil-v0", randomize=True), 5, 60, actions)
+    c = rollout(env, 6, 60, actions)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    assert not np.array_equal(a[1][:5], c[1][:5])
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_action_raises(bad: float) -> None:
+    env = gym.make("EddySphere-5coil-v0")
+    env.reset(seed=0)
+    action = np.zeros(5, np.float32)
+    action[2] = bad
+    with pytest.raises(ValueError, match=r"actions must be finite.*allowed: \[-1, 1\]"):
+        env.step(action)
+
+
+def test_out_of_range_actions_are_clipped() -> None:
+    env = gym.make("EddySphere-5coil-v0")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([3.0, -7.0, 0.5, 0, 0], np.float32))
+    np.testing.assert_allclose(info["currents_commanded"], [100, -100, 50, 0, 0])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"trajectory": "spiral"}, r"unknown trajectory 'spiral'; choose one of \['cube', 'hold', 'random'\]"),
+        ({"system": "3coil"}, r"unknown coil system '3coil'.*\['4coil', '5coil'\]"),
+        ({"control_hz": -5}, "control_hz must be finite and > 0"),
+        ({"force_convention": "double"}, r"unknown force convention 'double'; choose one of \['correct', 'paper'\]"),
+        ({"randomize": "yes"}, "randomize must be a bool or a DomainRandomization"),
+        ({"render_mode": "ascii"}, r"unknown render_mode 'ascii'; choose one of \['rgb_array', 'human'\]"),
+        ({"substeps": 0}, "substeps must be >= 1"),
+    ],
+)
+def test_bad_arguments_raise_listing_valid_choices(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        gym.make("EddySphere-5coil-v0", **kwargs)
+
+
+def test_bad_reset_options() -> None:
+    env = gym.make("EddySphere-5coil-v0")
+    with pytest.raises(ValueError, match=r"unknown reset options \['speed'\]"):
+        env.reset(options={"speed": 1})
+    with pytest.raises(ValueError, match="leaves less than one radius"):
+        env.reset(options={"start": [0.0, 0.0, 0.005]})
+    with pytest.raises(ValueError, match="'currents' must be 5 finite values within"):
+        env.reset(options={"currents": [0, 0, 0, 0, 500]})
+    with pytest.raises(ValueError, match="unknown trajectory 'loop'"):
+        env.reset(options={"trajectory": "loop"})
+
+
+def test_reset_options_and_trial_variation() -> None:
+    env = gym.make("EddySphere-5coil-v0")
+    _, info = env.reset(seed=0, options={"start": [0.001, 0.002, 0.03]})
+    np.testing.assert_array_equal(info["position"], [0.001, 0.002, 0.03])
+    starts, weights = [], []
+    for seed in range(40):
+        _, info = env.reset(seed=seed)
+        starts.append(info["position"])
+        weights.append(info["weight"])
+    d = np.linalg.norm(np.array(starts) - [0, 0, 0.025], axis=1)
+    assert d.max() <= 3e-3 and d.std() > 3e-4  # within 3 mm of the cube's start, varied
+    w = np.array(weights) / 56e-6
+    assert 0.85 < w.min() < 0.95 and 1.05 < w.max() < 1.15  # +-10% plus a little drift spread
+    _, info = env.reset(seed=0, options={"trajectory": "hold"})
+    assert env.unwrapped.trajectory.name == "hold"
+
+
+def test_observation_decodes_to_what_info_reports() -> None:
+    env = gym.make("EddySphere-5coil-v0")
+    layout = env.unwrapped.layout
+    obs, info = env.reset(seed=1)
+    for _ in range(5):
+        obs, _, _, _, info = env.step(np.array([0.1, -0.2, 0.3, 0, 0.4], np.float32))
+    d = layout.decode(obs)
+    np.testing.assert_allclose(d["meas_pos"], info["measurement"], atol=1e-7)
+    np.testing.assert_allclose(d["ref_pos"], info["reference"], atol=1e-7)
+    np.testing.assert_allclose(d["currents"], info["currents_commanded"], atol=1e-4)
+    np.testing.assert_allclose(d["pos_error"], info["reference"] - info["measurement"], atol=1e-7)
+    assert d["time"] == pytest.approx(info["time"], abs=1e-6)
+    # the camera measurement is close to, but not, the true position (noise and one frame of latency)
+    err = np.linalg.norm(info["measurement"] - info["position"])
+    assert 0 < err < 2e-3
+
+
+def test_reward_is_tracking_error_and_penalties() -> None:
+    w = eddy_gym.envs.RewardWeights(tracking=2.0, power=0.5, current_change=0.25)
+    env = gym.make("EddySphere-5coil-v0", reward=w)
+    env.reset(seed=0, options={"start": [0.0, 0.0, 0.026]})
+    a = np.array([0.2, 0, 0, 0, 0.6], np.float32)
+    _, r, _, _, info = env.step(a)
+    err_mm = np.linalg.norm(info["position"] - info["reference"]) * 1e3
+    i = info["currents_commanded"]
+    expected = -2.0 * err_mm - 0.5 * (i @ i) / (5 * 100**2) - 0.25 * (i @ i) / (5 * 100**2)
+    assert r == pytest.approx(expected, rel=1e-9)
+
+
+def test_losing_is_never_cheaper_than_finishing() -> None:
+    env = gym.make("EddySphere-5coil-v0")
+    env.reset(seed=0)
+    total, steps = 0.0, 0
+    while True:
+        _, r, terminated, truncated, _ = env.step(np.zeros(5, np.float32))
+        total += r
+        steps += 1
+        if terminated or truncated:
+            break
+    assert terminated
+    assert total < -10.0 * (3270 - steps)  # worse than finishing with the capped error every step
+
+
+def test_truncated_at_the_end_of_the_trajectory() -> None:
+    env = eddy_gym.EddySphereEnv("5coil", trajectory="hold", trajectory_kwargs={"duration": 11.0})
+    assert env.max_episode_steps == 330
+    tank = eddy_gym.CoilSystem(
+        "tank", eddy_gym.load_system("5coil").coils, workspace=np.array([[-1.0, 1], [-1, 1], [-1, 1]])
+    )
+    env = eddy_gym.EddySphereEnv(tank, trajectory="hold", trajectory_kwargs={"point": [0, 0, 0.5], "duration": 11.0})
+    env.reset(seed=0)
+    for k in range(330):
+        _, _, terminated, truncated, _ = env.step(np.zeros(5, np.float32))
+        assert truncated == (k == 329) and not terminated
+
+
+def test_domain_randomization_covers_its_ranges() -> None:
+    dr = DomainRandomization()
+    env = eddy_gym.EddySphereEnv("5coil", randomize=dr)
+    sim = env.sim
+    scales, radii, lags, lat, moved = [], [], [], [], []
+    nominal = env.system.source_positions
+    for seed in range(60):
+        env.reset(seed=seed)
+        ep = sim.episode[0]
+        scales.append(ep.force_scale)
+        radii.append(ep.radius)
+        lags.append(ep.lag)
+        lat.append(ep.camera.latency_frames)
+        moved.append(np.abs(ep.source_positions - nominal).max())
+    assert 0.5 <= min(scales) < 0.65 and 1.6 < max(scales) <= 2.0
+    assert dr.radius[0] <= min(radii) and max(radii) <= dr.radius[1]
+    assert set(lat) == {1, 2} and min(lags) >= 0.05 and max(lags) <= 0.2
+    assert 5e-4 < np.median(moved) < 6e-3
+    # without randomization the plant is the nominal system
+    plain = eddy_gym.EddySphereEnv("5coil")
+    plain.reset(seed=0)
+    np.testing.assert_array_equal(plain.sim.src_pos[0], nominal)
+    assert plain.sim.episode[0].force_scale == 1.0
+
+
+def test_paper_force_convention_doubles_the_plant_force() -> None:
+    forces = []
+    for conv in ("correct", "paper"):
+        env = eddy_gym.EddySphereEnv("5coil", force_convention=conv)
+        env.reset(seed=0, options={"start": [0, 0, 0.025]})
+        _, _, _, _, info = env.step(np.array([0, 0, 0, 0, 0.5], np.float32))
+        forces.append(info["force"])
+    np.testing.assert_allclose(forces[1], 2 * forces[0], rtol=1e-3)  # positions differ by a hair

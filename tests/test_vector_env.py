@@ -1,0 +1,103 @@
+"""The batched vector env: same physics as the single env, Gymnasium's vector API, autoreset modes."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+import eddy_gym
+
+
+def make_vec(n: int, **kwargs) -> gym.vector.VectorEnv:
+    return gym.make_vec("EddySphere-5coil-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
+
+
+def test_make_vec_uses_the_batched_env_and_accepts_max_episode_steps() -> None:
+    env = make_vec(4, max_episode_steps=7)
+    assert isinstance(env.unwrapped, eddy_gym.EddySphereVectorEnv)
+    assert env.observation_space.shape == (4, 23) and env.action_space.shape == (4, 5)
+    assert env.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    env.reset(seed=0, options={"start": [0, 0, 0.03]})
+    for _k in range(7):
+        _, _, terminated, truncated, _ = env.step(np.zeros((4, 5), np.float32))
+    assert truncated.all() and not terminated.any()
+
+
+@pytest.mark.parametrize("randomize", [False, True])
+def test_batched_and_single_envs_give_identical_trajectories(randomize: bool) -> None:
+    """Same seeds and actions: the same observations, rewards and true states, through an autoreset."""
+    n, steps = 3, 160
+    seeds = [10, 11, 12]
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-0.3, 0.3, (steps, n, 5)).astype(np.float32)
+    actions[:, 1] = 0.0  # trial 1 sinks, is lost and autoresets mid-run
+    vec = make_vec(n, randomize=randomize)
+    obs_v, _ = vec.reset(seed=seeds)
+    v_obs, v_rew, v_pos = [obs_v], [], []
+    for k in range(steps):
+        o, r, te, tr, info = vec.step(actions[k])
+        v_obs.append(o)
+        v_rew.append(r)
+        v_pos.append(info["position"])
+    v_obs, v_rew, v_pos = np.array(v_obs), np.array(v_rew), np.array(v_pos)
+    resets = 0
+    for i, seed in enumerate(seeds):
+        env = gym.make("EddySphere-5coil-v0", randomize=randomize)
+        obs, _ = env.reset(seed=seed)
+        np.testing.assert_array_equal(obs, v_obs[0, i])
+        done = False
+        for k in range(steps):
+            if done:  # NEXT_STEP autoreset: this step's action is ignored and the trial resets
+                obs, info = env.reset()
+                r, done = 0.0, False
+                resets += 1
+            else:
+                obs, r, te, tr, info = env.step(actions[k, i])
+                done = te or tr
+            np.testing.assert_array_equal(obs, v_obs[k + 1, i], err_msg=f"trial {i} step {k}")
+            assert r == v_rew[k, i]
+            np.testing.assert_array_equal(info["position"], v_pos[k, i])
+    assert resets >= 1
+
+
+def test_same_step_autoreset_reports_the_final_observation() -> None:
+    vec = make_vec(2, autoreset_mode="SameStep")
+    vec.reset(seed=0)
+    for _ in range(300):
+        obs, _, terminated, _, info = vec.step(np.zeros((2, 5), np.float32))
+        if terminated.any():
+            break
+    assert terminated.any()
+    i = int(np.argmax(terminated))
+    final = eddy_gym.envs.EddySphereEnv().layout.decode(info["final_obs"][i])
+    assert final["meas_pos"][2] < 0.015  # the final observation sees it near the floor
+    assert info["final_info"]["lost"][i]
+    restarted = vec.unwrapped.layout.decode(obs[i])
+    assert abs(restarted["meas_pos"][2] - 0.025) < 0.004  # the returned obs is already the new episode
+
+
+def test_disabled_autoreset_needs_a_reset_mask() -> None:
+    vec = make_vec(2, autoreset_mode=AutoresetMode.DISABLED)
+    vec.reset(seed=0)
+    for _ in range(300):
+        _, _, terminated, _, _ = vec.step(np.zeros((2, 5), np.float32))
+        if terminated.all():
+            break
+    before = vec.unwrapped.sim.pos.copy()
+    vec.reset(options={"reset_mask": np.array([True, False])})
+    sim = vec.unwrapped.sim
+    assert sim.k[0] == 0 and sim.k[1] > 0
+    np.testing.assert_array_equal(sim.pos[1], before[1])
+
+
+def test_bad_vector_arguments() -> None:
+    with pytest.raises(ValueError, match="unknown autoreset_mode 'Sometimes'"):
+        make_vec(2, autoreset_mode="Sometimes")
+    vec = make_vec(2)
+    vec.reset(seed=0)
+    with pytest.raises(ValueError, match=r"actions must have shape \(2, 5\)"):
+        vec.step(np.zeros((3, 5)))
+    with pytest.raises(ValueError, match="seed list must have 2 entries"):
+        vec.reset(seed=[1, 2, 3])
