@@ -1,6 +1,29 @@
-"""The paper's controller (EKF + PID + SQP force allocation, stable islands, open loop).
+"""The paper's controller: EKF, PID, SQP force allocation, stable islands, open-loop planner, policies.
 
-Fills in with the baseline issue.  Note: the top-level name ``baselines`` can
-clash with unrelated PyPI packages of the same name (e.g. OpenAI's); install
-eddy-gym in its own virtual environment.
+Note: the top-level name ``baselines`` can clash with unrelated PyPI packages
+of the same name (e.g. OpenAI's); install eddy-gym in its own virtual environment.
 """
+
+from baselines.allocation import AllocationResult, ForceAllocator
+from baselines.ekf import EKF
+from baselines.islands import Island, stable_islands
+from baselines.nominal import NominalModel
+from baselines.pid import PID, design_gains
+from baselines.planner import CurrentPlan, plan_open_loop
+from baselines.policies import STRATEGIES, OpenLoopPolicy, PidSqpPolicy
+
+__all__ = [
+    "AllocationResult",
+    "CurrentPlan",
+    "EKF",
+    "ForceAllocator",
+    "Island",
+    "NominalModel",
+    "OpenLoopPolicy",
+    "PID",
+    "PidSqpPolicy",
+    "STRATEGIES",
+    "design_gains",
+    "plan_open_loop",
+    "stable_islands",
+]

@@ -20,49 +20,9 @@ import numpy as np
 from numba import njit
 
 from eddy_gym.actuators import current_at
-from eddy_gym.physics import MU0
+from eddy_gym.fastfield import force_into as _force_one
 
 __all__ = ["magnetic_force", "integrate_period"]
-
-_C = MU0 / (4.0 * math.pi)
-
-
-@njit(cache=True)
-def _force_one(p, src_pos, src_mom, src_coil, currents, scale, out):
-    """Force (N) on one sphere at p (3,) from sources (S, 3) driven by currents (n,)."""
-    bx = by = bz = 0.0
-    gxx = gxy = gxz = gyy = gyz = 0.0
-    for s in range(src_pos.shape[0]):
-        cur = currents[src_coil[s]]
-        if cur == 0.0:
-            continue
-        rx = p[0] - src_pos[s, 0]
-        ry = p[1] - src_pos[s, 1]
-        rz = p[2] - src_pos[s, 2]
-        mx = src_mom[s, 0] * cur
-        my = src_mom[s, 1] * cur
-        mz = src_mom[s, 2] * cur
-        r2 = rx * rx + ry * ry + rz * rz
-        inv_r2 = 1.0 / r2
-        inv_r3 = inv_r2 / math.sqrt(r2)
-        inv_r5 = inv_r3 * inv_r2
-        mr = mx * rx + my * ry + mz * rz
-        k = 3.0 * mr * inv_r5
-        bx += _C * (k * rx - mx * inv_r3)
-        by += _C * (k * ry - my * inv_r3)
-        bz += _C * (k * rz - mz * inv_r3)
-        c3 = 3.0 * _C * inv_r5
-        q = 5.0 * mr * inv_r2
-        gxx += c3 * (2.0 * mx * rx + mr - q * rx * rx)
-        gxy += c3 * (mx * ry + rx * my - q * rx * ry)
-        gxz += c3 * (mx * rz + rx * mz - q * rx * rz)
-        gyy += c3 * (2.0 * my * ry + mr - q * ry * ry)
-        gyz += c3 * (my * rz + ry * mz - q * ry * rz)
-    gzz = -(gxx + gyy)
-    out[0] = scale * (gxx * bx + gxy * by + gxz * bz)
-    out[1] = scale * (gxy * bx + gyy * by + gyz * bz)
-    out[2] = scale * (gxz * bx + gyz * by + gzz * bz)
-
 
 @njit(cache=True)
 def magnetic_force(positions, src_pos, src_mom, src_coil, currents, scale):

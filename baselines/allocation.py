@@ -1,0 +1,180 @@
+"""`ForceAllocator`: currents for a desired force, the paper's SQP force inversion (eq. 18).
+
+    min (I - I_r)^T W (I - I_r)   s.t.   F(I) = F_d,   |I_i| <= I_max
+
+with ``F(I) = s alpha [B(I)]_f G(I)`` quadratic in I.  The actuation matrix is
+computed once per solve (compiled), the constraint quadratics ``Q_k`` from it,
+and the SQP runs in :mod:`baselines.sqp_kernel`.  Starts: ``initial`` (warm
+start), then ``reference``, then a fixed set of seeded starts; if none reaches
+the force, the best-effort least-squares force within the limits (from the
+warm start, to stay continuous) is returned with ``success=False``.  Never NaN.
+
+``solver="qpsolvers:<name>"`` solves each SQP subproblem with a qpsolvers
+backend instead (the generic fallback; ~100x slower, see docs/benchmarks.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from baselines.sqp_kernel import force_quadratics, forces_of, least_squares_force, sqp_solve
+from eddy_gym.calibration import CoilSystem, load_system
+from eddy_gym.fastfield import actuation_at, source_arrays
+from eddy_gym.physics import convention_factor
+
+__all__ = ["ForceAllocator", "AllocationResult"]
+
+_UN = 1e6  # work in micronewtons inside
+
+
+@dataclass(frozen=True)
+class AllocationResult:
+    """:param currents: (n,) A; :param success: force reached (residual <= 1e-9 N or 1e-6 relative);
+    :param iterations: SQP iterations over all starts; :param residual: |F(I) - F_d| (N);
+    :param objective: (I - I_r)^T W (I - I_r) (A^2)"""
+
+    currents: NDArray[np.float64]
+    success: bool
+    iterations: int
+    residual: float
+    objective: float
+
+
+class ForceAllocator:
+    """Force inversion for one coil system and sphere.
+
+    :param system: coil system (the controller's nominal calibration)
+    :param alpha: sphere coefficient Re(g)/2 (A m^2/T)
+    :param weights: W, (n,) diagonal or (n, n); identity by default
+    :param convention: force law the controller assumes (``"correct"`` or ``"paper"``)
+    :param max_iter: SQP iterations per start
+    :param solver: ``"kkt"`` (compiled active-set, default) or ``"qpsolvers:<backend>"``
+    :param n_fallback_starts: seeded restarts tried when the warm start fails
+    """
+
+    def __init__(
+        self,
+        system: str | CoilSystem,
+        alpha: float,
+        weights: ArrayLike | None = None,
+        convention: str = "correct",
+        max_iter: int = 40,
+        solver: str = "kkt",
+        n_fallback_starts: int = 8,
+        seed: int = 0,
+    ) -> None:
+        self.system = load_system(system)
+        n = self.system.n_coils
+        if not np.isfinite(alpha) or alpha == 0:
+            raise ValueError(f"alpha must be finite and non-zero (A m^2/T), got {alpha!r}")
+        self.alpha = float(alpha)
+        self.scale = convention_factor(convention) * self.alpha
+        if weights is None:
+            w = np.eye(n)
+        else:
+            w = np.asarray(weights, dtype=float)
+            w = np.diag(w) if w.ndim == 1 else w
+        if w.shape != (n, n) or not np.all(np.isfinite(w)) or np.any(np.linalg.eigvalsh((w + w.T) / 2) <= 0):
+            raise ValueError(f"weights must be a positive definite {n} x {n} matrix or {n} positive values")
+        self.w = np.ascontiguousarray((w + w.T) / 2)
+        if solver != "kkt" and not solver.startswith("qpsolvers:"):
+            raise ValueError(f"unknown solver {solver!r}; use 'kkt' or 'qpsolvers:<backend>'")
+        self.solver = solver
+        self.max_iter = int(max_iter)
+        self.limit = self.system.current_limit
+        self.lb = np.full(n, -self.limit)
+        self.ub = np.full(n, self.limit)
+        self.src = source_arrays(self.system)
+        rng = np.random.default_rng(seed)
+        self.fallback_starts = rng.uniform(-self.limit, self.limit, (int(n_fallback_starts), n))
+
+    def quadratics(self, position: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Q (3, n, n) in uN/A^2 at a position (m)."""
+        a = actuation_at(position, self.src.positions, self.src.moments, self.src.coil, self.src.n_coils)
+        return force_quadratics(a, self.scale * _UN)
+
+    def force(self, position: ArrayLike, currents: ArrayLike) -> NDArray[np.float64]:
+        """The force (N) this allocator's model predicts."""
+        p = np.ascontiguousarray(position, dtype=float)
+        return forces_of(self.quadratics(p), np.ascontiguousarray(currents, dtype=float)) / _UN
+
+    def solve(
+        self, position: ArrayLike, force: ArrayLike, reference: ArrayLike | None = None, initial: ArrayLike | None = None
+    ) -> AllocationResult:
+        """Currents producing ``force`` (N) at ``position`` (m), closest to ``reference`` (A) in W.
+
+        :param reference: I_r (default zeros)
+        :param initial: warm start (default: ``reference``)
+        """
+        p = np.ascontiguousarray(position, dtype=float)
+        fd = np.asarray(force, dtype=float) * _UN
+        n = self.system.n_coils
+        if p.shape != (3,) or fd.shape != (3,) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(fd))):
+            raise ValueError(f"position and force must be finite 3-vectors, got {position!r}, {force!r}")
+        iref = np.zeros(n) if reference is None else np.ascontiguousarray(reference, dtype=float)
+        if iref.shape != (n,) or not np.all(np.isfinite(iref)):
+            raise ValueError(f"reference must be {n} finite currents (A), got {reference!r}")
+        q = self.quadratics(p)
+        tol = max(1e-9 * _UN, 1e-6 * float(np.linalg.norm(fd)))
+        starts = []
+        if initial is not None:
+            x0 = np.asarray(initial, dtype=float)
+            if x0.shape == (n,) and np.all(np.isfinite(x0)):
+                starts.append(x0)
+        if np.any(iref != 0):
+            starts.append(iref)
+        total_iter = 0
+        best_x, best_res = None, np.inf
+        for k, x0 in enumerate(starts + list(self.fallback_starts)):
+            if k >= len(starts) and best_x is not None and best_res <= tol:
+                break
+            x, ok, it, res = self._sqp(q, fd, iref, np.ascontiguousarray(x0))
+            total_iter += it
+            if ok:
+                return self._result(x, True, total_iter, res, iref)
+            if res < best_res:
+                best_x, best_res = x, res
+        # best effort from the warm start: out of reach, stay continuous rather than jump to a random start
+        x, res = least_squares_force(q, fd, self.lb, self.ub, starts[0] if starts else best_x, 60)
+        if not np.all(np.isfinite(x)):
+            x, res = np.zeros(n), float(np.linalg.norm(fd))
+        return self._result(x, res <= tol, total_iter, res, iref)
+
+    def _result(self, x, ok, it, res, iref) -> AllocationResult:
+        d = x - iref
+        return AllocationResult(x, bool(ok), int(it), float(res) / _UN, float(d @ self.w @ d))
+
+    def _sqp(self, q, fd, iref, x0):
+        tol = max(1e-9 * _UN, 1e-6 * float(np.linalg.norm(fd)))
+        if self.solver == "kkt":
+            return sqp_solve(q, fd, self.w, iref, self.lb, self.ub, x0, self.max_iter, tol)
+        return _sqp_qpsolvers(q, fd, self.w, iref, self.lb, self.ub, x0, self.max_iter, tol, self.solver.split(":", 1)[1])
+
+
+def _sqp_qpsolvers(q, fd, w, iref, lb, ub, x0, max_iter, tol, backend):
+    """The same SQP with each subproblem solved by a qpsolvers backend (generic fallback path)."""
+    import qpsolvers
+
+    x = np.clip(x0, lb, ub)
+    lam = np.zeros(3)
+    for it in range(1, max_iter + 1):
+        c = forces_of(q, x) - fd
+        jac = 2.0 * np.einsum("kij,j->ki", q, x)
+        h = 2.0 * w + 2.0 * np.einsum("k,kij->ij", lam, q)
+        vals, vecs = np.linalg.eigh(h)
+        h = (vecs * np.maximum(vals, 1e-3 * np.trace(w) / len(x))) @ vecs.T
+        g = 2.0 * w @ (x - iref)
+        d = qpsolvers.solve_qp(h, g, A=jac, b=-c, lb=lb - x, ub=ub - x, solver=backend)
+        if d is None:
+            return x, False, it, float(np.linalg.norm(c))
+        # multipliers from the stationarity condition, least squares
+        lam = np.linalg.lstsq(jac.T, -(h @ d + g), rcond=None)[0]
+        x = np.clip(x + d, lb, ub)
+        res = float(np.linalg.norm(forces_of(q, x) - fd))
+        if res <= tol and np.linalg.norm(d) <= 1e-7 * (1 + np.linalg.norm(x)):
+            return x, True, it, res
+    res = float(np.linalg.norm(forces_of(q, x) - fd))
+    return x, res <= tol, max_iter, res

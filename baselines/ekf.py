@@ -1,0 +1,203 @@
+"""Extended Kalman filter on the controller's nominal model (paper, "Observer Dynamic System Model").
+
+State ``x = [p (3), v (3)]`` (m, m/s); dynamics ``m dv/dt = F(p, I(t)) - c v - W e_z``
+with the nominal force model, Stokes drag and weight, and ``I(t)`` the
+modelled actual coil currents (the commanded ones through the nominal lag and
+slew limit).  The prediction integrates with one fixed Dormand-Prince 5 step
+per control period (Butcher tableau, compiled); the state-transition matrix is
+the 4th-order series of ``exp(A dt)`` of the linearisation ``A = [[0, I],
+[K/m, -c/m I]]``, ``K = dF/dp``; the process noise is white acceleration of
+spectral density ``q``.
+
+Camera latency: the measurement that arrives at update k was captured
+``L`` updates earlier.  The filter keeps its estimate at that capture time,
+updates it there, and propagates it forward over the ``L`` most recent
+commands to the present (``estimate``).  Dropouts skip the update; outliers
+are gated by the innovation's Mahalanobis distance (chi-square, 3 dof), with a
+re-acquisition after ``max_rejections`` consecutive rejections.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from baselines.nominal import NominalModel
+from eddy_gym.actuators import current_at
+from eddy_gym.fastfield import force_and_stiffness_at, force_at
+
+__all__ = ["EKF", "dp5_step", "GATE_CHI2"]
+
+GATE_CHI2 = 16.27
+"""Chi-square (3 dof) at 99.9%: innovations beyond it are rejected as outliers."""
+
+# Dormand-Prince 5(4) tableau (5th-order weights)
+_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0])
+_A = np.array(
+    [
+        [0, 0, 0, 0, 0],
+        [1 / 5, 0, 0, 0, 0],
+        [3 / 40, 9 / 40, 0, 0, 0],
+        [44 / 45, -56 / 15, 32 / 9, 0, 0],
+        [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729, 0],
+        [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656],
+    ]
+)
+_B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84])
+
+
+@njit(cache=True)
+def _deriv(x, i0, cmd, tau, slew, t, src_pos, src_mom, src_coil, scale, weight, mass, drag, out):
+    n = i0.shape[0]
+    cur = np.empty(n)
+    for j in range(n):
+        cur[j] = current_at(i0[j], cmd[j], tau, slew, t)
+    f = force_at(x[:3], src_pos, src_mom, src_coil, cur, scale)
+    for d in range(3):
+        out[d] = x[3 + d]
+        out[3 + d] = (f[d] - drag * x[3 + d]) / mass
+    out[5] -= weight / mass
+
+
+@njit(cache=True)
+def dp5_step(x, i0, cmd, tau, slew, dt, src_pos, src_mom, src_coil, scale, weight, mass, drag, a_tab, b_tab, c_tab):
+    """One Dormand-Prince 5 step of the nominal dynamics over dt; returns the new state (6,)."""
+    k = np.zeros((6, 6))
+    xs = np.empty(6)
+    for s in range(6):
+        for d in range(6):
+            acc = x[d]
+            for r in range(s):
+                acc += dt * a_tab[s, r] * k[r, d]
+            xs[d] = acc
+        _deriv(xs, i0, cmd, tau, slew, c_tab[s] * dt, src_pos, src_mom, src_coil, scale, weight, mass, drag, k[s])
+    out = x.copy()
+    for s in range(6):
+        for d in range(6):
+            out[d] += dt * b_tab[s] * k[s, d]
+    return out
+
+
+@njit(cache=True)
+def _predict(x, p_cov, i0, cmd, tau, slew, dt, src_pos, src_mom, src_coil, scale, weight, mass, drag, q, a_tab, b_tab, c_tab):
+    n = i0.shape[0]
+    cur = np.empty(n)
+    for j in range(n):
+        cur[j] = current_at(i0[j], cmd[j], tau, slew, 0.5 * dt)  # linearise mid-interval
+    _, kmat = force_and_stiffness_at(x[:3], src_pos, src_mom, src_coil, cur, scale)
+    a = np.zeros((6, 6))
+    for d in range(3):
+        a[d, 3 + d] = 1.0
+        a[3 + d, 3 + d] = -drag / mass
+        for e in range(3):
+            a[3 + d, e] = kmat[d, e] / mass
+    ad = a * dt
+    phi = np.eye(6)
+    term = np.eye(6)
+    for order in range(1, 5):
+        term = term @ ad / order
+        phi = phi + term
+    qd = np.zeros((6, 6))
+    for d in range(3):
+        qd[d, d] = q * dt**3 / 3.0
+        qd[d, 3 + d] = q * dt**2 / 2.0
+        qd[3 + d, d] = q * dt**2 / 2.0
+        qd[3 + d, 3 + d] = q * dt
+    x_new = dp5_step(x, i0, cmd, tau, slew, dt, src_pos, src_mom, src_coil, scale, weight, mass, drag, a_tab, b_tab, c_tab)
+    p_new = phi @ p_cov @ phi.T + qd
+    i_new = np.empty(n)
+    for j in range(n):
+        i_new[j] = current_at(i0[j], cmd[j], tau, slew, dt)
+    return x_new, p_new, i_new
+
+
+class EKF:
+    """The observer.
+
+    :param model: the controller's :class:`NominalModel`
+    :param dt: control period (s)
+    :param accel_noise: process-noise spectral density q ((m/s^2)^2 s), covering unmodelled forces
+    :param gate: reject innovations with Mahalanobis distance^2 above this (None disables gating)
+    :param max_rejections: after this many consecutive rejections, accept the next measurement
+    """
+
+    def __init__(self, model: NominalModel, dt: float, accel_noise: float = (2.5e-4) ** 2, gate: float | None = GATE_CHI2, max_rejections: int = 5) -> None:
+        self.model = model
+        self.dt = float(dt)
+        self.q = float(accel_noise)
+        self.gate = gate
+        self.max_rejections = int(max_rejections)
+        self.r = np.eye(3) * model.measurement_std**2
+        src = model.sources
+        self._src = (src.positions, src.moments, src.coil)
+        self.latency = max(0, model.latency_frames)
+        self.rejections = 0
+        self.n_rejected = 0
+        self.x = np.zeros(6)
+        self.p = np.eye(6)
+
+    def reset(self, position: NDArray[np.float64], currents: NDArray[np.float64], position_std: float = 1e-3, velocity_std: float = 2e-3) -> None:
+        """Start at rest at ``position`` (m) with the coils at ``currents`` (A).
+
+        The delayed estimate sits ``L`` updates in the past (the sample is at rest there too), so the
+        first delivered frame updates it rather than being counted twice.
+        """
+        self.x_d = np.concatenate([np.asarray(position, dtype=float), np.zeros(3)])
+        self.p_d = np.diag([position_std**2] * 3 + [velocity_std**2] * 3)
+        self.i_d = np.asarray(currents, dtype=float).copy()
+        self.commands: deque[NDArray[np.float64]] = deque([self.i_d.copy()] * self.latency, maxlen=self.latency + 1)
+        self.rejections = 0
+        self.n_rejected = 0
+        self._forward()
+
+    def _predict(self, x, p, i0, cmd):
+        m = self.model
+        return _predict(x, p, i0, cmd, m.lag, m.slew_rate, self.dt, *self._src, m.scale, m.weight, m.mass, m.drag, self.q, _A, _B, _C)
+
+    def _forward(self) -> None:
+        x, p, i = self.x_d, self.p_d, self.i_d
+        for cmd in self.commands:
+            x, p, i = self._predict(x, p, i, cmd)
+        self.x, self.p, self.i_now = x, p, i
+
+    def step(self, command: NDArray[np.float64], measurement: NDArray[np.float64] | None) -> NDArray[np.float64]:
+        """One control update.
+
+        :param command: the currents commanded over the period that just ended (A)
+        :param measurement: the position that arrived now (captured L updates ago), or None
+        :return: the present state estimate (6,)
+        """
+        self.commands.append(np.asarray(command, dtype=float).copy())
+        if len(self.commands) > self.latency:
+            oldest = self.commands.popleft()
+            self.x_d, self.p_d, self.i_d = self._predict(self.x_d, self.p_d, self.i_d, oldest)
+        if measurement is not None:
+            self._update(np.asarray(measurement, dtype=float))
+        self._forward()
+        return self.x
+
+    def _update(self, z: NDArray[np.float64]) -> None:
+        y = z - self.x_d[:3]
+        s = self.p_d[:3, :3] + self.r
+        s_inv = np.linalg.inv(s)
+        d2 = float(y @ s_inv @ y)
+        if self.gate is not None and d2 > self.gate and self.rejections < self.max_rejections:
+            self.rejections += 1
+            self.n_rejected += 1
+            return
+        self.rejections = 0
+        k = self.p_d[:, :3] @ s_inv
+        self.x_d = self.x_d + k @ y
+        ikh = np.eye(6) - k @ np.eye(3, 6)
+        self.p_d = ikh @ self.p_d @ ikh.T + k @ self.r @ k.T  # Joseph form
+
+    @property
+    def position(self) -> NDArray[np.float64]:
+        return self.x[:3]
+
+    @property
+    def velocity(self) -> NDArray[np.float64]:
+        return self.x[3:]

@@ -1,0 +1,86 @@
+"""The controller's fixed nominal model (the paper's): it does not know the plant's true parameters.
+
+| quantity | value | source |
+| --- | --- | --- |
+| calibration | the system's nominal file (bundled stand-in or given) | paper: calibrated dipole model |
+| sphere | 10 mm aluminium, alpha from `sphere_alpha` at the system frequency | paper |
+| weight | 56 uN down | paper Fig. 9 |
+| mass | 1.5 rho V (displaced water + added mass) | as the plant |
+| drag | Stokes, 6 pi mu a | paper eq. (14) (the plant's true drag is 2-4x higher) |
+| force law | ``"correct"`` (alpha [B]_f G5) | docs/physics.md |
+| coil lag / slew | 100 ms / 1000 A/s | as the nominal actuators |
+| camera latency | 1 frame, measurement noise 0.15 mm per axis | the rig |
+
+Fixed and documented; not tuned per experiment.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from eddy_gym.calibration import CoilSystem, load_system
+from eddy_gym.fastfield import SourceArrays, source_arrays
+from eddy_gym.physics import convention_factor
+from eddy_gym.sample import SphereSample, stokes_drag_coefficient
+
+__all__ = ["NominalModel"]
+
+
+@dataclass(frozen=True)
+class NominalModel:
+    """What the controller believes (SI)."""
+
+    system: CoilSystem
+    alpha: float
+    weight: float
+    mass: float
+    drag: float
+    force_convention: str
+    lag: float
+    slew_rate: float
+    latency_frames: int
+    measurement_std: float
+
+    @classmethod
+    def paper(
+        cls,
+        system: str | CoilSystem,
+        force_convention: str = "correct",
+        sample: SphereSample | None = None,
+        lag: float = 0.1,
+        slew_rate: float = 1000.0,
+        latency_frames: int = 1,
+        measurement_std: float = 1.5e-4,
+    ) -> NominalModel:
+        """The paper's controller model for a coil system."""
+        system = load_system(system)
+        sample = sample or SphereSample()
+        convention_factor(force_convention)  # validates
+        return cls(
+            system=system,
+            alpha=sample.alpha(system.frequency),
+            weight=sample.weight,
+            mass=sample.mass,
+            drag=stokes_drag_coefficient(sample.radius, sample.viscosity),
+            force_convention=force_convention,
+            lag=lag,
+            slew_rate=slew_rate,
+            latency_frames=int(latency_frames),
+            measurement_std=measurement_std,
+        )
+
+    @property
+    def scale(self) -> float:
+        """alpha x convention factor: the force is ``scale * G B``."""
+        return convention_factor(self.force_convention) * self.alpha
+
+    @property
+    def sources(self) -> SourceArrays:
+        return source_arrays(self.system)
+
+    @property
+    def hover_force(self) -> np.ndarray:
+        """Magnetic force that balances the nominal weight (N)."""
+        return np.array([0.0, 0.0, self.weight])

@@ -1,0 +1,238 @@
+"""The paper's controllers as policies with Stable-Baselines3's ``predict()`` signature.
+
+Both read only the observation (decoded with the shared
+:class:`eddy_gym.observation.ObservationLayout`), so they run unchanged in the
+env and on the rig.  A batch of observations (N, D) is handled with one
+controller per row; a controller resets when ``episode_start`` is true for
+its row or the observation's time is 0.
+
+* :class:`PidSqpPolicy`: EKF -> PID -> SQP force allocation, with the paper's
+  three current-reference strategies ``min-delta``, ``min-power``, ``reference``.
+* :class:`OpenLoopPolicy`: plays the stable open-loop current plan; ignores measurements.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from baselines.allocation import ForceAllocator
+from baselines.ekf import EKF
+from baselines.islands import stable_islands
+from baselines.nominal import NominalModel
+from baselines.pid import PID
+from baselines.planner import CurrentPlan, plan_open_loop
+from eddy_gym.calibration import CoilSystem, load_system
+from eddy_gym.observation import ObservationLayout
+from eddy_gym.trajectories import TRAJECTORIES, Trajectory, make_trajectory
+
+__all__ = ["PidSqpPolicy", "OpenLoopPolicy", "STRATEGIES", "BatchedPolicy"]
+
+STRATEGIES = ("min-delta", "min-power", "reference")
+
+
+def _trajectory(system: CoilSystem, trajectory: str | Trajectory | None) -> Trajectory | None:
+    if trajectory is None or isinstance(trajectory, Trajectory):
+        return trajectory
+    if trajectory not in TRAJECTORIES:
+        raise ValueError(f"unknown trajectory {trajectory!r}; choose one of {sorted(TRAJECTORIES)}")
+    if trajectory == "random":
+        return None  # not plannable ahead; the policy adapts to the observed reference
+    return make_trajectory(trajectory, system.workspace)
+
+
+class BatchedPolicy:
+    """Shared ``predict`` plumbing: one controller per observation row."""
+
+    def __init__(self, system: CoilSystem) -> None:
+        self.system = system
+        self.layout = ObservationLayout(system.n_coils, system.workspace_center, system.current_limit)
+        self._controllers: list[Any] = []
+
+    def _new_controller(self) -> Any:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def predict(
+        self,
+        observation: NDArray[np.floating],
+        state: Any = None,
+        episode_start: NDArray[np.bool_] | bool | None = None,
+        deterministic: bool = True,
+    ) -> tuple[NDArray[np.float32], Any]:
+        """Actions (normalised currents in [-1, 1]) for one observation (D,) or a batch (N, D)."""
+        obs = np.asarray(observation, dtype=np.float64)
+        single = obs.ndim == 1
+        batch = obs[None] if single else obs
+        if batch.shape[-1] != self.layout.size:
+            raise ValueError(f"observation must have {self.layout.size} entries for {self.system.n_coils} coils, got shape {obs.shape}")
+        if not np.all(np.isfinite(batch)):
+            raise ValueError("observation contains NaN or inf")
+        starts = np.zeros(len(batch), dtype=bool) if episode_start is None else np.broadcast_to(np.asarray(episode_start, dtype=bool), (len(batch),))
+        while len(self._controllers) < len(batch):
+            self._controllers.append(self._new_controller())
+        out = np.empty((len(batch), self.system.n_coils), dtype=np.float32)
+        for k, row in enumerate(batch):
+            decoded = self.layout.decode(row)
+            ctrl = self._controllers[k]
+            if starts[k] or decoded["time"] <= 1e-9 or not ctrl.started:
+                ctrl.reset(decoded)
+            out[k] = np.clip(ctrl.act(decoded) / self.system.current_limit, -1.0, 1.0)
+        return (out[0] if single else out), state
+
+    @property
+    def controller(self) -> Any:
+        """The first row's controller (diagnostics: estimate, desired force, allocation result)."""
+        if not self._controllers:
+            self._controllers.append(self._new_controller())
+        return self._controllers[0]
+
+
+class _PidSqpController:
+    def __init__(self, policy: PidSqpPolicy) -> None:
+        self.policy = policy
+        m = policy.model
+        self.ekf = EKF(m, policy.dt, gate=policy.gate_chi2 if policy.gate else None)
+        self.pid = PID(m, policy.dt, policy.bandwidth_hz)
+        self.started = False
+        self.currents = np.zeros(policy.system.n_coils)
+        self.success = True
+        self.force_desired = np.zeros(3)
+        self.result = None
+
+    @property
+    def estimate(self) -> NDArray[np.float64]:
+        return self.ekf.x
+
+    def reset(self, d: dict[str, NDArray[np.float64]]) -> None:
+        p = self.policy
+        self.currents = p.initial_currents(d["ref_pos"])
+        self.ekf.reset(d["meas_pos"], d["currents"])
+        self.pid.reset()
+        self.success = True
+        self.started = True
+        self._first = True
+
+    def act(self, d: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
+        p = self.policy
+        if self._first:
+            self._first = False  # the reset observation seeds the filter; no update from it
+        else:
+            self.ekf.step(d["currents"], d["meas_pos"] if d["meas_fresh"] > 0.5 else None)
+        x = self.ekf.x
+        self.force_desired = self.pid.force(x[:3], x[3:], d["ref_pos"], d["ref_vel"], integrate=self.success)
+        if p.strategy == "min-delta":
+            ref = self.currents
+        elif p.strategy == "min-power":
+            ref = p.zeros
+        else:
+            ref = p.plan.at(float(d["time"]))
+        self.result = p.allocator.solve(x[:3], self.force_desired, reference=ref, initial=self.currents)
+        self.success = self.result.success
+        self.currents = self.result.currents
+        return self.currents
+
+
+class PidSqpPolicy(BatchedPolicy):
+    """The paper's closed-loop controller: EKF observer, PID on position, SQP force inversion.
+
+    :param system: coil system (the controller's nominal calibration)
+    :param strategy: ``"min-delta"`` (I_r = previous currents, starting from the stiffest
+        stable island at the start point), ``"min-power"`` (I_r = 0) or ``"reference"``
+        (I_r = the open-loop stable current plan, made at construction)
+    :param trajectory: the trajectory the policy will be run on (name or Trajectory); needed by
+        ``reference`` and used to precompute the start island
+    :param bandwidth_hz: PID closed-loop bandwidth (Hz), 0.4 by default (fixed; see :mod:`baselines.pid`)
+    :param force_convention: the force law the controller assumes
+    :param gate: gate outlier measurements in the EKF
+    :param control_hz: control rate (Hz)
+    :param plan_margin: stability margin of the reference plan (N/m)
+    """
+
+    def __init__(
+        self,
+        system: str | CoilSystem = "5coil",
+        strategy: str = "min-delta",
+        trajectory: str | Trajectory | None = "cube",
+        bandwidth_hz: float = 0.4,
+        force_convention: str = "correct",
+        gate: bool = True,
+        gate_chi2: float = 16.27,
+        control_hz: float = 30.0,
+        plan_margin: float = 5e-3,
+    ) -> None:
+        system = load_system(system)
+        super().__init__(system)
+        if strategy not in STRATEGIES:
+            raise ValueError(f"unknown strategy {strategy!r}; choose one of {list(STRATEGIES)}")
+        self.strategy = strategy
+        self.model = NominalModel.paper(system, force_convention)
+        self.dt = 1.0 / control_hz
+        self.bandwidth_hz = bandwidth_hz
+        self.gate = gate
+        self.gate_chi2 = gate_chi2
+        self.allocator = ForceAllocator(system, self.model.alpha, convention=force_convention)
+        self.zeros = np.zeros(system.n_coils)
+        self.trajectory = _trajectory(system, trajectory)
+        self._islands: dict[tuple[float, ...], NDArray[np.float64]] = {}
+        self.plan: CurrentPlan | None = None
+        if strategy == "reference":
+            if self.trajectory is None:
+                raise ValueError("the 'reference' strategy plans ahead: give a 'cube' or 'hold' trajectory or a Trajectory")
+            self.plan = plan_open_loop(system, self.trajectory, self.model.alpha, self.model.weight, plan_margin, convention=force_convention)
+        elif self.trajectory is not None:
+            self.initial_currents(self.trajectory.start)
+
+    def initial_currents(self, position: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Currents at the episode start: the plan's first (reference) or the stiffest island at ``position``."""
+        if self.plan is not None:
+            return self.plan.at(0.0)
+        key = tuple(np.round(np.asarray(position) * 1e4).astype(int).tolist())  # 0.1 mm grid
+        if key not in self._islands:
+            islands = stable_islands(self.system, position, self.model.hover_force, self.model.alpha, self.model.force_convention)
+            if not islands:
+                raise ValueError(f"no open-loop stable island at {np.round(np.asarray(position) * 1e3, 2).tolist()} mm to start from")
+            self._islands[key] = islands[0].currents
+        return self._islands[key].copy()
+
+    def _new_controller(self) -> _PidSqpController:
+        return _PidSqpController(self)
+
+    @property
+    def estimate(self) -> NDArray[np.float64]:
+        """The first row's state estimate [p, v] (m, m/s)."""
+        return self.controller.estimate
+
+
+class _OpenLoopController:
+    def __init__(self, plan: CurrentPlan) -> None:
+        self.plan = plan
+        self.started = False
+
+    def reset(self, d: dict[str, NDArray[np.float64]]) -> None:
+        self.started = True
+
+    def act(self, d: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
+        return self.plan.at(float(d["time"]))
+
+
+class OpenLoopPolicy(BatchedPolicy):
+    """The stable-island open-loop controller: plays the plan by time, ignores measurements.
+
+    :param system: coil system; :param trajectory: name or Trajectory (planned at construction)
+    :param margin: stability margin of the plan (N/m); :param weight: weight it assumes (N)
+    """
+
+    def __init__(self, system: str | CoilSystem = "5coil", trajectory: str | Trajectory = "cube", margin: float = 5e-3, weight: float | None = None, force_convention: str = "correct") -> None:
+        system = load_system(system)
+        super().__init__(system)
+        traj = _trajectory(system, trajectory)
+        if traj is None:
+            raise ValueError("the open-loop policy plans ahead: give a 'cube' or 'hold' trajectory or a Trajectory")
+        self.model = NominalModel.paper(system, force_convention)
+        self.trajectory = traj
+        self.plan = plan_open_loop(system, traj, self.model.alpha, self.model.weight if weight is None else weight, margin, convention=force_convention)
+
+    def _new_controller(self) -> _OpenLoopController:
+        return _OpenLoopController(self.plan)

@@ -1,0 +1,222 @@
+"""Compiled SQP for the force allocation (numba, ``cache=True``): the hand-written KKT / active-set step.
+
+Problem (units scaled inside: force in uN, currents in A)::
+
+    min (I - I_r)^T W (I - I_r)   s.t.   F_k(I) = I^T Q_k I = F_d,k  (k = 1..3),   lb <= I <= ub
+
+Each iteration linearises the constraints (``J = 2 Q I``), takes the Lagrangian
+Hessian ``2 W + 2 sum_k lambda_k Q_k`` (eigenvalues floored to stay positive
+definite), and solves the bound-constrained equality QP by a small primal
+active set on the KKT system; an l1 merit line search globalises it.
+:func:`least_squares_force` is the best-effort fallback when ``F_d`` is out
+of reach: bounded Levenberg-Marquardt on ``|F(I) - F_d|^2``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["force_quadratics", "sqp_solve", "least_squares_force", "forces_of"]
+
+
+@njit(cache=True)
+def force_quadratics(a, scale):
+    """Q (3, n, n), symmetric, with F_k = I^T Q_k I, from an actuation matrix a (8, n) and scale (N per T^2/m)."""
+    n = a.shape[1]
+    q = np.zeros((3, n, n))
+    g = np.zeros((3, 3, n))  # full gradient per coil: g[i, k, c] = dB_i/dx_k
+    for c in range(n):
+        xx, xy, xz, yy, yz = a[3, c], a[4, c], a[5, c], a[6, c], a[7, c]
+        g[0, 0, c], g[0, 1, c], g[0, 2, c] = xx, xy, xz
+        g[1, 0, c], g[1, 1, c], g[1, 2, c] = xy, yy, yz
+        g[2, 0, c], g[2, 1, c], g[2, 2, c] = xz, yz, -(xx + yy)
+    for k in range(3):
+        for c in range(n):
+            for d in range(n):
+                acc = 0.0
+                for i in range(3):
+                    acc += g[i, k, c] * a[i, d]
+                q[k, c, d] += 0.5 * scale * acc
+                q[k, d, c] += 0.5 * scale * acc
+    return q
+
+
+@njit(cache=True)
+def forces_of(q, x):
+    out = np.empty(3)
+    for k in range(3):
+        out[k] = x @ (q[k] @ x)
+    return out
+
+
+@njit(cache=True)
+def _make_pd(h, jac, floor):
+    """A positive definite Hessian with the same QP solution on {J d = -c}.
+
+    Adding sigma J^T J changes the subproblem's objective by a constant on the
+    linearised constraint set, so it keeps Newton's step (and superlinear
+    convergence) whenever the reduced Hessian is positive definite; only if
+    that fails are the eigenvalues floored.
+    """
+    jtj = jac.T @ jac
+    base = max(np.trace(h), floor) / max(np.trace(jtj), 1e-300)
+    sigma = 0.0
+    for _ in range(6):
+        hs = h + sigma * jtj
+        vals = np.linalg.eigvalsh(hs)
+        if vals[0] > floor:
+            return hs
+        sigma = base if sigma == 0.0 else sigma * 10.0
+    vals, vecs = np.linalg.eigh(h)
+    for i in range(vals.shape[0]):
+        if vals[i] < floor:
+            vals[i] = floor
+    return (vecs * vals) @ vecs.T
+
+
+@njit(cache=True)
+def _qp_step(h, g, jac, c, lo, hi):
+    """min 1/2 d^T h d + g^T d  s.t.  jac d = -c, lo <= d <= hi: primal active set on the KKT system."""
+    n = g.shape[0]
+    m = jac.shape[0]
+    state = np.zeros(n, dtype=np.int64)  # 0 free, -1 at lo, +1 at hi
+    d = np.zeros(n)
+    lam = np.zeros(m)
+    for _ in range(2 * n + 4):
+        free = np.nonzero(state == 0)[0]
+        nf = free.shape[0]
+        dfix = np.zeros(n)
+        for j in range(n):
+            if state[j] == -1:
+                dfix[j] = lo[j]
+            elif state[j] == 1:
+                dfix[j] = hi[j]
+        kkt = np.zeros((nf + m, nf + m))
+        rhs = np.zeros(nf + m)
+        hd = h @ dfix
+        jd = jac @ dfix
+        for a in range(nf):
+            for b in range(nf):
+                kkt[a, b] = h[free[a], free[b]]
+            rhs[a] = -g[free[a]] - hd[free[a]]
+            for k in range(m):
+                kkt[a, nf + k] = jac[k, free[a]]
+                kkt[nf + k, a] = jac[k, free[a]]
+        for k in range(m):
+            kkt[nf + k, nf + k] = -1e-10  # keeps the system solvable when fewer than m free variables
+            rhs[nf + k] = -c[k] - jd[k]
+        sol = np.linalg.solve(kkt, rhs)
+        d = dfix.copy()
+        for a in range(nf):
+            d[free[a]] = sol[a]
+        for k in range(m):
+            lam[k] = sol[nf + k]
+        # primal feasibility: fix the worst violated free variable
+        worst, which, side = 1e-12, -1, 0
+        for a in range(nf):
+            j = free[a]
+            if d[j] < lo[j] and lo[j] - d[j] > worst:
+                worst, which, side = lo[j] - d[j], j, -1
+            elif d[j] > hi[j] and d[j] - hi[j] > worst:
+                worst, which, side = d[j] - hi[j], j, 1
+        if which >= 0:
+            state[which] = side
+            continue
+        # dual feasibility: release the bound whose multiplier has the wrong sign
+        r = h @ d + g + jac.T @ lam
+        worst, which = 1e-12, -1
+        for j in range(n):
+            if state[j] == -1 and r[j] < -worst:
+                worst, which = -r[j], j
+            elif state[j] == 1 and r[j] > worst:
+                worst, which = r[j], j
+        if which >= 0:
+            state[which] = 0
+            continue
+        break
+    for j in range(n):
+        d[j] = min(max(d[j], lo[j]), hi[j])
+    return d, lam
+
+
+@njit(cache=True)
+def sqp_solve(q, fd, w, iref, lb, ub, x0, max_iter, tol):
+    """SQP from x0; returns (currents, converged, iterations, |F - F_d| in q's force units)."""
+    n = x0.shape[0]
+    x = np.empty(n)
+    for j in range(n):
+        x[j] = min(max(x0[j], lb[j]), ub[j])
+    lam = np.zeros(3)
+    rho = 1.0
+    it = 0
+    for it in range(1, max_iter + 1):
+        f = forces_of(q, x)
+        c = f - fd
+        jac = np.empty((3, n))
+        for k in range(3):
+            jac[k] = 2.0 * (q[k] @ x)
+        h = 2.0 * w
+        for k in range(3):
+            h = h + 2.0 * lam[k] * q[k]
+        h = _make_pd(h, jac, 1e-3 * np.trace(w) / n)
+        g = 2.0 * (w @ (x - iref))
+        d, lam_new = _qp_step(h, g, jac, c, lb - x, ub - x)
+        rho = max(rho, 1.5 * np.max(np.abs(lam_new)) + 1e-3)
+        diff = x - iref
+        merit0 = diff @ (w @ diff) + rho * np.sum(np.abs(c))
+        deriv = g @ d - rho * np.sum(np.abs(c))
+        step = 1.0
+        for _ in range(30):
+            xn = x + step * d
+            cn = forces_of(q, xn) - fd
+            dn = xn - iref
+            merit = dn @ (w @ dn) + rho * np.sum(np.abs(cn))
+            if merit <= merit0 + 1e-4 * step * min(deriv, 0.0):
+                break
+            step *= 0.5
+        x = x + step * d
+        for j in range(n):
+            x[j] = min(max(x[j], lb[j]), ub[j])
+        lam = lam_new
+        res = np.sqrt(np.sum((forces_of(q, x) - fd) ** 2))
+        if res <= tol and step * np.sqrt(d @ d) <= 1e-7 * (1.0 + np.sqrt(x @ x)):
+            return x, True, it, res
+    res = np.sqrt(np.sum((forces_of(q, x) - fd) ** 2))
+    return x, res <= tol, it, res
+
+
+@njit(cache=True)
+def least_squares_force(q, fd, lb, ub, x0, max_iter):
+    """Best effort: bounded Levenberg-Marquardt on |F(I) - F_d|^2 from x0; returns (currents, residual)."""
+    n = x0.shape[0]
+    x = np.empty(n)
+    for j in range(n):
+        x[j] = min(max(x0[j], lb[j]), ub[j])
+    c = forces_of(q, x) - fd
+    cost = c @ c
+    mu = 1e-3
+    for _ in range(max_iter):
+        jac = np.empty((3, n))
+        for k in range(3):
+            jac[k] = 2.0 * (q[k] @ x)
+        jtj = jac.T @ jac
+        scale = np.trace(jtj) / n + 1e-30
+        accepted = False
+        for _ in range(12):
+            d = np.linalg.solve(jtj + mu * scale * np.eye(n), -(jac.T @ c))
+            xn = np.empty(n)
+            for j in range(n):
+                xn[j] = min(max(x[j] + d[j], lb[j]), ub[j])
+            cn = forces_of(q, xn) - fd
+            if cn @ cn < cost:
+                x, c, cost = xn, cn, cn @ cn
+                mu = max(mu / 3.0, 1e-9)
+                accepted = True
+                break
+            mu *= 4.0
+        if not accepted or cost == 0.0:
+            break
+    return x, math.sqrt(cost)
