@@ -102,7 +102,11 @@ class ForceAllocator:
         return forces_of(self.quadratics(p), np.ascontiguousarray(currents, dtype=float)) / _UN
 
     def solve(
-        self, position: ArrayLike, force: ArrayLike, reference: ArrayLike | None = None, initial: ArrayLike | None = None
+        self,
+        position: ArrayLike,
+        force: ArrayLike,
+        reference: ArrayLike | None = None,
+        initial: ArrayLike | None = None,
     ) -> AllocationResult:
         """Currents producing ``force`` (N) at ``position`` (m), closest to ``reference`` (A) in W.
 
@@ -151,7 +155,9 @@ class ForceAllocator:
         tol = max(1e-9 * _UN, 1e-6 * float(np.linalg.norm(fd)))
         if self.solver == "kkt":
             return sqp_solve(q, fd, self.w, iref, self.lb, self.ub, x0, self.max_iter, tol)
-        return _sqp_qpsolvers(q, fd, self.w, iref, self.lb, self.ub, x0, self.max_iter, tol, self.solver.split(":", 1)[1])
+        return _sqp_qpsolvers(
+            q, fd, self.w, iref, self.lb, self.ub, x0, self.max_iter, tol, self.solver.split(":", 1)[1]
+        )
 
 
 def _sqp_qpsolvers(q, fd, w, iref, lb, ub, x0, max_iter, tol, backend):

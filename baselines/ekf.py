@@ -82,7 +82,9 @@ def dp5_step(x, i0, cmd, tau, slew, dt, src_pos, src_mom, src_coil, scale, weigh
 
 
 @njit(cache=True)
-def _predict(x, p_cov, i0, cmd, tau, slew, dt, src_pos, src_mom, src_coil, scale, weight, mass, drag, q, a_tab, b_tab, c_tab):
+def _predict(
+    x, p_cov, i0, cmd, tau, slew, dt, src_pos, src_mom, src_coil, scale, weight, mass, drag, q, a_tab, b_tab, c_tab
+):
     n = i0.shape[0]
     cur = np.empty(n)
     for j in range(n):
@@ -106,7 +108,9 @@ def _predict(x, p_cov, i0, cmd, tau, slew, dt, src_pos, src_mom, src_coil, scale
         qd[d, 3 + d] = q * dt**2 / 2.0
         qd[3 + d, d] = q * dt**2 / 2.0
         qd[3 + d, 3 + d] = q * dt
-    x_new = dp5_step(x, i0, cmd, tau, slew, dt, src_pos, src_mom, src_coil, scale, weight, mass, drag, a_tab, b_tab, c_tab)
+    x_new = dp5_step(
+        x, i0, cmd, tau, slew, dt, src_pos, src_mom, src_coil, scale, weight, mass, drag, a_tab, b_tab, c_tab
+    )
     p_new = phi @ p_cov @ phi.T + qd
     i_new = np.empty(n)
     for j in range(n):
@@ -124,7 +128,14 @@ class EKF:
     :param max_rejections: after this many consecutive rejections, accept the next measurement
     """
 
-    def __init__(self, model: NominalModel, dt: float, accel_noise: float = (2.5e-4) ** 2, gate: float | None = GATE_CHI2, max_rejections: int = 5) -> None:
+    def __init__(
+        self,
+        model: NominalModel,
+        dt: float,
+        accel_noise: float = (2e-3) ** 2,
+        gate: float | None = GATE_CHI2,
+        max_rejections: int = 5,
+    ) -> None:
         self.model = model
         self.dt = float(dt)
         self.q = float(accel_noise)
@@ -139,7 +150,13 @@ class EKF:
         self.x = np.zeros(6)
         self.p = np.eye(6)
 
-    def reset(self, position: NDArray[np.float64], currents: NDArray[np.float64], position_std: float = 1e-3, velocity_std: float = 2e-3) -> None:
+    def reset(
+        self,
+        position: NDArray[np.float64],
+        currents: NDArray[np.float64],
+        position_std: float = 1e-3,
+        velocity_std: float = 2e-3,
+    ) -> None:
         """Start at rest at ``position`` (m) with the coils at ``currents`` (A).
 
         The delayed estimate sits ``L`` updates in the past (the sample is at rest there too), so the
@@ -155,7 +172,24 @@ class EKF:
 
     def _predict(self, x, p, i0, cmd):
         m = self.model
-        return _predict(x, p, i0, cmd, m.lag, m.slew_rate, self.dt, *self._src, m.scale, m.weight, m.mass, m.drag, self.q, _A, _B, _C)
+        return _predict(
+            x,
+            p,
+            i0,
+            cmd,
+            m.lag,
+            m.slew_rate,
+            self.dt,
+            *self._src,
+            m.scale,
+            m.weight,
+            m.mass,
+            m.drag,
+            self.q,
+            _A,
+            _B,
+            _C,
+        )
 
     def _forward(self) -> None:
         x, p, i = self.x_d, self.p_d, self.i_d

@@ -80,7 +80,9 @@ class StabilityModel:
         return vals, jac
 
 
-def _maximise_margin(model: StabilityModel, fd: NDArray[np.float64], x0: NDArray[np.float64], limit: float, maxiter: int = 100):
+def _maximise_margin(
+    model: StabilityModel, fd: NDArray[np.float64], x0: NDArray[np.float64], limit: float, maxiter: int = 100
+):
     n = len(x0) - 1  # currents, then the margin t
 
     def eq(x):

@@ -29,11 +29,13 @@ from baselines.nominal import NominalModel
 
 __all__ = ["PID", "design_gains", "POLE_PATTERN"]
 
-POLE_PATTERN = (0.8, 1.0, 1.25)
+POLE_PATTERN = (0.22, 0.33, 0.45)
 """Closed-loop poles as multiples of -2 pi f_b (distinct, as place_poles needs)."""
 
 
-def design_gains(mass: float, drag: float, dt: float, bandwidth_hz: float = 0.4) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+def design_gains(
+    mass: float, drag: float, dt: float, bandwidth_hz: float = 0.4
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Gains K = [K_i, K_p, K_d] (N/(m s), N/m, N s/m) and the discrete (Ad, Bd, requested poles)."""
     if not bandwidth_hz > 0:
         raise ValueError(f"bandwidth_hz must be > 0, got {bandwidth_hz!r}")
@@ -63,7 +65,7 @@ class PID:
         bandwidth_hz: float = 0.4,
         integral_limit: float = 150e-6,
         force_limit: float = 1e-3,
-        error_limit: float = 1.5e-3,
+        error_limit: float = 5e-3,
     ) -> None:
         self.model = model
         self.dt = float(dt)
@@ -77,7 +79,14 @@ class PID:
     def reset(self) -> None:
         self.integral = np.zeros(3)
 
-    def force(self, position: NDArray[np.float64], velocity: NDArray[np.float64], ref_pos: NDArray[np.float64], ref_vel: NDArray[np.float64], integrate: bool = True) -> NDArray[np.float64]:
+    def force(
+        self,
+        position: NDArray[np.float64],
+        velocity: NDArray[np.float64],
+        ref_pos: NDArray[np.float64],
+        ref_vel: NDArray[np.float64],
+        integrate: bool = True,
+    ) -> NDArray[np.float64]:
         """Desired force (N) from the estimate and the reference (m, m/s)."""
         ki, kp, kd = self.gains
         e = np.clip(position - ref_pos, -self.error_limit, self.error_limit)

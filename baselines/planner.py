@@ -54,7 +54,13 @@ class CurrentPlan:
 
 def _key(system: CoilSystem, traj: Trajectory, *params: float) -> str:
     h = hashlib.sha1()
-    for arr in (system.source_positions, system.source_moments, traj.times, traj.waypoints, np.array(params, dtype=float)):
+    for arr in (
+        system.source_positions,
+        system.source_moments,
+        traj.times,
+        traj.waypoints,
+        np.array(params, dtype=float),
+    ):
         h.update(np.ascontiguousarray(arr).tobytes())
     h.update(traj.name.encode())
     return h.hexdigest()

@@ -66,10 +66,16 @@ class BatchedPolicy:
         single = obs.ndim == 1
         batch = obs[None] if single else obs
         if batch.shape[-1] != self.layout.size:
-            raise ValueError(f"observation must have {self.layout.size} entries for {self.system.n_coils} coils, got shape {obs.shape}")
+            raise ValueError(
+                f"observation must have {self.layout.size} entries for {self.system.n_coils} coils, got shape {obs.shape}"
+            )
         if not np.all(np.isfinite(batch)):
             raise ValueError("observation contains NaN or inf")
-        starts = np.zeros(len(batch), dtype=bool) if episode_start is None else np.broadcast_to(np.asarray(episode_start, dtype=bool), (len(batch),))
+        starts = (
+            np.zeros(len(batch), dtype=bool)
+            if episode_start is None
+            else np.broadcast_to(np.asarray(episode_start, dtype=bool), (len(batch),))
+        )
         while len(self._controllers) < len(batch):
             self._controllers.append(self._new_controller())
         out = np.empty((len(batch), self.system.n_coils), dtype=np.float32)
@@ -179,8 +185,12 @@ class PidSqpPolicy(BatchedPolicy):
         self.plan: CurrentPlan | None = None
         if strategy == "reference":
             if self.trajectory is None:
-                raise ValueError("the 'reference' strategy plans ahead: give a 'cube' or 'hold' trajectory or a Trajectory")
-            self.plan = plan_open_loop(system, self.trajectory, self.model.alpha, self.model.weight, plan_margin, convention=force_convention)
+                raise ValueError(
+                    "the 'reference' strategy plans ahead: give a 'cube' or 'hold' trajectory or a Trajectory"
+                )
+            self.plan = plan_open_loop(
+                system, self.trajectory, self.model.alpha, self.model.weight, plan_margin, convention=force_convention
+            )
         elif self.trajectory is not None:
             self.initial_currents(self.trajectory.start)
 
@@ -190,9 +200,13 @@ class PidSqpPolicy(BatchedPolicy):
             return self.plan.at(0.0)
         key = tuple(np.round(np.asarray(position) * 1e4).astype(int).tolist())  # 0.1 mm grid
         if key not in self._islands:
-            islands = stable_islands(self.system, position, self.model.hover_force, self.model.alpha, self.model.force_convention)
+            islands = stable_islands(
+                self.system, position, self.model.hover_force, self.model.alpha, self.model.force_convention
+            )
             if not islands:
-                raise ValueError(f"no open-loop stable island at {np.round(np.asarray(position) * 1e3, 2).tolist()} mm to start from")
+                raise ValueError(
+                    f"no open-loop stable island at {np.round(np.asarray(position) * 1e3, 2).tolist()} mm to start from"
+                )
             self._islands[key] = islands[0].currents
         return self._islands[key].copy()
 
@@ -224,7 +238,14 @@ class OpenLoopPolicy(BatchedPolicy):
     :param margin: stability margin of the plan (N/m); :param weight: weight it assumes (N)
     """
 
-    def __init__(self, system: str | CoilSystem = "5coil", trajectory: str | Trajectory = "cube", margin: float = 5e-3, weight: float | None = None, force_convention: str = "correct") -> None:
+    def __init__(
+        self,
+        system: str | CoilSystem = "5coil",
+        trajectory: str | Trajectory = "cube",
+        margin: float = 5e-3,
+        weight: float | None = None,
+        force_convention: str = "correct",
+    ) -> None:
         system = load_system(system)
         super().__init__(system)
         traj = _trajectory(system, trajectory)
@@ -232,7 +253,14 @@ class OpenLoopPolicy(BatchedPolicy):
             raise ValueError("the open-loop policy plans ahead: give a 'cube' or 'hold' trajectory or a Trajectory")
         self.model = NominalModel.paper(system, force_convention)
         self.trajectory = traj
-        self.plan = plan_open_loop(system, traj, self.model.alpha, self.model.weight if weight is None else weight, margin, convention=force_convention)
+        self.plan = plan_open_loop(
+            system,
+            traj,
+            self.model.alpha,
+            self.model.weight if weight is None else weight,
+            margin,
+            convention=force_convention,
+        )
 
     def _new_controller(self) -> _OpenLoopController:
         return _OpenLoopController(self.plan)

@@ -24,6 +24,7 @@ from eddy_gym.fastfield import force_into as _force_one
 
 __all__ = ["magnetic_force", "integrate_period"]
 
+
 @njit(cache=True)
 def magnetic_force(positions, src_pos, src_mom, src_coil, currents, scale):
     """Force (N, 3) on N spheres: positions (N, 3), per-env sources (N, S, 3), currents (N, n), scale (N,)."""

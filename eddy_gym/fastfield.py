@@ -24,7 +24,15 @@ from numba import njit
 
 from eddy_gym.physics import MU0
 
-__all__ = ["force_into", "actuation_at", "field_gradient_hessian_at", "force_at", "force_and_stiffness_at", "SourceArrays", "source_arrays"]
+__all__ = [
+    "force_into",
+    "actuation_at",
+    "field_gradient_hessian_at",
+    "force_at",
+    "force_and_stiffness_at",
+    "SourceArrays",
+    "source_arrays",
+]
 
 _C = MU0 / (4.0 * math.pi)
 
@@ -97,12 +105,23 @@ def field_gradient_hessian_at(p, src_pos, src_mom, src_coil, n_coils):
             b[i, c] += _C * (3.0 * r[i] * mr * inv_r5 - m[i] * inv_r3)
             for j in range(3):
                 dij = 1.0 if i == j else 0.0
-                g[i, j, c] += 3.0 * _C * inv_r5 * (m[i] * r[j] + r[i] * m[j] + mr * dij - 5.0 * mr * r[i] * r[j] * inv_r2)
+                g[i, j, c] += (
+                    3.0 * _C * inv_r5 * (m[i] * r[j] + r[i] * m[j] + mr * dij - 5.0 * mr * r[i] * r[j] * inv_r2)
+                )
                 for k in range(3):
                     dik = 1.0 if i == k else 0.0
                     djk = 1.0 if j == k else 0.0
                     t1 = (m[i] * djk + m[j] * dik + m[k] * dij) * inv_r5
-                    t2 = 5.0 * inv_r7 * (m[i] * r[j] * r[k] + m[j] * r[i] * r[k] + m[k] * r[i] * r[j] + mr * (dij * r[k] + dik * r[j] + djk * r[i]))
+                    t2 = (
+                        5.0
+                        * inv_r7
+                        * (
+                            m[i] * r[j] * r[k]
+                            + m[j] * r[i] * r[k]
+                            + m[k] * r[i] * r[j]
+                            + mr * (dij * r[k] + dik * r[j] + djk * r[i])
+                        )
+                    )
                     t3 = 35.0 * mr * r[i] * r[j] * r[k] * inv_r9
                     h[i, j, k, c] += 3.0 * _C * (t1 - t2 + t3)
     return b, g, h
@@ -143,8 +162,6 @@ def force_into(p, src_pos, src_mom, src_coil, currents, scale, out):
     out[0] = scale * (gxx * bx + gxy * by + gxz * bz)
     out[1] = scale * (gxy * bx + gyy * by + gyz * bz)
     out[2] = scale * (gxz * bx + gyz * by + gzz * bz)
-
-
 
 
 @njit(cache=True)

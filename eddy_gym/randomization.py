@@ -89,11 +89,11 @@ class DomainRandomization:
     weight: tuple[float, float] = (30e-6, 90e-6)
     drag_scale: tuple[float, float] = (0.7, 1.5)
     force_scale: tuple[float, float] = (0.5, 2.0)
-    calibration_position: float = 1.5e-3
-    calibration_strength: float = 0.05
-    calibration_direction: float = math.radians(2.0)
+    calibration_position: float = 0.5e-3
+    calibration_strength: float = 0.02
+    calibration_direction: float = math.radians(1.0)
     lag: tuple[float, float] = (0.05, 0.2)
-    coupling: float = 0.02
+    coupling: float = 0.01
     pixel_std: tuple[float, float] = (0.2, 2.0)
     dropout: tuple[float, float] = (0.0, 0.05)
     outlier: tuple[float, float] = (0.0, 0.02)
