@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+from datetime import datetime
+from pathlib import Path
 
 import numpy as np
 
@@ -85,6 +87,102 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _out_dir(out: str | None) -> Path:
+    return Path(out) if out else Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
+
+
+def _print_table(rows: list[list[str]], header: list[str]) -> None:
+    widths = [max(len(str(r[k])) for r in rows + [header]) for k in range(len(header))]
+    line = "  ".join(h.ljust(w) for h, w in zip(header, widths))
+    print(line)
+    print("-" * len(line))
+    for r in rows:
+        print("  ".join(str(c).ljust(w) for c, w in zip(r, widths)))
+
+
+def _fmt(x: float | None, digits: int = 3) -> str:
+    return "lost" if x is None else f"{x:.{digits}f}"
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from eddy_cli.policies import resolve_policy
+    from eddy_gym.evaluation import evaluate, write_results
+    from eddy_gym.trajectories import TRAJECTORIES
+
+    if args.trials < 1:
+        raise CliError(f"--trials must be >= 1, got {args.trials}")
+    if args.trajectory not in TRAJECTORIES:
+        raise CliError(f"unknown trajectory {args.trajectory!r}; choose one of {sorted(TRAJECTORIES)}")
+    system = _system(args.system)
+    try:
+        policy = resolve_policy(args.policy, system, args.strategy, args.trajectory)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    out = _out_dir(args.out)
+    strategy = args.strategy if args.policy == "pid-sqp" else None
+    env_kwargs = {"randomize": True} if args.randomize else {}
+    ev = evaluate(
+        policy,
+        system,
+        args.trajectory,
+        args.trials,
+        args.seed,
+        env_kwargs,
+        policy_name=args.policy,
+        strategy=strategy,
+        progress=not args.no_progress,
+    )
+    ev.system = args.system
+    summary = write_results(ev, out, figures=not args.no_figures)
+    rows = [
+        [t["seed"], _fmt(t["rmse_mm"]), t["switches"], f"{t['mean_power_A2']:.0f}", "yes" if t["lost"] else "no"]
+        for t in summary["trials"]
+    ]
+    _print_table(rows, ["seed", "RMSE (mm)", "switches", "mean power (A^2)", "lost"])
+    r, s, p = summary["rmse_mm"], summary["switches"], summary["mean_power_A2"]
+    print(
+        f"mean RMSE {_fmt(r['mean'])} +- {_fmt(r['std'])} mm, switches {_fmt(s['mean'], 1)}, "
+        f"power {_fmt(p['mean'], 0)} A^2, lost {summary['lost_trials']}/{len(summary['trials'])}; wrote {out}/summary.json"
+    )
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from eddy_cli.reproduce import reproduce
+
+    if args.trials < 1:
+        raise CliError(f"--trials must be >= 1, got {args.trials}")
+    out = _out_dir(args.out)
+    report = reproduce(out, trials=args.trials, seed=args.seed, progress=not args.no_progress)
+    print(report)
+    return 0
+
+
+def cmd_islands(args: argparse.Namespace) -> int:
+    from baselines import stable_islands
+
+    s = _system(args.system)
+    p = parse_vector(args.at, 3, "--at (mm)") * 1e-3
+    if s.workspace is not None and (np.any(p < s.workspace[:, 0]) or np.any(p > s.workspace[:, 1])):
+        raise CliError(f"--at: {args.at} mm is outside the workspace {np.round(s.workspace * 1e3, 1).tolist()} mm")
+    alpha = float(sphere_alpha(args.radius * 1e-3, args.conductivity, s.frequency))
+    islands = stable_islands(s, p, [0.0, 0.0, args.weight * 1e-6], alpha, n_starts=args.starts, seed=args.seed)
+    rows = [
+        [
+            k + 1,
+            " ".join(f"{c:7.1f}" for c in isl.currents),
+            f"{isl.margin * 1e3:.2f}",
+            " ".join(f"{e * 1e3:7.2f}" for e in isl.stiffness),
+        ]
+        for k, isl in enumerate(islands)
+    ]
+    print(
+        f"{len(islands)} open-loop stable islands at {args.at} mm for a {args.weight:g} uN sample on {s.name} (I and -I are one island)"
+    )
+    _print_table(rows, ["#", "currents (A)", "margin (mN/m)", "stiffness eigenvalues (mN/m)"])
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eddy-gym", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"eddy-gym {eddy_gym.__version__}")
@@ -102,6 +200,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--conductivity", type=float, default=3.5e7, help="sphere conductivity (S/m)")
     p.set_defaults(run=cmd_field)
 
+    p = sub.add_parser("evaluate", help="run a policy on a trajectory for N trials (the paper's metrics)")
+    p.add_argument("--system", default="5coil", help="bundled name or mpem YAML path")
+    p.add_argument("--policy", default="pid-sqp", help="pid-sqp, open-loop, or a trained model path")
+    p.add_argument("--strategy", default="min-delta", help="min-delta, min-power or reference (pid-sqp)")
+    p.add_argument("--trajectory", default="cube")
+    p.add_argument("--trials", type=int, default=5)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="output folder (default runs/<time>)")
+    p.add_argument("--randomize", action="store_true", help="domain randomization on")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-figures", action="store_true")
+    p.set_defaults(run=cmd_evaluate)
+
+    p = sub.add_parser(
+        "reproduce", help="every condition of the paper, tables and figures, our numbers beside the paper's"
+    )
+    p.add_argument("--out", default=None)
+    p.add_argument("--trials", type=int, default=5)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(run=cmd_reproduce)
+
+    p = sub.add_parser("islands", help="open-loop stable islands at a point, as a table")
+    p.add_argument("--system", default="5coil")
+    p.add_argument("--at", default="0,0,25", help="position x,y,z (mm)")
+    p.add_argument("--weight", type=float, default=56.0, help="effective weight (uN)")
+    p.add_argument("--radius", type=float, default=10.0, help="sphere radius (mm)")
+    p.add_argument("--conductivity", type=float, default=3.5e7, help="S/m")
+    p.add_argument("--starts", type=int, default=64, help="random starts of the search")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(run=cmd_islands)
+
     p = sub.add_parser("export", help="write a coil system as an mpem YAML calibration")
     p.add_argument("system")
     p.add_argument("out")
@@ -115,7 +245,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     run: Callable[[argparse.Namespace], int] = args.run
     try:
         return run(args)
-    except CliError as exc:
+    except (CliError, ValueError, FileNotFoundError) as exc:
         print(f"eddy-gym {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

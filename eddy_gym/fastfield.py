@@ -200,9 +200,9 @@ def force_and_stiffness_at(p, src_pos, src_mom, src_coil, currents, scale):
     for k in range(3):
         for i in range(3):
             f[k] += scale * b[i] * g[i, k]
-        for l in range(3):
+        for j in range(3):
             acc = 0.0
             for i in range(3):
-                acc += g[i, k] * g[i, l] + b[i] * h[i, k, l]
-            kmat[k, l] = scale * acc
+                acc += g[i, k] * g[i, j] + b[i] * h[i, k, j]
+            kmat[k, j] = scale * acc
     return f, kmat
