@@ -85,8 +85,8 @@ class DomainRandomization:
     :param latency_frames: camera latency range (frames, inclusive)
     """
 
-    radius: tuple[float, float] = (0.008, 0.012)
-    weight: tuple[float, float] = (30e-6, 90e-6)
+    radius: tuple[float, float] = (0.0095, 0.0105)
+    weight: tuple[float, float] = (40e-6, 75e-6)
     drag_scale: tuple[float, float] = (0.7, 1.5)
     force_scale: tuple[float, float] = (0.5, 2.0)
     calibration_position: float = 0.5e-3

@@ -45,3 +45,56 @@ def test_bad_input_exits_2_with_one_line_and_no_traceback(argv: list[str], messa
     assert proc.returncode == 2
     assert message in proc.stderr
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_evaluate_writes_the_summary_contract(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    out = tmp_path / "run"
+    assert (
+        main(["evaluate", "--trials", "1", "--trajectory", "hold", "--out", str(out), "--no-progress", "--no-figures"])
+        == 0
+    )
+    summary = json.loads((out / "summary.json").read_text())
+    for key in (
+        "system",
+        "trajectory",
+        "policy",
+        "strategy",
+        "trials",
+        "rmse_mm",
+        "switches",
+        "mean_power_A2",
+        "lost_trials",
+    ):
+        assert key in summary
+    assert summary["system"] == "5coil" and summary["policy"] == "pid-sqp" and summary["strategy"] == "min-delta"
+    trial = summary["trials"][0]
+    assert set(trial) >= {"seed", "rmse_mm", "switches", "mean_power_A2", "lost"} and trial["seed"] == 0
+    assert summary["rmse_mm"]["mean"] == pytest.approx(trial["rmse_mm"]) and trial["rmse_mm"] < 1.0
+    header = (out / "trial_0.csv").read_text().splitlines()[0].split(",")
+    assert header[:4] == ["t", "ref_x", "ref_y", "ref_z"] and "i_cmd_4" in header and "est_z" in header
+    assert "mean RMSE" in capsys.readouterr().out
+
+
+def test_islands_prints_the_table(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["islands", "--system", "4coil", "--at", "0,0,57", "--starts", "16"]) == 0
+    out = capsys.readouterr().out
+    assert "open-loop stable islands at 0,0,57 mm" in out and "margin (mN/m)" in out
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["evaluate", "--system", "6coil"], "unknown coil system '6coil'"),
+        (["evaluate", "--strategy", "fastest"], "unknown strategy 'fastest'"),
+        (["evaluate", "--policy", "models/none.zip"], "unknown policy 'models/none.zip'"),
+        (["evaluate", "--trials", "-2"], "--trials must be >= 1"),
+        (["evaluate", "--trajectory", "spiral"], "unknown trajectory 'spiral'"),
+        (["islands", "--at", "0,0,90"], "outside the workspace"),
+    ],
+)
+def test_evaluate_bad_input_is_one_line(argv: list[str], message: str) -> None:
+    proc = subprocess.run([sys.executable, "-m", "eddy_cli", *argv], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and message in proc.stderr
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

@@ -1,0 +1,129 @@
+"""Force allocation: constraints met, bounds kept, no worse than scipy SLSQP, best effort out of reach."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+import eddy_gym
+from baselines import ForceAllocator
+
+
+@pytest.fixture(scope="module")
+def system() -> eddy_gym.CoilSystem:
+    return eddy_gym.load_system("5coil")
+
+
+@pytest.fixture(scope="module")
+def allocator(system, alpha=-2.2350686) -> ForceAllocator:
+    return ForceAllocator(system, alpha)
+
+
+def feasible_problems(system, alpha, n, seed=0):
+    """Forces of random currents (reachable by construction) at random points, with random references."""
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        p = system.workspace_center + rng.uniform(-0.012, 0.012, 3)
+        i_true = rng.uniform(-80, 80, system.n_coils)
+        fd = system.force(p, i_true, alpha)
+        ref = i_true + rng.normal(scale=15.0, size=system.n_coils)
+        yield p, fd, np.clip(ref, -100, 100)
+
+
+def slsqp(system, alpha, p, fd, ref, x0):
+    """The reference solver: scipy SLSQP with analytic Jacobians, actuation computed once."""
+    a = system.actuation(p)
+    from eddy_gym.calibration.system import force_jacobian_from_actuation
+
+    def force(i):
+        bg = a @ i
+        return eddy_gym.physics.induced_force(bg[:3], bg[3:], alpha)
+
+    scale = 1e6
+    res = minimize(
+        lambda i: (i - ref) @ (i - ref),
+        x0,
+        jac=lambda i: 2 * (i - ref),
+        method="SLSQP",
+        bounds=[(-100, 100)] * system.n_coils,
+        constraints=[
+            {
+                "type": "eq",
+                "fun": lambda i: (force(i) - fd) * scale,
+                "jac": lambda i: force_jacobian_from_actuation(a, i, alpha) * scale,
+            }
+        ],
+        options={"maxiter": 200, "ftol": 1e-12},
+    )
+    return res.x, np.linalg.norm(force(res.x) - fd)
+
+
+def test_solutions_meet_the_force_and_the_bounds(system, allocator) -> None:
+    alpha = allocator.alpha
+    for p, fd, ref in feasible_problems(system, alpha, 60):
+        r = allocator.solve(p, fd, reference=ref, initial=ref)
+        assert r.success
+        assert np.all(np.abs(r.currents) <= 100.0 + 1e-12)
+        true_residual = np.linalg.norm(system.force(p, r.currents, alpha) - fd)  # independent numpy model
+        assert true_residual <= max(1e-9, 1e-6 * np.linalg.norm(fd))
+        assert r.residual == pytest.approx(true_residual, abs=1e-12)
+        assert r.objective == pytest.approx(float((r.currents - ref) @ (r.currents - ref)), rel=1e-9)
+
+
+def test_no_worse_than_scipy_slsqp(system, allocator) -> None:
+    alpha = allocator.alpha
+    ours_ok = theirs_ok = better_or_equal = compared = 0
+    for p, fd, ref in feasible_problems(system, alpha, 40, seed=1):
+        r = allocator.solve(p, fd, reference=ref, initial=ref)
+        x, res = slsqp(system, alpha, p, fd, ref, ref)
+        ok = res <= max(1e-9, 1e-6 * np.linalg.norm(fd))
+        ours_ok += r.success
+        theirs_ok += ok
+        if r.success and ok:
+            compared += 1
+            better_or_equal += r.objective <= float((x - ref) @ (x - ref)) * (1 + 1e-6) + 1e-9
+    assert ours_ok >= theirs_ok
+    assert better_or_equal >= 0.95 * compared and compared >= 30
+
+
+def test_out_of_reach_is_best_effort_and_flagged(system, allocator) -> None:
+    p = system.workspace_center
+    fd = np.array([0.0, 0.0, -2e-3])  # 2 mN down: far beyond the array
+    r = allocator.solve(p, fd, reference=np.zeros(5), initial=np.full(5, 10.0))
+    assert not r.success and np.all(np.isfinite(r.currents)) and np.all(np.abs(r.currents) <= 100)
+    achieved = system.force(p, r.currents, allocator.alpha)
+    assert r.residual == pytest.approx(np.linalg.norm(achieved - fd), rel=1e-9)
+    assert achieved[2] < -50e-6  # pushes down as hard as it can, not zero
+
+
+@pytest.mark.parametrize("fd", [np.zeros(3), np.array([0.0, 0.0, 56e-6])])
+def test_never_nan_even_from_zero_currents(system, allocator, fd) -> None:
+    r = allocator.solve(system.workspace_center, fd, reference=np.zeros(5), initial=np.zeros(5))
+    assert np.all(np.isfinite(r.currents))
+    assert r.success
+
+
+def test_qpsolvers_fallback_agrees_with_the_compiled_kkt(system) -> None:
+    import qpsolvers
+
+    backend = next(b for b in ("daqp", "quadprog", "proxqp") if b in qpsolvers.available_solvers)  # dense backends
+    kkt = ForceAllocator(system, -2.2350686)
+    generic = ForceAllocator(system, -2.2350686, solver=f"qpsolvers:{backend}", n_fallback_starts=0)
+    agreed = 0
+    for p, fd, ref in feasible_problems(system, -2.2350686, 8, seed=3):
+        a = kkt.solve(p, fd, reference=ref, initial=ref)
+        b = generic.solve(p, fd, reference=ref, initial=ref)
+        if b.success:
+            np.testing.assert_allclose(b.currents, a.currents, atol=1e-4)
+            agreed += 1
+    assert agreed >= 6
+
+
+def test_bad_arguments(system) -> None:
+    with pytest.raises(ValueError, match="unknown solver 'cvx'"):
+        ForceAllocator(system, -2.2, solver="cvx")
+    with pytest.raises(ValueError, match="positive definite"):
+        ForceAllocator(system, -2.2, weights=[1, 1, 1, 1, -1])
+    with pytest.raises(ValueError, match="finite 3-vectors"):
+        ForceAllocator(system, -2.2).solve([0, 0, np.nan], [0, 0, 1e-5])
