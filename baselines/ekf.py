@@ -118,6 +118,24 @@ def _predict(
     return x_new, p_new, i_new
 
 
+@njit(cache=True)
+def _kalman_update(x, p, z, r, gate):
+    """Position update in place (Joseph form) unless the innovation's Mahalanobis^2 exceeds ``gate``."""
+    y = z - x[:3]
+    s = p[:3, :3] + r
+    s_inv = np.linalg.inv(s)
+    if y @ s_inv @ y > gate:
+        return False
+    k = p[:, :3] @ s_inv
+    h = np.zeros((3, 6))
+    for d in range(3):
+        h[d, d] = 1.0
+    x += k @ y
+    ikh = np.eye(6) - k @ h
+    p[:, :] = ikh @ p @ ikh.T + k @ r @ k.T
+    return True
+
+
 class EKF:
     """The observer.
 
@@ -214,19 +232,13 @@ class EKF:
         return self.x
 
     def _update(self, z: NDArray[np.float64]) -> None:
-        y = z - self.x_d[:3]
-        s = self.p_d[:3, :3] + self.r
-        s_inv = np.linalg.inv(s)
-        d2 = float(y @ s_inv @ y)
-        if self.gate is not None and d2 > self.gate and self.rejections < self.max_rejections:
+        gate = np.inf if self.gate is None or self.rejections >= self.max_rejections else self.gate
+        accepted = _kalman_update(self.x_d, self.p_d, z, self.r, gate)
+        if accepted:
+            self.rejections = 0
+        else:
             self.rejections += 1
             self.n_rejected += 1
-            return
-        self.rejections = 0
-        k = self.p_d[:, :3] @ s_inv
-        self.x_d = self.x_d + k @ y
-        ikh = np.eye(6) - k @ np.eye(3, 6)
-        self.p_d = ikh @ self.p_d @ ikh.T + k @ self.r @ k.T  # Joseph form
 
     @property
     def position(self) -> NDArray[np.float64]:

@@ -117,7 +117,7 @@ def stable_islands(
     force: ArrayLike,
     alpha: float,
     convention: str = "correct",
-    n_starts: int = 40,
+    n_starts: int = 64,
     seed: int = 0,
     distinct_tol: float = 1.0,
 ) -> list[Island]:

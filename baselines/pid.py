@@ -74,6 +74,8 @@ class PID:
         self.integral_limit = float(integral_limit)
         self.force_limit = float(force_limit)
         self.error_limit = float(error_limit)
+        self._integral_bound = self.integral_limit / max(abs(self.gains[0]), 1e-300)
+        self._hover = model.hover_force
         self.integral = np.zeros(3)
 
     def reset(self) -> None:
@@ -89,11 +91,10 @@ class PID:
     ) -> NDArray[np.float64]:
         """Desired force (N) from the estimate and the reference (m, m/s)."""
         ki, kp, kd = self.gains
-        e = np.clip(position - ref_pos, -self.error_limit, self.error_limit)
+        e = np.minimum(np.maximum(position - ref_pos, -self.error_limit), self.error_limit)
         de = velocity - ref_vel
         if integrate:
-            self.integral = self.integral + e * self.dt
-            lim = self.integral_limit / max(abs(ki), 1e-300)
-            self.integral = np.clip(self.integral, -lim, lim)
-        f = self.model.hover_force + self.model.drag * ref_vel - (ki * self.integral + kp * e + kd * de)
-        return np.clip(f, -self.force_limit, self.force_limit)
+            lim = self._integral_bound
+            self.integral = np.minimum(np.maximum(self.integral + e * self.dt, -lim), lim)
+        f = self._hover + self.model.drag * ref_vel - (ki * self.integral + kp * e + kd * de)
+        return np.minimum(np.maximum(f, -self.force_limit), self.force_limit)

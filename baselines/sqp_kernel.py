@@ -63,13 +63,10 @@ def _make_pd(h, jac, floor):
     """
     jtj = jac.T @ jac
     base = max(np.trace(h), floor) / max(np.trace(jtj), 1e-300)
-    sigma = 0.0
-    for _ in range(6):
+    for sigma in (0.0, 10.0 * base, 1000.0 * base):
         hs = h + sigma * jtj
-        vals = np.linalg.eigvalsh(hs)
-        if vals[0] > floor:
+        if np.linalg.eigvalsh(hs)[0] > floor:
             return hs
-        sigma = base if sigma == 0.0 else sigma * 10.0
     vals, vecs = np.linalg.eigh(h)
     for i in range(vals.shape[0]):
         if vals[i] < floor:
@@ -182,7 +179,7 @@ def sqp_solve(q, fd, w, iref, lb, ub, x0, max_iter, tol):
             x[j] = min(max(x[j], lb[j]), ub[j])
         lam = lam_new
         res = np.sqrt(np.sum((forces_of(q, x) - fd) ** 2))
-        if res <= tol and step * np.sqrt(d @ d) <= 1e-7 * (1.0 + np.sqrt(x @ x)):
+        if res <= tol and step * np.sqrt(d @ d) <= 1e-4:  # 0.1 mA: the next Newton step would be ~1e-8 A
             return x, True, it, res
     res = np.sqrt(np.sum((forces_of(q, x) - fd) ** 2))
     return x, res <= tol, it, res

@@ -1,0 +1,172 @@
+"""Baseline controller benchmarks (issue 4 targets), measured in one run.
+
+1. Force allocation along the cube: our compiled SQP vs scipy SLSQP (warm-started, analytic
+   Jacobians, actuation computed once per solve) and vs the same SQP with qpsolvers' dense
+   backends for the subproblem: time per solve, success rate, objective.  Target: >= 10x faster
+   than SLSQP at equal quality, >= 99.5% success along the cube.
+2. A full control step (EKF + PID + allocation, one observation in, one action out): median.
+   Target < 0.2 ms.
+3. The island search at one point.  Target < 1 s.
+4. A 5-trial cube evaluation of pid-sqp/min-delta.  Target < 30 s.
+
+Run: ``python -m benchmarks.bench_baseline``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import qpsolvers
+from scipy.optimize import minimize
+
+import eddy_gym
+from baselines import ForceAllocator, PidSqpPolicy, stable_islands
+from benchmarks.common import machine
+from eddy_gym.calibration.system import force_jacobian_from_actuation
+from eddy_gym.evaluation import evaluate, run_trial
+from eddy_gym.physics import induced_force
+
+
+def record_cube_problems(strategy: str = "min-delta"):
+    """(position, desired force, reference, warm start) of every allocation of one cube trial."""
+    policy = PidSqpPolicy("5coil", strategy)
+    problems = []
+    orig = policy.allocator.solve
+
+    def spy(position, force, reference=None, initial=None):
+        problems.append((np.array(position), np.array(force), np.array(reference), np.array(initial)))
+        return orig(position, force, reference=reference, initial=initial)
+
+    policy.allocator.solve = spy  # type: ignore[method-assign]
+    run_trial(eddy_gym.EddySphereEnv("5coil"), policy, seed=0)
+    return problems
+
+
+def slsqp_solve(system, alpha, p, fd, ref, x0):
+    a = system.actuation(p)  # once per solve
+
+    def force(i):
+        bg = a @ i
+        return induced_force(bg[:3], bg[3:], alpha)
+
+    res = minimize(
+        lambda i: (i - ref) @ (i - ref),
+        x0,
+        jac=lambda i: 2 * (i - ref),
+        method="SLSQP",
+        bounds=[(-100, 100)] * system.n_coils,
+        constraints=[
+            {
+                "type": "eq",
+                "fun": lambda i: (force(i) - fd) * 1e6,
+                "jac": lambda i: force_jacobian_from_actuation(a, i, alpha) * 1e6,
+            }
+        ],
+        options={"maxiter": 100, "ftol": 1e-12},
+    )
+    return res.x, np.linalg.norm(force(res.x) - fd)
+
+
+def allocation(problems) -> None:
+    system = eddy_gym.load_system("5coil")
+    alpha = PidSqpPolicy("5coil").model.alpha
+    ours = ForceAllocator(system, alpha)
+    rows = []
+
+    def run(name, solve):
+        t0 = time.perf_counter()
+        out = [solve(*pr) for pr in problems]
+        dt = (time.perf_counter() - t0) / len(problems)
+        ok = [res <= max(1e-9, 1e-6 * np.linalg.norm(pr[1])) for (_, res), pr in zip(out, problems)]
+        obj = np.mean([float((x - pr[2]) @ (x - pr[2])) for (x, _), pr in zip(out, problems)])
+        rows.append((name, dt, np.mean(ok), obj))
+
+    def ours_solve(p, fd, ref, x0):
+        r = ours.solve(p, fd, reference=ref, initial=x0)
+        return r.currents, r.residual
+
+    ours_solve(*problems[0])  # compile
+    run("eddy-gym SQP (compiled KKT)", ours_solve)
+    run("scipy SLSQP", lambda p, fd, ref, x0: slsqp_solve(system, alpha, p, fd, ref, x0))
+    sub = problems[:: max(1, len(problems) // 300)]
+    mine = [ours.solve(p, fd, reference=ref, initial=x0) for p, fd, ref, x0 in sub]
+    rows.append(
+        (
+            f"eddy-gym SQP on the same {len(sub)} problems",
+            float("nan"),
+            np.mean([r.success for r in mine]),
+            np.mean([r.objective for r in mine]),
+        )
+    )
+    for backend in [b for b in qpsolvers.dense_solvers if b in qpsolvers.available_solvers]:
+        generic = ForceAllocator(system, alpha, solver=f"qpsolvers:{backend}", n_fallback_starts=0)
+        t0 = time.perf_counter()
+        res = [generic.solve(p, fd, reference=ref, initial=x0) for p, fd, ref, x0 in sub]
+        dt = (time.perf_counter() - t0) / len(sub)
+        rows.append(
+            (
+                f"SQP with qpsolvers:{backend} ({len(sub)} problems)",
+                dt,
+                np.mean([r.success for r in res]),
+                np.mean([r.objective for r in res]),
+            )
+        )
+    base = rows[1][1]
+    print(f"allocation along one cube trial ({len(problems)} solves, min-delta):")
+    for name, dt, ok, obj in rows:
+        speed = "" if np.isnan(dt) else f"{dt * 1e6:9.1f} us/solve  {base / dt:6.1f}x vs SLSQP"
+        print(f"  {name:45s} {speed:36s}  success {ok * 100:6.2f}%  mean objective {obj:.4g} A^2")
+
+
+def control_step() -> None:
+    import gymnasium as gym
+
+    for strategy in ("min-delta", "min-power", "reference"):
+        policy = PidSqpPolicy("5coil", strategy)
+        env = gym.make("EddySphere-5coil-v0")
+        obs, _ = env.reset(seed=0)
+        times = []
+        for k in range(3270):
+            t0 = time.perf_counter()
+            a, _ = policy.predict(obs, episode_start=k == 0)
+            times.append(time.perf_counter() - t0)
+            obs, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                break
+        t = np.array(times[30:]) * 1e3
+        print(
+            f"control step (EKF + PID + allocation), {strategy:9s}: median {np.median(t):.3f} ms, p95 {np.percentile(t, 95):.3f} ms, max {t.max():.2f} ms (target median < 0.2 ms)"
+        )
+
+
+def islands() -> None:
+    for name in ("5coil", "4coil"):
+        s = eddy_gym.load_system(name)
+        alpha = PidSqpPolicy(name).model.alpha
+        stable_islands(s, s.workspace_center, [0, 0, 56e-6], alpha, n_starts=2)
+        t0 = time.perf_counter()
+        found = stable_islands(s, s.workspace_center, [0, 0, 56e-6], alpha)
+        print(
+            f"island search at the {name} centre: {time.perf_counter() - t0:.2f} s, {len(found)} islands (target < 1 s)"
+        )
+
+
+def cube_evaluation() -> None:
+    t0 = time.perf_counter()
+    s = evaluate(PidSqpPolicy("5coil", "min-delta"), "5coil", "cube", 5, 0, progress=False).summary()
+    print(
+        f"5-trial cube evaluation (pid-sqp min-delta, incl. setup): {time.perf_counter() - t0:.1f} s, RMSE {s['rmse_mm']['mean']:.3f} mm (target < 30 s)"
+    )
+
+
+def main() -> None:
+    print(f"machine: {machine()}")
+    allocation(record_cube_problems())
+    control_step()
+    islands()
+    cube_evaluation()
+
+
+if __name__ == "__main__":
+    main()
