@@ -126,7 +126,7 @@ def _kalman_update(x, p, z, r, gate):
     s_inv = np.linalg.inv(s)
     if y @ s_inv @ y > gate:
         return False
-    k = p[:, :3] @ s_inv
+    k = np.ascontiguousarray(p[:, :3]) @ s_inv
     h = np.zeros((3, 6))
     for d in range(3):
         h[d, d] = 1.0

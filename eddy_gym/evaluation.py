@@ -147,12 +147,15 @@ def evaluate(
     policy_name: str = "policy",
     strategy: str | None = None,
     progress: bool = True,
+    system_name: str | None = None,
 ) -> Evaluation:
     """Run ``trials`` episodes (seeds ``seed .. seed + trials - 1``).
 
     :param policy: a policy, or a zero-argument factory called once
     :param env_kwargs: extra :class:`EddySphereEnv` arguments (``randomize``, ``camera_noise``, ...)
+    :param system_name: how ``summary.json`` names the system (default: ``system`` if a string)
     """
+    label = system_name or (system if isinstance(system, str) else getattr(system, "name", str(system)))
     if int(trials) < 1:
         raise ValueError(f"trials must be >= 1, got {trials!r}")
     pol = policy() if callable(policy) and not hasattr(policy, "predict") else policy
@@ -168,7 +171,7 @@ def evaluate(
     for k in iterator:
         results.append(run_trial(env, pol, seed + k))
     config = {"seed": seed, "trials": int(trials), "env_kwargs": {k: repr(v) for k, v in (env_kwargs or {}).items()}}
-    return Evaluation(str(system), trajectory, policy_name, strategy, results, config)
+    return Evaluation(str(label), trajectory, policy_name, strategy, results, config)
 
 
 TELEMETRY_COLUMNS = "t, ref_x, ref_y, ref_z, true_x, true_y, true_z, meas_x, meas_y, meas_z, est_x, est_y, est_z, i_cmd_*, i_meas_*, switch"
