@@ -25,7 +25,7 @@ from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.fastfield import actuation_at, source_arrays
 from eddy_gym.physics import convention_factor
 
-__all__ = ["ForceAllocator", "AllocationResult"]
+__all__ = ["ForceAllocator", "AllocationResult", "solve_with_slsqp"]
 
 _UN = 1e6  # work in micronewtons inside
 
@@ -184,3 +184,46 @@ def _sqp_qpsolvers(q, fd, w, iref, lb, ub, x0, max_iter, tol, backend):
             return x, True, it, res
     res = float(np.linalg.norm(forces_of(q, x) - fd))
     return x, res <= tol, max_iter, res
+
+
+def solve_with_slsqp(
+    system: CoilSystem,
+    alpha: float,
+    position: ArrayLike,
+    force: ArrayLike,
+    reference: ArrayLike,
+    initial: ArrayLike,
+    max_iter: int = 100,
+) -> tuple[NDArray[np.float64], float]:
+    """The same problem with scipy's SLSQP (numpy force model, analytic Jacobians, actuation once per
+    solve): the reference the allocator is benchmarked and tested against.  Returns (currents, residual N)."""
+    from scipy.optimize import minimize
+
+    from eddy_gym.calibration.system import force_jacobian_from_actuation
+    from eddy_gym.physics import induced_force
+
+    a = system.actuation(np.asarray(position, dtype=float))
+    fd = np.asarray(force, dtype=float)
+    ref = np.asarray(reference, dtype=float)
+    lim = system.current_limit
+
+    def f(i):
+        bg = a @ i
+        return induced_force(bg[:3], bg[3:], alpha)
+
+    res = minimize(
+        lambda i: (i - ref) @ (i - ref),
+        np.asarray(initial, dtype=float),
+        jac=lambda i: 2 * (i - ref),
+        method="SLSQP",
+        bounds=[(-lim, lim)] * system.n_coils,
+        constraints=[
+            {
+                "type": "eq",
+                "fun": lambda i: (f(i) - fd) * _UN,
+                "jac": lambda i: force_jacobian_from_actuation(a, i, alpha) * _UN,
+            }
+        ],
+        options={"maxiter": max_iter, "ftol": 1e-12},
+    )
+    return res.x, float(np.linalg.norm(f(res.x) - fd))

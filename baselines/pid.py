@@ -14,7 +14,7 @@ is the desired force ``F_d = W e_z + c v_ref - K x`` (N).
 Anti-windup: the integral stops growing while the allocator cannot reach the
 requested force (conditional integration) and its force is clamped to
 ``integral_limit``.  The position error entering the loop is saturated at
-``error_limit`` (1.5 mm): a sample far from its reference (a new trial, a lost
+``error_limit`` (10 mm): a sample far from its reference (a new trial, a lost
 detection) is pulled back at a bounded force instead of with a request the
 coils cannot meet, which would swing the currents through zero.
 """
@@ -65,7 +65,7 @@ class PID:
         bandwidth_hz: float = 0.4,
         integral_limit: float = 150e-6,
         force_limit: float = 1e-3,
-        error_limit: float = 5e-3,
+        error_limit: float = 10e-3,
     ) -> None:
         self.model = model
         self.dt = float(dt)

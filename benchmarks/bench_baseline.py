@@ -18,14 +18,12 @@ import time
 
 import numpy as np
 import qpsolvers
-from scipy.optimize import minimize
 
 import eddy_gym
 from baselines import ForceAllocator, PidSqpPolicy, stable_islands
+from baselines.allocation import solve_with_slsqp
 from benchmarks.common import machine
-from eddy_gym.calibration.system import force_jacobian_from_actuation
 from eddy_gym.evaluation import evaluate, run_trial
-from eddy_gym.physics import induced_force
 
 
 def record_cube_problems(strategy: str = "min-delta"):
@@ -41,31 +39,6 @@ def record_cube_problems(strategy: str = "min-delta"):
     policy.allocator.solve = spy  # type: ignore[method-assign]
     run_trial(eddy_gym.EddySphereEnv("5coil"), policy, seed=0)
     return problems
-
-
-def slsqp_solve(system, alpha, p, fd, ref, x0):
-    a = system.actuation(p)  # once per solve
-
-    def force(i):
-        bg = a @ i
-        return induced_force(bg[:3], bg[3:], alpha)
-
-    res = minimize(
-        lambda i: (i - ref) @ (i - ref),
-        x0,
-        jac=lambda i: 2 * (i - ref),
-        method="SLSQP",
-        bounds=[(-100, 100)] * system.n_coils,
-        constraints=[
-            {
-                "type": "eq",
-                "fun": lambda i: (force(i) - fd) * 1e6,
-                "jac": lambda i: force_jacobian_from_actuation(a, i, alpha) * 1e6,
-            }
-        ],
-        options={"maxiter": 100, "ftol": 1e-12},
-    )
-    return res.x, np.linalg.norm(force(res.x) - fd)
 
 
 def allocation(problems) -> None:
@@ -88,7 +61,7 @@ def allocation(problems) -> None:
 
     ours_solve(*problems[0])  # compile
     run("eddy-gym SQP (compiled KKT)", ours_solve)
-    run("scipy SLSQP", lambda p, fd, ref, x0: slsqp_solve(system, alpha, p, fd, ref, x0))
+    run("scipy SLSQP", lambda p, fd, ref, x0: solve_with_slsqp(system, alpha, p, fd, ref, x0))
     sub = problems[:: max(1, len(problems) // 300)]
     mine = [ours.solve(p, fd, reference=ref, initial=x0) for p, fd, ref, x0 in sub]
     rows.append(

@@ -52,32 +52,45 @@ def source_arrays(system) -> SourceArrays:
     return SourceArrays(system.source_positions, system.source_moments, system.source_coil, system.n_coils)
 
 
+@njit(cache=True, inline="always")
+def _dipole_bg(rx, ry, rz, mx, my, mz):
+    """Field (bx, by, bz) and G5 (gxx, gxy, gxz, gyy, gyz) of one dipole m at offset r."""
+    r2 = rx * rx + ry * ry + rz * rz
+    inv_r2 = 1.0 / r2
+    inv_r3 = inv_r2 / math.sqrt(r2)
+    inv_r5 = inv_r3 * inv_r2
+    mr = mx * rx + my * ry + mz * rz
+    k = 3.0 * mr * inv_r5
+    c3 = 3.0 * _C * inv_r5
+    q = 5.0 * mr * inv_r2
+    return (
+        _C * (k * rx - mx * inv_r3),
+        _C * (k * ry - my * inv_r3),
+        _C * (k * rz - mz * inv_r3),
+        c3 * (2.0 * mx * rx + mr - q * rx * rx),
+        c3 * (mx * ry + rx * my - q * rx * ry),
+        c3 * (mx * rz + rx * mz - q * rx * rz),
+        c3 * (2.0 * my * ry + mr - q * ry * ry),
+        c3 * (my * rz + ry * mz - q * ry * rz),
+    )
+
+
 @njit(cache=True)
 def actuation_at(p, src_pos, src_mom, src_coil, n_coils):
     """Actuation matrix (8, n) at p (3,): rows [B; G5] per ampere (T/A, T/(m A))."""
     a = np.zeros((8, n_coils))
     for s in range(src_pos.shape[0]):
         c = src_coil[s]
-        rx = p[0] - src_pos[s, 0]
-        ry = p[1] - src_pos[s, 1]
-        rz = p[2] - src_pos[s, 2]
-        mx, my, mz = src_mom[s, 0], src_mom[s, 1], src_mom[s, 2]
-        r2 = rx * rx + ry * ry + rz * rz
-        inv_r2 = 1.0 / r2
-        inv_r3 = inv_r2 / math.sqrt(r2)
-        inv_r5 = inv_r3 * inv_r2
-        mr = mx * rx + my * ry + mz * rz
-        k = 3.0 * mr * inv_r5
-        a[0, c] += _C * (k * rx - mx * inv_r3)
-        a[1, c] += _C * (k * ry - my * inv_r3)
-        a[2, c] += _C * (k * rz - mz * inv_r3)
-        c3 = 3.0 * _C * inv_r5
-        q = 5.0 * mr * inv_r2
-        a[3, c] += c3 * (2.0 * mx * rx + mr - q * rx * rx)
-        a[4, c] += c3 * (mx * ry + rx * my - q * rx * ry)
-        a[5, c] += c3 * (mx * rz + rx * mz - q * rx * rz)
-        a[6, c] += c3 * (2.0 * my * ry + mr - q * ry * ry)
-        a[7, c] += c3 * (my * rz + ry * mz - q * ry * rz)
+        bg = _dipole_bg(
+            p[0] - src_pos[s, 0],
+            p[1] - src_pos[s, 1],
+            p[2] - src_pos[s, 2],
+            src_mom[s, 0],
+            src_mom[s, 1],
+            src_mom[s, 2],
+        )
+        for row in range(8):
+            a[row, c] += bg[row]
     return a
 
 
@@ -136,28 +149,18 @@ def force_into(p, src_pos, src_mom, src_coil, currents, scale, out):
         cur = currents[src_coil[s]]
         if cur == 0.0:
             continue
-        rx = p[0] - src_pos[s, 0]
-        ry = p[1] - src_pos[s, 1]
-        rz = p[2] - src_pos[s, 2]
-        mx = src_mom[s, 0] * cur
-        my = src_mom[s, 1] * cur
-        mz = src_mom[s, 2] * cur
-        r2 = rx * rx + ry * ry + rz * rz
-        inv_r2 = 1.0 / r2
-        inv_r3 = inv_r2 / math.sqrt(r2)
-        inv_r5 = inv_r3 * inv_r2
-        mr = mx * rx + my * ry + mz * rz
-        k = 3.0 * mr * inv_r5
-        bx += _C * (k * rx - mx * inv_r3)
-        by += _C * (k * ry - my * inv_r3)
-        bz += _C * (k * rz - mz * inv_r3)
-        c3 = 3.0 * _C * inv_r5
-        q = 5.0 * mr * inv_r2
-        gxx += c3 * (2.0 * mx * rx + mr - q * rx * rx)
-        gxy += c3 * (mx * ry + rx * my - q * rx * ry)
-        gxz += c3 * (mx * rz + rx * mz - q * rx * rz)
-        gyy += c3 * (2.0 * my * ry + mr - q * ry * ry)
-        gyz += c3 * (my * rz + ry * mz - q * ry * rz)
+        b0, b1, b2, g0, g1, g2, g3, g4 = _dipole_bg(
+            p[0] - src_pos[s, 0], p[1] - src_pos[s, 1], p[2] - src_pos[s, 2],
+            src_mom[s, 0] * cur, src_mom[s, 1] * cur, src_mom[s, 2] * cur,
+        )  # fmt: skip
+        bx += b0
+        by += b1
+        bz += b2
+        gxx += g0
+        gxy += g1
+        gxz += g2
+        gyy += g3
+        gyz += g4
     gzz = -(gxx + gyy)
     out[0] = scale * (gxx * bx + gxy * by + gxz * bz)
     out[1] = scale * (gxy * bx + gyy * by + gyz * bz)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.optimize import minimize
 
 import eddy_gym
 from baselines import ForceAllocator
+from baselines.allocation import solve_with_slsqp
 
 
 @pytest.fixture(scope="module")
@@ -31,34 +31,6 @@ def feasible_problems(system, alpha, n, seed=0):
         yield p, fd, np.clip(ref, -100, 100)
 
 
-def slsqp(system, alpha, p, fd, ref, x0):
-    """The reference solver: scipy SLSQP with analytic Jacobians, actuation computed once."""
-    a = system.actuation(p)
-    from eddy_gym.calibration.system import force_jacobian_from_actuation
-
-    def force(i):
-        bg = a @ i
-        return eddy_gym.physics.induced_force(bg[:3], bg[3:], alpha)
-
-    scale = 1e6
-    res = minimize(
-        lambda i: (i - ref) @ (i - ref),
-        x0,
-        jac=lambda i: 2 * (i - ref),
-        method="SLSQP",
-        bounds=[(-100, 100)] * system.n_coils,
-        constraints=[
-            {
-                "type": "eq",
-                "fun": lambda i: (force(i) - fd) * scale,
-                "jac": lambda i: force_jacobian_from_actuation(a, i, alpha) * scale,
-            }
-        ],
-        options={"maxiter": 200, "ftol": 1e-12},
-    )
-    return res.x, np.linalg.norm(force(res.x) - fd)
-
-
 def test_solutions_meet_the_force_and_the_bounds(system, allocator) -> None:
     alpha = allocator.alpha
     for p, fd, ref in feasible_problems(system, alpha, 60):
@@ -76,7 +48,7 @@ def test_no_worse_than_scipy_slsqp(system, allocator) -> None:
     ours_ok = theirs_ok = better_or_equal = compared = 0
     for p, fd, ref in feasible_problems(system, alpha, 40, seed=1):
         r = allocator.solve(p, fd, reference=ref, initial=ref)
-        x, res = slsqp(system, alpha, p, fd, ref, ref)
+        x, res = solve_with_slsqp(system, alpha, p, fd, ref, ref, max_iter=200)
         ok = res <= max(1e-9, 1e-6 * np.linalg.norm(fd))
         ours_ok += r.success
         theirs_ok += ok
