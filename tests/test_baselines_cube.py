@@ -53,16 +53,18 @@ def test_four_coil_runs_every_strategy(strategy: str) -> None:
     assert s["lost_trials"] == 0 and s["rmse_mm"]["mean"] < 1.0
 
 
-def test_closed_loop_survives_domain_randomization() -> None:
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_closed_loop_survives_domain_randomization(strategy: str) -> None:
+    """Force scale 0.5-2, calibration error, weight, lag, coupling, camera noise and outliers."""
     s = evaluate(
-        PidSqpPolicy("5coil", "min-power"),
+        PidSqpPolicy("5coil", strategy),
         "5coil",
         "cube",
         3,
         1000,
         env_kwargs={"randomize": True},
         policy_name="pid-sqp",
-        strategy="min-power",
+        strategy=strategy,
         progress=False,
     ).summary()
     assert s["lost_trials"] == 0 and s["rmse_mm"]["mean"] < 1.5
