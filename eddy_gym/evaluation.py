@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from eddy_gym.envs.eddy_sphere import EddySphereEnv
-from eddy_gym.metrics import count_switches, mean_power, rmse_mm, switch_times
+from eddy_gym.metrics import count_switches, mean_power, rmse_mm
 
 __all__ = ["Policy", "TrialResult", "Evaluation", "run_trial", "evaluate", "write_results", "summarize"]
 
@@ -105,7 +105,6 @@ def run_trial(env: EddySphereEnv, policy: Policy, seed: int, options: dict[str, 
     n = env.system.n_coils
     rows: dict[str, list[Any]] = {k: [] for k in ("t", "ref", "pos", "meas", "est", "i_cmd", "i_act", "switch")}
     start = True
-    estimate = getattr(policy, "estimate", None)
     terminated = truncated = False
     while not (terminated or truncated):
         action, _ = policy.predict(obs, episode_start=start, deterministic=True)
@@ -115,7 +114,7 @@ def run_trial(env: EddySphereEnv, policy: Policy, seed: int, options: dict[str, 
         rows["ref"].append(info["reference"])
         rows["pos"].append(info["position"])
         rows["meas"].append(info["measurement"])
-        est = getattr(policy, "estimate", None) if estimate is not None else None
+        est = getattr(policy, "estimate", None)  # the baselines expose their EKF state
         rows["est"].append(np.asarray(est)[:3] if est is not None else np.full(3, np.nan))
         rows["i_cmd"].append(info["currents_commanded"])
         rows["i_act"].append(info["currents"])
@@ -174,9 +173,6 @@ def evaluate(
     return Evaluation(str(label), trajectory, policy_name, strategy, results, config)
 
 
-TELEMETRY_COLUMNS = "t, ref_x, ref_y, ref_z, true_x, true_y, true_z, meas_x, meas_y, meas_z, est_x, est_y, est_z, i_cmd_*, i_meas_*, switch"
-
-
 def write_telemetry(trial: TrialResult, path: Path) -> Path:
     """One CSV row per control update, SI units (the bridge's columns plus the true position)."""
     tel = trial.telemetry
@@ -219,8 +215,3 @@ def write_results(ev: Evaluation, out: Path, figures: bool = True) -> dict[str, 
 
         trial_figures(ev, out)
     return summary
-
-
-def switch_event_times(trial: TrialResult, dt: float, limit: float) -> NDArray[np.float64]:
-    """Times (s) of the trial's coil-switching events."""
-    return switch_times(trial.telemetry["i_cmd"], dt, limit)

@@ -20,7 +20,7 @@ Generator; the environment keeps one Generator per sub-environment.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import NDArray
@@ -127,7 +127,6 @@ class EpisodeParams:
     source_moments: NDArray[np.float64]
     camera: CameraNoise
     start: NDArray[np.float64]
-    extra: dict[str, float] = field(default_factory=dict)
 
 
 def _perturbed_sources(
