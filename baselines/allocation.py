@@ -135,7 +135,7 @@ class ForceAllocator:
         for k, x0 in enumerate(starts + list(self.fallback_starts)):
             if k >= len(starts) and best_x is not None and best_res <= tol:
                 break
-            x, ok, it, res = self._sqp(q, fd, iref, np.ascontiguousarray(x0))
+            x, ok, it, res = self._sqp(q, fd, iref, np.ascontiguousarray(x0), tol)
             total_iter += it
             if ok:
                 return self._result(x, True, total_iter, res, iref)
@@ -151,8 +151,7 @@ class ForceAllocator:
         d = x - iref
         return AllocationResult(x, bool(ok), int(it), float(res) / _UN, float(d @ self.w @ d))
 
-    def _sqp(self, q, fd, iref, x0):
-        tol = max(1e-9 * _UN, 1e-6 * float(np.linalg.norm(fd)))
+    def _sqp(self, q, fd, iref, x0, tol):
         if self.solver == "kkt":
             return sqp_solve(q, fd, self.w, iref, self.lb, self.ub, x0, self.max_iter, tol)
         return _sqp_qpsolvers(

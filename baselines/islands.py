@@ -24,7 +24,7 @@ from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.fastfield import actuation_at, field_gradient_hessian_at, source_arrays
 from eddy_gym.physics import convention_factor
 
-__all__ = ["Island", "stable_islands", "StabilityModel", "canonical_sign"]
+__all__ = ["Island", "stable_islands", "StabilityModel", "canonical_sign", "maximise_margin"]
 
 _UN = 1e6  # force in uN
 _MN = 1e3  # stiffness in mN/m
@@ -80,9 +80,10 @@ class StabilityModel:
         return vals, jac
 
 
-def _maximise_margin(
+def maximise_margin(
     model: StabilityModel, fd: NDArray[np.float64], x0: NDArray[np.float64], limit: float, maxiter: int = 100
 ):
+    """SLSQP from ``x0 = [I, t]``: maximise the margin t (mN/m) s.t. F(I) = fd (uN) and eig(dF/dp) <= -t."""
     n = len(x0) - 1  # currents, then the margin t
 
     def eq(x):
@@ -137,7 +138,7 @@ def stable_islands(
     found: list[Island] = []
     for _ in range(int(n_starts)):
         x0 = np.r_[rng.uniform(-limit, limit, system.n_coils), 0.0]
-        res = _maximise_margin(model, fd, x0, limit)
+        res = maximise_margin(model, fd, x0, limit)
         i = res.x[: system.n_coils]
         resid = float(np.linalg.norm(model.force(i) - fd)) / _UN
         if not res.success or resid > max(1e-9, 1e-6 * np.linalg.norm(fd) / _UN):

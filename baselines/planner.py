@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import minimize
 
-from baselines.islands import StabilityModel, _maximise_margin, stable_islands
+from baselines.islands import StabilityModel, maximise_margin, stable_islands
 from eddy_gym.calibration import CoilSystem
 from eddy_gym.trajectories import Trajectory
 
@@ -121,7 +121,7 @@ def plan_open_loop(
         ok = res.success and np.linalg.norm(model.force(res.x) - fd) < 1e-3
         i = res.x if ok else None
         if i is None or np.linalg.eigvalsh(model.stiffness(i)).max() > -0.999 * margin * _MN:
-            alt = _maximise_margin(model, fd, np.r_[prev, 0.0], limit)
+            alt = maximise_margin(model, fd, np.r_[prev, 0.0], limit)
             i = alt.x[: len(prev)]
         currents.append(i)
         margins.append(-np.linalg.eigvalsh(model.stiffness(i)).max() / _MN)

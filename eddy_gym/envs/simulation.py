@@ -265,6 +265,7 @@ class EddySimulation:
             self._set_trajectory(self._make_trajectory(rngs[0]))
         for i in np.nonzero(mask)[0]:
             self._reset_one(int(i), rngs[i], options)
+        self._identity_coupling = bool(np.all(self.coupling == np.eye(self.system.n_coils)))
         pos_ref, vel_ref = self.reference()
         obs = self._observe(pos_ref, vel_ref)
         self.ref_pos, self.ref_vel = pos_ref, vel_ref
@@ -323,7 +324,6 @@ class EddySimulation:
         self.tau[i] = ep.lag
         self.slew[i] = ep.slew_rate
         self.coupling[i] = ep.coupling
-        self._identity_coupling = bool(np.all(self.coupling == np.eye(self.system.n_coils)))
         self.src_pos[i] = ep.source_positions
         self.src_mom[i] = ep.source_moments
         cam = ep.camera
