@@ -10,12 +10,21 @@ currents move continuously and stay at least ``margin`` (N/m) stable.  Where
 the margin cannot be kept the plan maximises it instead and records the
 lower value.  The margin matters: with ~1 mN/m a 10% weight error moves the
 equilibrium by ~6 mm and loses the sample; several mN/m hold it
-(docs/results.md).  Plans are cached per (system, trajectory, parameters).
+(docs/results.md).
+
+Plans from the default start are cached, least recently used first out, at
+most ``CACHE_SIZE`` of them, keyed by everything a plan depends on: the
+system's sources (positions, moments, the coil each belongs to), its current
+limit, the trajectory (name, times, waypoints, profile) and the parameters.
+Plans from an explicit ``start`` are not cached: such a start is a measured or
+previous state that rarely recurs bit for bit, and storing those plans would
+only push out the reusable default ones.  Plans are read-only, so a caller
+cannot change what a later call gets.
 """
 
 from __future__ import annotations
 
-import hashlib
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,16 +38,28 @@ from eddy_gym.trajectories import Trajectory
 __all__ = ["CurrentPlan", "plan_open_loop"]
 
 _UN, _MN = 1e6, 1e3
-_CACHE: dict[str, CurrentPlan] = {}
+CACHE_SIZE = 32
+"""Most default-start plans kept in the cache."""
+_CacheKey = tuple[object, ...]
+_CACHE: OrderedDict[_CacheKey, CurrentPlan] = OrderedDict()
 
 
 @dataclass(frozen=True)
 class CurrentPlan:
-    """Open-loop currents (A) at ``times`` (s), linearly interpolated between; margins in N/m."""
+    """Open-loop currents (A) at ``times`` (s), linearly interpolated between; margins in N/m.
+
+    The arrays are read-only copies of those given.
+    """
 
     times: NDArray[np.float64]
     currents: NDArray[np.float64]
     margins: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        for name in ("times", "currents", "margins"):
+            arr = np.array(getattr(self, name), dtype=float)  # a copy: the caller's array stays theirs
+            arr.flags.writeable = False
+            object.__setattr__(self, name, arr)
 
     def at(self, t: float) -> NDArray[np.float64]:
         """Planned currents (A) at time t (s), held after the end."""
@@ -52,18 +73,26 @@ class CurrentPlan:
         return float(self.margins.min())
 
 
-def _key(system: CoilSystem, traj: Trajectory, *params: float) -> str:
-    h = hashlib.sha1()
-    for arr in (
-        system.source_positions,
-        system.source_moments,
-        traj.times,
-        traj.waypoints,
-        np.array(params, dtype=float),
-    ):
-        h.update(np.ascontiguousarray(arr).tobytes())
-    h.update(traj.name.encode())
-    return h.hexdigest()
+def _array_key(arr: NDArray[np.generic]) -> tuple[object, ...]:
+    a = np.ascontiguousarray(arr)
+    return (a.dtype.str, a.shape, a.tobytes())
+
+
+def _key(system: CoilSystem, traj: Trajectory, convention: str, *params: float) -> _CacheKey:
+    """Everything a default-start plan depends on, exactly (no hashing collisions)."""
+    return (
+        _array_key(system.source_positions),
+        _array_key(system.source_moments),
+        _array_key(system.source_coil),
+        system.n_coils,
+        float(system.current_limit),
+        traj.name,
+        _array_key(traj.times),
+        _array_key(traj.waypoints),
+        tuple(traj.profile),
+        convention,
+        tuple(float(p) for p in params),
+    )
 
 
 def _continue(model: StabilityModel, fd, prev, margin, limit):
@@ -99,10 +128,13 @@ def plan_open_loop(
 
     :param alpha: sphere coefficient (A m^2/T); :param weight: effective weight to hold (N)
     :param margin: required stability margin (N/m); :param step: plan spacing (s)
-    :param start: starting currents (default: the stiffest island at the trajectory start)
+    :param start: starting currents (default: the stiffest island at the trajectory start);
+        plans from an explicit start are computed afresh and not cached
+    :return: the plan, read-only (the cached object itself for a repeated default-start call)
     """
-    key = _key(system, trajectory, alpha, weight, margin, step, float(convention == "paper"))
-    if start is None and key in _CACHE:
+    key = _key(system, trajectory, convention, alpha, weight, margin, step) if start is None else None
+    if key is not None and key in _CACHE:
+        _CACHE.move_to_end(key)
         return _CACHE[key]
     fd = np.array([0.0, 0.0, weight]) * _UN
     limit = system.current_limit
@@ -127,5 +159,8 @@ def plan_open_loop(
         margins.append(-np.linalg.eigvalsh(model.stiffness(i)).max() / _MN)
         prev = i
     plan = CurrentPlan(times, np.array(currents), np.array(margins))
-    _CACHE[key] = plan
+    if key is not None:
+        _CACHE[key] = plan
+        while len(_CACHE) > CACHE_SIZE:
+            _CACHE.popitem(last=False)
     return plan
