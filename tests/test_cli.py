@@ -77,10 +77,30 @@ def test_evaluate_writes_the_summary_contract(tmp_path: Path, capsys: pytest.Cap
     assert "mean RMSE" in capsys.readouterr().out
 
 
-def test_islands_prints_the_table(capsys: pytest.CaptureFixture[str]) -> None:
+def test_islands_prints_the_table_of_the_islands_found(capsys: pytest.CaptureFixture[str]) -> None:
+    from baselines import stable_islands
+
     assert main(["islands", "--system", "4coil", "--at", "0,0,57", "--starts", "16"]) == 0
-    out = capsys.readouterr().out
-    assert "open-loop stable islands at 0,0,57 mm" in out and "margin (mN/m)" in out
+    lines = capsys.readouterr().out.splitlines()
+    head = next(li for li in lines if "open-loop stable islands at 0,0,57 mm" in li)
+    count = int(head.split()[0])
+    assert count >= 1
+    assert "margin (mN/m)" in lines[lines.index(head) + 1]
+    rule = next(k for k, li in enumerate(lines) if li and set(li) == {"-"})
+    rows = [li.split() for li in lines[rule + 1 :] if li.strip()]
+    assert len(rows) == count
+    # the same search, run directly: the table lists exactly these islands, in this order
+    s = eddy_gym.load_system("4coil")
+    alpha = float(sphere_alpha(0.01, 3.5e7, s.frequency))
+    islands = stable_islands(s, [0.0, 0.0, 0.057], [0.0, 0.0, 56e-6], alpha, n_starts=16, seed=0)
+    assert len(islands) == count
+    n = s.n_coils
+    for k, (row, isl) in enumerate(zip(rows, islands, strict=True)):
+        assert len(row) == 1 + n + 1 + 3 and int(row[0]) == k + 1
+        values = np.array(row[1:], dtype=float)
+        np.testing.assert_allclose(values[:n], isl.currents, atol=0.05 + 1e-9)
+        assert values[n] == pytest.approx(isl.margin * 1e3, abs=0.005 + 1e-9)
+        np.testing.assert_allclose(values[n + 1 :], isl.stiffness * 1e3, atol=0.005 + 1e-9)
 
 
 @pytest.mark.parametrize(

@@ -48,6 +48,7 @@ def test_at_least_eight_distinct_islands_at_the_five_coil_centre(five_islands) -
 def test_each_island_is_verified_independently(five_islands, alpha) -> None:
     s, islands = five_islands
     p = s.workspace_center
+    assert len(islands) >= 8
     for isl in islands:
         assert np.all(np.abs(isl.currents) <= 100 + 1e-9)
         np.testing.assert_allclose(s.force(p, isl.currents, alpha), [0, 0, W], atol=1e-12)
@@ -60,17 +61,25 @@ def test_each_island_is_verified_independently(five_islands, alpha) -> None:
 
 
 def test_islands_are_local_maxima_of_the_margin(five_islands, alpha) -> None:
+    """Nearby currents that hold the same weight (projected back onto the force) are never more stable."""
     s, islands = five_islands
     p = s.workspace_center
+    fd = np.array([0, 0, W])
     rng = np.random.default_rng(0)
+    assert len(islands) >= 4
+    checked = 0
     for isl in islands[:4]:
         for _ in range(10):
             moved = np.clip(isl.currents + rng.normal(scale=1.0, size=5), -100, 100)
-            moved = project_to_force(s, p, moved, alpha, np.array([0, 0, W]))
+            moved = project_to_force(s, p, moved, alpha, fd)
+            # the projection converged: the comparison is between currents that hold the same weight
+            np.testing.assert_allclose(s.force(p, moved, alpha), fd, rtol=0, atol=1e-12)
             if np.abs(moved).max() > 100:
-                continue
+                continue  # projected past the current limit: not a competitor
             margin = -np.linalg.eigvalsh(s.force_jacobian_position(p, moved, alpha)).max()
             assert margin <= isl.margin + 1e-6
+            checked += 1
+    assert checked >= 10  # a good share of the 40 perturbations stay within the limits and were compared
 
 
 def test_several_islands_at_the_four_coil_centre(alpha) -> None:
