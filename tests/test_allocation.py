@@ -69,11 +69,39 @@ def test_out_of_reach_is_best_effort_and_flagged(system, allocator) -> None:
     assert achieved[2] < -50e-6  # pushes down as hard as it can, not zero
 
 
-@pytest.mark.parametrize("fd", [np.zeros(3), np.array([0.0, 0.0, 56e-6])])
-def test_never_nan_even_from_zero_currents(system, allocator, fd) -> None:
-    r = allocator.solve(system.workspace_center, fd, reference=np.zeros(5), initial=np.zeros(5))
-    assert np.all(np.isfinite(r.currents))
-    assert r.success
+def test_never_nan_from_zero_currents_where_the_force_jacobian_vanishes(system, allocator) -> None:
+    p, fd = system.workspace_center, np.array([0.0, 0.0, 56e-6])
+    assert np.linalg.norm(system.force(p, np.zeros(5), allocator.alpha) - fd) > 1e-6  # zero is not a solution
+    r = allocator.solve(p, fd, reference=np.zeros(5), initial=np.zeros(5))
+    assert np.all(np.isfinite(r.currents)) and r.success and r.iterations > 0
+    assert np.all(np.abs(r.currents) <= 100.0 + 1e-12)
+    np.testing.assert_allclose(system.force(p, r.currents, allocator.alpha), fd, rtol=0, atol=1e-9)
+
+
+def test_zero_force_is_reached_from_a_start_that_pushes(system, allocator) -> None:
+    """Asked for no force with currents that push: the solver must move them onto F = 0, near the reference."""
+    alpha = allocator.alpha
+    rng = np.random.default_rng(7)
+    fd = np.zeros(3)
+    compared = 0
+    for _ in range(5):
+        p = system.workspace_center + rng.uniform(-0.01, 0.01, 3)
+        ref = rng.uniform(-60, 60, system.n_coils)
+        pushed = np.linalg.norm(system.force(p, ref, alpha))
+        assert pushed > 1e-6  # the warm start is far from a solution: ~uN of force where none is wanted
+        r = allocator.solve(p, fd, reference=ref, initial=ref)
+        assert r.success and r.iterations > 0 and np.all(np.isfinite(r.currents))
+        assert np.all(np.abs(r.currents) <= 100.0 + 1e-12)
+        achieved = system.force(p, r.currents, alpha)  # independent numpy model
+        assert np.linalg.norm(achieved) <= 1e-9
+        assert r.residual == pytest.approx(np.linalg.norm(achieved), abs=1e-12)
+        # it moved to a zero-force point no farther from the reference than scipy's SLSQP finds from the same start
+        x, res = solve_with_slsqp(system, alpha, p, fd, ref, ref, max_iter=200)
+        assert np.abs(r.currents - ref).max() > 1e-3
+        if res <= 1e-9:
+            assert r.objective <= float((x - ref) @ (x - ref)) * (1 + 1e-6) + 1e-9
+            compared += 1
+    assert compared >= 3
 
 
 def test_qpsolvers_fallback_agrees_with_the_compiled_kkt(system) -> None:
