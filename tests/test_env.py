@@ -1,4 +1,4 @@
-"""The Gymnasium environments (DESIGN.md section 6): API conformance, spaces, errors, reward, variation."""
+"""The Gymnasium environments (docs/env.md): API conformance, spaces, errors, reward, variation."""
 
 from __future__ import annotations
 
@@ -10,21 +10,30 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import eddy_gym
-from eddy_gym.randomization import DomainRandomization
+from eddy_gym.actuators import ActuatorParams
+from eddy_gym.randomization import DomainRandomization, TrialVariation, sample_episode
+from eddy_gym.sample import SphereSample
+from eddy_gym.sensors import CameraNoise
 
 ENV_IDS = ["EddySphere-5coil-v0", "EddySphere-4coil-v0"]
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
-def test_gymnasium_and_sb3_check_env_pass(env_id: str) -> None:
+def test_gymnasium_check_env_passes(env_id: str) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # any checker warning fails the test
         check_env(gym.make(env_id).unwrapped, skip_render_check=True)
-        sb3_check_env(gym.make(env_id).unwrapped, warn=True)
         check_env(gym.make(env_id, randomize=True).unwrapped, skip_render_check=True)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_sb3_check_env_passes(env_id: str) -> None:
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")  # the rl extra
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sb3_checker.check_env(gym.make(env_id).unwrapped, warn=True)
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
@@ -193,29 +202,57 @@ def test_truncated_at_the_end_of_the_trajectory() -> None:
         assert truncated == (k == 329) and not terminated
 
 
-def test_domain_randomization_covers_its_ranges() -> None:
+def test_domain_randomization_samples_cover_their_ranges() -> None:
     dr = DomainRandomization()
-    env = eddy_gym.EddySphereEnv("5coil", randomize=dr)
-    sim = env.sim
-    scales, radii, lags, lat, moved = [], [], [], [], []
-    nominal = env.system.source_positions
-    for seed in range(60):
-        env.reset(seed=seed)
-        ep = sim.episode[0]
-        scales.append(ep.force_scale)
-        radii.append(ep.radius)
-        lags.append(ep.lag)
-        lat.append(ep.camera.latency_frames)
-        moved.append(np.abs(ep.source_positions - nominal).max())
+    system = eddy_gym.load_system("5coil")
+    nominal = system.source_positions
+    parts = (SphereSample(), ActuatorParams(), CameraNoise(), TrialVariation(), system.workspace_center)
+    rng = np.random.default_rng(0)
+    episodes = [sample_episode(rng, system, *parts, domain=dr) for _ in range(60)]
+    scales = [ep.force_scale for ep in episodes]
+    radii = [ep.radius for ep in episodes]
+    lags = [ep.lag for ep in episodes]
+    moved = [np.abs(ep.source_positions - nominal).max() for ep in episodes]
     assert 0.5 <= min(scales) < 0.65 and 1.6 < max(scales) <= 2.0
     assert dr.radius[0] <= min(radii) and max(radii) <= dr.radius[1]
-    assert set(lat) == {1, 2} and min(lags) >= 0.05 and max(lags) <= 0.2
+    assert {ep.camera.latency_frames for ep in episodes} == {1, 2} and min(lags) >= 0.05 and max(lags) <= 0.2
     assert 5e-4 < np.median(moved) < 6e-3
-    # without randomization the plant is the nominal system
-    plain = eddy_gym.EddySphereEnv("5coil")
-    plain.reset(seed=0)
-    np.testing.assert_array_equal(plain.sim.src_pos[0], nominal)
-    assert plain.sim.episode[0].force_scale == 1.0
+    plain = sample_episode(rng, system, *parts)
+    np.testing.assert_array_equal(plain.source_positions, nominal)
+    assert plain.force_scale == 1.0
+
+
+def plant_force_errors(randomize: bool, seeds: range, alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    """Relative difference between the force the plant applied (info) and the nominal system's force at the
+    true position and actual currents (info), after a few steps of fixed actions; and the true weights."""
+    system = eddy_gym.load_system("5coil")
+    env = gym.make("EddySphere-5coil-v0", randomize=randomize)
+    action = np.array([0.3, -0.2, 0.1, 0.2, 0.5], np.float32)
+    errors, weights = [], []
+    for seed in seeds:
+        _, info = env.reset(seed=seed)
+        weights.append(info["weight"])
+        for _ in range(3):
+            _, _, _, _, info = env.step(action)
+        nominal = system.force(info["position"], info["currents"], alpha)
+        assert np.linalg.norm(nominal) > 1e-6  # a force well above numerical noise to compare
+        errors.append(np.linalg.norm(info["force"] - nominal) / np.linalg.norm(nominal))
+    return np.array(errors), np.array(weights)
+
+
+def test_domain_randomization_reaches_the_plant_force(alpha: float) -> None:
+    plain, _ = plant_force_errors(False, range(6), alpha)
+    randomized, _ = plant_force_errors(True, range(6), alpha)
+    assert plain.max() < 1e-9  # without randomization the plant is the nominal system and sphere
+    assert randomized.min() > 1e-6  # every randomized episode's plant differs from it
+    assert randomized.max() > 0.2  # by the size of the force-scale range (0.5-2), not a hair
+
+
+def test_domain_randomization_widens_the_true_weight(alpha: float) -> None:
+    _, plain = plant_force_errors(False, range(20), alpha)
+    _, randomized = plant_force_errors(True, range(20), alpha)
+    assert np.std(randomized) > 1.5 * np.std(plain)  # 40-75 uN nominal range on top of the +-10% trial spread
+    assert np.ptp(randomized) > np.ptp(plain)
 
 
 def test_paper_force_convention_doubles_the_plant_force() -> None:
