@@ -20,10 +20,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from eddy_gym.actuators import ActuatorParams
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.fastfield import SourceArrays, source_arrays
 from eddy_gym.physics import convention_factor
 from eddy_gym.sample import SphereSample, stokes_drag_coefficient
+from eddy_gym.sensors import CameraNoise
 
 __all__ = ["NominalModel"]
 
@@ -49,14 +51,20 @@ class NominalModel:
         system: str | CoilSystem,
         force_convention: str = "correct",
         sample: SphereSample | None = None,
-        lag: float = 0.1,
-        slew_rate: float = 1000.0,
-        latency_frames: int = 1,
+        actuator: ActuatorParams | None = None,
+        camera: CameraNoise | None = None,
         measurement_std: float = 1.5e-4,
     ) -> NominalModel:
-        """The paper's controller model for a coil system."""
+        """The paper's controller model for a coil system.
+
+        The sphere, actuator and camera defaults are the plant's documented nominal
+        values (:class:`~eddy_gym.sample.SphereSample`, :class:`~eddy_gym.actuators.ActuatorParams`,
+        :class:`~eddy_gym.sensors.CameraNoise`), read from there, not copied.
+        """
         system = load_system(system)
         sample = sample or SphereSample()
+        actuator = actuator or ActuatorParams()
+        camera = camera or CameraNoise()
         convention_factor(force_convention)  # validates
         return cls(
             system=system,
@@ -65,9 +73,9 @@ class NominalModel:
             mass=sample.mass,
             drag=stokes_drag_coefficient(sample.radius, sample.viscosity),
             force_convention=force_convention,
-            lag=lag,
-            slew_rate=slew_rate,
-            latency_frames=int(latency_frames),
+            lag=actuator.lag,
+            slew_rate=actuator.slew_rate,
+            latency_frames=int(camera.latency_frames),
             measurement_std=measurement_std,
         )
 

@@ -2,9 +2,10 @@
 
 Both read only the observation (decoded with the shared
 :class:`eddy_gym.observation.ObservationLayout`), so they run unchanged in the
-env and on the rig.  A batch of observations (N, D) is handled with one
-controller per row; a controller resets when ``episode_start`` is true for
-its row or the observation's time is 0.
+env and on the rig.  Both follow :class:`eddy_gym.policy.Policy`: a batch of
+observations (N, D) is handled with one controller per row, and a controller
+restarts only when told (``episode_start`` true for its row, or ``reset``).
+Each carries the :class:`eddy_gym.policy.EnvSpec` it was built for (``spec``).
 
 * :class:`PidSqpPolicy`: EKF -> PID -> SQP force allocation, with the paper's
   three current-reference strategies ``min-delta``, ``min-power``, ``reference``.
@@ -19,13 +20,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from baselines.allocation import ForceAllocator
-from baselines.ekf import EKF
+from baselines.ekf import EKF, GATE_CHI2
 from baselines.islands import stable_islands
 from baselines.nominal import NominalModel
 from baselines.pid import PID
 from baselines.planner import CurrentPlan, plan_open_loop
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.observation import ObservationLayout
+from eddy_gym.policy import EnvSpec, currents_to_actions
 from eddy_gym.trajectories import TRAJECTORIES, Trajectory, make_trajectory
 
 __all__ = ["PidSqpPolicy", "OpenLoopPolicy", "STRATEGIES", "BatchedPolicy"]
@@ -44,15 +46,41 @@ def _trajectory(system: CoilSystem, trajectory: str | Trajectory | None) -> Traj
 
 
 class BatchedPolicy:
-    """Shared ``predict`` plumbing: one controller per observation row."""
+    """Shared ``predict`` plumbing: one controller per observation row.
 
-    def __init__(self, system: CoilSystem) -> None:
+    The batch size is fixed by the first ``predict`` after construction or
+    :meth:`reset`; a batch of another size is refused unless every row starts
+    an episode.  A row's controller restarts only when told: ``episode_start``
+    true for it, or :meth:`reset`.
+
+    :param system: the coil system the policy controls
+    :param control_hz: the control rate it was designed for (Hz)
+    """
+
+    supports_batch = True
+    """``predict`` takes a batch (N, D), one controller per row."""
+
+    def __init__(self, system: CoilSystem, control_hz: float = 30.0) -> None:
         self.system = system
+        self.control_hz = float(control_hz)
         self.layout = ObservationLayout(system.n_coils, system.workspace_center, system.current_limit)
+        self.spec = EnvSpec.from_parts(system.name, self.layout, self.control_hz)
         self._controllers: list[Any] = []
+        self._pending = np.zeros(0, dtype=bool)
 
     def _new_controller(self) -> Any:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def reset(self, mask: NDArray[np.bool_] | None = None) -> None:
+        """Restart every row (``mask`` None: the next batch may have any size) or the rows in ``mask``."""
+        if mask is None:
+            self._controllers = []
+            self._pending = np.zeros(0, dtype=bool)
+            return
+        m = np.asarray(mask, dtype=bool).reshape(-1)
+        if m.shape != self._pending.shape:
+            raise ValueError(f"reset mask has {m.size} rows; the policy holds {len(self._controllers)} controllers")
+        self._pending |= m
 
     def predict(
         self,
@@ -65,33 +93,52 @@ class BatchedPolicy:
         obs = np.asarray(observation, dtype=np.float64)
         single = obs.ndim == 1
         batch = obs[None] if single else obs
-        if batch.shape[-1] != self.layout.size:
+        if batch.ndim != 2 or batch.shape[-1] != self.layout.size:
             raise ValueError(
                 f"observation must have {self.layout.size} entries for {self.system.n_coils} coils, got shape {obs.shape}"
             )
         if not np.all(np.isfinite(batch)):
             raise ValueError("observation contains NaN or inf")
+        n = len(batch)
         starts = (
-            np.zeros(len(batch), dtype=bool)
+            np.zeros(n, dtype=bool)
             if episode_start is None
-            else np.broadcast_to(np.asarray(episode_start, dtype=bool), (len(batch),))
+            else np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (n,))
         )
-        while len(self._controllers) < len(batch):
-            self._controllers.append(self._new_controller())
-        out = np.empty((len(batch), self.system.n_coils), dtype=np.float32)
-        for k, row in enumerate(batch):
-            decoded = self.layout.decode(row)
+        if not self._controllers:  # new, or after reset(): every row starts an episode
+            self._controllers = [self._new_controller() for _ in range(n)]
+            self._pending = np.ones(n, dtype=bool)
+        elif n != len(self._controllers):
+            if not starts.all():
+                raise ValueError(
+                    f"batch of {n} observations, but the policy holds {len(self._controllers)} controllers: "
+                    "call reset() or start every row's episode"
+                )
+            self._controllers = [self._new_controller() for _ in range(n)]
+            self._pending = np.ones(n, dtype=bool)
+        restart = starts | self._pending
+        decoded = self.layout.decode(batch)
+        out = np.empty((n, self.system.n_coils), dtype=np.float32)
+        for k in range(n):
+            row = {name: value[k] for name, value in decoded.items()}
             ctrl = self._controllers[k]
-            if starts[k] or decoded["time"] <= 1e-9 or not ctrl.started:
-                ctrl.reset(decoded)
-            out[k] = np.clip(ctrl.act(decoded) / self.system.current_limit, -1.0, 1.0)
+            if restart[k]:
+                ctrl.reset(row)
+            out[k] = currents_to_actions(ctrl.act(row), self.system.current_limit)
+        self._pending[:] = False
         return (out[0] if single else out), state
+
+    def position_estimate(self) -> NDArray[np.float64] | None:
+        """Each row's position estimate (N, 3) (m) after the last ``predict``, or None if it keeps none."""
+        if not self._controllers or not hasattr(self._controllers[0], "estimate"):
+            return None
+        return np.array([c.estimate[:3] for c in self._controllers])
 
     @property
     def controller(self) -> Any:
         """The first row's controller (diagnostics: estimate, desired force, allocation result)."""
         if not self._controllers:
-            self._controllers.append(self._new_controller())
+            raise RuntimeError("the policy has no controller yet: call predict() first")
         return self._controllers[0]
 
 
@@ -101,7 +148,6 @@ class _PidSqpController:
         m = policy.model
         self.ekf = EKF(m, policy.dt, gate=policy.gate_chi2 if policy.gate else None)
         self.pid = PID(m, policy.dt, policy.bandwidth_hz)
-        self.started = False
         self.currents = np.zeros(policy.system.n_coils)
         self.success = True
         self.force_desired = np.zeros(3)
@@ -117,7 +163,6 @@ class _PidSqpController:
         self.ekf.reset(d["meas_pos"], d["currents"])
         self.pid.reset()
         self.success = True
-        self.started = True
         self._first = True
 
     def act(self, d: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
@@ -164,12 +209,12 @@ class PidSqpPolicy(BatchedPolicy):
         bandwidth_hz: float = 0.4,
         force_convention: str = "correct",
         gate: bool = True,
-        gate_chi2: float = 16.27,
+        gate_chi2: float = GATE_CHI2,
         control_hz: float = 30.0,
         plan_margin: float = 5e-3,
     ) -> None:
         system = load_system(system)
-        super().__init__(system)
+        super().__init__(system, control_hz)
         if strategy not in STRATEGIES:
             raise ValueError(f"unknown strategy {strategy!r}; choose one of {list(STRATEGIES)}")
         self.strategy = strategy
@@ -213,19 +258,13 @@ class PidSqpPolicy(BatchedPolicy):
     def _new_controller(self) -> _PidSqpController:
         return _PidSqpController(self)
 
-    @property
-    def estimate(self) -> NDArray[np.float64]:
-        """The first row's state estimate [p, v] (m, m/s)."""
-        return self.controller.estimate
-
 
 class _OpenLoopController:
     def __init__(self, plan: CurrentPlan) -> None:
         self.plan = plan
-        self.started = False
 
     def reset(self, d: dict[str, NDArray[np.float64]]) -> None:
-        self.started = True
+        pass
 
     def act(self, d: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
         return self.plan.at(float(d["time"]))
@@ -236,6 +275,7 @@ class OpenLoopPolicy(BatchedPolicy):
 
     :param system: coil system; :param trajectory: name or Trajectory (planned at construction)
     :param margin: stability margin of the plan (N/m); :param weight: weight it assumes (N)
+    :param control_hz: the control rate of the env it runs in (Hz; the plan itself is by time)
     """
 
     def __init__(
@@ -245,9 +285,10 @@ class OpenLoopPolicy(BatchedPolicy):
         margin: float = 5e-3,
         weight: float | None = None,
         force_convention: str = "correct",
+        control_hz: float = 30.0,
     ) -> None:
         system = load_system(system)
-        super().__init__(system)
+        super().__init__(system, control_hz)
         traj = _trajectory(system, trajectory)
         if traj is None:
             raise ValueError("the open-loop policy plans ahead: give a 'cube' or 'hold' trajectory or a Trajectory")

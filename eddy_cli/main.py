@@ -7,9 +7,11 @@ Bad input exits with status 2 and a one-line message, never a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
-from collections.abc import Callable, Sequence
-from datetime import datetime
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +19,24 @@ import numpy as np
 import eddy_gym
 from eddy_gym.calibration import save_calibration
 from eddy_gym.physics import sphere_alpha
+from eddy_gym.trajectories import TRAJECTORIES
 
 __all__ = ["main", "build_parser"]
+
+
+# Choices for the help text, written here so that `eddy-gym --help` does not load the controllers
+# or the compiled kernels; tests check they equal baselines.STRATEGIES and RANDOMIZATION_LEVELS.
+STRATEGY_CHOICES = ("min-delta", "min-power", "reference")
+RANDOMIZE_CHOICES = ("default", "wide")
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows each option's default, except where there is none to show (None, False)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default is None or action.default is False or action.default is argparse.SUPPRESS:
+            return action.help
+        return super()._get_help_string(action)
 
 
 class CliError(Exception):
@@ -87,10 +105,6 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
-def _out_dir(out: str | None) -> Path:
-    return Path(out) if out else Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
-
-
 def _print_table(rows: list[list[str]], header: list[str]) -> None:
     widths = [max(len(str(r[k])) for r in rows + [header]) for k in range(len(header))]
     line = "  ".join(h.ljust(w) for h, w in zip(header, widths))
@@ -104,55 +118,110 @@ def _fmt(x: float | None, digits: int = 3) -> str:
     return "lost" if x is None else f"{x:.{digits}f}"
 
 
+def _compile_notice() -> None:
+    """Say once that the first run compiles the simulation kernels (numba caches them on disk)."""
+    cache = Path(__file__).resolve().parent.parent / "eddy_gym" / "envs" / "__pycache__"
+    if not any(cache.glob("stages.step-*.nbi")):
+        print("eddy-gym: compiling the simulation kernels (first run only, ~30 s)...", file=sys.stderr, flush=True)
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[Callable[[], bool]]:
+    """Turn Ctrl-C and SIGTERM into a flag the run polls between control updates, so an
+    interrupt never lands inside compiled code; the previous handlers come back afterwards."""
+    flag = threading.Event()
+
+    def handler(signum: int, frame: object) -> None:
+        flag.set()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield flag.is_set
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def _check_range(name: str, value: int, low: int, high: int) -> None:
+    if not low <= value <= high:
+        raise CliError(f"{name} must be in [{low}, {high}], got {value}")
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from eddy_cli.policies import resolve_policy
-    from eddy_gym.evaluation import evaluate, write_results
-    from eddy_gym.trajectories import TRAJECTORIES
+    from eddy_gym.evaluation import MAX_TRIALS, Evaluation, evaluate
+    from eddy_gym.run_folder import RunFolder
 
-    if args.trials < 1:
-        raise CliError(f"--trials must be >= 1, got {args.trials}")
-    if args.trajectory not in TRAJECTORIES:
-        raise CliError(f"unknown trajectory {args.trajectory!r}; choose one of {sorted(TRAJECTORIES)}")
+    _check_range("--trials", args.trials, 1, MAX_TRIALS)
+    _check_range("--seed", args.seed, 0, 2**62)
     system = _system(args.system)
     try:
         policy = resolve_policy(args.policy, system, args.strategy, args.trajectory)
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    out = _out_dir(args.out)
+    try:
+        folder = RunFolder(args.out, overwrite=args.overwrite)
+    except OSError as exc:
+        raise CliError(str(exc)) from None
     strategy = args.strategy if args.policy == "pid-sqp" else None
-    env_kwargs = {"randomize": True} if args.randomize else {}
-    ev = evaluate(
-        policy,
-        system,
-        args.trajectory,
-        args.trials,
-        args.seed,
-        env_kwargs,
-        policy_name=args.policy,
-        strategy=strategy,
-        progress=not args.no_progress,
-    )
-    ev.system = args.system
-    summary = write_results(ev, out, figures=not args.no_figures)
-    rows = [
-        [t["seed"], _fmt(t["rmse_mm"]), t["switches"], f"{t['mean_power_A2']:.0f}", "yes" if t["lost"] else "no"]
-        for t in summary["trials"]
-    ]
-    _print_table(rows, ["seed", "RMSE (mm)", "switches", "mean power (A^2)", "lost"])
+    env_kwargs = {"randomize": args.randomize} if args.randomize else {}
+    folder.start(Evaluation(args.system, args.trajectory, args.policy, strategy, [], {"seed": args.seed}))
+    _compile_notice()
+    with _stop_on_signals() as stop:
+        ev = evaluate(
+            policy,
+            system,
+            args.trajectory,
+            args.trials,
+            args.seed,
+            env_kwargs,
+            policy_name=args.policy,
+            strategy=strategy,
+            progress=not args.no_progress,
+            system_name=args.system,
+            on_trial=folder.add,
+            stop=stop,
+            keep_telemetry=False,
+        )
+    summary = folder.finish(ev, figures=not args.no_figures)
+    out = folder.path
+    if summary["trials"]:
+        rows = [
+            [
+                t["seed"],
+                _fmt(t["rmse_mm"]) if not t["lost"] else f"lost at {t['lost_at_s']:.1f} s",
+                "-" if t.get("rmse_until_lost_mm") is None else f"{t['rmse_until_lost_mm']:.3f}",
+                t["switches"],
+                f"{t['mean_power_A2']:.0f}",
+            ]
+            for t in summary["trials"]
+        ]
+        _print_table(rows, ["seed", "RMSE (mm)", "RMSE until lost (mm)", "switches", "mean power (A^2)"])
     r, s, p = summary["rmse_mm"], summary["switches"], summary["mean_power_A2"]
     print(
         f"mean RMSE {_fmt(r['mean'])} +- {_fmt(r['std'])} mm, switches {_fmt(s['mean'], 1)}, "
         f"power {_fmt(p['mean'], 0)} A^2, lost {summary['lost_trials']}/{len(summary['trials'])}; wrote {out}/summary.json"
     )
+    if not ev.complete:
+        print(
+            f"eddy-gym evaluate: interrupted: kept {len(ev.trials)} of {args.trials} trials in {out}", file=sys.stderr
+        )
+        return 130
     return 0
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from eddy_cli.reproduce import reproduce
+    from eddy_gym.run_folder import default_run_dir
 
-    if args.trials < 1:
-        raise CliError(f"--trials must be >= 1, got {args.trials}")
-    out = _out_dir(args.out)
+    _check_range("--trials", args.trials, 1, 1000)
+    _check_range("--seed", args.seed, 0, 2**62)
+    out = Path(args.out) if args.out else default_run_dir()
+    if out.exists() and not out.is_dir():
+        raise CliError(f"--out {out} is a file, not a folder")
+    if out.is_dir() and any(out.iterdir()) and not args.overwrite:
+        raise CliError(f"--out {out} exists and is not empty: choose another folder or pass --overwrite")
+    _compile_notice()
     report = reproduce(out, trials=args.trials, seed=args.seed, progress=not args.no_progress)
     print(report)
     return 0
@@ -200,26 +269,41 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--conductivity", type=float, default=3.5e7, help="sphere conductivity (S/m)")
     p.set_defaults(run=cmd_field)
 
-    p = sub.add_parser("evaluate", help="run a policy on a trajectory for N trials (the paper's metrics)")
-    p.add_argument("--system", default="5coil", help="bundled name or mpem YAML path")
+    p = sub.add_parser(
+        "evaluate",
+        help="run a policy on a trajectory for N trials (the paper's metrics)",
+        formatter_class=_HelpFormatter,
+    )
+    p.add_argument("--system", default="5coil", help="bundled name (5coil, 4coil) or mpem YAML path")
     p.add_argument("--policy", default="pid-sqp", help="pid-sqp, open-loop, or a trained model path")
-    p.add_argument("--strategy", default="min-delta", help="min-delta, min-power or reference (pid-sqp)")
-    p.add_argument("--trajectory", default="cube")
-    p.add_argument("--trials", type=int, default=5)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default=None, help="output folder (default runs/<time>)")
-    p.add_argument("--randomize", action="store_true", help="domain randomization on")
-    p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--strategy", default="min-delta", choices=STRATEGY_CHOICES, help="current reference (pid-sqp)")
+    p.add_argument("--trajectory", default="cube", choices=sorted(TRAJECTORIES), help="reference trajectory")
+    p.add_argument("--trials", type=int, default=5, help="number of trials (seeds SEED, SEED+1, ...)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first trial (>= 0)")
+    p.add_argument("--out", default=None, help="output folder (default: a new runs/<time>-<suffix>)")
+    p.add_argument("--overwrite", action="store_true", help="allow an existing non-empty --out")
+    p.add_argument(
+        "--randomize",
+        nargs="?",
+        const="default",
+        default=None,
+        choices=RANDOMIZE_CHOICES,
+        help="domain randomization; a bare --randomize means 'default'",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-figures", action="store_true", help="no figures")
     p.set_defaults(run=cmd_evaluate)
 
     p = sub.add_parser(
-        "reproduce", help="every condition of the paper, tables and figures, our numbers beside the paper's"
+        "reproduce",
+        help="every condition of the paper, tables and figures, our numbers beside the paper's",
+        formatter_class=_HelpFormatter,
     )
-    p.add_argument("--out", default=None)
-    p.add_argument("--trials", type=int, default=5)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--out", default=None, help="output folder (default: a new runs/<time>-<suffix>)")
+    p.add_argument("--overwrite", action="store_true", help="allow an existing non-empty --out")
+    p.add_argument("--trials", type=int, default=5, help="trials per condition")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first trial (>= 0)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=cmd_reproduce)
 
     p = sub.add_parser("islands", help="open-loop stable islands at a point, as a table")

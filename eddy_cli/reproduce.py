@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from baselines import OpenLoopPolicy, PidSqpPolicy
-from eddy_gym.evaluation import Evaluation, evaluate, write_results
+from eddy_gym.evaluation import Evaluation, evaluate
 from eddy_gym.figures import comparison_figures, pvalue_matrix
+from eddy_gym.run_folder import RunFolder
 
 __all__ = ["CONDITIONS", "PAPER", "reproduce", "report_markdown"]
 
@@ -55,9 +56,14 @@ def reproduce(out: Path, trials: int = 5, seed: int = 0, progress: bool = True) 
     results: dict[str, Evaluation] = {}
     for system, policy, strategy in CONDITIONS:
         pol = OpenLoopPolicy(system) if policy == "open-loop" else PidSqpPolicy(system, strategy=strategy)
-        ev = evaluate(pol, system, "cube", trials, seed, policy_name=policy, strategy=strategy, progress=progress)
         name = _name(system, policy, strategy)
-        write_results(ev, out / name.replace("/", "_"))
+        folder = RunFolder(out / name.replace("/", "_"), overwrite=True)
+        folder.start(Evaluation(system, "cube", policy, strategy, [], {"seed": seed}))
+        ev = evaluate(
+            pol, system, "cube", trials, seed, policy_name=policy, strategy=strategy, progress=progress,
+            on_trial=folder.add,
+        )  # fmt: skip
+        folder.finish(ev)
         results[name] = ev
     comparison_figures(results, out)
     summary = {name: ev.summary() for name, ev in results.items()}

@@ -4,10 +4,18 @@ Physics kernels (:mod:`eddy_gym.physics`), calibrated coil systems
 (:mod:`eddy_gym.calibration`), the water-bath plant, cameras, trajectories and
 the Gymnasium environments ``EddySphere-5coil-v0`` / ``EddySphere-4coil-v0``,
 registered on import.  SI units inside (m, s, A, T, N).
+
+Importing this package registers the envs and nothing heavier: the env
+classes and the compiled kernels load on first use, so ``import
+eddy_gym.physics`` stays light.
 """
 
-from eddy_gym.calibration import CoilSystem, load_system
-from eddy_gym.envs import ENV_IDS, EddySphereEnv, EddySphereVectorEnv, register_envs
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from eddy_gym.envs.registration import ENV_IDS, register_envs
 
 __version__ = "0.1.0"
 
@@ -21,4 +29,23 @@ __all__ = [
     "__version__",
 ]
 
+_LAZY = {
+    "CoilSystem": "eddy_gym.calibration",
+    "load_system": "eddy_gym.calibration",
+    "EddySphereEnv": "eddy_gym.envs.eddy_sphere",
+    "EddySphereVectorEnv": "eddy_gym.envs.vector",
+}
+
 register_envs()
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    # submodules used as attributes (eddy_gym.sensors.CameraNoise) after a plain `import eddy_gym`
+    try:
+        return importlib.import_module(f"{__name__}.{name}")
+    except ModuleNotFoundError as exc:
+        if exc.name != f"{__name__}.{name}":
+            raise
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None

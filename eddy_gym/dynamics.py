@@ -4,8 +4,8 @@ The only hand-written compiled code in the core (numba, ``cache=True``).
 docs/benchmarks.md shows why: the plant needs 4-8 force evaluations per
 control step, and numpy's per-call overhead made one evaluation of a single
 sphere cost ~20 us, which alone exceeds the single-env step budget.  Both the
-single and the batched environment call these kernels (N = 1 and N >= 1): one
-code path.  ``tests/test_plant.py`` checks them against
+single and the batched environment call :func:`advance` from the step driver of
+:mod:`eddy_gym.envs.stages` (N = 1 and N >= 1): one code path.  ``tests/test_plant.py`` checks them against
 :meth:`eddy_gym.CoilSystem.force`.
 
 Units: m, s, A, N, kg.  The force is ``scale * G B`` with ``scale = alpha *
@@ -22,7 +22,7 @@ from numba import njit
 from eddy_gym.actuators import current_at
 from eddy_gym.fastfield import force_into as _force_one
 
-__all__ = ["magnetic_force", "integrate_period"]
+__all__ = ["magnetic_force", "advance"]
 
 
 @njit(cache=True)
@@ -36,33 +36,33 @@ def magnetic_force(positions, src_pos, src_mom, src_coil, currents, scale):
 
 
 @njit(cache=True)
-def _accel(p, v, cur, src_pos, src_mom, src_coil, scale, weight, mass, radius, mu, rho, drag_scale, fbuf, out):
-    """Acceleration (m/s^2): (F_mag + weight + drag) / mass, Schiller-Naumann drag."""
-    _force_one(p, src_pos, src_mom, src_coil, cur, scale, fbuf)
+def _accel(p, v, cur, weight, ep, src_coil, mu, rho, fbuf, out):  # pragma: no cover - compiled
+    """Acceleration (m/s^2) of a sphere with episode record ``ep``: (F_mag + weight + drag) / mass,
+    Schiller-Naumann drag."""
+    _force_one(p, ep.src_pos, ep.src_mom, src_coil, cur, ep.scale, fbuf)
     speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    re = rho * speed * 2.0 * radius / mu
-    c = drag_scale * 6.0 * math.pi * mu * radius * (1.0 + 0.15 * re**0.687)
-    out[0] = (fbuf[0] - c * v[0]) / mass
-    out[1] = (fbuf[1] - c * v[1]) / mass
-    out[2] = (fbuf[2] - weight - c * v[2]) / mass
+    re = rho * speed * 2.0 * ep.radius / mu
+    c = ep.drag_scale * 6.0 * math.pi * mu * ep.radius * (1.0 + 0.15 * re**0.687)
+    out[0] = (fbuf[0] - c * v[0]) / ep.mass
+    out[1] = (fbuf[1] - c * v[1]) / ep.mass
+    out[2] = (fbuf[2] - weight - c * v[2]) / ep.mass
 
 
 @njit(cache=True)
-def integrate_period(
-    active, pos, vel, cur, target, tau, slew, dt, n_sub,
-    src_pos, src_mom, src_coil, scale, weight, mass, radius, mu, rho, drag_scale, box_lo, box_hi,
-    force_end, contact,
-):  # fmt: skip
-    """Advance the ``active`` of N spheres over one control period ``dt`` (s) with ``n_sub`` RK4 steps.
+def advance(e, plant, episode, const):  # pragma: no cover - compiled
+    """Advance trial ``e`` over one control period ``const.dt`` with ``const.n_sub`` RK4 steps.
 
-    The coil currents follow the exact lag/slew solution toward ``target``
+    The coil currents follow the exact lag/slew solution toward ``plant[e].target``
     (evaluated at each RK stage time); position and velocity use classical RK4.
     Hard walls: the centre is kept within [box_lo + radius, box_hi - radius] and
-    the velocity into a wall is removed.  Arrays are updated in place, including
-    ``force_end`` (N, 3), the magnetic force at the end state, and ``contact`` (N,).
+    the velocity into a wall is removed.  Updates ``pos``, ``vel``, ``cur``,
+    ``force`` (the magnetic force at the end state) and ``contact`` in place.
     """
-    n_env, n_coil = cur.shape
-    h = dt / n_sub
+    c = const[0]
+    pl = plant[e]
+    ep = episode[e]
+    n_coil = pl.cur.shape[0]
+    h = c.dt / c.n_sub
     fbuf = np.empty(3)
     k1 = np.empty(3)
     k2 = np.empty(3)
@@ -72,60 +72,51 @@ def integrate_period(
     kv3 = np.empty(3)
     kv4 = np.empty(3)
     ptmp = np.empty(3)
-    np.empty(3)
-    i0 = np.empty(n_coil)
-    c_start = np.empty(n_coil)
+    i0 = pl.cur.copy()
+    c_start = pl.cur.copy()
     c_half = np.empty(n_coil)
     c_end = np.empty(n_coil)
-    for e in range(n_env):
-        if not active[e]:
-            continue
-        contact[e] = False
-        p = pos[e]
-        v = vel[e]
-        sp, sm, sc = src_pos[e], src_mom[e], scale[e]
-        we, me, re_, de = weight[e], mass[e], radius[e], drag_scale[e]
+    pl.contact = False
+    p = pl.pos
+    v = pl.vel
+    src_coil, we, re_, mu, rho = c.src_coil, pl.weight, ep.radius, c.mu, c.rho
+    for k in range(c.n_sub):
+        t0 = k * h
         for j in range(n_coil):
-            i0[j] = cur[e, j]
-            c_start[j] = cur[e, j]
-        for k in range(n_sub):
-            t0 = k * h
-            for j in range(n_coil):
-                c_half[j] = current_at(i0[j], target[e, j], tau[e], slew[e], t0 + 0.5 * h)
-                c_end[j] = current_at(i0[j], target[e, j], tau[e], slew[e], t0 + h)
-            _accel(p, v, c_start, sp, sm, src_coil, sc, we, me, re_, mu, rho, de, fbuf, k1)
-            for d in range(3):
-                ptmp[d] = p[d] + 0.5 * h * v[d]
-                kv2[d] = v[d] + 0.5 * h * k1[d]
-            _accel(ptmp, kv2, c_half, sp, sm, src_coil, sc, we, me, re_, mu, rho, de, fbuf, k2)
-            for d in range(3):
-                ptmp[d] = p[d] + 0.5 * h * kv2[d]
-                kv3[d] = v[d] + 0.5 * h * k2[d]
-            _accel(ptmp, kv3, c_half, sp, sm, src_coil, sc, we, me, re_, mu, rho, de, fbuf, k3)
-            for d in range(3):
-                ptmp[d] = p[d] + h * kv3[d]
-                kv4[d] = v[d] + h * k3[d]
-            _accel(ptmp, kv4, c_end, sp, sm, src_coil, sc, we, me, re_, mu, rho, de, fbuf, k4)
-            for d in range(3):
-                p[d] += h / 6.0 * (v[d] + 2.0 * kv2[d] + 2.0 * kv3[d] + kv4[d])
-                v[d] += h / 6.0 * (k1[d] + 2.0 * k2[d] + 2.0 * k3[d] + k4[d])
-                lo = box_lo[d] + re_
-                hi = box_hi[d] - re_
-                if p[d] <= lo:
-                    p[d] = lo
-                    contact[e] = True
-                    if v[d] < 0.0:
-                        v[d] = 0.0
-                elif p[d] >= hi:
-                    p[d] = hi
-                    contact[e] = True
-                    if v[d] > 0.0:
-                        v[d] = 0.0
-            for j in range(n_coil):
-                c_start[j] = c_end[j]
+            c_half[j] = current_at(i0[j], pl.target[j], ep.tau, ep.slew, t0 + 0.5 * h)
+            c_end[j] = current_at(i0[j], pl.target[j], ep.tau, ep.slew, t0 + h)
+        _accel(p, v, c_start, we, ep, src_coil, mu, rho, fbuf, k1)
+        for d in range(3):
+            ptmp[d] = p[d] + 0.5 * h * v[d]
+            kv2[d] = v[d] + 0.5 * h * k1[d]
+        _accel(ptmp, kv2, c_half, we, ep, src_coil, mu, rho, fbuf, k2)
+        for d in range(3):
+            ptmp[d] = p[d] + 0.5 * h * kv2[d]
+            kv3[d] = v[d] + 0.5 * h * k2[d]
+        _accel(ptmp, kv3, c_half, we, ep, src_coil, mu, rho, fbuf, k3)
+        for d in range(3):
+            ptmp[d] = p[d] + h * kv3[d]
+            kv4[d] = v[d] + h * k3[d]
+        _accel(ptmp, kv4, c_end, we, ep, src_coil, mu, rho, fbuf, k4)
+        for d in range(3):
+            p[d] += h / 6.0 * (v[d] + 2.0 * kv2[d] + 2.0 * kv3[d] + kv4[d])
+            v[d] += h / 6.0 * (k1[d] + 2.0 * k2[d] + 2.0 * k3[d] + k4[d])
+            lo = c.box_lo[d] + re_
+            hi = c.box_hi[d] - re_
+            if p[d] <= lo:
+                p[d] = lo
+                pl.contact = True
+                if v[d] < 0.0:
+                    v[d] = 0.0
+            elif p[d] >= hi:
+                p[d] = hi
+                pl.contact = True
+                if v[d] > 0.0:
+                    v[d] = 0.0
         for j in range(n_coil):
-            cur[e, j] = c_start[j]
-        _force_one(p, sp, sm, src_coil, c_start, sc, fbuf)
-        force_end[e, 0] = fbuf[0]
-        force_end[e, 1] = fbuf[1]
-        force_end[e, 2] = fbuf[2]
+            c_start[j] = c_end[j]
+    for j in range(n_coil):
+        pl.cur[j] = c_start[j]
+    _force_one(p, ep.src_pos, ep.src_mom, src_coil, c_start, ep.scale, fbuf)
+    for d in range(3):
+        pl.force[d] = fbuf[d]

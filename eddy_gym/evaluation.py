@@ -1,41 +1,54 @@
-"""Run any policy on a trajectory for N trials and score it as the paper does (DESIGN.md sections 7-8).
+"""Run any policy on a trajectory for N trials and score it as the paper does.
 
-Policy-agnostic: anything with Stable-Baselines3's ``predict(obs, state,
-episode_start, deterministic)`` works (the baselines, a trained agent).  Each
-trial is one episode of the environment seeded with ``seed + trial``; its
-telemetry (true, measured and estimated position, reference, commanded and
-actual currents, switch flags) is kept, and :func:`write_results` saves
-``summary.json`` (the contract), per-trial telemetry CSVs and figures.
+Policy-agnostic: anything with the :class:`eddy_gym.policy.Policy` contract
+works (the baselines, a trained agent).  Each trial is one episode seeded with
+``seed + trial``.  A policy that takes batches (``supports_batch = True``, as
+the baselines do) runs the trials of a condition together in the batched env,
+``batch_size`` at a time, with results identical to running them one by one;
+any other policy, or a custom ``make_env`` (wrapped envs: action levels, frame
+stacks), runs them one at a time through the same loop.
+
+Each trial's telemetry (time, reference, true, measured and estimated
+position, commanded and actual currents, switch flags) is kept in SI;
+``on_trial`` is called as each trial finishes, so results can be written as
+they come (:class:`eddy_gym.run_folder.RunFolder`).  A ``stop`` callable ends
+the run early between control updates, keeping the finished trials
+(``Evaluation.complete`` is then False).
+
+Metrics (mm, A^2; aggregates over trials not lost):
+
+* ``rmse_mm``: RMS 3-D distance of the true position to the reference after the settle;
+* ``rmse_est_mm``: the same for the policy's own position estimate, where it has one;
+* ``switches``: coil-switching events on the commanded currents;
+* ``switches_actual``: the same detector on the actual (lagged) currents, after the settle;
+* ``mean_power_A2``: mean I.I of the commanded currents;
+* a lost trial has no ``rmse_mm``: its ``rmse_until_lost_mm`` and ``lost_at_s`` are reported.
 """
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from eddy_gym.envs.eddy_sphere import EddySphereEnv
 from eddy_gym.metrics import count_switches, mean_power, rmse_mm
+from eddy_gym.policy import EnvSpec, EstimatingPolicy, Policy, check_spec
 
-__all__ = ["Policy", "TrialResult", "Evaluation", "run_trial", "evaluate", "write_results", "summarize"]
+__all__ = ["TrialResult", "Evaluation", "run_trial", "run_trials", "evaluate", "summarize", "MAX_TRIALS"]
 
+MAX_TRIALS = 10_000
+"""Most trials one evaluation runs (results stream to disk; memory stays flat without telemetry)."""
 
-class Policy(Protocol):
-    def predict(
-        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
-    ) -> tuple[Any, Any]: ...
+_TELEMETRY = ("t", "ref", "pos", "meas", "est", "i_cmd", "i_act", "switch")
 
 
 @dataclass
 class TrialResult:
-    """One trial: metrics (mm, A^2) and its telemetry arrays (SI)."""
+    """One trial: metrics (mm, A^2) and its telemetry arrays (SI; empty if not kept)."""
 
     seed: int
     rmse_mm: float | None
@@ -44,25 +57,29 @@ class TrialResult:
     mean_power_A2: float
     lost: bool
     duration_s: float
-    telemetry: dict[str, NDArray[np.float64]] = field(repr=False)
+    telemetry: dict[str, NDArray[np.float64]] = field(repr=False, default_factory=dict)
+    rmse_est_mm: float | None = None
+    switches_actual: int = 0
 
     def as_dict(self) -> dict[str, Any]:
-        out = {
+        out: dict[str, Any] = {
             "seed": self.seed,
             "rmse_mm": self.rmse_mm,
+            "rmse_est_mm": self.rmse_est_mm,
             "switches": self.switches,
+            "switches_actual": self.switches_actual,
             "mean_power_A2": self.mean_power_A2,
             "lost": self.lost,
         }
         if self.lost:
             out["rmse_until_lost_mm"] = self.rmse_until_lost_mm
-            out["lost_at_s"] = self.duration_s
+            out["lost_at_s"] = round(self.duration_s, 3)
         return out
 
 
 @dataclass
 class Evaluation:
-    """All trials of one condition."""
+    """All trials of one condition (``complete`` is False if the run was stopped early)."""
 
     system: str
     trajectory: str
@@ -70,12 +87,13 @@ class Evaluation:
     strategy: str | None
     trials: list[TrialResult]
     config: dict[str, Any] = field(default_factory=dict)
+    complete: bool = True
 
     def summary(self) -> dict[str, Any]:
         return summarize(self)
 
 
-def _stats(values: Sequence[float]) -> dict[str, float | None]:
+def _stats(values: Sequence[float | None]) -> dict[str, float | None]:
     v = [x for x in values if x is not None and math.isfinite(x)]
     if not v:
         return {"mean": None, "std": None}
@@ -83,62 +101,170 @@ def _stats(values: Sequence[float]) -> dict[str, float | None]:
 
 
 def summarize(ev: Evaluation) -> dict[str, Any]:
-    """The ``summary.json`` document (DESIGN.md section 8); aggregates over trials not lost."""
+    """The ``summary.json`` document (see docs/evaluation.md); aggregates over trials not lost."""
     kept = [t for t in ev.trials if not t.lost]
     return {
         "system": ev.system,
         "trajectory": ev.trajectory,
         "policy": ev.policy,
         "strategy": ev.strategy,
+        "complete": ev.complete,
         "trials": [t.as_dict() for t in ev.trials],
         "rmse_mm": _stats([t.rmse_mm for t in kept]),
+        "rmse_est_mm": _stats([t.rmse_est_mm for t in kept]),
         "switches": _stats([t.switches for t in kept]),
+        "switches_actual": _stats([t.switches_actual for t in kept]),
         "mean_power_A2": _stats([t.mean_power_A2 for t in kept]),
         "lost_trials": len(ev.trials) - len(kept),
         "config": ev.config,
     }
 
 
-def run_trial(env: EddySphereEnv, policy: Policy, seed: int, options: dict[str, Any] | None = None) -> TrialResult:
-    """Run one episode to its end; the policy is told ``episode_start`` on the first step."""
-    obs, info = env.reset(seed=seed, options=options)
-    n = env.system.n_coils
-    rows: dict[str, list[Any]] = {k: [] for k in ("t", "ref", "pos", "meas", "est", "i_cmd", "i_act", "switch")}
-    start = True
-    terminated = truncated = False
-    while not (terminated or truncated):
-        action, _ = policy.predict(obs, episode_start=start, deterministic=True)
-        start = False
-        obs, _, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float32))
-        rows["t"].append(info["time"])
-        rows["ref"].append(info["reference"])
-        rows["pos"].append(info["position"])
-        rows["meas"].append(info["measurement"])
-        est = getattr(policy, "estimate", None)  # the baselines expose their EKF state
-        rows["est"].append(np.asarray(est)[:3] if est is not None else np.full(3, np.nan))
-        rows["i_cmd"].append(info["currents_commanded"])
-        rows["i_act"].append(info["currents"])
-        rows["switch"].append(info["coil_switch"])
-    tel = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
-    dt = 1.0 / env.sim.control_hz
-    settle = env.trajectory.settle
-    lost = bool(terminated)
-    rmse = rmse_mm(tel["t"], tel["pos"], tel["ref"], settle)
+class _Recorder:
+    """Telemetry of N trials, one row per control update, preallocated for ``steps`` updates."""
+
+    def __init__(self, n: int, steps: int, n_coils: int) -> None:
+        shapes = {"t": (), "ref": (3,), "pos": (3,), "meas": (3,), "est": (3,), "i_cmd": (n_coils,)}
+        shapes.update({"i_act": (n_coils,), "switch": ()})
+        self.data = {k: np.full((steps, n) + shapes[k], np.nan) for k in _TELEMETRY}
+        self.length = np.zeros(n, dtype=np.int64)
+        self._step = 0
+
+    def add(self, rows: NDArray[np.bool_], info: dict[str, Any], estimate: NDArray[np.float64] | None) -> None:
+        k = self._step
+        if k >= len(self.data["t"]):
+            return
+        d = self.data
+        d["t"][k] = info["time"]
+        d["ref"][k] = info["reference"]
+        d["pos"][k] = info["position"]
+        d["meas"][k] = info["measurement"]
+        if estimate is not None:
+            d["est"][k] = estimate
+        d["i_cmd"][k] = info["currents_commanded"]
+        d["i_act"][k] = info["currents"]
+        d["switch"][k] = info["coil_switch"]
+        self.length[rows] = k + 1
+        self._step += 1
+
+    def trial(self, i: int) -> dict[str, NDArray[np.float64]]:
+        n = int(self.length[i])
+        return {k: v[:n, i].copy() for k, v in self.data.items()}
+
+
+def _score(
+    seed: int, tel: dict[str, NDArray[np.float64]], lost: bool, settle: float, dt: float, limit: float
+) -> TrialResult:
+    t = tel["t"]
+    rmse = rmse_mm(t, tel["pos"], tel["ref"], settle)
+    est_ok = np.isfinite(tel["est"]).all(axis=1)
+    rmse_est = rmse_mm(t[est_ok], tel["est"][est_ok], tel["ref"][est_ok], settle) if est_ok.any() else math.nan
+    after = t >= settle - 1e-9
     return TrialResult(
         seed=seed,
         rmse_mm=None if lost or not math.isfinite(rmse) else rmse,
         rmse_until_lost_mm=(rmse if math.isfinite(rmse) else None) if lost else None,
-        switches=count_switches(tel["i_cmd"], dt, env.system.current_limit),
-        mean_power_A2=mean_power(tel["i_cmd"]),
+        switches=count_switches(tel["i_cmd"], dt, limit) if len(t) else 0,
+        mean_power_A2=mean_power(tel["i_cmd"]) if len(t) else 0.0,
         lost=lost,
-        duration_s=float(tel["t"][-1]) if len(tel["t"]) else 0.0,
-        telemetry={**tel, "n_coils": np.array([n])},
+        duration_s=float(t[-1]) if len(t) else 0.0,
+        telemetry=tel,
+        rmse_est_mm=None if lost or not math.isfinite(rmse_est) else rmse_est,
+        switches_actual=count_switches(tel["i_act"][after], dt, limit) if after.any() else 0,
     )
+
+
+class _SingleAsBatch:
+    """A single (possibly wrapped) env seen as a batch of one."""
+
+    def __init__(self, env: Any) -> None:
+        self.env = env
+        self.unwrapped = env.unwrapped
+
+    def reset(self, seeds: Sequence[int], options: dict[str, Any] | None) -> tuple[NDArray, dict[str, Any]]:
+        obs, info = self.env.reset(seed=int(seeds[0]), options=options)
+        return np.asarray(obs)[None], _batched(info)
+
+    def step(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
+        obs, r, te, tr, info = self.env.step(np.asarray(actions)[0])
+        return np.asarray(obs)[None], np.array([r]), np.array([te]), np.array([tr]), _batched(info)
+
+
+class _VectorBatch:
+    """The batched env, its trials reset together and never auto-reset."""
+
+    def __init__(self, env: Any) -> None:
+        self.env = env
+        self.unwrapped = env.unwrapped
+
+    def reset(self, seeds: Sequence[int], options: dict[str, Any] | None) -> tuple[NDArray, dict[str, Any]]:
+        return self.env.reset(seed=[int(s) for s in seeds], options=options)
+
+    def step(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
+        return self.env.step(actions)
+
+
+def _batched(info: dict[str, Any]) -> dict[str, Any]:
+    return {k: np.asarray(v)[None] for k, v in info.items()}
+
+
+def _run(
+    benv: _SingleAsBatch | _VectorBatch,
+    policy: Policy,
+    seeds: Sequence[int],
+    options: dict[str, Any] | None = None,
+    on_trial: Callable[[TrialResult], None] | None = None,
+    stop: Callable[[], bool] | None = None,
+    keep_telemetry: bool = True,
+) -> list[TrialResult]:
+    """Run one episode per seed in ``benv`` to its end; the finished trials, in seed order."""
+    sim = benv.unwrapped.sim
+    check_spec(policy, EnvSpec.of(benv.env))
+    obs, _ = benv.reset(seeds, options)
+    reset = getattr(policy, "reset", None)
+    if callable(reset):
+        reset()
+    n = len(seeds)
+    rec = _Recorder(n, sim.max_steps, sim.system.n_coils)
+    done = np.zeros(n, dtype=bool)
+    results: dict[int, TrialResult] = {}
+    start = np.ones(n, dtype=bool)
+    estimating = isinstance(policy, EstimatingPolicy)
+    settle, dt, limit = sim.trajectory(0).settle, sim.dt, sim.system.current_limit
+    while not done.all():
+        if stop is not None and stop():
+            break
+        action, _ = policy.predict(obs, episode_start=start, deterministic=True)
+        start[:] = False
+        obs, _, terminated, truncated, info = benv.step(np.asarray(action, dtype=np.float32).reshape(n, -1))
+        rec.add(~done, info, policy.position_estimate() if estimating else None)  # type: ignore[attr-defined]
+        finished = ~done & (np.asarray(terminated) | np.asarray(truncated))
+        done |= finished
+        for i in np.nonzero(finished)[0]:
+            res = _score(int(seeds[i]), rec.trial(int(i)), bool(terminated[i]), settle, dt, limit)
+            if on_trial is not None:
+                on_trial(res)
+            if not keep_telemetry:
+                res.telemetry = {}
+            results[int(i)] = res
+    return [results[i] for i in sorted(results)]
+
+
+def run_trial(env: Any, policy: Policy, seed: int, options: dict[str, Any] | None = None) -> TrialResult:
+    """Run one episode of a single env (possibly wrapped) to its end; ``episode_start`` on the first step."""
+    return _run(_SingleAsBatch(env), policy, [seed], options)[0]
+
+
+def run_trials(vec_env: Any, policy: Policy, seeds: Sequence[int]) -> list[TrialResult]:
+    """Run one episode per seed together in a batched env (``num_envs == len(seeds)``, autoreset disabled)."""
+    if vec_env.num_envs != len(seeds):
+        raise ValueError(f"the batched env has {vec_env.num_envs} trials, got {len(seeds)} seeds")
+    return _run(_VectorBatch(vec_env), policy, seeds)
 
 
 def evaluate(
     policy: Policy | Callable[[], Policy],
-    system: str = "5coil",
+    system: Any = "5coil",
     trajectory: str = "cube",
     trials: int = 5,
     seed: int = 0,
@@ -147,71 +273,76 @@ def evaluate(
     strategy: str | None = None,
     progress: bool = True,
     system_name: str | None = None,
+    make_env: Callable[[], Any] | None = None,
+    batch_size: int | None = 10,
+    on_trial: Callable[[TrialResult], None] | None = None,
+    stop: Callable[[], bool] | None = None,
+    keep_telemetry: bool = True,
 ) -> Evaluation:
     """Run ``trials`` episodes (seeds ``seed .. seed + trials - 1``).
 
     :param policy: a policy, or a zero-argument factory called once
-    :param env_kwargs: extra :class:`EddySphereEnv` arguments (``randomize``, ``camera_noise``, ...)
-    :param system_name: how ``summary.json`` names the system (default: ``system`` if a string)
+    :param system: coil system (name, path or :class:`~eddy_gym.CoilSystem`)
+    :param env_kwargs: extra :class:`~eddy_gym.EddySphereEnv` arguments (``randomize``, ``camera_noise``, ...)
+    :param system_name: how ``summary.json`` names the system (default: ``system`` if a string, else its name)
+    :param make_env: a zero-argument factory of the (possibly wrapped) single env to run in;
+        default ``EddySphereEnv(system, trajectory=trajectory, **env_kwargs)``
+    :param batch_size: most trials run together when the policy takes batches and ``make_env``
+        is not given (None or 1: one at a time)
+    :param on_trial: called with each :class:`TrialResult` as its trial finishes
+    :param stop: polled between control updates; True ends the run, keeping finished trials
+    :param keep_telemetry: keep each trial's telemetry arrays in the result
+    :raises ValueError: bad ``trials`` or ``seed``, or a policy built for another env
     """
+    from eddy_gym.envs.eddy_sphere import EddySphereEnv
+    from eddy_gym.envs.vector import EddySphereVectorEnv
+
+    if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or not 1 <= trials <= MAX_TRIALS:
+        raise ValueError(f"trials must be an integer in [1, {MAX_TRIALS}], got {trials!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**63 - MAX_TRIALS:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     label = system_name or (system if isinstance(system, str) else getattr(system, "name", str(system)))
-    if int(trials) < 1:
-        raise ValueError(f"trials must be >= 1, got {trials!r}")
     pol = policy() if callable(policy) and not hasattr(policy, "predict") else policy
-    env = EddySphereEnv(system, trajectory=trajectory, **(env_kwargs or {}))
-    results = []
-    iterator: Any = range(int(trials))
+    kwargs = dict(env_kwargs or {})
+    seeds = [int(seed) + k for k in range(int(trials))]
+    batched = make_env is None and bool(getattr(pol, "supports_batch", False)) and (batch_size or 1) > 1
+    bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        iterator = tqdm(
-            iterator, desc=f"{policy_name}{'/' + strategy if strategy else ''} on {system} {trajectory}", unit="trial"
-        )
-    for k in iterator:
-        results.append(run_trial(env, pol, seed + k))
-    config = {"seed": seed, "trials": int(trials), "env_kwargs": {k: repr(v) for k, v in (env_kwargs or {}).items()}}
-    return Evaluation(str(label), trajectory, policy_name, strategy, results, config)
+        bar = tqdm(total=len(seeds), desc=f"{policy_name}{'/' + strategy if strategy else ''} on {label} {trajectory}", unit="trial")
 
+    def finished(res: TrialResult) -> None:
+        if bar is not None:
+            bar.update(1)
+        if on_trial is not None:
+            on_trial(res)
 
-def write_telemetry(trial: TrialResult, path: Path) -> Path:
-    """One CSV row per control update, SI units (the bridge's columns plus the true position)."""
-    tel = trial.telemetry
-    n = int(tel["n_coils"][0])
-    header = [
-        "t",
-        "ref_x",
-        "ref_y",
-        "ref_z",
-        "true_x",
-        "true_y",
-        "true_z",
-        "meas_x",
-        "meas_y",
-        "meas_z",
-        "est_x",
-        "est_y",
-        "est_z",
-    ]
-    header += [f"i_cmd_{k}" for k in range(n)] + [f"i_meas_{k}" for k in range(n)] + ["switch"]
-    data = np.column_stack(
-        [tel["t"], tel["ref"], tel["pos"], tel["meas"], tel["est"], tel["i_cmd"], tel["i_act"], tel["switch"]]
-    )
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(header)
-        w.writerows(np.round(data, 9).tolist())
-    return path
-
-
-def write_results(ev: Evaluation, out: Path, figures: bool = True) -> dict[str, Any]:
-    """Write ``summary.json``, ``trial_<seed>.csv`` telemetry and (optionally) figures into ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
-    summary = summarize(ev)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    for t in ev.trials:
-        write_telemetry(t, out / f"trial_{t.seed}.csv")
-    if figures:
-        from eddy_gym.figures import trial_figures
-
-        trial_figures(ev, out)
-    return summary
+    results: list[TrialResult] = []
+    try:
+        if batched:
+            size = int(batch_size or 1)
+            for k in range(0, len(seeds), size):
+                chunk = seeds[k : k + size]
+                vec = EddySphereVectorEnv(
+                    num_envs=len(chunk), system=system, trajectory=trajectory, autoreset_mode="Disabled", **kwargs
+                )
+                results += _run(_VectorBatch(vec), pol, chunk, None, finished, stop, keep_telemetry)
+                if stop is not None and stop():
+                    break
+        else:
+            env = make_env() if make_env is not None else EddySphereEnv(system, trajectory=trajectory, **kwargs)
+            for s in seeds:
+                results += _run(_SingleAsBatch(env), pol, [s], None, finished, stop, keep_telemetry)
+                if stop is not None and stop():
+                    break
+    finally:
+        if bar is not None:
+            bar.close()
+    config = {
+        "seed": int(seed),
+        "trials": int(trials),
+        "env_kwargs": {k: repr(v) for k, v in kwargs.items()},
+        "batched": batched,
+    }
+    return Evaluation(str(label), trajectory, policy_name, strategy, results, config, complete=len(results) == len(seeds))

@@ -1,9 +1,10 @@
-"""Figures like the paper's (matplotlib, Agg; millimetres on the axes).
+"""Figures like the paper's (matplotlib, drawn off-screen; millimetres on the axes).
 
-Per condition (:func:`trial_figures`): x/y/z vs reference (Fig. 5a), the 3-D path (Fig. 5b),
-currents vs time with switching events marked (Fig. 7).  Across conditions
-(:func:`comparison_figures`): RMSE per condition with std error bars (Fig. 6), the p-value
-heat map of two-sample t-tests (Fig. 8), mean power per condition (Fig. 9), 4- vs 5-coil (Fig. 12).
+Per trial (:func:`trial_figures`, for the best and the worst trial of a condition): x/y/z
+against the reference (the paper's tracking figure), the 3-D path, and the currents with
+the switching events marked.  Across conditions
+(:func:`comparison_figures`): RMSE per condition with std error bars , the p-value
+heat map of two-sample t-tests , mean power per condition , 4- vs 5-coil .
 """
 
 from __future__ import annotations
@@ -17,70 +18,82 @@ import numpy as np
 from eddy_gym.metrics import switch_times
 
 if TYPE_CHECKING:
-    from eddy_gym.evaluation import Evaluation
+    from eddy_gym.evaluation import Evaluation, TrialResult
 
 __all__ = ["trial_figures", "comparison_figures", "pvalue_matrix"]
 
 
-def _plt():
-    import matplotlib
+def _new_figure(**kwargs):
+    """A figure on its own off-screen (Agg) canvas: no pyplot, so the process's backend is untouched."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
 
-    return plt
+
+def _outcome(trial: TrialResult) -> str:
+    if trial.lost:
+        until = "" if trial.rmse_until_lost_mm is None else f", RMSE until then {trial.rmse_until_lost_mm:.3f} mm"
+        return f"lost at {trial.duration_s:.1f} s{until}"
+    return f"RMSE {trial.rmse_mm:.3f} mm" if trial.rmse_mm is not None else "no RMSE (ended before the settle)"
 
 
-def trial_figures(ev: Evaluation, out: Path) -> list[Path]:
-    """Tracking, 3-D path and currents of the condition's first trial."""
-    plt = _plt()
-    trial = ev.trials[0]
-    tel = trial.telemetry
+def trial_figures(
+    tel: dict[str, np.ndarray], trial: TrialResult, ev: Evaluation, out: Path, tag: str = "best"
+) -> list[Path]:
+    """Tracking, 3-D path and currents of one trial, as ``<figure>_<tag>.png`` in ``out``.
+
+    :param tel: the trial's telemetry (:func:`eddy_gym.telemetry.read_telemetry`), SI
+    """
     t = tel["t"]
+    label = f"{ev.policy}{' ' + ev.strategy if ev.strategy else ''} on {ev.system} {ev.trajectory}"
+    head = f"{label}, {tag} trial (seed {trial.seed}): {_outcome(trial)}"
     paths = []
-    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    fig = _new_figure(figsize=(9, 7))
+    axes = fig.subplots(3, 1, sharex=True)
+    has_est = np.isfinite(tel["est"]).any()
     for k, ax in enumerate(axes):
-        ax.plot(t, tel["ref"][:, k] * 1e3, "k-", lw=1.2, label="reference")
-        ax.plot(t, tel["pos"][:, k] * 1e3, "tab:blue", lw=1, label="true")
-        if np.isfinite(tel["est"]).any():
-            ax.plot(t, tel["est"][:, k] * 1e3, "tab:red", lw=0.8, alpha=0.8, label="EKF estimate")
+        ax.plot(t, tel["ref"][:, k] * 1e3, "k-", lw=1.2, label="reference", zorder=1)
+        if has_est:
+            ax.plot(t, tel["est"][:, k] * 1e3, color="tab:red", ls="--", lw=0.8, label="estimate", zorder=2)
+        ax.plot(t, tel["pos"][:, k] * 1e3, color="tab:blue", lw=1.0, label="true", zorder=3)
         ax.set_ylabel(f"{'xyz'[k]} (mm)")
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[0].set_title(
-        f"{ev.policy} {ev.strategy or ''} on {ev.system} {ev.trajectory}, trial seed {trial.seed}: RMSE {trial.rmse_mm or float('nan'):.3f} mm"
-    )
+    axes[0].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    axes[0].set_title(head, fontsize=9)
     axes[-1].set_xlabel("t (s)")
     fig.tight_layout()
-    paths.append(out / "tracking.png")
+    paths.append(out / f"tracking_{tag}.png")
     fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
 
-    fig = plt.figure(figsize=(6, 5))
+    fig = _new_figure(figsize=(6.5, 5.5))
     ax = fig.add_subplot(projection="3d")
     ax.plot(*(tel["ref"] * 1e3).T, "k-", lw=1, label="reference")
-    ax.plot(*(tel["pos"] * 1e3).T, "tab:blue", lw=0.8, label="true path")
+    ax.plot(*(tel["pos"] * 1e3).T, color="tab:blue", lw=0.8, label="true path")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_zlabel("z (mm)")
-    ax.legend(fontsize=8)
-    paths.append(out / "path3d.png")
+    ax.set_title(f"3-D path: {head}", fontsize=8)
+    ax.legend(fontsize=8, loc="upper left")
+    paths.append(out / f"path3d_{tag}.png")
     fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(9, 3.5))
+    fig = _new_figure(figsize=(10, 3.8))
+    ax = fig.add_subplot()
     for k in range(tel["i_cmd"].shape[1]):
         ax.plot(t, tel["i_cmd"][:, k], lw=1, label=f"coil {k + 1}")
-    limit = 100.0
-    for ts in switch_times(tel["i_cmd"], t[1] - t[0] if len(t) > 1 else 1 / 30, limit):
+    dt = float(t[1] - t[0]) if len(t) > 1 else 1 / 30
+    limit = float(ev.config.get("current_limit", 100.0))
+    for ts in switch_times(tel["i_cmd"], dt, limit):
         ax.axvline(ts, color="red", ls="--", lw=0.8)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("commanded current (A)")
-    ax.set_title(f"currents; dashed: {trial.switches} coil-switching events")
-    ax.legend(fontsize=7, ncol=5, loc="upper right")
+    ax.set_title(f"currents, {tag} trial (seed {trial.seed}); dashed: {trial.switches} coil-switching events", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
-    paths.append(out / "currents.png")
+    paths.append(out / f"currents_{tag}.png")
     fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
     return paths
 
 
@@ -99,7 +112,6 @@ def pvalue_matrix(samples: Sequence[Sequence[float]]) -> np.ndarray:
 
 def comparison_figures(conditions: dict[str, Evaluation], out: Path) -> list[Path]:
     """RMSE, p-values, power, and the 4- vs 5-coil comparison across conditions."""
-    plt = _plt()
     names = list(conditions)
     rmse = [[t.rmse_mm for t in ev.trials if t.rmse_mm is not None] for ev in conditions.values()]
     power = [[t.mean_power_A2 for t in ev.trials if not t.lost] for ev in conditions.values()]
@@ -108,7 +120,8 @@ def comparison_figures(conditions: dict[str, Evaluation], out: Path) -> list[Pat
         (rmse, "RMSE (mm)", "rmse.png", False),
         (power, "mean power I.I (A^2)", "power.png", True),
     ):
-        fig, ax = plt.subplots(figsize=(8, 4))
+        fig = _new_figure(figsize=(8, 4))
+        ax = fig.add_subplot()
         means = [np.mean(v) if v else np.nan for v in values]
         stds = [np.std(v, ddof=1) if len(v) > 1 else 0 for v in values]
         ax.errorbar(range(len(names)), means, yerr=stds, fmt="o", capsize=5)
@@ -121,20 +134,19 @@ def comparison_figures(conditions: dict[str, Evaluation], out: Path) -> list[Pat
         fig.tight_layout()
         paths.append(out / fname)
         fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
     five = [n for n in names if n.startswith("5coil")]
     if len(five) > 1:
         p = pvalue_matrix([rmse[names.index(n)] for n in five])
-        fig, ax = plt.subplots(figsize=(6, 5))
+        fig = _new_figure(figsize=(6, 5))
+        ax = fig.add_subplot()
         im = ax.imshow(np.log10(np.maximum(p, 1e-300)), cmap="viridis_r", vmin=-6, vmax=0)
         for i in range(len(five)):
             for j in range(len(five)):
                 ax.text(j, i, f"{p[i, j]:.2g}", ha="center", va="center", fontsize=8, color="w")
         ax.set_xticks(range(len(five)), [n[6:] for n in five], rotation=20, ha="right", fontsize=8)
         ax.set_yticks(range(len(five)), [n[6:] for n in five], fontsize=8)
-        fig.colorbar(im, label="log10 p (two-sample t-test on RMSE)")
+        fig.colorbar(im, ax=ax, label="log10 p (two-sample t-test on RMSE)")
         fig.tight_layout()
         paths.append(out / "pvalues.png")
         fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
     return paths

@@ -1,4 +1,4 @@
-"""Variation between episodes, all seeded (DESIGN.md section 5).
+"""Variation between episodes, all seeded.
 
 Two kinds:
 
@@ -7,14 +7,18 @@ Two kinds:
   slowly (an Ornstein-Uhlenbeck process, as with water temperature); the start
   position is within a few mm of the trajectory start; sensor noise.  Controllers
   do not know any of it.
-* **Domain randomization** (:class:`DomainRandomization`, ``randomize=True``,
-  for training): broad ranges of sphere radius and weight, drag, force scale
-  (0.5-2, log-uniform: covers the paper's 2x convention seen from either side),
-  calibration error (perturbed dipole positions, strengths and directions),
-  current lag, cross-coupling, camera noise, dropouts, outliers and latency.
+* **Domain randomization** (:class:`DomainRandomization`, ``randomize=True`` or
+  a named level, for training and stress tests): ranges of sphere radius and
+  weight, drag, force scale (0.5-2, log-uniform: covers the paper's 2x
+  convention seen from either side), calibration error (perturbed dipole
+  positions, strengths and directions), current lag, cross-coupling, camera
+  noise, dropouts, outliers and latency.  Levels: ``"default"`` (narrow: the
+  shipped baseline loses no trial) and ``"wide"`` (where it does).
 
-:func:`sample_episode` draws one episode's :class:`EpisodeParams` from a
-Generator; the environment keeps one Generator per sub-environment.
+A reset draws one fixed-size block of uniforms per episode from that trial's
+Generator (:func:`reset_draws` numbers), and :func:`sample_episodes` turns the
+blocks of every trial being reset into their parameters in one vectorised
+pass, so resetting many trials costs about as much as resetting one.
 """
 
 from __future__ import annotations
@@ -24,13 +28,22 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import ndtri
 
-from eddy_gym.actuators import ActuatorParams
+from eddy_gym.actuators import ActuatorParams, cross_coupling
 from eddy_gym.calibration import CoilSystem
-from eddy_gym.sample import SphereSample
+from eddy_gym.sample import SphereSample, inertial_mass
 from eddy_gym.sensors import CameraNoise
 
-__all__ = ["TrialVariation", "DomainRandomization", "EpisodeParams", "sample_episode"]
+__all__ = [
+    "TrialVariation",
+    "DomainRandomization",
+    "RANDOMIZATION_LEVELS",
+    "domain_randomization",
+    "EpisodeDraws",
+    "reset_draws",
+    "sample_episodes",
+]
 
 
 def _check_range(name: str, lo_hi: tuple[float, float], positive: bool = True) -> None:
@@ -106,100 +119,203 @@ class DomainRandomization:
             _check_range(name, getattr(self, name), positive=False)
         if self.latency_frames[0] < 0 or self.latency_frames[0] > self.latency_frames[1]:
             raise ValueError(f"latency_frames must be (low, high) with 0 <= low <= high, got {self.latency_frames!r}")
+        for name in ("calibration_position", "calibration_strength", "calibration_direction", "coupling"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+
+    @classmethod
+    def wide(cls) -> DomainRandomization:
+        """The ``"wide"`` level: radius 8-12 mm, weight 30-90 uN, calibration error 1.5 mm / 5% / 2 deg,
+        coupling 2% (6% for pairs with the last coil), force scale 0.5-2, lag 50-200 ms, latency
+        1-3 frames: ranges under which the fixed baseline controller loses trials."""
+        return cls(
+            radius=(0.008, 0.012),
+            weight=(30e-6, 90e-6),
+            calibration_position=1.5e-3,
+            calibration_strength=0.05,
+            calibration_direction=math.radians(2.0),
+            coupling=0.02,
+            force_scale=(0.5, 2.0),
+            lag=(0.05, 0.2),
+            latency_frames=(1, 3),
+        )
+
+
+RANDOMIZATION_LEVELS = ("default", "wide")
+"""Named domain-randomization levels."""
+
+
+def domain_randomization(level: bool | str | DomainRandomization | None) -> DomainRandomization | None:
+    """The ranges for ``randomize=``: False/None (off), True or ``"default"``, ``"wide"``, or given ranges."""
+    if level is None or level is False:
+        return None
+    if level is True or level == "default":
+        return DomainRandomization()
+    if level == "wide":
+        return DomainRandomization.wide()
+    if isinstance(level, DomainRandomization):
+        return level
+    raise ValueError(
+        f"randomize must be a bool, one of {list(RANDOMIZATION_LEVELS)} or a DomainRandomization, got {level!r}"
+    )
 
 
 @dataclass
-class EpisodeParams:
-    """Everything the plant and cameras need for one episode (true values, SI)."""
+class EpisodeDraws:
+    """The true parameters of M episodes (leading dimension M, SI)."""
 
-    weight: float
-    """True effective weight at the start (N)."""
-    weight_nominal: float
-    """Weight the drift is centred on (N)."""
-    radius: float
-    mass: float
-    drag_scale: float
-    force_scale: float
-    lag: float
-    slew_rate: float
+    weight_nominal: NDArray[np.float64]
+    """True effective weight the slow drift is centred on (N)."""
+    drift_normal: NDArray[np.float64]
+    """Standard normal draw of the drift's starting value (the weight starts at nominal + drift std x it)."""
+    radius: NDArray[np.float64]
+    mass: NDArray[np.float64]
+    drag_scale: NDArray[np.float64]
+    force_scale: NDArray[np.float64]
+    lag: NDArray[np.float64]
+    slew_rate: NDArray[np.float64]
     coupling: NDArray[np.float64]
     source_positions: NDArray[np.float64]
     source_moments: NDArray[np.float64]
-    camera: CameraNoise
-    start: NDArray[np.float64]
+    pixel_std: NDArray[np.float64]
+    dropout: NDArray[np.float64]
+    outlier: NDArray[np.float64]
+    outlier_std: NDArray[np.float64]
+    latency_frames: NDArray[np.int64]
+    start_offset: NDArray[np.float64]
+    """Start position minus the trajectory start (m)."""
+
+
+def reset_draws(n_coils: int, n_sources: int) -> int:
+    """Uniforms drawn per episode at reset (the same count with or without randomization)."""
+    return _Columns(n_coils, n_sources).total
+
+
+class _Columns:
+    """Where each quantity sits in a reset block of uniforms."""
+
+    def __init__(self, n_coils: int, n_sources: int) -> None:
+        sizes = {
+            "radius": 1,
+            "weight": 1,
+            "drag": 1,
+            "force": 1,
+            "lag": 1,
+            "src_pos": 3 * n_sources,
+            "src_tilt": 3 * n_sources,
+            "src_strength": n_sources,
+            "coupling": n_coils * n_coils,
+            "camera": 4,
+            "spread": 1,
+            "direction": 3,
+            "distance": 1,
+            "drift": 1,
+        }
+        self.slices: dict[str, slice] = {}
+        k = 0
+        for name, size in sizes.items():
+            self.slices[name] = slice(k, k + size)
+            k += size
+        self.total = k
+
+
+def _normal(u: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Standard normals from uniforms in [0, 1) (inverse CDF)."""
+    return ndtri(np.clip(u, 1e-300, 1.0 - 1e-16))
+
+
+def _between(u: NDArray[np.float64], lo_hi: tuple[float, float]) -> NDArray[np.float64]:
+    lo, hi = lo_hi
+    return lo + (hi - lo) * u
 
 
 def _perturbed_sources(
-    system: CoilSystem, rng: np.random.Generator, dr: DomainRandomization
+    system: CoilSystem, dr: DomainRandomization, pos_n: NDArray, tilt_n: NDArray, strength_n: NDArray
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    pos = system.source_positions + rng.normal(scale=dr.calibration_position, size=(len(system.source_positions), 3))
+    """True dipoles (M, S, 3) from the nominal ones and standard normals (M, S, 3), (M, S, 3), (M, S)."""
+    pos = system.source_positions + dr.calibration_position * pos_n
     mom = system.source_moments
     strength = np.linalg.norm(mom, axis=1, keepdims=True)
     direction = mom / np.where(strength > 0, strength, 1.0)
-    tilt = rng.normal(scale=dr.calibration_direction, size=direction.shape)
-    tilt -= np.sum(tilt * direction, axis=1, keepdims=True) * direction  # perpendicular: a small rotation
+    tilt = dr.calibration_direction * tilt_n
+    tilt -= np.sum(tilt * direction, axis=-1, keepdims=True) * direction  # perpendicular: a small rotation
     direction = direction + tilt
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    strength = strength * (1.0 + rng.normal(scale=dr.calibration_strength, size=strength.shape))
+    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+    strength = strength * (1.0 + dr.calibration_strength * strength_n[..., None])
     return pos, direction * strength
 
 
-def sample_episode(
-    rng: np.random.Generator,
+def sample_episodes(
+    u: NDArray[np.float64],
     system: CoilSystem,
     sample: SphereSample,
     actuator: ActuatorParams,
     camera: CameraNoise,
     trial: TrialVariation,
-    start: NDArray[np.float64],
     domain: DomainRandomization | None = None,
-) -> EpisodeParams:
-    """Draw one episode's true parameters.
+) -> EpisodeDraws:
+    """The true parameters of M episodes from their reset blocks ``u`` (M, :func:`reset_draws`).
 
-    The draws happen in a fixed order so that equal seeds give equal episodes in
-    the single and the batched environment.
+    Without ``domain`` the randomization columns are drawn but unused, so a
+    trial's stream does not depend on whether randomization is on.
     """
+    m = u.shape[0]
+    n, s = system.n_coils, len(system.source_positions)
+    col = _Columns(n, s).slices
+    ones = np.ones(m)
     coupling = system.coupling if actuator.coupling is None else np.asarray(actuator.coupling, dtype=float)
-    radius, weight, drag, force, lag = sample.radius, sample.weight, 1.0, 1.0, actuator.lag
-    src_pos, src_mom = system.source_positions, system.source_moments
-    cam = camera
-    if domain is not None:
-        radius = rng.uniform(*domain.radius)
-        weight = rng.uniform(*domain.weight)
-        drag = rng.uniform(*domain.drag_scale)
-        force = math.exp(rng.uniform(math.log(domain.force_scale[0]), math.log(domain.force_scale[1])))
-        lag = rng.uniform(*domain.lag)
-        src_pos, src_mom = _perturbed_sources(system, rng, domain)
-        n = system.n_coils
-        off = rng.normal(scale=domain.coupling, size=(n, n))
-        off[-1, :] *= 3.0
-        off[:, -1] *= 3.0
-        np.fill_diagonal(off, 0.0)
-        coupling = coupling + off
-        cam = CameraNoise(
-            pixel_std=rng.uniform(*domain.pixel_std),
-            dropout=rng.uniform(*domain.dropout),
-            outlier=rng.uniform(*domain.outlier),
-            outlier_std=camera.outlier_std,
-            latency_frames=int(rng.integers(domain.latency_frames[0], domain.latency_frames[1] + 1)),
+    coupling = np.broadcast_to(coupling, (m, n, n)).copy()
+    if domain is None:
+        radius, weight, drag = sample.radius * ones, sample.weight * ones, ones.copy()
+        force, lag = ones.copy(), actuator.lag * ones
+        src_pos = np.broadcast_to(system.source_positions, (m, s, 3)).copy()
+        src_mom = np.broadcast_to(system.source_moments, (m, s, 3)).copy()
+        pixel = camera.pixel_std * ones
+        dropout, outlier = camera.dropout * ones, camera.outlier * ones
+        latency = np.full(m, int(camera.latency_frames), dtype=np.int64)
+    else:
+        radius = _between(u[:, col["radius"]][:, 0], domain.radius)
+        weight = _between(u[:, col["weight"]][:, 0], domain.weight)
+        drag = _between(u[:, col["drag"]][:, 0], domain.drag_scale)
+        log_f = _between(u[:, col["force"]][:, 0], (math.log(domain.force_scale[0]), math.log(domain.force_scale[1])))
+        force = np.exp(log_f)
+        lag = _between(u[:, col["lag"]][:, 0], domain.lag)
+        src_pos, src_mom = _perturbed_sources(
+            system,
+            domain,
+            _normal(u[:, col["src_pos"]]).reshape(m, s, 3),
+            _normal(u[:, col["src_tilt"]]).reshape(m, s, 3),
+            _normal(u[:, col["src_strength"]]),
         )
-    nominal_weight = weight * (1.0 + rng.uniform(-trial.weight_spread, trial.weight_spread))
-    direction = rng.normal(size=3)
-    direction /= np.linalg.norm(direction)
-    offset = direction * trial.start_radius * rng.uniform() ** (1.0 / 3.0)
-    scaled = SphereSample(radius, sample.conductivity, nominal_weight, sample.fluid_density, sample.viscosity)
-    return EpisodeParams(
-        weight=nominal_weight,
+        pattern = cross_coupling(n, strength=1.0) - np.eye(n)  # the coupling rule: 3x for the last coil
+        coupling = coupling + domain.coupling * pattern * _normal(u[:, col["coupling"]]).reshape(m, n, n)
+        cam = u[:, col["camera"]]
+        pixel = _between(cam[:, 0], domain.pixel_std)
+        dropout = _between(cam[:, 1], domain.dropout)
+        outlier = _between(cam[:, 2], domain.outlier)
+        lo, hi = domain.latency_frames
+        latency = np.minimum(lo + np.floor(cam[:, 3] * (hi - lo + 1)), hi).astype(np.int64)
+    nominal_weight = weight * (1.0 + trial.weight_spread * (2.0 * u[:, col["spread"]][:, 0] - 1.0))
+    direction = _normal(u[:, col["direction"]])
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
+    offset = direction * (trial.start_radius * u[:, col["distance"]] ** (1.0 / 3.0))
+    return EpisodeDraws(
         weight_nominal=nominal_weight,
+        drift_normal=_normal(u[:, col["drift"]][:, 0]),
         radius=radius,
-        mass=scaled.mass,
+        mass=inertial_mass(radius, sample.fluid_density),
         drag_scale=drag,
         force_scale=force,
         lag=lag,
-        slew_rate=actuator.slew_rate,
+        slew_rate=actuator.slew_rate * ones,
         coupling=coupling,
         source_positions=src_pos,
         source_moments=src_mom,
-        camera=cam,
-        start=np.asarray(start, dtype=float) + offset,
+        pixel_std=pixel,
+        dropout=dropout,
+        outlier=outlier,
+        outlier_std=camera.outlier_std * ones,
+        latency_frames=latency,
+        start_offset=offset,
     )

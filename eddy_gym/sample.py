@@ -24,6 +24,7 @@ __all__ = [
     "WATER_DENSITY",
     "WATER_VISCOSITY",
     "drag_force",
+    "inertial_mass",
     "drag_coefficient",
     "stokes_drag_coefficient",
 ]
@@ -68,11 +69,17 @@ class SphereSample:
     @property
     def mass(self) -> float:
         """Inertial mass: displaced water plus added mass 0.5 rho V (kg)."""
-        return 1.5 * self.fluid_density * self.volume
+        return float(inertial_mass(self.radius, self.fluid_density))
 
     def alpha(self, frequency: float) -> float:
         """alpha = Re(g)/2 at the drive frequency (A m^2/T)."""
         return float(sphere_alpha(self.radius, self.conductivity, frequency))
+
+
+def inertial_mass(radius: ArrayLike, fluid_density: float = WATER_DENSITY) -> NDArray[np.float64]:
+    """Inertial mass of a nearly neutrally buoyant sphere (kg): the displaced fluid's mass plus the
+    added mass 0.5 rho V, i.e. 1.5 rho (4/3) pi a^3 for radius a (m)."""
+    return 1.5 * fluid_density * (4.0 / 3.0 * math.pi * np.asarray(radius, dtype=float) ** 3)
 
 
 def stokes_drag_coefficient(radius: float, viscosity: float = WATER_VISCOSITY) -> float:

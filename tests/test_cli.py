@@ -107,10 +107,12 @@ def test_islands_prints_the_table_of_the_islands_found(capsys: pytest.CaptureFix
     ("argv", "message"),
     [
         (["evaluate", "--system", "6coil"], "unknown coil system '6coil'"),
-        (["evaluate", "--strategy", "fastest"], "unknown strategy 'fastest'"),
+        (["evaluate", "--strategy", "fastest"], "invalid choice: 'fastest'"),
         (["evaluate", "--policy", "models/none.zip"], "unknown policy 'models/none.zip'"),
-        (["evaluate", "--trials", "-2"], "--trials must be >= 1"),
-        (["evaluate", "--trajectory", "spiral"], "unknown trajectory 'spiral'"),
+        (["evaluate", "--trials", "-2"], "--trials must be in [1, 10000], got -2"),
+        (["evaluate", "--trials", "100001"], "--trials must be in [1, 10000], got 100001"),
+        (["evaluate", "--seed", "-1"], "--seed must be in [0,"),
+        (["evaluate", "--trajectory", "spiral"], "invalid choice: 'spiral'"),
         (["islands", "--at", "0,0,90"], "outside the workspace"),
     ],
 )

@@ -80,7 +80,7 @@ def run_hold(gate: bool, outliers: float, seconds: float = 20.0):
         obs, _, terminated, _, info = env.step(action)
         assert not terminated
         if k > 150:
-            err_est.append(np.linalg.norm(policy.estimate[:3] - info["position"]))
+            err_est.append(np.linalg.norm(policy.position_estimate()[0] - info["position"]))
             err_meas.append(np.linalg.norm(info["measurement"] - info["position"]))
     return np.sqrt(np.mean(np.square(err_est))), np.sqrt(np.mean(np.square(err_meas))), policy.controller.ekf.n_rejected
 

@@ -13,7 +13,7 @@ from gymnasium.utils.env_checker import check_env
 
 import eddy_gym
 from eddy_gym.actuators import ActuatorParams
-from eddy_gym.randomization import DomainRandomization, TrialVariation, sample_episode
+from eddy_gym.randomization import DomainRandomization, TrialVariation, reset_draws, sample_episodes
 from eddy_gym.sample import SphereSample
 from eddy_gym.sensors import CameraNoise
 
@@ -39,12 +39,13 @@ def test_sb3_check_env_passes(env_id: str) -> None:
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_defaults_of_make(env_id: str) -> None:
     env = gym.make(env_id)
-    assert env.spec.max_episode_steps == 3270  # 109 s x 30 Hz
     inner = env.unwrapped
+    assert env.spec.max_episode_steps is None  # the env truncates itself at its trajectory's end
+    assert inner.max_episode_steps == 3270  # 109 s x 30 Hz
     n = 5 if "5coil" in env_id else 4
     assert env.action_space == gym.spaces.Box(-1, 1, (n,), np.float32)
     assert env.observation_space.shape == (18 + n,) and env.observation_space.dtype == np.float32
-    assert inner.trajectory.name == "cube" and inner.sim.domain is None and inner.sim.control_hz == 30
+    assert inner.trajectory.name == "cube" and inner.sim.domain is None and inner.control_hz == 30
     assert inner.metadata["render_fps"] == 30 and set(inner.metadata["render_modes"]) == {"rgb_array", "human"}
 
 
@@ -105,11 +106,11 @@ def test_out_of_range_actions_are_clipped() -> None:
     [
         ({"trajectory": "spiral"}, r"unknown trajectory 'spiral'; choose one of \['cube', 'hold', 'random'\]"),
         ({"system": "3coil"}, r"unknown coil system '3coil'.*\['4coil', '5coil'\]"),
-        ({"control_hz": -5}, "control_hz must be finite and > 0"),
+        ({"control_hz": -5}, r"control_hz must be finite and in \(0, 10000\] Hz"),
         ({"force_convention": "double"}, r"unknown force convention 'double'; choose one of \['correct', 'paper'\]"),
-        ({"randomize": "yes"}, "randomize must be a bool or a DomainRandomization"),
+        ({"randomize": "yes"}, r"randomize must be a bool, one of \['default', 'wide'\] or a DomainRandomization"),
         ({"render_mode": "ascii"}, r"unknown render_mode 'ascii'; choose one of \['rgb_array', 'human'\]"),
-        ({"substeps": 0}, "substeps must be >= 1"),
+        ({"substeps": 0}, r"substeps must be an integer in \[1, 1000\]"),
     ],
 )
 def test_bad_arguments_raise_listing_valid_choices(kwargs: dict, message: str) -> None:
@@ -206,20 +207,54 @@ def test_domain_randomization_samples_cover_their_ranges() -> None:
     dr = DomainRandomization()
     system = eddy_gym.load_system("5coil")
     nominal = system.source_positions
-    parts = (SphereSample(), ActuatorParams(), CameraNoise(), TrialVariation(), system.workspace_center)
-    rng = np.random.default_rng(0)
-    episodes = [sample_episode(rng, system, *parts, domain=dr) for _ in range(60)]
-    scales = [ep.force_scale for ep in episodes]
-    radii = [ep.radius for ep in episodes]
-    lags = [ep.lag for ep in episodes]
-    moved = [np.abs(ep.source_positions - nominal).max() for ep in episodes]
-    assert 0.5 <= min(scales) < 0.65 and 1.6 < max(scales) <= 2.0
-    assert dr.radius[0] <= min(radii) and max(radii) <= dr.radius[1]
-    assert {ep.camera.latency_frames for ep in episodes} == {1, 2} and min(lags) >= 0.05 and max(lags) <= 0.2
+    parts = (SphereSample(), ActuatorParams(), CameraNoise(), TrialVariation())
+    u = np.random.default_rng(0).random((60, reset_draws(system.n_coils, len(nominal))))
+    ep = sample_episodes(u, system, *parts, domain=dr)
+    moved = np.abs(ep.source_positions - nominal).max(axis=(1, 2))
+    assert 0.5 <= ep.force_scale.min() < 0.65 and 1.6 < ep.force_scale.max() <= 2.0
+    assert dr.radius[0] <= ep.radius.min() and ep.radius.max() <= dr.radius[1]
+    assert set(ep.latency_frames.tolist()) == {1, 2} and ep.lag.min() >= 0.05 and ep.lag.max() <= 0.2
     assert 5e-4 < np.median(moved) < 6e-3
-    plain = sample_episode(rng, system, *parts)
-    np.testing.assert_array_equal(plain.source_positions, nominal)
-    assert plain.force_scale == 1.0
+    off = ep.coupling - np.eye(5)
+    assert np.std(off[:, -1, :-1]) > 2.0 * np.std(off[:, :-1, :-1])  # the last coil couples 3x more
+    plain = sample_episodes(u, system, *parts)
+    np.testing.assert_array_equal(plain.source_positions[0], nominal)
+    assert np.all(plain.force_scale == 1.0) and np.all(plain.coupling == np.eye(5))
+    spread = plain.weight_nominal / SphereSample().weight - 1.0
+    assert np.abs(spread).max() <= TrialVariation().weight_spread and np.ptp(spread) > 0.1
+
+
+def test_wide_randomization_is_wider_than_the_default() -> None:
+    system = eddy_gym.load_system("5coil")
+    u = np.random.default_rng(1).random((400, reset_draws(system.n_coils, len(system.source_positions))))
+    parts = (SphereSample(), ActuatorParams(), CameraNoise(), TrialVariation())
+    narrow = sample_episodes(u, system, *parts, domain=DomainRandomization())
+    wide = sample_episodes(u, system, *parts, domain=DomainRandomization.wide())
+    assert 0.008 <= wide.radius.min() < 0.0085 and 0.0115 < wide.radius.max() <= 0.012
+    assert set(wide.latency_frames.tolist()) == {1, 2, 3}
+    assert np.std(wide.source_positions - system.source_positions) > 2.5 * np.std(
+        narrow.source_positions - system.source_positions
+    )
+
+
+def test_episode_length_follows_the_control_rate() -> None:
+    assert gym.make("EddySphere-5coil-v0", control_hz=60).unwrapped.max_episode_steps == 6540  # 109 s at 60 Hz
+    vec = gym.make_vec("EddySphere-5coil-v0", num_envs=2, vectorization_mode="vector_entry_point", control_hz=60)
+    assert vec.unwrapped.sim.max_steps == 6540
+    tank = eddy_gym.CoilSystem(
+        "tank", eddy_gym.load_system("5coil").coils, workspace=np.array([[-1.0, 1], [-1, 1], [-1, 1]])
+    )
+    env = gym.make(
+        "EddySphere-5coil-v0",
+        system=tank,
+        trajectory="hold",
+        trajectory_kwargs={"point": [0, 0, 0.5], "duration": 11.0},
+        control_hz=60,
+    )
+    env.reset(seed=0)
+    for k in range(660):  # 11 s at 60 Hz, and not one step more
+        _, _, terminated, truncated, _ = env.step(np.zeros(5, np.float32))
+        assert truncated == (k == 659) and not terminated
 
 
 def plant_force_errors(randomize: bool, seeds: range, alpha: float) -> tuple[np.ndarray, np.ndarray]:

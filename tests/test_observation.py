@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
 import eddy_gym
-from eddy_gym.observation import MeasurementTracker, ObservationLayout
+from baselines import PidSqpPolicy
+from eddy_gym.observation import MeasurementTracker, ObservationLayout, Observer
+from eddy_gym.randomization import DomainRandomization
+from eddy_gym.sensors import CameraNoise
 
 
 @pytest.fixture()
@@ -34,26 +38,50 @@ def test_layout_names_contiguous_slices(layout: ObservationLayout) -> None:
     assert layout.space().shape == (23,)
 
 
-def test_build_then_decode_returns_the_si_inputs(layout: ObservationLayout, rng: np.random.Generator) -> None:
-    n = 6
+@pytest.mark.parametrize("system", ["5coil", "4coil"])
+@pytest.mark.parametrize("extras", [(), (("force_request", 3, 1e-4), ("estimate", 6, 0.01))])
+def test_build_then_decode_returns_every_si_input(system: str, extras: tuple, rng: np.random.Generator) -> None:
+    s = eddy_gym.load_system(system)
+    layout = ObservationLayout(s.n_coils, s.workspace_center, s.current_limit).with_extras(extras)
+    nc, n = s.n_coils, 6
     meas = layout.centre + rng.uniform(-0.02, 0.02, (n, 3))
     ref = layout.centre + rng.uniform(-0.02, 0.02, (n, 3))
     vel, rvel = rng.uniform(-0.01, 0.01, (n, 3)), rng.uniform(-0.003, 0.003, (n, 3))
-    cur = rng.uniform(-100, 100, (n, 5))
+    cur = rng.uniform(-100, 100, (n, nc))
     age, fresh, t = rng.uniform(0, 1, n), rng.uniform(size=n) > 0.5, rng.uniform(0, 100, n)
-    obs = layout.build(meas, vel, ref, rvel, cur, age, fresh, t)
-    assert obs.dtype == np.float32 and obs.shape == (n, 23)
+    extra_values = {name: rng.uniform(-0.5, 0.5, (n, size)) * scale for name, size, scale in extras}
+    obs = layout.build(meas, vel, ref, rvel, cur, age, fresh, t, extra_values)
+    assert obs.dtype == np.float32 and obs.shape == (n, 18 + nc + sum(e[1] for e in extras))
     d = layout.decode(obs)
-    for name, value in [
-        ("meas_pos", meas),
-        ("meas_vel", vel),
-        ("ref_pos", ref),
-        ("ref_vel", rvel),
-        ("pos_error", ref - meas),
-    ]:
-        np.testing.assert_allclose(d[name], value, atol=1e-8)
-    np.testing.assert_allclose(d["currents"], cur, rtol=1e-6)
-    np.testing.assert_array_equal(d["meas_fresh"] == 1.0, fresh)
+    expected = {
+        "meas_pos": meas, "meas_vel": vel, "ref_pos": ref, "ref_vel": rvel, "pos_error": ref - meas,
+        "currents": cur, "meas_age": age, "meas_fresh": fresh.astype(float), "time": t, **extra_values,
+    }  # fmt: skip
+    assert set(d) == set(expected)  # every field is decoded, none skipped
+    for name, value in expected.items():
+        scale = dict((f[0], f[2]) for f in layout.fields)[name]
+        np.testing.assert_allclose(d[name], value, rtol=1e-6, atol=2e-7 * scale * 10, err_msg=name)
+
+
+def test_the_compiled_fill_reads_its_offsets_from_the_layout() -> None:
+    """Core fields land where the layout's slices say, with or without extra fields after them."""
+    s = eddy_gym.load_system("5coil")
+    plain = ObservationLayout(s.n_coils, s.workspace_center, s.current_limit)
+    wide = plain.with_extras([("force_request", 3, 1e-4)])
+    args = (
+        np.array([[0.001, 0.002, 0.03]]), np.array([[0.001, 0, 0]]), np.array([[0, 0, 0.025]]),
+        np.array([[0, 0.002, 0]]), np.array([[10.0, 20, 30, 40, 50]]), np.array([0.1]), np.array([True]),
+        np.array([12.0]),
+    )  # fmt: skip
+    a, b = plain.build(*args), wide.build(*args, {"force_request": [[1e-5, 0, -1e-5]]})
+    np.testing.assert_array_equal(b[0, : plain.size], a[0])
+    np.testing.assert_allclose(b[0, wide.slices["force_request"]], [0.1, 0, -0.1], rtol=1e-6)
+    for name in ("meas_pos", "currents", "time"):
+        np.testing.assert_array_equal(plain.core_offsets[list(plain.slices).index(name)], plain.slices[name].start)
+    with pytest.raises(ValueError, match="unknown extra observation field 'nope'"):
+        wide.build(*args, {"nope": [[0.0]]})
+    with pytest.raises(ValueError, match="names must be unique"):
+        plain.with_extras([("time", 1, 1.0)])
 
 
 def test_build_clips_to_the_space(layout: ObservationLayout) -> None:
@@ -84,17 +112,95 @@ def test_tracker_velocity_age_and_dropouts() -> None:
     assert tr.age[0] == 0.0
 
 
-def test_env_tracking_equals_the_reference_tracker() -> None:
-    """The compiled step keeps the same last/velocity/age as MeasurementTracker fed the delivered frames."""
-    env = eddy_gym.EddySphereEnv("5coil", camera_noise=eddy_gym.sensors.CameraNoise(dropout=0.3, latency_frames=2))
-    sim = env.sim
-    env.reset(seed=4)
-    ref = MeasurementTracker(1)
-    ref.reset(np.array([True]), sim.tracker.last[0].copy(), bool(sim.tracker.fresh[0]))
-    for _ in range(40):
-        env.step(np.array([0.2, 0, 0, 0, 0.5], np.float32))
-        lat = sim.latency[0]
-        ref.update(sim.t[0], sim.meas_buf[0, lat][None], sim.valid_buf[0, lat][None])
-        np.testing.assert_allclose(sim.tracker.last[0], ref.last[0], rtol=1e-12)
-        np.testing.assert_allclose(sim.tracker.vel[0], ref.vel[0], rtol=1e-9, atol=1e-12)
-        assert sim.tracker.age[0] == pytest.approx(ref.age[0]) and sim.tracker.fresh[0] == ref.fresh[0]
+def rebuild_with_observer(env_obs: list, infos: list, layout: ObservationLayout, first_position) -> None:
+    """Feed an Observer what the bridge would have and compare with every env observation."""
+    obs = Observer(layout)
+    obs.reset(0.0, first_position)
+    for k, info in enumerate(infos):
+        got = obs.observe(
+            info["time"], info["camera_measurement"], info["reference"], info["reference_velocity"],
+            info["currents_commanded"],
+        )  # fmt: skip
+        np.testing.assert_array_equal(got, env_obs[k], err_msg=f"update {k + 1}")
+
+
+@pytest.mark.parametrize("randomize", [False, True])
+def test_the_observer_rebuilds_every_single_env_observation(randomize: bool) -> None:
+    noise = CameraNoise(dropout=0.3, outlier=0.05, latency_frames=1)
+    dr = DomainRandomization(dropout=(0.2, 0.4), outlier=(0.02, 0.05), latency_frames=(1, 3))
+    env = gym.make("EddySphere-5coil-v0", camera_noise=noise, randomize=dr if randomize else False)
+    layout = env.unwrapped.layout
+    policy = PidSqpPolicy("5coil", "min-delta")  # keeps the sample in the water, so episodes run long
+    misses = 0
+    for seed in range(3):
+        first, info0 = env.reset(seed=seed)
+        observations, infos = [], []
+        o = first
+        for k in range(200):
+            action, _ = policy.predict(o, episode_start=k == 0)
+            o, _, terminated, truncated, info = env.step(action)
+            observations.append(o)
+            infos.append(info)
+            misses += int(np.isnan(info["camera_measurement"]).any())
+            if terminated or truncated:
+                break
+        rebuild_with_observer(observations, infos, layout, info0["measurement"])
+    assert misses > 20  # frames with no position (dropouts) were exercised
+
+
+def test_the_observer_starts_from_the_decoded_first_observation() -> None:
+    """From the first observation's decoded position (float32-rounded), the rebuild agrees to float32 precision."""
+    env = gym.make("EddySphere-5coil-v0")
+    layout = env.unwrapped.layout
+    first, _ = env.reset(seed=3)
+    obs = Observer(layout)
+    obs.reset(0.0, layout.decode(first)["meas_pos"])
+    for _ in range(60):
+        o, _, _, _, info = env.step(np.array([0, 0, 0, 0, 0.6], np.float32))
+        got = obs.observe(
+            info["time"], info["camera_measurement"], info["reference"], info["reference_velocity"],
+            info["currents_commanded"],
+        )  # fmt: skip
+        np.testing.assert_allclose(got, o, rtol=0, atol=2e-5)
+
+
+@pytest.mark.parametrize("randomize", [False, True])
+def test_the_observer_rebuilds_every_batched_observation_through_autoresets(randomize: bool) -> None:
+    n = 4
+    vec = gym.make_vec(
+        "EddySphere-5coil-v0", num_envs=n, vectorization_mode="vector_entry_point",
+        camera_noise=CameraNoise(dropout=0.15, outlier=0.05), randomize=randomize,
+    )  # fmt: skip
+    layout = vec.unwrapped.layout
+    obs, info = vec.reset(seed=10)
+    observers = [Observer(layout) for _ in range(n)]
+    for i in range(n):
+        observers[i].reset(0.0, info["measurement"][i])
+    rng = np.random.default_rng(1)
+    restarted = np.zeros(n, bool)
+    resets = 0
+    for _ in range(200):
+        actions = rng.uniform(-0.4, 0.6, (n, 5)).astype(np.float32)
+        actions[0] = 0.0  # trial 0 sinks and autoresets
+        obs, _, terminated, truncated, info = vec.step(actions)
+        for i in range(n):
+            if restarted[i]:  # NEXT_STEP autoreset: this observation is the new episode's first
+                observers[i].reset(0.0, info["measurement"][i])
+                resets += 1
+                continue
+            got = observers[i].observe(
+                info["time"][i], info["camera_measurement"][i], info["reference"][i],
+                info["reference_velocity"][i], info["currents_commanded"][i],
+            )  # fmt: skip
+            np.testing.assert_array_equal(got, obs[i])
+        restarted = terminated | truncated
+    assert resets >= 1
+
+
+def test_the_observer_refuses_use_before_reset_and_bad_positions() -> None:
+    s = eddy_gym.load_system("5coil")
+    obs = Observer(ObservationLayout(s.n_coils, s.workspace_center, s.current_limit))
+    with pytest.raises(RuntimeError, match="reset"):
+        obs.observe(0.0, [0, 0, 0.025], [0, 0, 0.025], [0, 0, 0], np.zeros(5))
+    with pytest.raises(ValueError, match="finite"):
+        obs.reset(0.0, [np.nan, 0, 0])

@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 import eddy_gym
-from eddy_gym.envs.step_kernel import triangulate_one
+from eddy_gym.envs.stages import triangulate_one
 from eddy_gym.sensors import (
     CameraArrays,
     PinholeCamera,

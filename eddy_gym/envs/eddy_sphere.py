@@ -99,6 +99,12 @@ class EddySphereEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.observation_space = self.layout.space()
         self._renderer = None
         self._started = False
+        self._terminated = False
+
+    @property
+    def control_hz(self) -> float:
+        """Control rate (Hz)."""
+        return self.sim.control_hz
 
     @property
     def max_episode_steps(self) -> int:
@@ -115,6 +121,7 @@ class EddySphereEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         super().reset(seed=seed)
         res = self.sim.reset(np.ones(1, dtype=bool), [self.np_random], options)
         self._started = True
+        self._terminated = False
         if self._renderer is not None:
             self._renderer.clear_trail()
         if self.render_mode == "human":
@@ -124,13 +131,17 @@ class EddySphereEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def step(self, action: NDArray[np.floating]) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         if not self._started:
             raise RuntimeError("call reset() before step()")
+        if self._terminated:
+            raise RuntimeError("the episode has terminated (the sample was lost): call reset() before step()")
         a = np.asarray(action, dtype=float)
         if a.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
         res = self.sim.step(a[None, :], [self.np_random])
         if self.render_mode == "human":
             self.render()
-        return res.obs[0], float(res.reward[0]), bool(res.terminated[0]), bool(res.truncated[0]), self.sim.trial_info(0)
+        terminated = bool(res.terminated[0])
+        self._terminated = terminated
+        return res.obs[0], float(res.reward[0]), terminated, bool(res.truncated[0]), self.sim.trial_info(0)
 
     def render(self) -> NDArray[np.uint8] | None:
         if self.render_mode is None:

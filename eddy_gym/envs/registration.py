@@ -1,10 +1,15 @@
-"""Registers ``EddySphere-5coil-v0`` and ``EddySphere-4coil-v0`` with Gymnasium."""
+"""Registers ``EddySphere-5coil-v0`` and ``EddySphere-4coil-v0`` with Gymnasium.
+
+No ``max_episode_steps`` is registered: the environment truncates itself at the
+end of its trajectory (duration x control rate updates, e.g. 3270 for the cube
+at 30 Hz and 6540 at 60 Hz), so the episode follows the rate and the
+trajectory for ``gymnasium.make`` and ``gymnasium.make_vec`` alike.  Passing
+``max_episode_steps=N`` still truncates earlier.
+"""
 
 from __future__ import annotations
 
 import gymnasium as gym
-
-from eddy_gym.trajectories import CUBE_DURATION
 
 __all__ = ["ENV_IDS", "register_envs"]
 
@@ -21,6 +26,5 @@ def register_envs() -> None:
             id=env_id,
             entry_point="eddy_gym.envs.eddy_sphere:EddySphereEnv",
             vector_entry_point="eddy_gym.envs.vector:EddySphereVectorEnv",
-            max_episode_steps=int(round(CUBE_DURATION * CONTROL_HZ)),
             kwargs={"system": system, "trajectory": "cube", "randomize": False, "control_hz": CONTROL_HZ},
         )

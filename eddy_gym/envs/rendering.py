@@ -31,10 +31,6 @@ class Renderer:
     """
 
     def __init__(self, sim: EddySimulation, human: bool = False, size: tuple[float, float] = (8.0, 4.0)) -> None:
-        import matplotlib
-
-        if not human:
-            matplotlib.use("Agg", force=False)
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
 
@@ -68,7 +64,7 @@ class Renderer:
     def draw(self, i: int = 0) -> NDArray[np.uint8]:
         sim = self.sim
         p = sim.pos[i] * 1e3
-        ref = sim.ref_pos[i] * 1e3 if hasattr(sim, "ref_pos") else p
+        ref = sim.ref_pos[i] * 1e3
         self.trail.append(p.copy())
         trail = np.array(self.trail)
         f = sim.force[i]

@@ -1,17 +1,18 @@
 """`EddySimulation`: N water-bath trials stepped together; the one code path of both environments.
 
 The single environment is an ``EddySimulation`` with N = 1; the batched vector
-environment uses the same class with N >= 1.  One control update:
-
-1. commanded currents = clipped action x current limit; coil targets = coupling @ commanded, saturated;
-2. the plant advances one control period (RK4, exact current lag, see :mod:`eddy_gym.dynamics`);
-3. the true weight drifts; the cameras capture the new position (noise, dropouts, outliers);
-   the detection triangulated ``latency_frames`` updates ago is delivered;
-4. reference, lost check, coil-switch flag, reward, observation.
+environment uses the same class with N >= 1.  The state lives in the named
+groups of :mod:`eddy_gym.envs.state` (plant, episode parameters, sensors,
+bookkeeping, constants); one control update is the compiled driver
+:func:`eddy_gym.envs.stages.step`, which runs the stages in order (coil
+targets, plant, weight drift, detections, delay line, tracker, switch
+detector, lost check, reward, observation).
 
 Randomness: each trial has its own ``numpy.random.Generator`` (the env's
-``np_random``); a reset draws the episode parameters, a step draws a fixed
-block of numbers, so equal seeds give equal trials in either environment.
+``np_random``); a reset draws one fixed-size block of uniforms per trial
+(:func:`eddy_gym.randomization.reset_draws`, plus one camera frame), a step
+draws a fixed block of numbers, so equal seeds give equal trials in either
+environment.
 """
 
 from __future__ import annotations
@@ -23,22 +24,50 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from eddy_gym.actuators import ActuatorParams, coil_targets
+from eddy_gym.actuators import ActuatorParams
 from eddy_gym.calibration import CoilSystem, load_system
-from eddy_gym.dynamics import integrate_period
-from eddy_gym.envs.step_kernel import n_uniforms, sense_and_score
+from eddy_gym.envs import stages
+from eddy_gym.envs.state import SimState
 from eddy_gym.metrics import SWING_FRACTION, SWING_WINDOW
-from eddy_gym.observation import MeasurementTracker, ObservationLayout
+from eddy_gym.observation import CORE_FIELDS, ObservationLayout
 from eddy_gym.physics import convention_factor, sphere_alpha
-from eddy_gym.randomization import DomainRandomization, EpisodeParams, TrialVariation, sample_episode
+from eddy_gym.policy import actions_to_currents
+from eddy_gym.randomization import (
+    DomainRandomization,
+    TrialVariation,
+    domain_randomization,
+    reset_draws,
+    sample_episodes,
+)
 from eddy_gym.sample import SphereSample
-from eddy_gym.sensors import CameraArrays, CameraNoise, PinholeCamera, rig_cameras, simulate_detections, triangulate
+from eddy_gym.sensors import CameraArrays, CameraNoise, PinholeCamera, rig_cameras
 from eddy_gym.trajectories import TRAJECTORIES, Trajectory, make_trajectory
 
-__all__ = ["EddySimulation", "RewardWeights", "StepResult", "RANDOM_BLOCK"]
+__all__ = ["EddySimulation", "RewardWeights", "StepResult", "RANDOM_BLOCK", "INFO_KEYS", "RESET_OPTIONS"]
 
 RANDOM_BLOCK = 64
 """Updates' worth of uniforms drawn per Generator call."""
+
+INFO_KEYS = (
+    "time",
+    "position",
+    "velocity",
+    "reference",
+    "reference_velocity",
+    "currents",
+    "currents_commanded",
+    "force",
+    "power",
+    "coil_switch",
+    "lost",
+    "weight",
+    "measurement",
+    "camera_measurement",
+)
+"""The keys of ``info``, single and batched (see :meth:`EddySimulation.trial_info`)."""
+
+RESET_OPTIONS = ("currents", "start", "trajectory", "weight")
+"""The keys ``reset(options=...)`` accepts."""
 
 
 @dataclass(frozen=True)
@@ -71,6 +100,30 @@ class RewardWeights:
         if self.error_scale <= 0:
             raise ValueError(f"error_scale must be > 0 (m), got {self.error_scale!r}")
 
+    def reward(
+        self,
+        error: NDArray[np.float64],
+        commanded: NDArray[np.float64],
+        previous: NDArray[np.float64],
+        lost: NDArray[np.bool_],
+        remaining: NDArray[np.int64],
+        current_limit: float,
+    ) -> NDArray[np.float64]:
+        """The reward (numpy reference of the compiled stage).
+
+        :param error: true 3-D tracking errors (N,) (m); :param commanded, previous: currents (N, n) (A)
+        :param lost: (N,); :param remaining: updates left in the trajectory (N,)
+        """
+        n_i2 = commanded.shape[-1] * current_limit**2
+        err = np.where(np.isfinite(error), np.asarray(error) / self.error_scale, self.error_cap)
+        r = (
+            -self.tracking * np.minimum(err, self.error_cap)
+            - self.power * np.sum(commanded**2, axis=-1) / n_i2
+            - self.current_change * np.sum((commanded - previous) ** 2, axis=-1) / n_i2
+        )
+        penalty = self.loss_penalty + self.tracking * self.error_cap * np.maximum(remaining, 0)
+        return np.where(lost, r - penalty, r)
+
 
 @dataclass
 class StepResult:
@@ -80,6 +133,37 @@ class StepResult:
     truncated: NDArray[np.bool_]
 
 
+class _UniformBlocks:
+    """Each trial's uniforms for the next updates, drawn ``RANDOM_BLOCK`` updates at a time
+    (one Generator call per block, not per update)."""
+
+    def __init__(self, n: int, width: int) -> None:
+        self.block = np.zeros((n, RANDOM_BLOCK, width))
+        self.pos = np.full(n, RANDOM_BLOCK, dtype=np.int64)
+        self.rows = np.arange(n)
+
+    def restart(self, rows: NDArray[np.int64]) -> None:
+        """A new episode starts a new block."""
+        self.pos[rows] = RANDOM_BLOCK
+
+    def next(self, active: NDArray[np.bool_] | None, rngs: list[np.random.Generator]) -> NDArray[np.float64]:
+        """This update's uniforms (N, width); only ``active`` trials (None: all) draw."""
+        pos = self.pos
+        empty = pos >= RANDOM_BLOCK
+        if active is not None:
+            empty &= active
+        if empty.any():
+            for i in np.nonzero(empty)[0]:
+                self.block[i] = rngs[i].random(self.block.shape[1:])
+                pos[i] = 0
+        u = self.block[self.rows, np.minimum(pos, RANDOM_BLOCK - 1)]
+        if active is None:
+            pos += 1
+        else:
+            pos[active] += 1
+        return u
+
+
 class EddySimulation:
     """N independent trials of the sphere in the water bath.
 
@@ -87,7 +171,8 @@ class EddySimulation:
     :param n_envs: number of parallel trials
     :param trajectory: ``"cube"``, ``"hold"``, ``"random"`` or a :class:`Trajectory`
     :param trajectory_kwargs: keyword arguments of the trajectory factory
-    :param randomize: domain randomization: False, True (defaults) or a :class:`DomainRandomization`
+    :param randomize: domain randomization: False, True or ``"default"``, ``"wide"``, or a
+        :class:`DomainRandomization`
     :param control_hz: control rate (Hz)
     :param substeps: RK4 steps per control period
     :param sample, actuator, camera_noise, trial: nominal settings
@@ -102,7 +187,7 @@ class EddySimulation:
         n_envs: int = 1,
         trajectory: str | Trajectory = "cube",
         trajectory_kwargs: dict[str, Any] | None = None,
-        randomize: bool | DomainRandomization = False,
+        randomize: bool | str | DomainRandomization = False,
         control_hz: float = 30.0,
         substeps: int = 2,
         sample: SphereSample | None = None,
@@ -116,30 +201,17 @@ class EddySimulation:
         self.system = load_system(system)
         if self.system.workspace is None:
             raise ValueError(f"system {self.system.name!r} has no workspace; add Workspace_Dimensions to its file")
-        if int(n_envs) < 1:
-            raise ValueError(f"n_envs must be >= 1, got {n_envs!r}")
-        if not (math.isfinite(control_hz) and control_hz > 0):
-            raise ValueError(f"control_hz must be finite and > 0 (Hz), got {control_hz!r}")
-        if int(substeps) < 1:
-            raise ValueError(f"substeps must be >= 1, got {substeps!r}")
+        _check_count("n_envs", n_envs, 1, 1 << 20)
+        _check_count("substeps", substeps, 1, 1000)
+        if not (isinstance(control_hz, (int, float)) and math.isfinite(control_hz) and 0 < control_hz <= 10_000):
+            raise ValueError(f"control_hz must be finite and in (0, 10000] Hz, got {control_hz!r}")
         self.force_factor = convention_factor(force_convention)
         self.force_convention = force_convention
-        if isinstance(trajectory, str) and trajectory not in TRAJECTORIES:
-            raise ValueError(f"unknown trajectory {trajectory!r}; choose one of {sorted(TRAJECTORIES)}")
-        if not isinstance(trajectory, (str, Trajectory)):
-            raise ValueError(
-                f"trajectory must be a name {sorted(TRAJECTORIES)} or a Trajectory, got {type(trajectory).__name__}"
-            )
-        if randomize is True:
-            randomize = DomainRandomization()
-        elif randomize is False or randomize is None:
-            randomize = None
-        elif not isinstance(randomize, DomainRandomization):
-            raise ValueError(f"randomize must be a bool or a DomainRandomization, got {randomize!r}")
-        self.domain: DomainRandomization | None = randomize
+        _check_trajectory(trajectory)
+        self.domain: DomainRandomization | None = domain_randomization(randomize)
         self.n = int(n_envs)
         self.dt = 1.0 / control_hz
-        self.control_hz = control_hz
+        self.control_hz = float(control_hz)
         self.substeps = int(substeps)
         self.sample = sample or SphereSample()
         self.actuator = actuator or ActuatorParams()
@@ -148,73 +220,100 @@ class EddySimulation:
         self.reward_weights = reward or RewardWeights()
         self.cameras = cameras if cameras is not None else rig_cameras(self.system.workspace)
         self.cam = CameraArrays.of(self.cameras)
+        self.limit = self.system.current_limit
+        self.layout = ObservationLayout(self.system.n_coils, self.system.workspace_center, self.limit)
         self.trajectory_spec = trajectory
         self.trajectory_kwargs = dict(trajectory_kwargs or {})
-        # a probe trajectory fixes the episode length (random paths all share the duration)
-        self._set_trajectory(self._make_trajectory(np.random.default_rng(0)))
 
         n, nc, ns = self.n, self.system.n_coils, len(self.system.source_positions)
-        self.limit = self.system.current_limit
-        self.src_coil = self.system.source_coil.astype(np.int64)
-        self.box_lo = self.system.workspace[:, 0].copy()
-        self.box_hi = self.system.workspace[:, 1].copy()
-        self.layout = ObservationLayout(nc, self.system.workspace_center, self.limit)
         lmax = self.camera_noise.latency_frames if self.domain is None else self.domain.latency_frames[1]
-        self.n_cam = len(self.cameras)
-        self.n_rand = n_uniforms(self.n_cam)
-        # state
-        self.t = np.zeros(n)
-        self.k = np.zeros(n, dtype=np.int64)
-        self.pos = np.zeros((n, 3))
-        self.vel = np.zeros((n, 3))
-        self.cur = np.zeros((n, nc))
-        self.cmd = np.zeros((n, nc))
-        self.force = np.zeros((n, 3))
-        self.lost = np.zeros(n, dtype=bool)
-        # per-episode parameters
-        self.weight = np.zeros(n)
-        self.weight_nominal = np.zeros(n)
-        self.radius = np.full(n, self.sample.radius)
-        self.mass = np.ones(n)
-        self.drag_scale = np.ones(n)
-        self.scale = np.zeros(n)
-        self.tau = np.full(n, self.actuator.lag)
-        self.slew = np.full(n, self.actuator.slew_rate)
-        self.coupling = np.broadcast_to(np.eye(nc), (n, nc, nc)).copy()
-        self.src_pos = np.broadcast_to(self.system.source_positions, (n, ns, 3)).copy()
-        self.src_mom = np.broadcast_to(self.system.source_moments, (n, ns, 3)).copy()
-        self.pixel_std = np.zeros(n)
-        self.dropout = np.zeros(n)
-        self.outlier = np.zeros(n)
-        self.outlier_std = np.zeros(n)
-        self.latency = np.zeros(n, dtype=np.int64)
-        self.meas_buf = np.full((n, lmax + 1, 3), np.nan)
-        self.valid_buf = np.zeros((n, lmax + 1), dtype=bool)
-        self.tracker = MeasurementTracker(n)
-        self.switch_window = max(1, int(round(SWING_WINDOW / self.dt)))
-        self.switch_hist = np.zeros((n, self.switch_window, nc))
-        self.switch_count = np.zeros(n, dtype=np.int64)
-        self.contact = np.zeros(n, dtype=bool)
-        self._reward = np.zeros(n)
-        self._terminated = np.zeros(n, dtype=bool)
-        self._truncated = np.zeros(n, dtype=bool)
-        self._switch = np.zeros(n, dtype=bool)
-        self.drift_std = np.zeros(n)
-        self.episode: list[EpisodeParams | None] = [None] * n
+        window = max(1, int(round(SWING_WINDOW / self.dt)))
+        self.n_rand = stages.n_uniforms(len(self.cameras))
+        self.n_reset = reset_draws(nc, ns)
+        self.state = SimState.allocate(n, nc, ns, int(lmax) + 1, window, len(self.cameras), len(CORE_FIELDS))
+        self.plant, self.episode = self.state.plant, self.state.episode
+        self.sensors, self.book, self.const = self.state.sensors, self.state.book, self.state.const
+        self._drift_decay = math.exp(-self.dt / self.trial.drift_time)
+        self._fill_constants()
+        self._blocks = _UniformBlocks(n, self.n_rand)
+        self._alpha_nominal = float(sphere_alpha(self.sample.radius, self.sample.conductivity, self.system.frequency))
+        self._obs = np.zeros((n, self.layout.size), dtype=np.float32)
         self._all = np.ones(n, dtype=bool)
         self._rows = np.arange(n)
-        self._ublock = np.zeros((n, RANDOM_BLOCK, self.n_rand))
-        self._ublock_pos = np.full(n, RANDOM_BLOCK, dtype=np.int64)
-        self._identity_coupling = True
-        self._drift_decay = math.exp(-self.dt / self.trial.drift_time)
+        # a probe trajectory fixes the episode length (random paths all share the duration)
+        self._set_trajectory(self._make_trajectory(np.random.default_rng(0)))
+        self.ref_pos, self.ref_vel = self.reference()
+
+    def _fill_constants(self) -> None:
+        c, w, s = self.const, self.reward_weights, self.sample
+        c["dt"], c["n_sub"], c["mu"], c["rho"] = self.dt, self.substeps, s.viscosity, s.fluid_density
+        c["box_lo"], c["box_hi"] = self.system.workspace[:, 0], self.system.workspace[:, 1]
+        c["drift_decay"] = self._drift_decay
+        c["switch_threshold"] = SWING_FRACTION * self.limit
+        c["w_track"], c["err_scale"], c["err_cap"] = w.tracking, w.error_scale, w.error_cap
+        c["w_power"], c["w_delta"], c["loss_penalty"] = w.power, w.current_change, w.loss_penalty
+        c["n_i2"], c["limit"] = self.system.n_coils * self.limit**2, self.limit
+        c["projections"], c["sizes"] = self.cam.projections, self.cam.sizes
+        c["src_coil"] = self.system.source_coil
+        c["obs_off"], c["centre"] = self.layout.core_offsets, self.layout.centre
+        c["identity_coupling"] = True
+
+    # ------------------------------------------------------------------ state views (SI)
+    @property
+    def t(self) -> NDArray[np.float64]:
+        """Time since each trial's episode start (s), (N,)."""
+        return self.plant["t"]
+
+    @property
+    def k(self) -> NDArray[np.int64]:
+        """Control updates since each trial's episode start, (N,)."""
+        return self.plant["k"]
+
+    @property
+    def pos(self) -> NDArray[np.float64]:
+        """True positions (N, 3) (m)."""
+        return self.plant["pos"]
+
+    @property
+    def vel(self) -> NDArray[np.float64]:
+        """True velocities (N, 3) (m/s)."""
+        return self.plant["vel"]
+
+    @property
+    def cur(self) -> NDArray[np.float64]:
+        """Actual coil currents (N, n) (A)."""
+        return self.plant["cur"]
+
+    @property
+    def cmd(self) -> NDArray[np.float64]:
+        """Last commanded currents (N, n) (A)."""
+        return self.plant["cmd"]
+
+    @property
+    def lost(self) -> NDArray[np.bool_]:
+        return self.plant["lost"]
+
+    @property
+    def radius(self) -> NDArray[np.float64]:
+        return self.episode["radius"]
+
+    @property
+    def force(self) -> NDArray[np.float64]:
+        """Magnetic force at each trial's current state (N, 3) (N)."""
+        return self.plant["force"]
+
+    def episode_record(self, i: int) -> dict[str, Any]:
+        """Trial ``i``'s episode parameters by name (true values, SI; see :mod:`eddy_gym.envs.state`)."""
+        rec = self.episode[i]
+        return {name: np.array(rec[name]) if rec[name].ndim else rec[name].item() for name in self.episode.dtype.names}
 
     # ------------------------------------------------------------------ trajectories
     @property
     def _is_random(self) -> bool:
         return self.trajectory_spec == "random"
 
-    def _make_trajectory(self, rng: np.random.Generator, spec: str | Trajectory | None = None) -> Trajectory:
-        spec = self.trajectory_spec if spec is None else spec
+    def _make_trajectory(self, rng: np.random.Generator) -> Trajectory:
+        spec = self.trajectory_spec
         if isinstance(spec, Trajectory):
             return spec
         return make_trajectory(spec, self.system.workspace, rng=rng, **self.trajectory_kwargs)
@@ -227,17 +326,17 @@ class EddySimulation:
         """The trajectory trial ``i`` follows."""
         return self._trajectories[i]
 
-    def reference(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Reference position and velocity (N, 3) at each trial's current update."""
-        k = np.minimum(self.k, self.max_steps)
+    def reference(self, k: NDArray[np.int64] | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Reference position and velocity (N, 3) at update ``k`` (default: each trial's current one)."""
+        k = np.minimum(self.plant["k"] if k is None else k, self.max_steps)
         if self._shared_table is not None:
             return self._shared_table[0][k], self._shared_table[1][k]
-        rows = np.arange(self.n)
-        return self._ref_pos[rows, k], self._ref_vel[rows, k]
+        return self._ref_pos[self._rows, k], self._ref_vel[self._rows, k]
 
     def _set_trajectory(self, probe: Trajectory) -> None:
         """Fix the episode length and reference tables from a (probe) trajectory."""
-        self.max_steps = int(round(probe.duration * self.control_hz))
+        self.max_steps = max(1, int(round(probe.duration * self.control_hz)))
+        self.const["max_steps"] = self.max_steps
         self._trajectories = [probe] * self.n
         if self._is_random:
             self._shared_table = None
@@ -250,138 +349,107 @@ class EddySimulation:
     def reset(
         self, mask: NDArray[np.bool_], rngs: list[np.random.Generator], options: dict[str, Any] | None = None
     ) -> StepResult:
-        """Start new episodes for the trials in ``mask``; returns the full batch's observation."""
-        options = dict(options or {})
-        unknown = sorted(set(options) - {"start", "trajectory", "currents", "weight"})
-        if unknown:
-            raise ValueError(f"unknown reset options {unknown}; allowed: ['currents', 'start', 'trajectory', 'weight']")
+        """Start new episodes for the trials in ``mask``; returns the full batch's observation.
+
+        :param options: ``start`` (m), ``trajectory`` (name or Trajectory; every trial at once),
+            ``currents`` (A, actual and commanded at t = 0), ``weight`` (true nominal weight, N)
+        :raises ValueError: for an unknown, non-finite or out-of-range option
+        """
+        options = self._check_options(dict(options or {}), mask)
         if "trajectory" in options:
-            spec = options["trajectory"]
-            if isinstance(spec, str) and spec not in TRAJECTORIES:
-                raise ValueError(f"unknown trajectory {spec!r}; choose one of {sorted(TRAJECTORIES)}")
+            self.trajectory_spec = options["trajectory"]
+            self._set_trajectory(self._make_trajectory(rngs[0]))
+        rows = np.nonzero(mask)[0]
+        if len(rows):
+            self._reset_rows(rows, rngs, options)
+        self.const["identity_coupling"] = bool(np.all(self.episode["coupling"] == np.eye(self.system.n_coils)))
+        self.ref_pos, self.ref_vel = self.reference()
+        stages.observe(self.plant, self.sensors, self.const, self.ref_pos, self.ref_vel, self._obs)
+        self.book["switch"][mask] = False
+        return StepResult(self._obs.copy(), np.zeros(self.n), np.zeros(self.n, bool), np.zeros(self.n, bool))
+
+    def _check_options(self, options: dict[str, Any], mask: NDArray[np.bool_]) -> dict[str, Any]:
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        if unknown:
+            raise ValueError(f"unknown reset options {unknown}; allowed: {list(RESET_OPTIONS)}")
+        if "trajectory" in options:
+            _check_trajectory(options["trajectory"])
             if not np.all(mask):
                 raise ValueError("reset(options={'trajectory': ...}) must reset every trial at once")
-            self.trajectory_spec = spec
-            self._set_trajectory(self._make_trajectory(rngs[0]))
-        for i in np.nonzero(mask)[0]:
-            self._reset_one(int(i), rngs[i], options)
-        self._identity_coupling = bool(np.all(self.coupling == np.eye(self.system.n_coils)))
-        pos_ref, vel_ref = self.reference()
-        obs = self._observe(pos_ref, vel_ref)
-        self.ref_pos, self.ref_vel = pos_ref, vel_ref
-        self._switch[mask] = False
-        return StepResult(obs, np.zeros(self.n), np.zeros(self.n, bool), np.zeros(self.n, bool))
-
-    def _reset_one(self, i: int, rng: np.random.Generator, options: dict[str, Any]) -> None:
-        if self._is_random:
-            traj = self._make_trajectory(rng)
-            self._trajectories[i] = traj
-            self._ref_pos[i], self._ref_vel[i] = self._table(traj)
-        traj = self._trajectories[i]
-        ep = sample_episode(
-            rng, self.system, self.sample, self.actuator, self.camera_noise, self.trial, traj.start, self.domain
-        )
         if "start" in options:
             start = np.asarray(options["start"], dtype=float)
             if start.shape != (3,) or not np.all(np.isfinite(start)):
                 raise ValueError(f"reset option 'start' must be a finite 3-vector (m), got {options['start']!r}")
-            ep.start = start
-        margin = ep.radius
-        if np.any(ep.start - margin <= self.box_lo) or np.any(ep.start + margin >= self.box_hi):
-            raise ValueError(
-                f"start {np.round(ep.start * 1e3, 2).tolist()} mm leaves less than one radius to a workspace face"
-            )
+            options["start"] = start
         if "weight" in options:
-            ep.weight = ep.weight_nominal = float(options["weight"])
-        currents = np.zeros(self.system.n_coils)
+            w = options["weight"]
+            if not (isinstance(w, (int, float, np.floating, np.integer)) and math.isfinite(w) and abs(w) <= 1.0):
+                raise ValueError(f"reset option 'weight' must be a finite weight within +-1 N, got {w!r}")
+            options["weight"] = float(w)
         if "currents" in options:
-            currents = np.asarray(options["currents"], dtype=float)
-            if (
-                currents.shape != (self.system.n_coils,)
-                or not np.all(np.isfinite(currents))
-                or np.any(np.abs(currents) > self.limit)
-            ):
+            cur = np.asarray(options["currents"], dtype=float)
+            n = self.system.n_coils
+            if cur.shape != (n,) or not np.all(np.isfinite(cur)) or np.any(np.abs(cur) > self.limit):
                 raise ValueError(
-                    f"reset option 'currents' must be {self.system.n_coils} finite values within +-{self.limit} A, got {options['currents']!r}"
+                    f"reset option 'currents' must be {n} finite values within +-{self.limit:g} A, got {options['currents']!r}"
                 )
-        self.episode[i] = ep
-        self.t[i] = 0.0
-        self.k[i] = 0
-        self.pos[i] = ep.start
-        self.vel[i] = 0.0
-        self.cur[i] = currents
-        self.cmd[i] = currents
-        self.lost[i] = False
-        drift = self.trial.weight_drift * ep.weight_nominal
-        self.weight_nominal[i] = ep.weight_nominal
-        self.weight[i] = ep.weight + drift * rng.standard_normal()
-        self.drift_std[i] = drift * math.sqrt(1.0 - math.exp(-2.0 * self.dt / self.trial.drift_time))
-        self.radius[i] = ep.radius
-        self.mass[i] = ep.mass
-        self.drag_scale[i] = ep.drag_scale
-        alpha = float(sphere_alpha(ep.radius, self.sample.conductivity, self.system.frequency))
-        self.scale[i] = alpha * self.force_factor * ep.force_scale
-        self.tau[i] = ep.lag
-        self.slew[i] = ep.slew_rate
-        self.coupling[i] = ep.coupling
-        self.src_pos[i] = ep.source_positions
-        self.src_mom[i] = ep.source_moments
-        cam = ep.camera
-        self.pixel_std[i], self.dropout[i], self.outlier[i], self.outlier_std[i] = (
-            cam.pixel_std,
-            cam.dropout,
-            cam.outlier,
-            cam.outlier_std,
+            options["currents"] = cur
+        return options
+
+    def _reset_rows(self, rows: NDArray[np.int64], rngs: list[np.random.Generator], options: dict[str, Any]) -> None:
+        """Draw and install new episodes for ``rows`` (vectorised over the rows)."""
+        if self._is_random:
+            for i in rows:
+                traj = self._make_trajectory(rngs[i])
+                self._trajectories[i] = traj
+                self._ref_pos[i], self._ref_vel[i] = self._table(traj)
+        u = np.stack([rngs[i].random(self.n_reset + self.n_rand) for i in rows])
+        d = sample_episodes(
+            u[:, : self.n_reset], self.system, self.sample, self.actuator, self.camera_noise, self.trial, self.domain
         )
-        self.latency[i] = cam.latency_frames
-        # the sample rests at its start: every buffered frame sees it there
-        meas, valid = self._capture(i, rng.random(self.n_rand))
-        self.meas_buf[i] = meas
-        self.valid_buf[i] = valid
-        one = np.zeros(self.n, dtype=bool)
-        one[i] = True
-        self.tracker.reset(one, meas if valid else ep.start, valid)
-        self.switch_hist[i] = 0.0
-        self.switch_count[i] = 0
-        self._ublock_pos[i] = RANDOM_BLOCK  # a new episode starts a new block
-        self.force[i] = 0.0
+        if "start" in options:
+            start = np.broadcast_to(options["start"], (len(rows), 3))
+        else:
+            start = np.stack([self._trajectories[i].start for i in rows]) + d.start_offset
+        margin = d.radius[:, None]
+        bad = np.any(start - margin <= self.const["box_lo"][0], axis=1) | np.any(
+            start + margin >= self.const["box_hi"][0], axis=1
+        )
+        if bad.any():
+            first = start[np.argmax(bad)]
+            raise ValueError(f"start {np.round(first * 1e3, 2).tolist()} mm leaves less than one radius to a workspace face")
+        nominal = np.full(len(rows), options["weight"]) if "weight" in options else d.weight_nominal
+        drift = self.trial.weight_drift * np.abs(nominal)
+        weight = nominal + drift * d.drift_normal  # the drift's stationary distribution
+        currents = options.get("currents", np.zeros(self.system.n_coils))
+        alpha = (
+            self._alpha_nominal
+            if self.domain is None
+            else sphere_alpha(d.radius, self.sample.conductivity, self.system.frequency)
+        )
+        drift_std = drift * math.sqrt(1.0 - self._drift_decay**2)
+
+        pl = self.plant
+        pl["t"][rows], pl["k"][rows] = 0.0, 0
+        pl["pos"][rows], pl["vel"][rows] = start, 0.0
+        pl["cur"][rows] = pl["cmd"][rows] = pl["target"][rows] = currents
+        pl["force"][rows], pl["weight"][rows] = 0.0, weight
+        pl["contact"][rows], pl["lost"][rows] = False, False
+        ep = self.episode
+        ep["weight_nominal"][rows], ep["drift_std"][rows] = nominal, drift_std
+        ep["radius"][rows], ep["mass"][rows], ep["drag_scale"][rows] = d.radius, d.mass, d.drag_scale
+        ep["scale"][rows] = np.asarray(alpha) * self.force_factor * d.force_scale
+        ep["tau"][rows], ep["slew"][rows], ep["coupling"][rows] = d.lag, d.slew_rate, d.coupling
+        ep["src_pos"][rows], ep["src_mom"][rows] = d.source_positions, d.source_moments
+        ep["pixel_std"][rows], ep["dropout"][rows], ep["outlier"][rows] = d.pixel_std, d.dropout, d.outlier
+        ep["outlier_std"][rows], ep["latency"][rows] = d.outlier_std, d.latency_frames
+        bk = self.book
+        bk["switch_hist"][rows], bk["switch_count"][rows], bk["switch"][rows] = 0.0, 0, False
+        bk["reward"][rows], bk["terminated"][rows], bk["truncated"][rows] = 0.0, False, False
+        stages.start_sensors(rows, np.ascontiguousarray(u[:, self.n_reset :]), pl, ep, self.sensors, self.const)
+        self._blocks.restart(rows)
 
     # ------------------------------------------------------------------ step
-    def _capture(self, i: int, u: NDArray[np.float64]) -> tuple[NDArray[np.float64], bool]:
-        """One camera frame of trial ``i`` with numpy (at reset; steps use the compiled kernel)."""
-        c = self.n_cam
-        per_cam = u[: 4 * c].reshape(c, 4)
-        radius = np.sqrt(-2.0 * np.log(np.maximum(per_cam[:, 2], 1e-300)))
-        angle = 2 * np.pi * per_cam[:, 3]
-        normals = np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)
-        one = slice(i, i + 1)
-        px, seen = simulate_detections(
-            self.cam.projections, self.cam.sizes, self.pos[one],
-            self.pixel_std[one], self.dropout[one], self.outlier[one], self.outlier_std[one],
-            per_cam[None, :, :2], normals[None],
-        )  # fmt: skip
-        pts, ok = triangulate(self.cam.projections, px, seen)
-        return pts[0], bool(ok[0])
-
-    def _uniforms(self, active: NDArray[np.bool_], rngs: list[np.random.Generator]) -> NDArray[np.float64]:
-        """This update's uniforms (N, R), drawn from each trial's Generator in blocks of
-        ``RANDOM_BLOCK`` updates (one Generator call per block, not per update)."""
-        pos = self._ublock_pos
-        if active is self._all:
-            if pos.max() >= RANDOM_BLOCK:
-                for i in np.nonzero(pos >= RANDOM_BLOCK)[0]:
-                    self._ublock[i] = rngs[i].random((RANDOM_BLOCK, self.n_rand))
-                    pos[i] = 0
-            u = self._ublock[self._rows, pos]
-            pos += 1
-            return u
-        for i in np.nonzero(active & (pos >= RANDOM_BLOCK))[0]:
-            self._ublock[i] = rngs[i].random((RANDOM_BLOCK, self.n_rand))
-            pos[i] = 0
-        u = self._ublock[self._rows, np.minimum(pos, RANDOM_BLOCK - 1)]
-        pos[active] += 1
-        return u
-
     def step(
         self, actions: NDArray[np.floating], rngs: list[np.random.Generator], active: NDArray[np.bool_] | None = None
     ) -> StepResult:
@@ -399,84 +467,65 @@ class EddySimulation:
             raise ValueError(
                 f"actions must be finite; got {a[~np.isfinite(a)][:3].tolist()} at indices {bad}; allowed: [-1, 1] (clipped)"
             )
+        cmd = actions_to_currents(a, self.limit)
         if active is None:
-            active = self._all
-            cmd = np.maximum(np.minimum(a, 1.0), -1.0) * self.limit
+            run, k_next = self._all, self.plant["k"] + 1
         else:
-            active = np.asarray(active, dtype=bool)
-            cmd = np.where(active[:, None], np.clip(a, -1.0, 1.0) * self.limit, self.cmd)
-        u = self._uniforms(active, rngs)
-        target = cmd if self._identity_coupling else coil_targets(cmd, self.coupling, self.limit)
-        integrate_period(
-            active, self.pos, self.vel, self.cur, target, self.tau, self.slew, self.dt, self.substeps,
-            self.src_pos, self.src_mom, self.src_coil, self.scale, self.weight, self.mass,
-            self.radius, self.sample.viscosity, self.sample.fluid_density, self.drag_scale,
-            self.box_lo, self.box_hi, self.force, self.contact,
-        )  # fmt: skip
-        if active is self._all:
-            self.t += self.dt
-            self.k += 1
-        else:
-            self.t[active] += self.dt
-            self.k[active] += 1
-        pos_ref, vel_ref = self.reference()
-        w, tr = self.reward_weights, self.tracker
-        sense_and_score(
-            active, self.pos, self.t, self.k, self.max_steps, u,
-            self.weight, self.weight_nominal, self._drift_decay, self.drift_std,
-            self.cam.projections, self.cam.sizes, self.pixel_std, self.dropout, self.outlier, self.outlier_std,
-            self.latency, self.meas_buf, self.valid_buf,
-            tr.last, tr.last_t, tr.vel, tr.age, tr.fresh,
-            self.switch_hist, self.switch_count, cmd, self.cmd, SWING_FRACTION * self.limit,
-            self.radius, self.box_lo, self.box_hi, self.contact, self.lost, pos_ref,
-            w.tracking, w.error_scale, w.error_cap, w.power, w.current_change, w.loss_penalty,
-            self.system.n_coils * self.limit**2,
-            self._reward, self._terminated, self._truncated, self._switch,
-        )  # fmt: skip
-        self.cmd = cmd
-        obs = self._observe(pos_ref, vel_ref)
-        self.ref_pos, self.ref_vel = pos_ref, vel_ref
-        return StepResult(obs, self._reward.copy(), self._terminated.copy(), self._truncated.copy())
+            run = np.asarray(active, dtype=bool)
+            k_next = self.plant["k"] + run
+        u = self._blocks.next(None if active is None else run, rngs)
+        ref_pos, ref_vel = self.reference(k_next)
+        stages.step(
+            run, cmd, u, ref_pos, ref_vel, self.plant, self.episode, self.sensors, self.book, self.const, self._obs
+        )
+        self.ref_pos, self.ref_vel = ref_pos, ref_vel
+        b = self.book
+        return StepResult(self._obs.copy(), b["reward"].copy(), b["terminated"].copy(), b["truncated"].copy())
 
-    def _observe(self, pos_ref: NDArray[np.float64], vel_ref: NDArray[np.float64]) -> NDArray[np.float32]:
-        tr = self.tracker
-        return self.layout.build(tr.last, tr.vel, pos_ref, vel_ref, self.cmd, tr.age, tr.fresh, self.t)
+    # ------------------------------------------------------------------ info
+    def _info_views(self) -> dict[str, NDArray[Any]]:
+        pl, s = self.plant, self.sensors
+        cmd = pl["cmd"]
+        views = {
+            "time": pl["t"],
+            "position": pl["pos"],
+            "velocity": pl["vel"],
+            "reference": self.ref_pos,
+            "reference_velocity": self.ref_vel,
+            "currents": pl["cur"],
+            "currents_commanded": cmd,
+            "force": pl["force"],
+            "power": np.einsum("ij,ij->i", cmd, cmd),
+            "coil_switch": self.book["switch"],
+            "lost": pl["lost"],
+            "weight": pl["weight"],
+            "measurement": s["last"],
+            "camera_measurement": s["delivered"],
+        }
+        return {key: views[key] for key in INFO_KEYS}
 
     def batch_info(self) -> dict[str, NDArray[Any]]:
-        """The ``info`` of every trial as arrays (leading dimension N); true state in SI."""
-        return {
-            "time": self.t.copy(),
-            "position": self.pos.copy(),
-            "velocity": self.vel.copy(),
-            "reference": self.ref_pos.copy(),
-            "reference_velocity": self.ref_vel.copy(),
-            "currents": self.cur.copy(),
-            "currents_commanded": self.cmd.copy(),
-            "force": self.force.copy(),
-            "power": np.einsum("ij,ij->i", self.cmd, self.cmd),
-            "coil_switch": self._switch.copy(),
-            "lost": self.lost.copy(),
-            "weight": self.weight.copy(),
-            "measurement": self.tracker.last.copy(),
-        }
+        """The ``info`` of every trial as arrays (leading dimension N); keys :data:`INFO_KEYS`."""
+        return {key: np.array(value) for key, value in self._info_views().items()}
 
     def trial_info(self, i: int) -> dict[str, Any]:
-        """The ``info`` of trial ``i``: true position (m), velocity (m/s), actual and commanded
-        currents (A), reference (m, m/s), magnetic force (N), power I.I (A^2), coil-switch flag,
-        lost flag, true weight (N) and the last valid measurement (m)."""
-        cmd = self.cmd[i]
-        return {
-            "time": float(self.t[i]),
-            "position": self.pos[i].copy(),
-            "velocity": self.vel[i].copy(),
-            "reference": self.ref_pos[i].copy(),
-            "reference_velocity": self.ref_vel[i].copy(),
-            "currents": self.cur[i].copy(),
-            "currents_commanded": cmd.copy(),
-            "force": self.force[i].copy(),
-            "power": float(cmd @ cmd),
-            "coil_switch": bool(self._switch[i]),
-            "lost": bool(self.lost[i]),
-            "weight": float(self.weight[i]),
-            "measurement": self.tracker.last[i].copy(),
-        }
+        """The ``info`` of trial ``i`` (keys :data:`INFO_KEYS`): time (s), true position (m) and
+        velocity (m/s), reference (m, m/s), actual and commanded currents (A), magnetic force (N),
+        power I.I (A^2), coil-switch flag, lost flag, true weight (N), the last valid measurement
+        (m) and ``camera_measurement``, the triangulated position delivered at this update (m,
+        NaN where none arrived)."""
+        return {key: value[i].item() if value.ndim == 1 else value[i].copy() for key, value in self._info_views().items()}
+
+
+def _check_count(name: str, value: Any, low: int, high: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= int(value) <= high:
+        raise ValueError(f"{name} must be an integer in [{low}, {high}], got {value!r}")
+
+
+def _check_trajectory(spec: Any) -> None:
+    if isinstance(spec, str) and spec not in TRAJECTORIES:
+        raise ValueError(f"unknown trajectory {spec!r}; choose one of {sorted(TRAJECTORIES)}")
+    if not isinstance(spec, (str, Trajectory)):
+        raise ValueError(
+            f"trajectory must be a name {sorted(TRAJECTORIES)} or a Trajectory, got {type(spec).__name__}"
+        )

@@ -65,6 +65,7 @@ class EddySphereVectorEnv(VectorEnv):
             raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps!r}")
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self.layout = self.sim.layout
+        self.system = self.sim.system
         n = self.sim.system.n_coils
         self.single_action_space = spaces.Box(-1.0, 1.0, (n,), np.float32)
         self.single_observation_space = self.layout.space()
@@ -75,6 +76,11 @@ class EddySphereVectorEnv(VectorEnv):
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._renderer = None
         self._started = False
+
+    @property
+    def control_hz(self) -> float:
+        """Control rate (Hz)."""
+        return self.sim.control_hz
 
     def _seed(self, seed: int | list[int | None] | None) -> None:
         if seed is None:

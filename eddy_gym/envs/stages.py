@@ -1,0 +1,354 @@
+"""The compiled stages of one control update, and the driver that calls them in order.
+
+One update of trial ``e`` (:func:`step`):
+
+1. :func:`mix_targets`: the commanded currents through the coil coupling, saturated;
+2. :func:`eddy_gym.dynamics.advance`: the plant over one control period (RK4, exact lag);
+3. :func:`drift_weight`: the true weight's slow drift (Ornstein-Uhlenbeck);
+4. :func:`detect`: the cameras see the new position (noise, outliers, dropouts) and
+   the detections are triangulated (DLT);
+5. :func:`delay`: the latency delay line delivers the frame captured ``latency`` updates ago;
+6. :func:`track`: the measurement tracker (last valid position, velocity, age);
+7. :func:`detect_switch`: the online coil-switch detector;
+8. :func:`check_lost` and :func:`score`: the lost check and the reward;
+9. the observation row (:func:`eddy_gym.observation.fill_observation_row`).
+
+Each stage is a small compiled function of the trial index and the named
+state groups of :mod:`eddy_gym.envs.state`; each has a numpy reference the
+tests compare it with (:func:`eddy_gym.sensors.simulate_detections` and
+:func:`~eddy_gym.sensors.triangulate`, :class:`eddy_gym.observation.MeasurementTracker`,
+:func:`eddy_gym.metrics.switch_flags`, :meth:`eddy_gym.envs.simulation.RewardWeights.reward`).
+docs/benchmarks.md shows why they are compiled: as numpy calls this
+bookkeeping cost ~300 us per update of a single env, 20x the whole of Pendulum-v1.
+
+Random numbers: per trial and update, ``4 C + 2`` uniforms (C cameras): per
+camera dropout, outlier and two Box-Muller uniforms for the pixel noise, then
+two for the weight drift.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from eddy_gym.dynamics import advance
+from eddy_gym.observation import fill_observation_row
+
+__all__ = [
+    "n_uniforms",
+    "mix_targets",
+    "drift_weight",
+    "detect",
+    "delay",
+    "track",
+    "detect_switch",
+    "check_lost",
+    "score",
+    "step",
+    "start_sensors",
+    "observe",
+    "triangulate_one",
+]
+
+
+def n_uniforms(n_cameras: int) -> int:
+    """Uniform draws per trial and update."""
+    return 4 * n_cameras + 2
+
+
+@njit(cache=True)
+def _box_muller(u1, u2):  # pragma: no cover - compiled
+    r = math.sqrt(-2.0 * math.log(max(u1, 1e-300)))
+    return r * math.cos(2.0 * math.pi * u2), r * math.sin(2.0 * math.pi * u2)
+
+
+@njit(cache=True)
+def mix_targets(e, plant, episode, cmd, const):  # pragma: no cover - compiled
+    """Coil targets of trial ``e``: ``clip(coupling @ cmd, -limit, limit)`` (A) into ``plant[e].target``."""
+    c = const[0]
+    pl = plant[e]
+    n = cmd.shape[0]
+    if c.identity_coupling:
+        for i in range(n):
+            pl.target[i] = cmd[i]
+        return
+    cp = episode[e].coupling
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += cp[i, j] * cmd[j]
+        pl.target[i] = min(max(acc, -c.limit), c.limit)
+
+
+@njit(cache=True)
+def drift_weight(e, plant, episode, const, z):  # pragma: no cover - compiled
+    """One Ornstein-Uhlenbeck step of trial ``e``'s true weight (N) with the standard normal ``z``."""
+    ep = episode[e]
+    pl = plant[e]
+    pl.weight = ep.weight_nominal + (pl.weight - ep.weight_nominal) * const[0].drift_decay + ep.drift_std * z
+
+
+@njit(cache=True)
+def triangulate_one(projections, px, seen, out):  # pragma: no cover - compiled
+    """DLT triangulation of one point (the algebra of :func:`eddy_gym.sensors.triangulate`)."""
+    n_cam = projections.shape[0]
+    ata = np.zeros((4, 4))
+    n_ok = 0
+    row = np.empty(4)
+    for c in range(n_cam):
+        if not seen[c]:
+            continue
+        n_ok += 1
+        for which in range(2):
+            norm = 0.0
+            for j in range(4):
+                row[j] = px[c, which] * projections[c, 2, j] - projections[c, which, j]
+                norm += row[j] * row[j]
+            norm = math.sqrt(norm) if norm > 0 else 1.0
+            for a in range(4):
+                for b in range(4):
+                    ata[a, b] += row[a] * row[b] / (norm * norm)
+    if n_ok < 2:
+        out[:] = np.nan
+        return False
+    # inhomogeneous DLT (X = [x, 1]): solve the 3 x 3 normal equations by Cramer's rule
+    a00, a01, a02 = ata[0, 0], ata[0, 1], ata[0, 2]
+    a11, a12, a22 = ata[1, 1], ata[1, 2], ata[2, 2]
+    b0, b1, b2 = -ata[0, 3], -ata[1, 3], -ata[2, 3]
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if det == 0.0:
+        out[:] = np.nan
+        return False
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    out[0] = (c00 * b0 + c01 * b1 + c02 * b2) / det
+    out[1] = (c01 * b0 + c11 * b1 + c12 * b2) / det
+    out[2] = (c02 * b0 + c12 * b1 + c22 * b2) / det
+    return True
+
+
+@njit(cache=True)
+def detect(e, plant, episode, const, u, out):  # pragma: no cover - compiled
+    """One camera frame of trial ``e``: noisy detections of its true position, triangulated.
+
+    :param u: this update's uniforms (at least 4 C)
+    :param out: (3,) the triangulated position (m), NaN if fewer than two cameras saw it
+    :return: whether the frame gave a position
+    """
+    c = const[0]
+    ep = episode[e]
+    pos = plant[e].pos
+    proj = c.projections
+    n_cam = proj.shape[0]
+    px = np.empty((n_cam, 2))
+    seen = np.empty(n_cam, dtype=np.bool_)
+    for k in range(n_cam):
+        hx = proj[k, 0, 3]
+        hy = proj[k, 1, 3]
+        hz = proj[k, 2, 3]
+        for j in range(3):
+            hx += proj[k, 0, j] * pos[j]
+            hy += proj[k, 1, j] * pos[j]
+            hz += proj[k, 2, j] * pos[j]
+        is_out = u[4 * k + 1] < ep.outlier
+        s = ep.outlier_std if is_out else ep.pixel_std
+        n1, n2 = _box_muller(u[4 * k + 2], u[4 * k + 3])
+        px[k, 0] = hx / hz + s * n1
+        px[k, 1] = hy / hz + s * n2
+        inside = hz > 0 and 0 <= px[k, 0] < c.sizes[k, 0] and 0 <= px[k, 1] < c.sizes[k, 1]
+        seen[k] = inside and u[4 * k] >= ep.dropout
+    return triangulate_one(proj, px, seen, out)
+
+
+@njit(cache=True)
+def delay(e, sensors, episode, meas, ok):  # pragma: no cover - compiled
+    """Push this frame into trial ``e``'s delay line; deliver the one captured ``latency`` updates ago.
+
+    Slot 0 is this frame, slot L is delivered now: ``sensors[e].delivered`` is its
+    position (m), NaN if that frame gave none.  Returns whether one was delivered.
+    """
+    s = sensors[e]
+    buf, valid = s.meas_buf, s.valid_buf
+    for slot in range(buf.shape[0] - 1, 0, -1):
+        for j in range(3):
+            buf[slot, j] = buf[slot - 1, j]
+        valid[slot] = valid[slot - 1]
+    for j in range(3):
+        buf[0, j] = meas[j]
+    valid[0] = 1 if ok else 0
+    lat = episode[e].latency
+    got = valid[lat] != 0
+    for j in range(3):
+        s.delivered[j] = buf[lat, j] if got else np.nan
+    return got
+
+
+@njit(cache=True)
+def track(e, sensors, t):  # pragma: no cover - compiled
+    """The measurement tracker of trial ``e`` at time ``t`` (s), as :meth:`MeasurementTracker.update`."""
+    s = sensors[e]
+    got = True
+    for j in range(3):
+        if not math.isfinite(s.delivered[j]):
+            got = False
+    if got:
+        dt = t - s.last_t
+        for j in range(3):
+            m = s.delivered[j]
+            s.vel[j] = (m - s.last[j]) / dt if dt > 0 else 0.0
+            s.last[j] = m
+        s.last_t = t
+    s.age = t - s.last_t
+    s.fresh = got
+
+
+@njit(cache=True)
+def detect_switch(e, book, cmd, threshold):  # pragma: no cover - compiled
+    """Online coil-switch flag of trial ``e`` for commanded currents ``cmd`` (A), as
+    :func:`eddy_gym.metrics.switch_flags`: a sign change with a swing of at least ``threshold``
+    against any command within the window."""
+    b = book[e]
+    hist = b.switch_hist
+    w = hist.shape[0]
+    n_coil = cmd.shape[0]
+    flag = False
+    for h in range(min(b.switch_count, w)):
+        for j in range(n_coil):
+            before = hist[h, j]
+            now = cmd[j]
+            if before * now < 0 and abs(now - before) >= threshold:
+                flag = True
+    for h in range(w - 1, 0, -1):
+        for j in range(n_coil):
+            hist[h, j] = hist[h - 1, j]
+    for j in range(n_coil):
+        hist[0, j] = cmd[j]
+    b.switch_count = min(b.switch_count + 1, w)
+    return flag
+
+
+@njit(cache=True)
+def check_lost(e, plant, episode, const):  # pragma: no cover - compiled
+    """Whether trial ``e``'s sample is lost: it touched a wall, its centre is within one radius of
+    a face, or its state is no longer finite."""
+    c = const[0]
+    pl = plant[e]
+    r = episode[e].radius
+    near = pl.contact
+    for j in range(3):
+        p = pl.pos[j]
+        if not (math.isfinite(p) and math.isfinite(pl.vel[j])):
+            near = True
+        elif p - r <= c.box_lo[j] + 1e-12 or p + r >= c.box_hi[j] - 1e-12:
+            near = True
+    return near
+
+
+@njit(cache=True)
+def score(e, plant, ref_pos, cmd, prev_cmd, lost, const):  # pragma: no cover - compiled
+    """Reward of trial ``e``'s update (see :class:`eddy_gym.envs.simulation.RewardWeights`)."""
+    c = const[0]
+    pl = plant[e]
+    err = 0.0
+    for j in range(3):
+        d = pl.pos[j] - ref_pos[j]
+        err += d * d
+    err = math.sqrt(err) / c.err_scale
+    if not math.isfinite(err):
+        err = c.err_cap
+    p2 = 0.0
+    d2 = 0.0
+    for j in range(cmd.shape[0]):
+        p2 += cmd[j] * cmd[j]
+        dd = cmd[j] - prev_cmd[j]
+        d2 += dd * dd
+    r = -c.w_track * min(err, c.err_cap) - c.w_power * p2 / c.n_i2 - c.w_delta * d2 / c.n_i2
+    if lost:
+        remaining = max(c.max_steps - pl.k, 0)
+        r -= c.loss_penalty + c.w_track * c.err_cap * remaining
+    return r
+
+
+@njit(cache=True)
+def step(active, cmd, uniforms, ref_pos, ref_vel, plant, episode, sensors, book, const, obs):  # pragma: no cover
+    """Advance every ``active`` trial one control update with commanded currents ``cmd`` (N, n) (A).
+
+    ``ref_pos``/``ref_vel`` (N, 3) are the references at the new time; ``obs`` (N, D)
+    receives every trial's observation (inactive trials: unchanged state).
+    """
+    c = const[0]
+    n_env = plant.shape[0]
+    n_cam = c.projections.shape[0]
+    meas = np.empty(3)
+    for e in range(n_env):
+        b = book[e]
+        pl = plant[e]
+        if active[e]:
+            u = uniforms[e]
+            mix_targets(e, plant, episode, cmd[e], const)
+            advance(e, plant, episode, const)
+            pl.t += c.dt
+            pl.k += 1
+            z, _ = _box_muller(u[4 * n_cam], u[4 * n_cam + 1])
+            drift_weight(e, plant, episode, const, z)
+            ok = detect(e, plant, episode, const, u, meas)
+            delay(e, sensors, episode, meas, ok)
+            track(e, sensors, pl.t)
+            b.switch = detect_switch(e, book, cmd[e], c.switch_threshold)
+            lost = check_lost(e, plant, episode, const)
+            pl.lost = pl.lost or lost
+            b.reward = score(e, plant, ref_pos[e], cmd[e], pl.cmd, lost, const)
+            b.terminated = lost
+            b.truncated = (pl.k >= c.max_steps) and not lost
+            for j in range(cmd.shape[1]):
+                pl.cmd[j] = cmd[e, j]
+        else:
+            b.reward = 0.0
+            b.terminated = False
+            b.truncated = False
+            b.switch = False
+        s = sensors[e]
+        fill_observation_row(
+            obs[e], c.obs_off, c.centre, c.limit, s.last, s.vel, ref_pos[e], ref_vel[e], pl.cmd, s.age, s.fresh, pl.t
+        )
+
+
+@njit(cache=True)
+def start_sensors(rows, uniforms, plant, episode, sensors, const):  # pragma: no cover - compiled
+    """Sensors of freshly reset trials ``rows``: the sample rests at its start, so every buffered
+    frame sees it there (one capture with ``uniforms[k]`` for row ``rows[k]``); the tracker starts
+    from that measurement (or the true start if the frame gave none), at rest, at t = 0."""
+    meas = np.empty(3)
+    for k in range(rows.shape[0]):
+        e = rows[k]
+        ok = detect(e, plant, episode, const, uniforms[k], meas)
+        s = sensors[e]
+        for slot in range(s.meas_buf.shape[0]):
+            for j in range(3):
+                s.meas_buf[slot, j] = meas[j]
+            s.valid_buf[slot] = 1 if ok else 0
+        for j in range(3):
+            s.delivered[j] = meas[j] if ok else np.nan
+            s.last[j] = meas[j] if ok else plant[e].pos[j]
+            s.vel[j] = 0.0
+        s.last_t = plant[e].t
+        s.age = 0.0
+        s.fresh = ok
+
+
+@njit(cache=True)
+def observe(plant, sensors, const, ref_pos, ref_vel, obs):  # pragma: no cover - compiled
+    """Every trial's observation row into ``obs`` (N, D) from its tracker and the reference."""
+    c = const[0]
+    for e in range(plant.shape[0]):
+        s = sensors[e]
+        pl = plant[e]
+        fill_observation_row(
+            obs[e], c.obs_off, c.centre, c.limit, s.last, s.vel, ref_pos[e], ref_vel[e], pl.cmd, s.age, s.fresh, pl.t
+        )

@@ -1,0 +1,185 @@
+"""The compiled stages of one control update, each against its numpy reference."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pytest
+
+import eddy_gym
+from eddy_gym.actuators import coil_targets, cross_coupling
+from eddy_gym.envs import stages
+from eddy_gym.envs.simulation import EddySimulation, RewardWeights
+from eddy_gym.metrics import switch_flags
+from eddy_gym.observation import MeasurementTracker
+from eddy_gym.sensors import CameraNoise, simulate_detections, triangulate
+
+
+@pytest.fixture()
+def sim() -> EddySimulation:
+    s = EddySimulation("5coil", n_envs=4, randomize=True)
+    s.reset(np.ones(4, bool), [np.random.default_rng(k) for k in range(4)])
+    return s
+
+
+def test_detections_equal_the_numpy_simulator_and_triangulation(sim: EddySimulation) -> None:
+    rng = np.random.default_rng(0)
+    ep = sim.episode
+    ep["outlier"][:] = 0.2  # exercise every branch: outliers and dropouts
+    ep["dropout"][:] = 0.2
+    out = np.empty(3)
+    c = len(sim.cameras)
+    checked = dropped = 0
+    for _ in range(200):
+        e = int(rng.integers(4))
+        sim.pos[e] = sim.system.workspace_center + rng.uniform(-0.015, 0.015, 3)
+        u = rng.random(stages.n_uniforms(c))
+        ok = stages.detect(e, sim.plant, sim.episode, sim.const, u, out)
+        per = u[: 4 * c].reshape(c, 4)
+        r = np.sqrt(-2 * np.log(per[:, 2]))
+        normals = np.stack([r * np.cos(2 * np.pi * per[:, 3]), r * np.sin(2 * np.pi * per[:, 3])], axis=-1)
+        px, seen = simulate_detections(
+            sim.cam.projections, sim.cam.sizes, sim.pos[e : e + 1], ep["pixel_std"][e : e + 1],
+            ep["dropout"][e : e + 1], ep["outlier"][e : e + 1], ep["outlier_std"][e : e + 1],
+            per[None, :, :2], normals[None],
+        )  # fmt: skip
+        ref, ref_ok = triangulate(sim.cam.projections, px, seen)
+        assert ok == bool(ref_ok[0])
+        if ok:
+            np.testing.assert_allclose(out, ref[0], rtol=1e-9, atol=1e-12)
+            checked += 1
+        else:
+            assert np.isnan(out).all()
+            dropped += 1
+    assert checked > 100 and dropped > 0
+
+
+@pytest.mark.parametrize("latency", [0, 1, 3])
+def test_the_delay_line_delivers_the_frame_captured_latency_updates_ago(latency: int) -> None:
+    sim = EddySimulation("5coil", camera_noise=CameraNoise(pixel_std=0.0, dropout=0.0, outlier=0.0, latency_frames=latency))
+    rng = [np.random.default_rng(1)]
+    sim.reset(np.ones(1, bool), rng, options={"currents": [0, 0, 0, 0, 60.0]})
+    history = [sim.pos[0].copy()] * (latency + 1)  # at reset every buffered frame saw the start
+    for _ in range(30):
+        sim.step(np.array([[0.1, -0.1, 0.0, 0.2, 0.6]]), rng)
+        history.append(sim.pos[0].copy())
+        np.testing.assert_allclose(sim.sensors["delivered"][0], history[-1 - latency], atol=1e-12)
+
+
+def test_the_delay_stage_equals_a_queue() -> None:
+    sim = EddySimulation("5coil", camera_noise=CameraNoise(latency_frames=2))
+    sim.reset(np.ones(1, bool), [np.random.default_rng(0)])
+    rng = np.random.default_rng(2)
+    queue: deque[np.ndarray | None] = deque([sim.sensors["meas_buf"][0, 0].copy()] * 3, maxlen=3)
+    for _ in range(50):
+        ok = bool(rng.uniform() > 0.3)
+        meas = rng.uniform(-1, 1, 3) if ok else np.full(3, np.nan)
+        got = stages.delay(0, sim.sensors, sim.episode, meas, ok)
+        queue.appendleft(meas if ok else None)
+        expected = queue[2]
+        assert got == (expected is not None)
+        if expected is None:
+            assert np.isnan(sim.sensors["delivered"][0]).all()
+        else:
+            np.testing.assert_array_equal(sim.sensors["delivered"][0], expected)
+
+
+def test_the_tracker_stage_equals_the_measurement_tracker() -> None:
+    sim = EddySimulation("5coil", camera_noise=CameraNoise(dropout=0.3, latency_frames=2))
+    sim.reset(np.ones(1, bool), [np.random.default_rng(4)])
+    s = sim.sensors
+    ref = MeasurementTracker(1)
+    ref.reset(np.array([True]), s["last"][0].copy(), bool(s["fresh"][0]))
+    fresh_seen = stale_seen = 0
+    for _ in range(60):
+        sim.step(np.array([[0.2, 0, 0, 0, 0.5]]), [np.random.default_rng(4)])
+        delivered = s["delivered"][0]
+        ref.update(sim.t[0], delivered[None], np.isfinite(delivered).all(keepdims=True))
+        np.testing.assert_array_equal(s["last"][0], ref.last[0])
+        np.testing.assert_allclose(s["vel"][0], ref.vel[0], rtol=1e-12, atol=1e-15)
+        assert s["age"][0] == pytest.approx(ref.age[0]) and s["fresh"][0] == ref.fresh[0]
+        fresh_seen += bool(ref.fresh[0])
+        stale_seen += not ref.fresh[0]
+    assert fresh_seen > 10 and stale_seen > 5
+
+
+def test_the_switch_stage_equals_the_offline_detector(sim: EddySimulation) -> None:
+    rng = np.random.default_rng(5)
+    steps = 200
+    cmd = np.cumsum(rng.normal(0, 15, (steps, 5)), axis=0).clip(-100, 100)
+    expected = switch_flags(cmd, sim.dt, sim.limit).any(axis=1)
+    sim.book["switch_hist"][1] = 0.0
+    sim.book["switch_count"][1] = 0
+    got = np.array([stages.detect_switch(1, sim.book, cmd[k], 0.4 * sim.limit) for k in range(steps)])
+    np.testing.assert_array_equal(got, expected)
+    assert expected.sum() > 5
+
+
+def test_the_reward_stage_equals_the_numpy_reward(sim: EddySimulation) -> None:
+    rng = np.random.default_rng(6)
+    w = sim.reward_weights
+    for _ in range(50):
+        e = int(rng.integers(4))
+        sim.pos[e] = sim.system.workspace_center + rng.normal(0, 0.004, 3)
+        sim.k[e] = int(rng.integers(0, sim.max_steps))
+        ref = sim.system.workspace_center + rng.normal(0, 0.004, 3)
+        cmd, prev = rng.uniform(-100, 100, 5), rng.uniform(-100, 100, 5)
+        lost = bool(rng.uniform() < 0.3)
+        got = stages.score(e, sim.plant, ref, cmd, prev, lost, sim.const)
+        want = w.reward(
+            np.array([np.linalg.norm(sim.pos[e] - ref)]), cmd[None], prev[None], np.array([lost]),
+            np.array([sim.max_steps - sim.k[e]]), sim.limit,
+        )[0]  # fmt: skip
+        assert got == pytest.approx(want, rel=1e-12)
+
+
+def test_reward_weights_change_the_numpy_and_compiled_reward_alike() -> None:
+    w = RewardWeights(tracking=2.0, power=0.5, current_change=0.25)
+    sim = EddySimulation("5coil", reward=w)
+    sim.reset(np.ones(1, bool), [np.random.default_rng(0)])
+    cmd, prev = np.full(5, 50.0), np.zeros(5)
+    got = stages.score(0, sim.plant, sim.pos[0] + [0, 0, 0.002], cmd, prev, False, sim.const)
+    assert got == pytest.approx(-2.0 * 2.0 - 0.5 * 0.25 - 0.25 * 0.25)
+
+
+def test_the_lost_check_flags_faces_walls_and_non_finite_states(sim: EddySimulation) -> None:
+    centre = sim.system.workspace_center
+    radius = sim.radius[2]
+    sim.plant["contact"][2] = False
+    sim.pos[2], sim.vel[2] = centre, 0.0
+    assert not stages.check_lost(2, sim.plant, sim.episode, sim.const)
+    sim.pos[2] = centre + [0, 0, 0.025 - radius + 1e-6]  # within one radius of the surface
+    assert stages.check_lost(2, sim.plant, sim.episode, sim.const)
+    sim.pos[2] = centre
+    sim.vel[2] = [np.nan, 0, 0]
+    assert stages.check_lost(2, sim.plant, sim.episode, sim.const)
+    sim.vel[2] = 0.0
+    sim.plant["contact"][2] = True
+    assert stages.check_lost(2, sim.plant, sim.episode, sim.const)
+
+
+def test_coil_targets_equal_the_numpy_coupling_rule(sim: EddySimulation, rng: np.random.Generator) -> None:
+    sim.episode["coupling"][0] = cross_coupling(5, 0.05)
+    sim.const["identity_coupling"] = False
+    for _ in range(20):
+        cmd = rng.uniform(-100, 100, 5)
+        stages.mix_targets(0, sim.plant, sim.episode, cmd, sim.const)
+        np.testing.assert_allclose(sim.plant["target"][0], coil_targets(cmd, sim.episode["coupling"][0], 100.0))
+
+
+def test_one_driver_step_moves_only_the_active_trials(sim: EddySimulation) -> None:
+    before = sim.plant.copy()
+    active = np.array([True, False, True, False])
+    res = sim.step(np.full((4, 5), 0.3), [np.random.default_rng(k) for k in range(4)], active=active)
+    assert np.all(sim.k[active] == before["k"][active] + 1) and np.all(sim.k[~active] == before["k"][~active])
+    np.testing.assert_array_equal(sim.pos[~active], before["pos"][~active])
+    assert np.all(res.reward[~active] == 0.0) and np.all(res.reward[active] < 0.0)
+    assert res.obs.shape == (4, sim.layout.size) and np.isfinite(res.obs).all()
+
+
+def test_bundled_four_coil_runs_the_same_stages() -> None:
+    sim = EddySimulation(eddy_gym.load_system("4coil"), n_envs=2)
+    sim.reset(np.ones(2, bool), [np.random.default_rng(0), np.random.default_rng(1)])
+    res = sim.step(np.zeros((2, 4)), [np.random.default_rng(0), np.random.default_rng(1)])
+    assert res.obs.shape == (2, 22) and np.isfinite(res.obs).all()
