@@ -239,3 +239,202 @@ def test_coupling_and_workspace_from_our_mapping(tmp_path: Path) -> None:
     np.testing.assert_array_equal(system.workspace[2], [0.0, 0.04])
     again = load_calibration(save_calibration(system, tmp_path / "again.yaml"))
     np.testing.assert_array_equal(again.coupling, coupling)
+
+
+# ----------------------------------------------------------------------------- hostile files
+def alias_bomb(levels: int = 9, width: int = 9) -> str:
+    """A "billion laughs" chain: each anchor lists the previous one ``width`` times (width**levels leaves)."""
+    lines = ["l0: &l0 [lol, lol, lol, lol, lol, lol, lol, lol, lol]"]
+    for k in range(1, levels):
+        lines.append(f"l{k}: &l{k} [{', '.join([f'*l{k - 1}'] * width)}]")
+    return "\n".join(lines) + "\n"
+
+
+def test_alias_bomb_in_coil_list_is_refused(tmp_path: Path) -> None:
+    path = write(tmp_path, alias_bomb() + "Coil_List: *l8\n")
+    with pytest.raises(ValueError, match=r"bad\.yaml: .*aliases expand to more than 10000 extra nodes"):
+        load_calibration(path)
+
+
+def test_alias_bomb_in_system_name_is_refused(tmp_path: Path) -> None:
+    text = REAL_CALIBRATIONS["Navion"].read_text().replace("System_Name: Navion", alias_bomb() + "System_Name: *l8")
+    with pytest.raises(ValueError, match=r"bad\.yaml: .*aliases expand to more than"):
+        load_calibration(write(tmp_path, text))
+
+
+def test_a_few_aliases_are_still_accepted(tmp_path: Path) -> None:
+    doc = navion()
+    direction = doc["Coil_0"]["Src_0"]["Source_Direction"]
+    for src in ("Src_1", "Src_2"):
+        doc["Coil_0"][src]["Source_Direction"] = direction  # one list object: safe_dump writes an anchor and aliases
+    text = yaml.safe_dump(doc)
+    assert "&id" in text and "*id" in text
+    system = load_calibration(write(tmp_path, text))
+    np.testing.assert_array_equal(system.coils[0].sources[2].direction, system.coils[0].sources[0].direction)
+
+
+def test_an_anchor_used_inside_itself_is_refused(tmp_path: Path) -> None:
+    text = REAL_CALIBRATIONS["Navion"].read_text().replace("System_Name: Navion", "System_Name: &me [*me]")
+    with pytest.raises(ValueError, match=r"bad\.yaml: an anchor is used inside itself"):
+        load_calibration(write(tmp_path, text))
+
+
+def test_deep_nesting_is_refused(tmp_path: Path) -> None:
+    text = REAL_CALIBRATIONS["Navion"].read_text() + "deep: " + "[" * 100 + "]" * 100 + "\n"
+    with pytest.raises(ValueError, match=r"bad\.yaml: deep: nested 101 levels deep; at most 64"):
+        load_calibration(write(tmp_path, text))
+
+
+def test_file_over_the_size_cap_is_refused_before_parsing(tmp_path: Path) -> None:
+    from eddy_gym.calibration.safe_yaml import MAX_FILE_BYTES
+
+    path = tmp_path / "huge.yaml"
+    path.write_bytes(REAL_CALIBRATIONS["Navion"].read_bytes() + b"#" * MAX_FILE_BYTES)
+    with pytest.raises(ValueError, match=r"huge\.yaml: file is larger than 16777216 bytes \(16 MiB\)"):
+        load_calibration(path)
+
+
+def test_duplicate_keys_are_refused_not_last_wins(tmp_path: Path) -> None:
+    text = REAL_CALIBRATIONS["Navion"].read_text()
+    top = text + "System_Name: Other\n"
+    with pytest.raises(ValueError, match=r"bad\.yaml: 'System_Name': duplicate mapping key \(line \d+\)"):
+        load_calibration(write(tmp_path, top))
+    nested = text.replace("    Source_Position:", "    Source_Position: [9, 9, 9]\n    Source_Position:", 1)
+    with pytest.raises(ValueError, match=r"bad\.yaml: 'Source_Position': duplicate mapping key"):
+        load_calibration(write(tmp_path, nested))
+
+
+def test_direction_whose_norm_overflows_is_refused(tmp_path: Path) -> None:
+    doc = navion()
+    doc["Coil_1"]["Src_0"]["Source_Direction"] = [1e200, 0, 1e200]
+    with pytest.raises(ValueError, match=r"bad\.yaml: Coil_1\.Src_0\.Source_Direction: norm overflows"):
+        load_calibration(write(tmp_path, doc))
+    doc["Coil_1"]["Src_0"]["Source_Direction"] = [1e-200, 0, 0]
+    with pytest.raises(ValueError, match=r"Coil_1\.Src_0\.Source_Direction: norm underflows"):
+        load_calibration(write(tmp_path, doc))
+
+
+def test_huge_integer_is_refused_naming_the_key(tmp_path: Path) -> None:
+    doc = navion()
+    doc["Coil_2"]["Src_1"]["Source_Position"][1] = 10**400
+    with pytest.raises(ValueError, match=r"bad\.yaml: Coil_2\.Src_1\.Source_Position\[1\]: value must be finite"):
+        load_calibration(write(tmp_path, doc))
+    text = REAL_CALIBRATIONS["Navion"].read_text() + "eddy_gym: {frequency: " + "9" * 5000 + "}\n"
+    with pytest.raises(ValueError, match=r"bad\.yaml: integer of 5000 digits \(line \d+\); at most 1000"):
+        load_calibration(write(tmp_path, text))
+
+
+@pytest.mark.parametrize(
+    ("settings", "pattern"),
+    [
+        (
+            {"current_limit": 1e308},
+            r"eddy_gym\.current_limit: value out of range, got 1e\+308; allowed: 0 < value <= 10000",
+        ),
+        ({"current_limit": 10**400}, r"eddy_gym\.current_limit: value must be finite"),
+        ({"frequency": 1e9}, r"eddy_gym\.frequency: value out of range, got 1e\+09; allowed: 0 < value <= 1e\+07"),
+        ({"coupling": [[1, 0, 0], [0, 1e300, 0], [0, 0, 1]]}, r"eddy_gym\.coupling\[1\]\[1\]: value out of range"),
+    ],
+)
+def test_absurd_settings_are_refused(tmp_path: Path, settings: dict, pattern: str) -> None:
+    doc = navion()
+    doc["eddy_gym"] = settings
+    with pytest.raises(ValueError, match=rf"bad\.yaml: {pattern}"):
+        load_calibration(write(tmp_path, doc))
+
+
+def test_absurd_coefficient_position_and_workspace_are_refused(tmp_path: Path) -> None:
+    for mutate, pattern in [
+        (lambda d: d["Coil_0"]["Src_0"].update(B_Coeff=[1e300]), r"Coil_0\.Src_0\.B_Coeff\[0\]: value out of range"),
+        (
+            lambda d: d["Coil_0"]["Src_0"]["Source_Position"].__setitem__(2, -1e300),
+            r"Coil_0\.Src_0\.Source_Position\[2\]: value out",
+        ),
+        (lambda d: d["Workspace_Dimensions"][0].__setitem__(1, 1e300), r"Workspace_Dimensions\[0\]\[1\]: value out"),
+    ]:
+        doc = navion()
+        mutate(doc)
+        with pytest.raises(ValueError, match=rf"bad\.yaml: {pattern}"):
+            load_calibration(write(tmp_path, doc))
+
+
+def test_source_inside_the_workspace_is_refused(tmp_path: Path) -> None:
+    doc = navion()
+    doc["Coil_1"]["Src_2"]["Source_Position"] = [0.0, 0.01, 0.0]  # Navion's workspace holds the origin
+    with pytest.raises(
+        ValueError, match=r"bad\.yaml: Coil_1\.Src_2\.Source_Position: source at .* lies inside .* the workspace"
+    ):
+        load_calibration(write(tmp_path, doc))
+    # the refusal is what prevents this: a point dipole's field at its own position is not finite
+    doc["Workspace_Dimensions"] = [[0.2, 0.3], [0.2, 0.3], [0.2, 0.3]]
+    system = load_calibration(write(tmp_path, doc))
+    with np.errstate(all="ignore"):
+        assert not np.all(np.isfinite(system.field([0.0, 0.01, 0.0], np.ones(system.n_coils))))
+
+
+def test_non_name_values_are_refused(tmp_path: Path) -> None:
+    doc = navion()
+    doc["System_Name"] = {"a": 1}
+    with pytest.raises(ValueError, match=r"bad\.yaml: System_Name: expected a name \(text\), got dict"):
+        load_calibration(write(tmp_path, doc))
+    doc = navion()
+    doc["Coil_List"][1] = ["Coil_1"]
+    with pytest.raises(ValueError, match=r"bad\.yaml: Coil_List\[1\]: expected a name"):
+        load_calibration(write(tmp_path, doc))
+
+
+def test_invalid_utf8_names_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "latin1.yaml"
+    path.write_bytes(
+        REAL_CALIBRATIONS["Navion"].read_bytes().replace(b"System_Name: Navion", b"System_Name: Navi\xf6n")
+    )
+    with pytest.raises(ValueError, match=r"latin1\.yaml: not UTF-8 text: byte \d+"):
+        load_calibration(path)
+
+
+def test_control_characters_in_the_stream_name_the_file(tmp_path: Path) -> None:
+    text = REAL_CALIBRATIONS["Navion"].read_text().replace("System_Name: Navion", "System_Name: Nav\x07ion")
+    with pytest.raises(ValueError, match=r"bad\.yaml: not valid YAML"):
+        load_calibration(write(tmp_path, text))
+
+
+def test_exponent_without_a_dot_is_a_float(tmp_path: Path) -> None:
+    text = REAL_CALIBRATIONS["Navion"].read_text()
+    doc = yaml.safe_load(text)
+    doc["eddy_gym"] = {"current_limit": "REPLACE_A", "frequency": "REPLACE_F"}
+    text = yaml.safe_dump(doc).replace("REPLACE_A", "75e-3").replace("REPLACE_F", "145E2")
+    system = load_calibration(write(tmp_path, text))
+    assert system.current_limit == 0.075 and system.frequency == 14500.0
+
+
+def test_the_c_loader_is_used_when_pyyaml_has_it() -> None:
+    from eddy_gym.calibration.safe_yaml import GuardedLoader
+
+    if not hasattr(yaml, "CSafeLoader"):
+        pytest.skip("PyYAML built without libyaml")
+    assert issubclass(GuardedLoader, yaml.CSafeLoader)
+
+
+@pytest.mark.parametrize("base", ["CSafeLoader", "SafeLoader"])
+def test_both_loaders_refuse_the_same_documents(base: str) -> None:
+    from eddy_gym.calibration.safe_yaml import make_guarded_loader, parse_untrusted_yaml
+
+    if not hasattr(yaml, base):
+        pytest.skip(f"PyYAML has no {base}")
+    loader = make_guarded_loader(getattr(yaml, base))
+    for text, pattern in [
+        (alias_bomb(), r"doc\.yaml: l\d: YAML aliases expand"),
+        ("a: 1\nb: 2\na: 3\n", r"doc\.yaml: 'a': duplicate mapping key \(line 3\)"),
+        ("a: &x [1, *x]\n", r"doc\.yaml: an anchor is used inside itself"),
+        ("a: " + "[" * 500 + "]" * 500, r"doc\.yaml: (a: nested|not valid YAML)"),
+        ("a: [1, 2\n", r"doc\.yaml: not valid YAML"),
+        ("when: 2020-13-45\n", r"doc\.yaml: not valid YAML: month must be in 1\.\.12"),
+    ]:
+        with pytest.raises(ValueError, match=pattern):
+            parse_untrusted_yaml(text, "doc.yaml", loader)
+    assert parse_untrusted_yaml("x: 75e-3\ny: -1E+2\nz: 1_0\nm: {<<: {a: 1}, b: 2}\n", "doc.yaml", loader) == {
+        "x": 0.075,
+        "y": -100.0,
+        "z": 10,
+        "m": {"a": 1, "b": 2},
+    }

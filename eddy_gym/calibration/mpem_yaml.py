@@ -21,20 +21,48 @@ calibrations load unchanged::
       workspace: [[...]]                   # if Workspace_Dimensions is absent
 
 Every problem raises ``ValueError`` naming the file, the key path and what is wrong.
+Files are treated as untrusted input (see :mod:`eddy_gym.calibration.safe_yaml` for the
+parsing limits); after parsing, every number must be finite and within the bounds below,
+which are far outside any real system but keep every field computation finite:
+
+=================================  ==========================================
+key                                allowed
+=================================  ==========================================
+``eddy_gym.current_limit``         0 < I <= 1e4 A
+``eddy_gym.frequency``             0 < f <= 1e7 Hz
+``eddy_gym.coupling`` entries      abs <= 10
+``B_Coeff[0]``                     abs <= 1e15 T m^3/A (fitted far sources are large)
+``Source_Position``                abs <= 1e6 m per coordinate, and outside the
+                                   workspace by at least 1 um
+``Source_Direction``               not zero, sum of squares neither over- nor underflows
+workspace bounds                   abs <= 100 m, min < max
+names (system, coils, sources)     text or integer, at most 256 characters
+lists of coils / sources           at most 1000 names
+=================================  ==========================================
 """
 
 from __future__ import annotations
 
 import math
+import reprlib
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
+from eddy_gym.calibration.safe_yaml import load_untrusted_yaml
 from eddy_gym.calibration.system import CURRENT_CONVENTIONS, Coil, CoilSystem, DipoleSource
 
-__all__ = ["load_calibration", "parse_calibration", "save_calibration", "calibration_to_dict", "EDDY_GYM_DEFAULTS"]
+__all__ = [
+    "load_calibration",
+    "parse_calibration",
+    "save_calibration",
+    "calibration_to_dict",
+    "EDDY_GYM_DEFAULTS",
+    "LIMITS",
+]
 
 EDDY_GYM_DEFAULTS: dict[str, Any] = {
     "current_limit": 100.0,
@@ -42,6 +70,29 @@ EDDY_GYM_DEFAULTS: dict[str, Any] = {
     "current_convention": "peak",
 }
 _EDDY_GYM_KEYS = {"current_limit", "frequency", "current_convention", "coupling", "workspace"}
+
+LIMITS: dict[str, float] = {
+    "current_limit": 1e4,  # A
+    "frequency": 1e7,  # Hz
+    "coupling": 10.0,  # dimensionless, per entry
+    "coefficient": 1e15,  # T m^3/A
+    "position": 1e6,  # m, per coordinate
+    "workspace": 100.0,  # m, per bound
+    "clearance": 1e-6,  # m, least distance from a source to the workspace box
+    "name_length": 256,  # characters
+    "list_length": 1000,  # names per list
+}
+"""Bounds on calibration values (SI units); see the module docstring."""
+
+_SHORT = reprlib.Repr()
+_SHORT.maxstring = _SHORT.maxother = 60
+_SHORT.maxlist = _SHORT.maxdict = 6
+_SHORT.maxlevel = 3
+
+
+def _short(value: Any) -> str:
+    """A bounded ``repr`` for messages: never huge, never deep."""
+    return _SHORT.repr(value)
 
 
 class _Reader:
@@ -55,38 +106,61 @@ class _Reader:
 
     def mapping(self, value: Any, key: str) -> dict[str, Any]:
         if not isinstance(value, dict):
-            raise self.fail(key, f"expected a mapping, got {type(value).__name__} {value!r:.60}")
+            raise self.fail(key, f"expected a mapping, got {type(value).__name__} {_short(value)}")
         return value
 
+    def name(self, value: Any, key: str) -> str:
+        """A name: text or an integer, at most ``LIMITS["name_length"]`` characters."""
+        if isinstance(value, bool) or not isinstance(value, (str, int)):
+            raise self.fail(key, f"expected a name (text), got {type(value).__name__} {_short(value)}")
+        if isinstance(value, int) and abs(value) >= 10 ** LIMITS["name_length"]:
+            raise self.fail(key, f"name longer than {LIMITS['name_length']:g} characters")
+        text = str(value)
+        if len(text) > LIMITS["name_length"]:
+            raise self.fail(key, f"name longer than {LIMITS['name_length']:g} characters: {_short(text)}")
+        return text
+
     def name_list(self, value: Any, key: str) -> list[str]:
+        """A non-empty list of distinct names, at most ``LIMITS["list_length"]`` of them."""
         if not isinstance(value, list) or not value:
-            raise self.fail(key, f"expected a non-empty list of names, got {value!r:.60}")
-        names = [str(v) for v in value]
-        dupes = sorted({n for n in names if names.count(n) > 1})
+            raise self.fail(key, f"expected a non-empty list of names, got {_short(value)}")
+        if len(value) > LIMITS["list_length"]:
+            raise self.fail(key, f"{len(value)} names; at most {LIMITS['list_length']:g} allowed")
+        names = [self.name(v, f"{key}[{k}]") for k, v in enumerate(value)]
+        dupes = sorted(n for n, count in Counter(names).items() if count > 1)
         if dupes:
             raise self.fail(key, f"duplicate names {dupes}")
         return names
 
-    def number(self, value: Any, key: str, positive: bool = False) -> float:
+    def number(self, value: Any, key: str, positive: bool = False, bound: float | None = None) -> float:
+        """A finite number; ``positive``: > 0; ``bound``: abs(value) <= bound (same unit as the key)."""
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(key, f"expected a number, got {value!r:.60}")
-        x = float(value)
+            raise self.fail(key, f"expected a number, got {_short(value)}")
+        try:
+            x = float(value)
+        except OverflowError:
+            x = math.inf
         if not math.isfinite(x):
-            raise self.fail(key, f"value must be finite, got {value!r}")
+            raise self.fail(key, f"value must be finite, got {_short(value)}")
         if positive and x <= 0:
             raise self.fail(key, f"value must be > 0, got {value!r}")
+        if bound is not None and abs(x) > bound:
+            allowed = f"0 < value <= {bound:g}" if positive else f"abs(value) <= {bound:g}"
+            raise self.fail(key, f"value out of range, got {x:g}; allowed: {allowed}")
         return x
 
-    def vector(self, value: Any, key: str, length: int) -> np.ndarray:
+    def vector(self, value: Any, key: str, length: int, bound: float | None = None) -> np.ndarray:
+        """A list of ``length`` finite numbers, each abs <= ``bound`` if given."""
         if not isinstance(value, list) or len(value) != length:
-            got = f"length {len(value)}" if isinstance(value, list) else repr(value)
+            got = f"length {len(value)}" if isinstance(value, list) else _short(value)
             raise self.fail(key, f"expected a list of {length} numbers, got {got}")
-        return np.array([self.number(v, f"{key}[{k}]") for k, v in enumerate(value)])
+        return np.array([self.number(v, f"{key}[{k}]", bound=bound) for k, v in enumerate(value)])
 
     def box(self, value: Any, key: str) -> np.ndarray:
+        """A workspace box (m), 3 x 2, min < max per row."""
         if not isinstance(value, list) or len(value) != 3:
-            raise self.fail(key, f"expected [[xmin, xmax], [ymin, ymax], [zmin, zmax]] (m), got {value!r:.80}")
-        box = np.array([self.vector(row, f"{key}[{k}]", 2) for k, row in enumerate(value)])
+            raise self.fail(key, f"expected [[xmin, xmax], [ymin, ymax], [zmin, zmax]] (m), got {_short(value)}")
+        box = np.array([self.vector(row, f"{key}[{k}]", 2, LIMITS["workspace"]) for k, row in enumerate(value)])
         bad = [k for k in range(3) if box[k, 0] >= box[k, 1]]
         if bad:
             raise self.fail(key, f"rows {bad} have min >= max: {box.tolist()}")
@@ -103,21 +177,31 @@ class _Reader:
         if a is not None:
             raise self.fail(f"{skey}.A_Coeff", "interior (A_Coeff) sources are not supported; only dipole B_Coeff")
         if not isinstance(b, list) or not b:
-            raise self.fail(f"{skey}.B_Coeff", f"expected a list [b1, ...], got {b!r:.60}")
-        coeffs = [self.number(v, f"{skey}.B_Coeff[{k}]") for k, v in enumerate(b)]
+            raise self.fail(f"{skey}.B_Coeff", f"expected a list [b1, ...], got {_short(b)}")
+        coeffs = [self.number(v, f"{skey}.B_Coeff[{k}]", bound=LIMITS["coefficient"]) for k, v in enumerate(b)]
         if any(c != 0.0 for c in coeffs[1:]):
             raise self.fail(f"{skey}.B_Coeff", f"only order-1 (dipole) terms are supported, got {len(coeffs)} terms")
         for required in ("Source_Position", "Source_Direction"):
             if required not in src:
                 raise self.fail(skey, f"missing key {required!r}")
-        position = self.vector(src["Source_Position"], f"{skey}.Source_Position", 3)
-        direction = self.vector(src["Source_Direction"], f"{skey}.Source_Direction", 3)
+        position = self.vector(src["Source_Position"], f"{skey}.Source_Position", 3, LIMITS["position"])
+        direction = self.direction(src["Source_Direction"], f"{skey}.Source_Direction")
+        return DipoleSource(name=name, position=position, direction=direction, coefficient=coeffs[0])
+
+    def direction(self, value: Any, key: str) -> np.ndarray:
+        """A unit vector from a non-zero 3-vector whose norm is representable."""
+        direction = self.vector(value, key, 3)
+        if not np.any(direction):
+            raise self.fail(key, "zero vector has no direction")
+        squares = math.fsum(float(v) * float(v) for v in direction)
+        if not math.isfinite(squares):
+            raise self.fail(key, f"norm overflows: {direction.tolist()}; give a unit vector (or components <= 1e150)")
+        if squares < np.finfo(float).tiny:
+            raise self.fail(key, f"norm underflows: {direction.tolist()}; give a unit vector (or components >= 1e-150)")
         norm = float(np.linalg.norm(direction))
-        if norm == 0.0:
-            raise self.fail(f"{skey}.Source_Direction", "zero vector has no direction")
         if abs(norm - 1.0) > 1e-12:  # already-unit vectors are kept bit for bit, so save/load round-trips exactly
             direction = direction / norm
-        return DipoleSource(name=name, position=position, direction=direction, coefficient=coeffs[0])
+        return direction
 
     def coil(self, doc: dict[str, Any], name: str) -> Coil:
         if name not in doc:
@@ -127,6 +211,17 @@ class _Reader:
             raise self.fail(name, "missing key 'Source_List'")
         names = self.name_list(entry["Source_List"], f"{name}.Source_List")
         return Coil(name=name, sources=tuple(self.source(entry, name, s) for s in names))
+
+    def outside(self, coil: Coil, workspace: np.ndarray) -> None:
+        """Refuse a source inside the workspace box or closer to it than ``LIMITS["clearance"]`` (m)."""
+        for s in coil.sources:
+            gap = np.maximum(0.0, np.maximum(workspace[:, 0] - s.position, s.position - workspace[:, 1]))
+            if float(np.linalg.norm(gap)) < LIMITS["clearance"]:
+                raise self.fail(
+                    f"{coil.name}.{s.name}.Source_Position",
+                    f"source at {s.position.tolist()} m lies inside (or within 1 um of) the workspace "
+                    f"{workspace.tolist()} m, where its field is infinite; sources must lie outside the workspace",
+                )
 
 
 def parse_calibration(doc: Any, origin: str = "<calibration>") -> CoilSystem:
@@ -153,25 +248,30 @@ def parse_calibration(doc: Any, origin: str = "<calibration>") -> CoilSystem:
     if unknown:
         raise r.fail("eddy_gym", f"unknown keys {unknown}; allowed: {sorted(_EDDY_GYM_KEYS)}")
     settings = {**EDDY_GYM_DEFAULTS, **ours}
-    limit = r.number(settings["current_limit"], "eddy_gym.current_limit", positive=True)
-    freq = r.number(settings["frequency"], "eddy_gym.frequency", positive=True)
+    limit = r.number(settings["current_limit"], "eddy_gym.current_limit", positive=True, bound=LIMITS["current_limit"])
+    freq = r.number(settings["frequency"], "eddy_gym.frequency", positive=True, bound=LIMITS["frequency"])
     conv = settings["current_convention"]
     if conv not in CURRENT_CONVENTIONS:
-        raise r.fail("eddy_gym.current_convention", f"must be one of {list(CURRENT_CONVENTIONS)}, got {conv!r}")
+        raise r.fail("eddy_gym.current_convention", f"must be one of {list(CURRENT_CONVENTIONS)}, got {_short(conv)}")
     n = len(coils)
     coupling = None
     if settings.get("coupling") is not None:
         rows = settings["coupling"]
         if not isinstance(rows, list) or len(rows) != n:
             raise r.fail("eddy_gym.coupling", f"expected a {n} x {n} matrix (one row per coil)")
-        coupling = np.array([r.vector(row, f"eddy_gym.coupling[{k}]", n) for k, row in enumerate(rows)])
+        coupling = np.array(
+            [r.vector(row, f"eddy_gym.coupling[{k}]", n, LIMITS["coupling"]) for k, row in enumerate(rows)]
+        )
     workspace = None
     if doc.get("Workspace_Dimensions") is not None:
         workspace = r.box(doc["Workspace_Dimensions"], "Workspace_Dimensions")
     elif settings.get("workspace") is not None:
         workspace = r.box(settings["workspace"], "eddy_gym.workspace")
+    if workspace is not None:
+        for c in coils + ((offset,) if offset is not None else ()):
+            r.outside(c, workspace)
     return CoilSystem(
-        name=str(doc.get("System_Name", Path(origin).stem)),
+        name=r.name(doc["System_Name"], "System_Name") if "System_Name" in doc else Path(origin).stem,
         coils=coils,
         offset=offset,
         current_limit=limit,
@@ -185,16 +285,16 @@ def parse_calibration(doc: Any, origin: str = "<calibration>") -> CoilSystem:
 def load_calibration(path: str | Path) -> CoilSystem:
     """Load an mpem YAML calibration file into a :class:`CoilSystem`.
 
+    The file is untrusted input: it is read only up to 16 MiB, parsed with the guarded loader
+    of :mod:`eddy_gym.calibration.safe_yaml` (no alias bombs, no duplicate keys) and every
+    value is checked against :data:`LIMITS`.
+
     :raises FileNotFoundError: if the file does not exist
-    :raises ValueError: if it is not YAML or not a valid calibration (message names file and key)
+    :raises OSError: if it cannot be read (a directory, no permission)
+    :raises ValueError: if it is not UTF-8 YAML or not a valid calibration (message names file and key)
     """
     path = Path(path)
-    text = path.read_text(encoding="utf-8")
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{path}: not valid YAML: {exc}") from None
-    return parse_calibration(doc, origin=str(path))
+    return parse_calibration(load_untrusted_yaml(path), origin=str(path))
 
 
 def _coil_dict(coil: Coil) -> dict[str, Any]:
