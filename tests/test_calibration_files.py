@@ -215,6 +215,7 @@ def test_bad_eddy_gym_settings(tmp_path: Path) -> None:
         ({"current_convention": "avg"}, r"eddy_gym\.current_convention: must be one of \['peak', 'rms'\]"),
         ({"coupling": [[1, 0], [0, 1]]}, r"eddy_gym\.coupling: expected a 3 x 3 matrix"),
         ({"speed": 3}, r"eddy_gym: unknown keys \['speed'\]"),
+        ({"speed": 3, 7: 1}, r"eddy_gym: unknown keys \['7', 'speed'\]"),
     ]:
         doc = navion()
         doc["eddy_gym"] = settings

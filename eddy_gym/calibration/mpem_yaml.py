@@ -244,7 +244,7 @@ def parse_calibration(doc: Any, origin: str = "<calibration>") -> CoilSystem:
     offset = r.coil(doc, offsets[0]) if offsets else None
 
     ours = r.mapping(doc.get("eddy_gym") or {}, "eddy_gym")
-    unknown = sorted(set(ours) - _EDDY_GYM_KEYS)
+    unknown = sorted(str(k) for k in set(ours) - _EDDY_GYM_KEYS)  # keys may be numbers too
     if unknown:
         raise r.fail("eddy_gym", f"unknown keys {unknown}; allowed: {sorted(_EDDY_GYM_KEYS)}")
     settings = {**EDDY_GYM_DEFAULTS, **ours}
