@@ -1,12 +1,17 @@
 """``eddy-gym``: command-line entry point.
 
 Millimetres at this edge (positions given and printed in mm), SI inside.
-Bad input exits with status 2 and a one-line message, never a traceback.
+Bad input exits with status 2 and a one-line message, never a traceback; Ctrl-C exits
+130 with one line; a closed pipe (``eddy-gym info | head -1``) exits 141 quietly.
+``eddy-gym --debug ...`` re-raises instead, and an error that is not a user error
+(a bug) keeps its traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
 from collections.abc import Callable, Sequence
 from datetime import datetime
@@ -25,6 +30,53 @@ class CliError(Exception):
     """A user-facing error: printed as one line, exit status 2."""
 
 
+EXIT_USAGE = 2
+"""Bad input: arguments, files, paths (one line on stderr)."""
+EXIT_INTERRUPTED = 130
+"""Ctrl-C (128 + SIGINT), as a shell reports it."""
+EXIT_BROKEN_PIPE = 141
+"""The reader of stdout went away (128 + SIGPIPE), as a shell reports a process killed by SIGPIPE."""
+SOURCE_CLEARANCE_MM = 1.0
+"""``field`` refuses points closer than this to a dipole source (mm): its field is infinite there."""
+_VALUE_ERRORS_ARE_USER_ERRORS = {"evaluate", "reproduce"}
+"""Commands whose ``ValueError`` still means bad input (exit 2); elsewhere a ``ValueError`` is a bug."""
+
+
+def terminal_safe(text: object) -> str:
+    """``str(text)`` with control and other non-printable characters escaped (``\\x1b``), never raw."""
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in str(text))
+
+
+def describe_os_error(exc: OSError) -> str:
+    """One line for an ``OSError``: what went wrong and the path(s), e.g. ``Is a directory: 'runs'``."""
+    if exc.strerror and exc.filename is not None:
+        names = repr(str(exc.filename)) + (f" -> {str(exc.filename2)!r}" if exc.filename2 is not None else "")
+        return f"{exc.strerror}: {names}"
+    return str(exc)
+
+
+def _typed(convert: Callable[[str], float], check: Callable[[float], bool], allowed: str) -> Callable[[str], float]:
+    """An argparse ``type=``: ``convert`` the text, then refuse it unless ``check`` holds."""
+
+    def parse(text: str) -> float:
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {allowed}, got {text!r}") from None
+        if not check(value):
+            raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}")
+        return value
+
+    parse.__name__ = allowed  # argparse names the type in some messages
+    return parse
+
+
+seed_type = _typed(int, lambda v: v >= 0, "an integer >= 0")
+"""Random seeds: integers >= 0 (numpy refuses negative ones)."""
+starts_type = _typed(int, lambda v: v >= 1, "an integer >= 1")
+positive_float = _typed(float, lambda v: math.isfinite(v) and v > 0, "a finite number > 0")
+
+
 def parse_vector(text: str, length: int | None, what: str) -> np.ndarray:
     """Parse ``"1,2,3"`` into floats, checking the count and finiteness."""
     try:
@@ -39,15 +91,44 @@ def parse_vector(text: str, length: int | None, what: str) -> np.ndarray:
 
 
 def _system(name: str) -> eddy_gym.CoilSystem:
+    """Load a bundled system or a calibration file; its validation errors become :class:`CliError`."""
     try:
         return eddy_gym.load_system(name)
-    except (ValueError, FileNotFoundError) as exc:
+    except ValueError as exc:
         raise CliError(str(exc)) from None
+    except OSError as exc:
+        raise CliError(describe_os_error(exc)) from None
+
+
+def _check_clear_of_sources(s: eddy_gym.CoilSystem, p: np.ndarray, what: str) -> None:
+    """Refuse a point ``p`` (m) within :data:`SOURCE_CLEARANCE_MM` of any source (offset included)."""
+    coils = list(s.coils) + ([s.offset] if s.offset is not None else [])
+    for c in coils:
+        for src in c.sources:
+            if np.linalg.norm(p - src.position) * 1e3 < SOURCE_CLEARANCE_MM:
+                at = ", ".join(f"{v * 1e3:g}" for v in src.position)
+                raise CliError(
+                    f"{what}: cannot evaluate within {SOURCE_CLEARANCE_MM:g} mm of source {c.name}.{src.name} "
+                    f"at ({at}) mm: the field of a point dipole is infinite at its position"
+                )
+
+
+def _check_sphere_inside(s: eddy_gym.CoilSystem, p: np.ndarray, radius: float, text: str) -> None:
+    """Refuse a sphere centre ``p`` (m) less than ``radius`` (m) inside the workspace box (if known)."""
+    if s.workspace is None:
+        return
+    ws = s.workspace
+    if np.any(p < ws[:, 0] + radius) or np.any(p > ws[:, 1] - radius):
+        where = "outside" if np.any(p < ws[:, 0]) or np.any(p > ws[:, 1]) else "too close to a face of"
+        raise CliError(
+            f"--at: {text} mm is {where} the workspace {np.round(ws * 1e3, 1).tolist()} mm; the sphere centre "
+            f"must be at least one sphere radius ({radius * 1e3:g} mm) inside the workspace"
+        )
 
 
 def cmd_info(args: argparse.Namespace) -> int:
     s = _system(args.system)
-    print(f"{s.name}: {s.n_coils} coils, limit +-{s.current_limit:g} A (peak), {s.frequency:g} Hz")
+    print(f"{terminal_safe(s.name)}: {s.n_coils} coils, limit +-{s.current_limit:g} A (peak), {s.frequency:g} Hz")
     if s.workspace is not None:
         ws = s.workspace * 1e3
         print("workspace (mm): " + ", ".join(f"{a}[{lo:g}, {hi:g}]" for a, (lo, hi) in zip("xyz", ws)))
@@ -56,7 +137,8 @@ def cmd_info(args: argparse.Namespace) -> int:
             p = ", ".join(f"{v * 1e3:8.2f}" for v in src.position)
             d = ", ".join(f"{v:6.3f}" for v in src.direction)
             print(
-                f"  {c.name:>10} {src.name:>6}  position (mm) [{p}]  direction [{d}]  b1 {src.coefficient:.4e} T m^3/A"
+                f"  {terminal_safe(c.name):>10} {terminal_safe(src.name):>6}  position (mm) [{p}]  direction [{d}]"
+                f"  b1 {src.coefficient:.4e} T m^3/A"
             )
     return 0
 
@@ -64,6 +146,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_field(args: argparse.Namespace) -> int:
     s = _system(args.system)
     p = parse_vector(args.at, 3, "--at (mm)") * 1e-3
+    _check_clear_of_sources(s, p, "--at")
     i = parse_vector(args.currents, s.n_coils, "--currents (A)") if args.currents else np.zeros(s.n_coils)
     if np.any(np.abs(i) > s.current_limit):
         raise CliError(f"--currents: |I| must be <= {s.current_limit:g} A, got {args.currents!r}")
@@ -163,8 +246,8 @@ def cmd_islands(args: argparse.Namespace) -> int:
 
     s = _system(args.system)
     p = parse_vector(args.at, 3, "--at (mm)") * 1e-3
-    if s.workspace is not None and (np.any(p < s.workspace[:, 0]) or np.any(p > s.workspace[:, 1])):
-        raise CliError(f"--at: {args.at} mm is outside the workspace {np.round(s.workspace * 1e3, 1).tolist()} mm")
+    _check_sphere_inside(s, p, args.radius * 1e-3, args.at)
+    _check_clear_of_sources(s, p, "--at")
     alpha = float(sphere_alpha(args.radius * 1e-3, args.conductivity, s.frequency))
     islands = stable_islands(s, p, [0.0, 0.0, args.weight * 1e-6], alpha, n_starts=args.starts, seed=args.seed)
     rows = [
@@ -177,7 +260,8 @@ def cmd_islands(args: argparse.Namespace) -> int:
         for k, isl in enumerate(islands)
     ]
     print(
-        f"{len(islands)} open-loop stable islands at {args.at} mm for a {args.weight:g} uN sample on {s.name} (I and -I are one island)"
+        f"{len(islands)} open-loop stable islands at {args.at} mm for a {args.weight:g} uN sample on "
+        f"{terminal_safe(s.name)} (I and -I are one island)"
     )
     _print_table(rows, ["#", "currents (A)", "margin (mN/m)", "stiffness eigenvalues (mN/m)"])
     return 0
@@ -186,6 +270,11 @@ def cmd_islands(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eddy-gym", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"eddy-gym {eddy_gym.__version__}")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="show the full traceback of any error instead of one line (before the command)",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("info", help="describe a coil system (bundled name or mpem YAML path)")
@@ -196,8 +285,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--system", default="5coil")
     p.add_argument("--at", default="0,0,25", help="position x,y,z (mm)")
     p.add_argument("--currents", default=None, help="coil currents I1,...,In (A, peak)")
-    p.add_argument("--radius", type=float, default=10.0, help="sphere radius (mm)")
-    p.add_argument("--conductivity", type=float, default=3.5e7, help="sphere conductivity (S/m)")
+    p.add_argument("--radius", type=positive_float, default=10.0, help="sphere radius (mm)")
+    p.add_argument("--conductivity", type=positive_float, default=3.5e7, help="sphere conductivity (S/m)")
     p.set_defaults(run=cmd_field)
 
     p = sub.add_parser("evaluate", help="run a policy on a trajectory for N trials (the paper's metrics)")
@@ -225,11 +314,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("islands", help="open-loop stable islands at a point, as a table")
     p.add_argument("--system", default="5coil")
     p.add_argument("--at", default="0,0,25", help="position x,y,z (mm)")
-    p.add_argument("--weight", type=float, default=56.0, help="effective weight (uN)")
-    p.add_argument("--radius", type=float, default=10.0, help="sphere radius (mm)")
-    p.add_argument("--conductivity", type=float, default=3.5e7, help="S/m")
-    p.add_argument("--starts", type=int, default=64, help="random starts of the search")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--weight", type=positive_float, default=56.0, help="effective weight (uN), > 0")
+    p.add_argument(
+        "--radius", type=positive_float, default=10.0, help="sphere radius (mm); --at must be this far inside"
+    )
+    p.add_argument("--conductivity", type=positive_float, default=3.5e7, help="S/m")
+    p.add_argument("--starts", type=starts_type, default=64, help="random starts of the search, >= 1")
+    p.add_argument("--seed", type=seed_type, default=0, help="random seed, >= 0")
     p.set_defaults(run=cmd_islands)
 
     p = sub.add_parser("export", help="write a coil system as an mpem YAML calibration")
@@ -239,15 +330,61 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _check_seed(args: argparse.Namespace) -> None:
+    """Seeds are integers >= 0 for every command (``islands`` checks its own while parsing)."""
+    seed = getattr(args, "seed", 0)
+    if isinstance(seed, int) and seed < 0:
+        raise CliError(f"--seed must be an integer >= 0, got {seed}")
+
+
+def _quiet_stdout() -> None:
+    """After a broken pipe: point stdout at devnull so the flush at exit cannot fail again."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+
+
+def _run(args: argparse.Namespace) -> int:
+    """Run the command and flush stdout, so a broken pipe surfaces here rather than at exit."""
+    _check_seed(args)
+    run: Callable[[argparse.Namespace], int] = args.run
+    code = run(args)
+    sys.stdout.flush()
+    return code
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """The ``eddy-gym`` command; returns the exit status.
+
+    0: done; 2: bad input (one line on stderr); 130: interrupted (Ctrl-C); 141: stdout closed
+    by its reader. ``--debug`` re-raises every error instead. Exceptions that are not user
+    errors (bugs) propagate with their traceback.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
-    run: Callable[[argparse.Namespace], int] = args.run
+    prefix = f"eddy-gym {args.command}"
     try:
-        return run(args)
-    except (CliError, ValueError, FileNotFoundError) as exc:
-        print(f"eddy-gym {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return _run(args)
+    except BrokenPipeError:
+        if args.debug:
+            raise
+        _quiet_stdout()
+        return EXIT_BROKEN_PIPE
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print(f"{prefix}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except (CliError, OSError) as exc:
+        if args.debug:
+            raise
+        message = describe_os_error(exc) if isinstance(exc, OSError) else str(exc)
+        print(f"{prefix}: error: {terminal_safe(message)}", file=sys.stderr)
+        return EXIT_USAGE
+    except ValueError as exc:
+        if args.debug or args.command not in _VALUE_ERRORS_ARE_USER_ERRORS:
+            raise
+        print(f"{prefix}: error: {terminal_safe(exc)}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import subprocess
 import sys
 from pathlib import Path
@@ -98,3 +99,178 @@ def test_evaluate_bad_input_is_one_line(argv: list[str], message: str) -> None:
     proc = subprocess.run([sys.executable, "-m", "eddy_cli", *argv], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and message in proc.stderr
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+# ----------------------------------------------------------------------------- errors, never tracebacks
+def run_cli(*argv: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "eddy_cli", *argv], capture_output=True, text=True, timeout=timeout)
+
+
+def assert_one_line_error(proc: subprocess.CompletedProcess[str], code: int, *fragments: str) -> None:
+    assert proc.returncode == code, proc.stderr
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    for fragment in fragments:
+        assert fragment in proc.stderr, proc.stderr
+
+
+def test_a_directory_given_as_calibration_is_one_line(tmp_path: Path) -> None:
+    folder = tmp_path / "calib.yaml"
+    folder.mkdir()
+    assert_one_line_error(run_cli("info", "--system", str(folder)), 2, str(folder))
+
+
+def test_an_unreadable_calibration_is_one_line(tmp_path: Path) -> None:
+    import os
+
+    if os.geteuid() == 0:
+        pytest.skip("root reads files whatever their mode")
+    path = tmp_path / "secret.yaml"
+    path.write_text("Coil_List: []\n")
+    path.chmod(0)
+    assert_one_line_error(run_cli("info", "--system", str(path)), 2, "Permission denied", str(path))
+
+
+def test_export_into_a_folder_or_a_missing_folder_is_one_line(tmp_path: Path) -> None:
+    assert_one_line_error(run_cli("export", "5coil", str(tmp_path)), 2, str(tmp_path))
+    missing = tmp_path / "no" / "such" / "five.yaml"
+    assert_one_line_error(run_cli("export", "5coil", str(missing)), 2, str(missing))
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["islands", "--seed", "-1"], "--seed"),
+        (["islands", "--starts", "0"], "--starts"),
+        (["islands", "--weight", "nan"], "--weight"),
+        (["islands", "--weight", "-5"], "--weight"),
+        (["islands", "--radius", "0"], "--radius"),
+        (["field", "--radius", "-1"], "--radius"),
+        (["field", "--conductivity", "inf"], "--conductivity"),
+        (["evaluate", "--seed", "-1"], "--seed"),
+        (["reproduce", "--seed", "-3"], "--seed"),
+    ],
+)
+def test_out_of_range_arguments_exit_2_without_traceback(argv: list[str], fragment: str) -> None:
+    proc = run_cli(*argv)
+    assert proc.returncode == 2 and fragment in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert "error" in proc.stderr.strip().splitlines()[-1]
+
+
+@pytest.mark.parametrize("at", ["0,0,0", "0,0,5", "20,0,25", "0,-24.9,25"])
+def test_islands_refuses_points_less_than_a_radius_inside_the_workspace(at: str) -> None:
+    assert_one_line_error(run_cli("islands", "--at", at), 2, "at least one sphere radius (10 mm) inside the workspace")
+
+
+def test_field_at_a_source_says_why_instead_of_printing_nan() -> None:
+    # the 5-coil system's coil 5 is a dipole at (0, 0, -45) mm
+    proc = run_cli("field", "--at", "0,0,-45.5", "--currents", "0,0,0,0,10")
+    assert_one_line_error(proc, 2, "within 1 mm of source", "the field of a point dipole is infinite")
+    assert "nan" not in proc.stdout.lower()
+
+
+def test_control_characters_in_names_are_escaped(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import yaml
+
+    from .conftest import REAL_CALIBRATIONS
+
+    doc = yaml.safe_load(REAL_CALIBRATIONS["Navion"].read_text())
+    doc["System_Name"] = "Evil\x1b[2J\x07"
+    doc["Coil_List"][0] = "C\x1b]0;pwned\x07"
+    doc["C\x1b]0;pwned\x07"] = doc.pop("Coil_0")
+    path = tmp_path / "evil.yaml"
+    path.write_text(yaml.safe_dump(doc))  # safe_dump writes the escapes as "\e" and "\a"
+    assert main(["info", "--system", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "\x1b" not in out and "\x07" not in out
+    assert "Evil\\x1b[2J\\x07" in out and "C\\x1b]0;pwned\\x07" in out
+    doc["Coil_0"] = doc["C\x1b]0;pwned\x07"]
+    doc["Coil_0"]["Source_List"].append("S\x1b[31m")  # an error message naming it is escaped too
+    path.write_text(yaml.safe_dump(doc))
+    assert main(["info", "--system", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "\x1b" not in err and "S\\x1b[31m" in err and len(err.strip().splitlines()) == 1
+
+
+def test_keyboard_interrupt_is_one_line_exit_130(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cli = importlib.import_module("eddy_cli.main")  # the package re-exports main, hiding the module
+
+    def interrupted(args: object) -> int:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "cmd_info", interrupted)
+    assert cli.main(["info"]) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["eddy-gym info: interrupted"]
+
+
+def test_a_real_sigint_is_one_line_exit_130() -> None:
+    import signal
+    import time
+
+    # islands with many starts runs for minutes; interrupt it as Ctrl-C would, once main() is running
+    code = (
+        "import sys; from eddy_cli import main; print('ready', file=sys.stderr, flush=True); "
+        "sys.exit(main(['islands', '--starts', '100000']))"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stderr.readline() == "ready\n"
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines() == ["eddy-gym islands: interrupted"], err
+
+
+def big_calibration(tmp_path: Path, n_coils: int = 400) -> Path:
+    """A valid calibration whose ``info`` output (one line per source) is larger than a pipe buffer."""
+    from eddy_gym.calibration import Coil, CoilSystem, DipoleSource, save_calibration
+
+    angles = np.linspace(0, 2 * np.pi, n_coils, endpoint=False)
+    coils = tuple(
+        Coil(
+            f"Coil_{k}", (DipoleSource("Src_0", np.array([0.2 * np.cos(a), 0.2 * np.sin(a), 0.0]), np.eye(3)[2], 1e-6),)
+        )
+        for k, a in enumerate(angles)
+    )
+    system = CoilSystem("big", coils, workspace=np.array([[-0.05, 0.05], [-0.05, 0.05], [-0.05, 0.05]]))
+    return save_calibration(system, tmp_path / "big.yaml")
+
+
+def test_broken_pipe_is_quiet(tmp_path: Path) -> None:
+    """``eddy-gym info | head -1``: the reader goes away; no traceback, exit status 141 (128 + SIGPIPE)."""
+    path = big_calibration(tmp_path)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "eddy_cli", "info", "--system", str(path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    first = proc.stdout.readline()
+    proc.stdout.close()  # as `head -1` exits
+    err = proc.stderr.read().decode()
+    proc.wait(timeout=60)
+    assert first.startswith(b"big: 400 coils")
+    assert "Traceback" not in err and "Exception ignored" not in err and err == "", err
+    assert proc.returncode == 141
+
+
+def test_debug_flag_reraises_and_bugs_keep_their_traceback(monkeypatch: pytest.MonkeyPatch) -> None:
+    cli = importlib.import_module("eddy_cli.main")  # the package re-exports main, hiding the module
+
+    assert cli.main(["info", "--system", "7coil"]) == 2
+    with pytest.raises(cli.CliError, match="unknown coil system '7coil'"):
+        cli.main(["--debug", "info", "--system", "7coil"])
+
+    def bug(args: object) -> int:
+        raise ZeroDivisionError("an internal bug")
+
+    monkeypatch.setattr(cli, "cmd_info", bug)
+    with pytest.raises(ZeroDivisionError):  # not ours: propagates, so Python prints its traceback
+        cli.main(["info"])
+
+    def internal_value_error(args: object) -> int:
+        raise ValueError("an internal ValueError, not a user error")
+
+    monkeypatch.setattr(cli, "cmd_info", internal_value_error)
+    with pytest.raises(ValueError, match="internal"):
+        cli.main(["info"])
