@@ -187,11 +187,17 @@ def parse_untrusted_yaml(text: str, origin: str, loader: type | None = None) -> 
     except _Refusal as exc:
         raise UntrustedYamlError(f"{origin}: {exc}") from None
     except yaml.YAMLError as exc:
-        raise UntrustedYamlError(f"{origin}: not valid YAML: {exc}") from None
+        raise UntrustedYamlError(f"{origin}: not valid YAML: {_one_line(exc)}") from None
     except RecursionError:  # the pure-Python composer recurses per nesting level
         raise UntrustedYamlError(f"{origin}: not valid YAML: nested too deeply; at most {MAX_DEPTH} levels") from None
     except (ValueError, OverflowError, TypeError) as exc:  # e.g. a timestamp 2020-13-45, base64 in !!binary
         raise UntrustedYamlError(f"{origin}: not valid YAML: {exc}") from None
+
+
+def _one_line(exc: yaml.YAMLError) -> str:
+    """PyYAML's multi-line message (problem, ``in "<unicode string>", line L, column C``) as one line."""
+    lines = [line.strip() for line in str(exc).replace('"<unicode string>"', "the file").splitlines()]
+    return "; ".join(line for line in lines if line)
 
 
 def read_capped_text(path: Path) -> str:
