@@ -339,8 +339,11 @@ def _check_seed(args: argparse.Namespace) -> None:
 
 def _quiet_stdout() -> None:
     """After a broken pipe: point stdout at devnull so the flush at exit cannot fail again."""
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, sys.stdout.fileno())
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout without a file descriptor (captured): nothing left to flush
+        pass
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -40,6 +40,8 @@ def load_system(name_or_path: str | Path | CoilSystem) -> CoilSystem:
     A :class:`CoilSystem` passes through unchanged.
 
     :raises ValueError: for an unknown name (the message lists the bundled ones) or a bad file
+        (see :func:`load_calibration` for what is checked)
+    :raises OSError: if the file exists but cannot be read (a directory, no permission)
     """
     if isinstance(name_or_path, CoilSystem):
         return name_or_path
