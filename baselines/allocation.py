@@ -20,14 +20,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from baselines.scaling import FORCE_SCALE
 from baselines.sqp_kernel import force_quadratics, forces_of, least_squares_force, sqp_solve
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.fastfield import actuation_at, source_arrays
 from eddy_gym.physics import convention_factor
 
 __all__ = ["ForceAllocator", "AllocationResult", "solve_with_slsqp"]
-
-_UN = 1e6  # work in micronewtons inside
 
 
 @dataclass(frozen=True)
@@ -94,12 +93,12 @@ class ForceAllocator:
     def quadratics(self, position: NDArray[np.float64]) -> NDArray[np.float64]:
         """Q (3, n, n) in uN/A^2 at a position (m)."""
         a = actuation_at(position, self.src.positions, self.src.moments, self.src.coil, self.src.n_coils)
-        return force_quadratics(a, self.scale * _UN)
+        return force_quadratics(a, self.scale * FORCE_SCALE)
 
     def force(self, position: ArrayLike, currents: ArrayLike) -> NDArray[np.float64]:
         """The force (N) this allocator's model predicts."""
         p = np.ascontiguousarray(position, dtype=float)
-        return forces_of(self.quadratics(p), np.ascontiguousarray(currents, dtype=float)) / _UN
+        return forces_of(self.quadratics(p), np.ascontiguousarray(currents, dtype=float)) / FORCE_SCALE
 
     def solve(
         self,
@@ -114,7 +113,7 @@ class ForceAllocator:
         :param initial: warm start (default: ``reference``)
         """
         p = np.ascontiguousarray(position, dtype=float)
-        fd = np.asarray(force, dtype=float) * _UN
+        fd = np.asarray(force, dtype=float) * FORCE_SCALE
         n = self.system.n_coils
         if p.shape != (3,) or fd.shape != (3,) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(fd))):
             raise ValueError(f"position and force must be finite 3-vectors, got {position!r}, {force!r}")
@@ -122,7 +121,7 @@ class ForceAllocator:
         if iref.shape != (n,) or not np.all(np.isfinite(iref)):
             raise ValueError(f"reference must be {n} finite currents (A), got {reference!r}")
         q = self.quadratics(p)
-        tol = max(1e-9 * _UN, 1e-6 * float(np.linalg.norm(fd)))
+        tol = max(1e-9 * FORCE_SCALE, 1e-6 * float(np.linalg.norm(fd)))
         starts = []
         if initial is not None:
             x0 = np.asarray(initial, dtype=float)
@@ -149,7 +148,7 @@ class ForceAllocator:
 
     def _result(self, x, ok, it, res, iref) -> AllocationResult:
         d = x - iref
-        return AllocationResult(x, bool(ok), int(it), float(res) / _UN, float(d @ self.w @ d))
+        return AllocationResult(x, bool(ok), int(it), float(res) / FORCE_SCALE, float(d @ self.w @ d))
 
     def _sqp(self, q, fd, iref, x0, tol):
         if self.solver == "kkt":
@@ -219,8 +218,8 @@ def solve_with_slsqp(
         constraints=[
             {
                 "type": "eq",
-                "fun": lambda i: (f(i) - fd) * _UN,
-                "jac": lambda i: force_jacobian_from_actuation(a, i, alpha) * _UN,
+                "fun": lambda i: (f(i) - fd) * FORCE_SCALE,
+                "jac": lambda i: force_jacobian_from_actuation(a, i, alpha) * FORCE_SCALE,
             }
         ],
         options={"maxiter": max_iter, "ftol": 1e-12},

@@ -29,7 +29,7 @@ from baselines.nominal import NominalModel
 from eddy_gym.actuators import current_at
 from eddy_gym.fastfield import force_and_stiffness_at, force_at
 
-__all__ = ["EKF", "dp5_step", "GATE_CHI2"]
+__all__ = ["EKF", "dp5_step", "model_record", "MODEL_DTYPE", "GATE_CHI2"]
 
 GATE_CHI2 = 16.27
 """Chi-square (3 dof) at 99.9%: innovations beyond it are rejected as outliers."""
@@ -49,72 +49,96 @@ _A = np.array(
 _B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84])
 
 
+MODEL_DTYPE = np.dtype(
+    [
+        ("tau", "f8"),
+        ("slew", "f8"),
+        ("scale", "f8"),
+        ("weight", "f8"),
+        ("mass", "f8"),
+        ("drag", "f8"),
+        ("q", "f8"),
+    ],
+    align=True,
+)
+"""The filter's nominal model as one record: coil lag tau (s) and slew (A/s), force scale
+(alpha x convention), weight (N), mass (kg), Stokes drag (N s/m), process noise q ((m/s^2)^2 s)."""
+
+
+def model_record(model: NominalModel, accel_noise: float) -> NDArray[np.void]:
+    """The (1,) record of :data:`MODEL_DTYPE` for a nominal model and process noise q."""
+    rec = np.zeros(1, MODEL_DTYPE)
+    rec["tau"], rec["slew"], rec["scale"] = model.lag, model.slew_rate, model.scale
+    rec["weight"], rec["mass"], rec["drag"], rec["q"] = model.weight, model.mass, model.drag, accel_noise
+    return rec
+
+
 @njit(cache=True)
-def _deriv(x, i0, cmd, tau, slew, t, src_pos, src_mom, src_coil, scale, weight, mass, drag, out):
+def _deriv(x, i0, cmd, t, src_pos, src_mom, src_coil, model, out):  # pragma: no cover - compiled
+    m = model[0]
     n = i0.shape[0]
     cur = np.empty(n)
     for j in range(n):
-        cur[j] = current_at(i0[j], cmd[j], tau, slew, t)
-    f = force_at(x[:3], src_pos, src_mom, src_coil, cur, scale)
+        cur[j] = current_at(i0[j], cmd[j], m.tau, m.slew, t)
+    f = force_at(x[:3], src_pos, src_mom, src_coil, cur, m.scale)
     for d in range(3):
         out[d] = x[3 + d]
-        out[3 + d] = (f[d] - drag * x[3 + d]) / mass
-    out[5] -= weight / mass
+        out[3 + d] = (f[d] - m.drag * x[3 + d]) / m.mass
+    out[5] -= m.weight / m.mass
 
 
 @njit(cache=True)
-def dp5_step(x, i0, cmd, tau, slew, dt, src_pos, src_mom, src_coil, scale, weight, mass, drag, a_tab, b_tab, c_tab):
-    """One Dormand-Prince 5 step of the nominal dynamics over dt; returns the new state (6,)."""
+def dp5_step(x, i0, cmd, dt, src_pos, src_mom, src_coil, model):  # pragma: no cover - compiled
+    """One Dormand-Prince 5 step of the nominal dynamics (``model``: a :data:`MODEL_DTYPE` record)
+    over dt (s) from state x (6,) with the coils at i0 commanded to cmd (A); returns the new state."""
     k = np.zeros((6, 6))
     xs = np.empty(6)
     for s in range(6):
         for d in range(6):
             acc = x[d]
             for r in range(s):
-                acc += dt * a_tab[s, r] * k[r, d]
+                acc += dt * _A[s, r] * k[r, d]
             xs[d] = acc
-        _deriv(xs, i0, cmd, tau, slew, c_tab[s] * dt, src_pos, src_mom, src_coil, scale, weight, mass, drag, k[s])
+        _deriv(xs, i0, cmd, _C[s] * dt, src_pos, src_mom, src_coil, model, k[s])
     out = x.copy()
     for s in range(6):
         for d in range(6):
-            out[d] += dt * b_tab[s] * k[s, d]
+            out[d] += dt * _B[s] * k[s, d]
     return out
 
 
 @njit(cache=True)
-def _predict(
-    x, p_cov, i0, cmd, tau, slew, dt, src_pos, src_mom, src_coil, scale, weight, mass, drag, q, a_tab, b_tab, c_tab
-):
+def _predict(x, p_cov, i0, cmd, dt, src_pos, src_mom, src_coil, model):  # pragma: no cover - compiled
+    m = model[0]
     n = i0.shape[0]
     cur = np.empty(n)
     for j in range(n):
-        cur[j] = current_at(i0[j], cmd[j], tau, slew, 0.5 * dt)  # linearise mid-interval
-    _, kmat = force_and_stiffness_at(x[:3], src_pos, src_mom, src_coil, cur, scale)
+        cur[j] = current_at(i0[j], cmd[j], m.tau, m.slew, 0.5 * dt)  # linearise mid-interval
+    _, kmat = force_and_stiffness_at(x[:3], src_pos, src_mom, src_coil, cur, m.scale)
     a = np.zeros((6, 6))
     for d in range(3):
         a[d, 3 + d] = 1.0
-        a[3 + d, 3 + d] = -drag / mass
+        a[3 + d, 3 + d] = -m.drag / m.mass
         for e in range(3):
-            a[3 + d, e] = kmat[d, e] / mass
+            a[3 + d, e] = kmat[d, e] / m.mass
     ad = a * dt
     phi = np.eye(6)
     term = np.eye(6)
     for order in range(1, 5):
         term = term @ ad / order
         phi = phi + term
+    q = m.q
     qd = np.zeros((6, 6))
     for d in range(3):
         qd[d, d] = q * dt**3 / 3.0
         qd[d, 3 + d] = q * dt**2 / 2.0
         qd[3 + d, d] = q * dt**2 / 2.0
         qd[3 + d, 3 + d] = q * dt
-    x_new = dp5_step(
-        x, i0, cmd, tau, slew, dt, src_pos, src_mom, src_coil, scale, weight, mass, drag, a_tab, b_tab, c_tab
-    )
+    x_new = dp5_step(x, i0, cmd, dt, src_pos, src_mom, src_coil, model)
     p_new = phi @ p_cov @ phi.T + qd
     i_new = np.empty(n)
     for j in range(n):
-        i_new[j] = current_at(i0[j], cmd[j], tau, slew, dt)
+        i_new[j] = current_at(i0[j], cmd[j], m.tau, m.slew, dt)
     return x_new, p_new, i_new
 
 
@@ -162,6 +186,7 @@ class EKF:
         self.r = np.eye(3) * model.measurement_std**2
         src = model.sources
         self._src = (src.positions, src.moments, src.coil)
+        self._model = model_record(model, self.q)
         self.latency = max(0, model.latency_frames)
         self.rejections = 0
         self.n_rejected = 0
@@ -189,25 +214,7 @@ class EKF:
         self._forward()
 
     def _predict(self, x, p, i0, cmd):
-        m = self.model
-        return _predict(
-            x,
-            p,
-            i0,
-            cmd,
-            m.lag,
-            m.slew_rate,
-            self.dt,
-            *self._src,
-            m.scale,
-            m.weight,
-            m.mass,
-            m.drag,
-            self.q,
-            _A,
-            _B,
-            _C,
-        )
+        return _predict(x, p, i0, cmd, self.dt, *self._src, self._model)
 
     def _forward(self) -> None:
         x, p, i = self.x_d, self.p_d, self.i_d

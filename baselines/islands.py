@@ -19,15 +19,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize
 
+from baselines.scaling import FORCE_SCALE, STIFFNESS_SCALE
 from baselines.sqp_kernel import force_quadratics
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.fastfield import actuation_at, field_gradient_hessian_at, source_arrays
 from eddy_gym.physics import convention_factor
 
 __all__ = ["Island", "stable_islands", "StabilityModel", "canonical_sign", "maximise_margin"]
-
-_UN = 1e6  # force in uN
-_MN = 1e3  # stiffness in mN/m
 
 
 @dataclass(frozen=True)
@@ -56,12 +54,12 @@ class StabilityModel:
         p = np.ascontiguousarray(position, dtype=float)
         scale = convention_factor(convention) * alpha
         a = actuation_at(p, src.positions, src.moments, src.coil, src.n_coils)
-        self.q = force_quadratics(a, scale * _UN)  # (3, n, n)
+        self.q = force_quadratics(a, scale * FORCE_SCALE)  # (3, n, n)
         b, g, h = field_gradient_hessian_at(p, src.positions, src.moments, src.coil, src.n_coils)
         # K = s alpha (G^T G + sum_i B_i H_i), G and B linear in I: K = sum_cd I_c I_d M_cd
         gtg = np.einsum("ikc,ild->cdkl", g, g)
         bh = np.einsum("ic,ikld->cdkl", b, h)
-        m = scale * _MN * (gtg + bh)
+        m = scale * STIFFNESS_SCALE * (gtg + bh)
         self.m = 0.5 * (m + m.transpose(1, 0, 2, 3))  # (n, n, 3, 3), symmetric in (c, d)
 
     def force(self, i: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -132,7 +130,7 @@ def stable_islands(
     """
     system = load_system(system)
     model = StabilityModel(system, position, alpha, convention)
-    fd = np.asarray(force, dtype=float) * _UN
+    fd = np.asarray(force, dtype=float) * FORCE_SCALE
     limit = system.current_limit
     rng = np.random.default_rng(seed)
     found: list[Island] = []
@@ -140,10 +138,10 @@ def stable_islands(
         x0 = np.r_[rng.uniform(-limit, limit, system.n_coils), 0.0]
         res = maximise_margin(model, fd, x0, limit)
         i = res.x[: system.n_coils]
-        resid = float(np.linalg.norm(model.force(i) - fd)) / _UN
-        if not res.success or resid > max(1e-9, 1e-6 * np.linalg.norm(fd) / _UN):
+        resid = float(np.linalg.norm(model.force(i) - fd)) / FORCE_SCALE
+        if not res.success or resid > max(1e-9, 1e-6 * np.linalg.norm(fd) / FORCE_SCALE):
             continue
-        eig = np.linalg.eigvalsh(model.stiffness(i)) / _MN
+        eig = np.linalg.eigvalsh(model.stiffness(i)) / STIFFNESS_SCALE
         if eig.max() >= 0:
             continue
         i = canonical_sign(i)

@@ -32,12 +32,12 @@ from numpy.typing import NDArray
 from scipy.optimize import minimize
 
 from baselines.islands import StabilityModel, maximise_margin, stable_islands
+from baselines.scaling import FORCE_SCALE, STIFFNESS_SCALE
 from eddy_gym.calibration import CoilSystem
 from eddy_gym.trajectories import Trajectory
 
 __all__ = ["CurrentPlan", "plan_open_loop"]
 
-_UN, _MN = 1e6, 1e3
 CACHE_SIZE = 32
 """Most default-start plans kept in the cache."""
 _CacheKey = tuple[object, ...]
@@ -97,7 +97,7 @@ def _key(system: CoilSystem, traj: Trajectory, convention: str, *params: float) 
 
 def _continue(model: StabilityModel, fd, prev, margin, limit):
     n = len(prev)
-    mm = margin * _MN
+    mm = margin * STIFFNESS_SCALE
     cons = [
         {"type": "eq", "fun": lambda i: model.force(i) - fd, "jac": model.force_jac},
         {"type": "ineq", "fun": lambda i: -model.eig_and_jac(i)[0] - mm, "jac": lambda i: -model.eig_and_jac(i)[1]},
@@ -136,12 +136,12 @@ def plan_open_loop(
     if key is not None and key in _CACHE:
         _CACHE.move_to_end(key)
         return _CACHE[key]
-    fd = np.array([0.0, 0.0, weight]) * _UN
+    fd = np.array([0.0, 0.0, weight]) * FORCE_SCALE
     limit = system.current_limit
     times = np.unique(np.r_[np.arange(0.0, trajectory.duration, step), trajectory.duration])
     points = trajectory.position(times)
     if start is None:
-        islands = stable_islands(system, points[0], fd / _UN, alpha, convention)
+        islands = stable_islands(system, points[0], fd / FORCE_SCALE, alpha, convention)
         if not islands:
             raise ValueError(f"no open-loop stable island at the start {np.round(points[0] * 1e3, 2).tolist()} mm")
         start = islands[0].currents
@@ -152,11 +152,11 @@ def plan_open_loop(
         res = _continue(model, fd, prev, margin, limit)
         ok = res.success and np.linalg.norm(model.force(res.x) - fd) < 1e-3
         i = res.x if ok else None
-        if i is None or np.linalg.eigvalsh(model.stiffness(i)).max() > -0.999 * margin * _MN:
+        if i is None or np.linalg.eigvalsh(model.stiffness(i)).max() > -0.999 * margin * STIFFNESS_SCALE:
             alt = maximise_margin(model, fd, np.r_[prev, 0.0], limit)
             i = alt.x[: len(prev)]
         currents.append(i)
-        margins.append(-np.linalg.eigvalsh(model.stiffness(i)).max() / _MN)
+        margins.append(-np.linalg.eigvalsh(model.stiffness(i)).max() / STIFFNESS_SCALE)
         prev = i
     plan = CurrentPlan(times, np.array(currents), np.array(margins))
     if key is not None:

@@ -63,7 +63,7 @@ class BatchedPolicy:
     def __init__(self, system: CoilSystem, control_hz: float = 30.0) -> None:
         self.system = system
         self.control_hz = float(control_hz)
-        self.layout = ObservationLayout(system.n_coils, system.workspace_center, system.current_limit)
+        self.layout = ObservationLayout.of(system)
         self.spec = EnvSpec.from_parts(system.name, self.layout, self.control_hz)
         self._controllers: list[Any] = []
         self._pending = np.zeros(0, dtype=bool)

@@ -310,7 +310,11 @@ def evaluate(
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(seeds), desc=f"{policy_name}{'/' + strategy if strategy else ''} on {label} {trajectory}", unit="trial")
+        bar = tqdm(
+            total=len(seeds),
+            desc=f"{policy_name}{'/' + strategy if strategy else ''} on {label} {trajectory}",
+            unit="trial",
+        )
 
     def finished(res: TrialResult) -> None:
         if bar is not None:
@@ -345,4 +349,6 @@ def evaluate(
         "env_kwargs": {k: repr(v) for k, v in kwargs.items()},
         "batched": batched,
     }
-    return Evaluation(str(label), trajectory, policy_name, strategy, results, config, complete=len(results) == len(seeds))
+    return Evaluation(
+        str(label), trajectory, policy_name, strategy, results, config, complete=len(results) == len(seeds)
+    )

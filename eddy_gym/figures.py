@@ -89,7 +89,9 @@ def trial_figures(
         ax.axvline(ts, color="red", ls="--", lw=0.8)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("commanded current (A)")
-    ax.set_title(f"currents, {tag} trial (seed {trial.seed}); dashed: {trial.switches} coil-switching events", fontsize=9)
+    ax.set_title(
+        f"currents, {tag} trial (seed {trial.seed}); dashed: {trial.switches} coil-switching events", fontsize=9
+    )
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     paths.append(out / f"currents_{tag}.png")

@@ -33,6 +33,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
@@ -109,6 +110,11 @@ class ObservationLayout:
         for f in self.extras:
             if int(f.size) < 1 or not (np.isfinite(f.scale) and f.scale > 0):
                 raise ValueError(f"extra field {f.name!r}: size must be >= 1 and scale finite and > 0")
+
+    @classmethod
+    def of(cls, system: Any) -> ObservationLayout:
+        """The core layout of a coil system (its coils, workspace centre and current limit)."""
+        return cls(system.n_coils, system.workspace_center, system.current_limit)
 
     @functools.cached_property
     def all_fields(self) -> tuple[ObsField, ...]:
@@ -318,7 +324,9 @@ class Observer:
         """Start at rest at ``position`` (m) at time ``t`` (s)."""
         p = np.asarray(position, dtype=float).reshape(-1)
         if p.shape != (3,) or not np.all(np.isfinite(p)) or not np.isfinite(t):
-            raise ValueError(f"Observer.reset needs a finite time (s) and 3-vector position (m), got {t!r}, {position!r}")
+            raise ValueError(
+                f"Observer.reset needs a finite time (s) and 3-vector position (m), got {t!r}, {position!r}"
+            )
         self._tracker.reset(self._one, p, True, float(t))
         self._started = True
 

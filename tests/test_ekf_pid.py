@@ -8,7 +8,7 @@ from scipy.stats import chi2
 
 import eddy_gym
 from baselines import EKF, PID, NominalModel, PidSqpPolicy, design_gains
-from baselines.ekf import _A, _B, _C, dp5_step
+from baselines.ekf import dp5_step, model_record
 from baselines.pid import POLE_PATTERN
 from eddy_gym.sensors import CameraNoise
 
@@ -38,24 +38,7 @@ def test_ekf_is_consistent_on_its_own_model(model: NominalModel) -> None:
         ekf.reset(centre, hold)
         frames = [x[:3].copy()]  # latency: the frame delivered at k was captured at k - 1
         for k in range(150):
-            x = dp5_step(
-                x,
-                hold,
-                hold,
-                model.lag,
-                model.slew_rate,
-                dt,
-                src.positions,
-                src.moments,
-                src.coil,
-                model.scale,
-                model.weight,
-                model.mass,
-                model.drag,
-                _A,
-                _B,
-                _C,
-            )
+            x = dp5_step(x, hold, hold, dt, src.positions, src.moments, src.coil, model_record(model, q))
             x = x + rng.multivariate_normal(np.zeros(6), qd)
             z = frames[-1] + rng.normal(scale=model.measurement_std, size=3)
             frames.append(x[:3].copy())

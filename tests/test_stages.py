@@ -57,7 +57,9 @@ def test_detections_equal_the_numpy_simulator_and_triangulation(sim: EddySimulat
 
 @pytest.mark.parametrize("latency", [0, 1, 3])
 def test_the_delay_line_delivers_the_frame_captured_latency_updates_ago(latency: int) -> None:
-    sim = EddySimulation("5coil", camera_noise=CameraNoise(pixel_std=0.0, dropout=0.0, outlier=0.0, latency_frames=latency))
+    sim = EddySimulation(
+        "5coil", camera_noise=CameraNoise(pixel_std=0.0, dropout=0.0, outlier=0.0, latency_frames=latency)
+    )
     rng = [np.random.default_rng(1)]
     sim.reset(np.ones(1, bool), rng, options={"currents": [0, 0, 0, 0, 60.0]})
     history = [sim.pos[0].copy()] * (latency + 1)  # at reset every buffered frame saw the start

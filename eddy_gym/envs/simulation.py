@@ -221,7 +221,7 @@ class EddySimulation:
         self.cameras = cameras if cameras is not None else rig_cameras(self.system.workspace)
         self.cam = CameraArrays.of(self.cameras)
         self.limit = self.system.current_limit
-        self.layout = ObservationLayout(self.system.n_coils, self.system.workspace_center, self.limit)
+        self.layout = ObservationLayout.of(self.system)
         self.trajectory_spec = trajectory
         self.trajectory_kwargs = dict(trajectory_kwargs or {})
 
@@ -417,7 +417,9 @@ class EddySimulation:
         )
         if bad.any():
             first = start[np.argmax(bad)]
-            raise ValueError(f"start {np.round(first * 1e3, 2).tolist()} mm leaves less than one radius to a workspace face")
+            raise ValueError(
+                f"start {np.round(first * 1e3, 2).tolist()} mm leaves less than one radius to a workspace face"
+            )
         nominal = np.full(len(rows), options["weight"]) if "weight" in options else d.weight_nominal
         drift = self.trial.weight_drift * np.abs(nominal)
         weight = nominal + drift * d.drift_normal  # the drift's stationary distribution
@@ -514,7 +516,9 @@ class EddySimulation:
         power I.I (A^2), coil-switch flag, lost flag, true weight (N), the last valid measurement
         (m) and ``camera_measurement``, the triangulated position delivered at this update (m,
         NaN where none arrived)."""
-        return {key: value[i].item() if value.ndim == 1 else value[i].copy() for key, value in self._info_views().items()}
+        return {
+            key: value[i].item() if value.ndim == 1 else value[i].copy() for key, value in self._info_views().items()
+        }
 
 
 def _check_count(name: str, value: Any, low: int, high: int) -> None:
@@ -526,6 +530,4 @@ def _check_trajectory(spec: Any) -> None:
     if isinstance(spec, str) and spec not in TRAJECTORIES:
         raise ValueError(f"unknown trajectory {spec!r}; choose one of {sorted(TRAJECTORIES)}")
     if not isinstance(spec, (str, Trajectory)):
-        raise ValueError(
-            f"trajectory must be a name {sorted(TRAJECTORIES)} or a Trajectory, got {type(spec).__name__}"
-        )
+        raise ValueError(f"trajectory must be a name {sorted(TRAJECTORIES)} or a Trajectory, got {type(spec).__name__}")
