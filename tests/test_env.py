@@ -298,3 +298,72 @@ def test_paper_force_convention_doubles_the_plant_force() -> None:
         _, _, _, _, info = env.step(np.array([0, 0, 0, 0, 0.5], np.float32))
         forces.append(info["force"])
     np.testing.assert_allclose(forces[1], 2 * forces[0], rtol=1e-3)  # positions differ by a hair
+
+
+def test_single_and_batched_info_come_from_one_key_list() -> None:
+    from eddy_gym.envs.simulation import INFO_KEYS
+
+    env = eddy_gym.EddySphereEnv()
+    _, info = env.reset(seed=1)
+    _, _, _, _, info = env.step(np.full(5, 0.2, np.float32))
+    batch = env.sim.batch_info()
+    assert tuple(info) == INFO_KEYS == tuple(batch)
+    for key in INFO_KEYS:
+        np.testing.assert_array_equal(np.asarray(info[key]), batch[key][0], err_msg=key)
+    vec = gym.make_vec("EddySphere-5coil-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    _, vinfo = vec.reset(seed=0)
+    assert set(INFO_KEYS) <= set(vinfo) and vinfo["camera_measurement"].shape == (2, 3)
+
+
+def test_stepping_a_terminated_env_is_an_error() -> None:
+    env = eddy_gym.EddySphereEnv()
+    env.reset(seed=0)
+    terminated = False
+    for _ in range(400):
+        _, _, terminated, _, _ = env.step(np.zeros(5, np.float32))
+        if terminated:
+            break
+    assert terminated
+    with pytest.raises(RuntimeError, match="terminated"):
+        env.step(np.zeros(5, np.float32))
+    env.reset(seed=1)
+    env.step(np.zeros(5, np.float32))  # a reset makes it usable again
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"weight": float("nan")}, "'weight' must be a finite weight"),
+        ({"weight": float("inf")}, "'weight' must be a finite weight"),
+        ({"weight": "heavy"}, "'weight' must be a finite weight"),
+        ({"start": [0, 0, float("nan")]}, "'start' must be a finite 3-vector"),
+        ({"currents": [0, 0, 0, 0, float("nan")]}, "'currents' must be 5 finite values"),
+        ({"trajectory": "spiral"}, "unknown trajectory 'spiral'"),
+        ({"mass": 1.0}, r"unknown reset options \['mass'\]"),
+    ],
+)
+def test_bad_reset_options_are_refused(options: dict, message: str) -> None:
+    env = eddy_gym.EddySphereEnv()
+    with pytest.raises(ValueError, match=message):
+        env.reset(seed=0, options=options)
+
+
+def test_a_non_finite_plant_state_is_lost_not_silent() -> None:
+    env = eddy_gym.EddySphereEnv()
+    env.reset(seed=0)
+    env.sim.vel[0] = [np.nan, 0.0, 0.0]  # what a blown-up integration leaves
+    obs, reward, terminated, truncated, info = env.step(np.zeros(5, np.float32))
+    assert terminated and not truncated and info["lost"]
+    assert np.isfinite(reward) and reward < -100.0 and np.isfinite(obs).all()
+
+
+def test_importing_the_physics_does_not_build_the_envs() -> None:
+    code = (
+        "import sys, eddy_gym.physics, eddy_gym.calibration; "
+        "print(sorted(m for m in ('numba', 'eddy_gym.envs.simulation', 'eddy_gym.envs.eddy_sphere', 'matplotlib') "
+        "if m in sys.modules)); "
+        "import gymnasium as gym; print('EddySphere-5coil-v0' in gym.registry)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["[]", "True"]

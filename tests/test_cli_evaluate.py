@@ -1,0 +1,119 @@
+"""`eddy-gym evaluate` as a user runs it: interrupted runs keep what finished, folders never collide."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from eddy_cli.main import RANDOMIZE_CHOICES, STRATEGY_CHOICES, main
+
+FAST = ["--trajectory", "hold", "--no-progress", "--no-figures"]
+
+
+def _cli(*argv: str, cwd: Path | None = None) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "eddy_cli", *argv],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])},
+    )
+
+
+def test_the_cli_choices_are_the_library_ones() -> None:
+    from baselines import STRATEGIES
+    from eddy_gym.randomization import RANDOMIZATION_LEVELS
+
+    assert STRATEGY_CHOICES == STRATEGIES and RANDOMIZE_CHOICES == RANDOMIZATION_LEVELS
+
+
+def test_sigint_keeps_the_finished_trials_and_exits_130(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = _cli("evaluate", "--trials", "40", "--out", str(out), *FAST)
+    summary = out / "summary.json"
+    deadline = time.monotonic() + 240
+    try:
+        while time.monotonic() < deadline:
+            if summary.exists() and json.loads(summary.read_text())["trials"]:
+                break
+            if proc.poll() is not None:
+                pytest.fail(f"evaluate ended early: {proc.communicate()}")
+            time.sleep(0.2)
+        else:
+            pytest.fail("no trial finished in time")
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr and "SystemError" not in stderr
+    assert "interrupted: kept" in stderr and len(stderr.strip().splitlines()) <= 2
+    doc = json.loads(summary.read_text())
+    kept = doc["trials"]
+    assert doc["complete"] is False and 1 <= len(kept) < 40
+    csvs = sorted(out.glob("trial_*.csv"))
+    assert len(csvs) == len(kept) and {f"trial_{t['seed']}.csv" for t in kept} == {p.name for p in csvs}
+    assert not list(out.glob("*.part"))
+
+
+def test_two_runs_started_together_get_their_own_folders(tmp_path: Path) -> None:
+    procs = [_cli("evaluate", "--trials", "1", "--seed", str(s), *FAST, cwd=tmp_path) for s in (0, 1)]
+    results = [p.communicate(timeout=240) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], results
+    folders = sorted((tmp_path / "runs").iterdir())
+    assert len(folders) == 2
+    seeds = sorted(json.loads((f / "summary.json").read_text())["trials"][0]["seed"] for f in folders)
+    assert seeds == [0, 1]
+    for f in folders:
+        doc = json.loads((f / "summary.json").read_text())
+        assert [p.name for p in f.glob("trial_*.csv")] == [f"trial_{doc['trials'][0]['seed']}.csv"]
+
+
+def test_an_existing_out_is_refused_before_any_trial(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    assert main(["evaluate", "--trials", "1", "--out", str(out), *FAST]) == 2
+    err = capsys.readouterr().err
+    assert "exists and is not empty" in err and "--overwrite" in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+    assert main(["evaluate", "--trials", "1", "--out", str(out), "--overwrite", *FAST]) == 0
+    assert (out / "keep.txt").read_text() == "mine" and (out / "trial_0.csv").exists()
+    file = tmp_path / "afile"
+    file.write_text("x")
+    assert main(["evaluate", "--trials", "1", "--out", str(file), *FAST]) == 2
+    assert "is a file" in capsys.readouterr().err
+
+
+def test_a_lost_trial_reports_when_it_was_lost(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import numpy as np
+
+    import eddy_cli.policies
+
+    class NoCurrent:
+        """Drops the sample: no current at all."""
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.zeros((len(obs), 5) if np.ndim(obs) == 2 else 5, np.float32), None
+
+        def reset(self, mask=None) -> None:
+            pass
+
+    monkeypatch.setattr(eddy_cli.policies, "resolve_policy", lambda *a, **k: NoCurrent())
+    out = tmp_path / "lost"
+    assert main(["evaluate", "--trials", "1", "--out", str(out), *FAST]) == 0
+    t = json.loads((out / "summary.json").read_text())["trials"][0]
+    assert t["lost"] and t["rmse_mm"] is None and 0 < t["lost_at_s"] < 10
+    text = capsys.readouterr().out
+    assert f"lost at {t['lost_at_s']:.1f} s" in text and "nan" not in text.lower()

@@ -1,0 +1,167 @@
+"""Evaluation: batched runs equal serial ones, wrapped envs run through the same loop, results stream to disk."""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from baselines import PidSqpPolicy
+from eddy_gym.evaluation import evaluate
+from eddy_gym.run_folder import FIGURE_NAMES, RunFolder, default_run_dir
+from eddy_gym.telemetry import read_telemetry, telemetry_columns
+
+HOLD = {"trajectory_kwargs": {"duration": 12.0}}
+
+
+def _hold(policy, trials: int = 3, **kwargs):
+    return evaluate(policy, "5coil", "hold", trials, 7, env_kwargs=HOLD, progress=False, **kwargs)
+
+
+def test_batched_trials_equal_serial_trials() -> None:
+    policy = PidSqpPolicy("5coil", trajectory="hold")
+    kw = {"randomize": True, **HOLD}
+    batched = evaluate(policy, "5coil", "hold", 4, 3, env_kwargs=kw, progress=False, batch_size=3)
+    serial = evaluate(policy, "5coil", "hold", 4, 3, env_kwargs=kw, progress=False, batch_size=1)
+    assert batched.config["batched"] and not serial.config["batched"]
+    assert [t.seed for t in batched.trials] == [3, 4, 5, 6]
+    for a, b in zip(batched.trials, serial.trials):
+        assert a.as_dict() == b.as_dict()
+        for key in ("pos", "meas", "est", "i_cmd", "i_act"):
+            np.testing.assert_array_equal(a.telemetry[key], b.telemetry[key], err_msg=key)
+
+
+def test_a_lost_trial_in_a_batch_ends_alone() -> None:
+    class DropsSeed8(PidSqpPolicy):
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            act, st = super().predict(obs, state, episode_start, deterministic)
+            act[1] = 0.0  # the second row (seed 8) gets no current and sinks
+            return act, st
+
+    ev = _hold(DropsSeed8("5coil", trajectory="hold"))
+    lost = [t for t in ev.trials if t.lost]
+    assert [t.seed for t in lost] == [8] and lost[0].duration_s < 6.0
+    assert lost[0].rmse_mm is None and lost[0].rmse_until_lost_mm is None  # lost before the settle ended
+    assert all(t.rmse_mm is not None and t.rmse_mm < 1.0 for t in ev.trials if not t.lost)
+    assert ev.summary()["lost_trials"] == 1 and ev.summary()["trials"][1]["lost_at_s"] == round(lost[0].duration_s, 3)
+
+
+def test_a_wrapped_env_runs_through_the_same_loop() -> None:
+    """An action-rescaling wrapper and a policy acting in its space give the plain run's results."""
+
+    class Doubled:
+        spec = PidSqpPolicy("5coil", trajectory="hold").spec
+
+        def __init__(self) -> None:
+            self.inner = PidSqpPolicy("5coil", trajectory="hold")
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            act, st = self.inner.predict(obs, state, episode_start, deterministic)
+            return 2.0 * act, st
+
+        def reset(self, mask=None) -> None:
+            self.inner.reset(mask)
+
+    def make_env() -> gym.Env:
+        env = gym.make("EddySphere-5coil-v0", trajectory="hold", **HOLD)
+        return gym.wrappers.RescaleAction(env, np.float32(-2.0), np.float32(2.0))
+
+    wrapped = evaluate(Doubled(), "5coil", "hold", 2, 7, make_env=make_env, progress=False)
+    plain = _hold(PidSqpPolicy("5coil", trajectory="hold"), trials=2)
+    for a, b in zip(wrapped.trials, plain.trials):
+        assert a.rmse_mm == pytest.approx(b.rmse_mm, rel=1e-6)
+    assert wrapped.config["batched"] is False
+
+
+def test_metrics_include_the_estimate_and_actual_current_switches() -> None:
+    ev = _hold(PidSqpPolicy("5coil", trajectory="hold"), trials=1)
+    t = ev.trials[0]
+    tel = t.telemetry
+    after = tel["t"] >= 10.0 - 1e-9
+    expected = np.sqrt(np.mean(np.sum((tel["est"][after] - tel["ref"][after]) ** 2, axis=1))) * 1e3
+    assert t.rmse_est_mm == pytest.approx(expected) and t.rmse_est_mm != t.rmse_mm
+    s = ev.summary()
+    assert set(s) >= {"rmse_mm", "rmse_est_mm", "switches", "switches_actual", "mean_power_A2", "complete"}
+    assert s["complete"] is True and s["rmse_est_mm"]["mean"] == pytest.approx(t.rmse_est_mm)
+
+
+def test_stop_keeps_the_finished_trials() -> None:
+    policy = PidSqpPolicy("5coil", trajectory="hold")
+    done: list[int] = []
+    ev = _hold(policy, trials=3, batch_size=1, on_trial=lambda r: done.append(r.seed), stop=lambda: len(done) >= 2)
+    assert [t.seed for t in ev.trials] == [7, 8] and not ev.complete
+    assert ev.summary()["complete"] is False
+
+
+def test_results_stream_into_the_run_folder(tmp_path: Path) -> None:
+    folder = RunFolder(tmp_path / "run")
+    seen: list[dict] = []
+
+    def on_trial(res) -> None:
+        folder.add(res)
+        seen.append(json.loads((folder.path / "summary.json").read_text()))
+
+    from eddy_gym.evaluation import Evaluation
+
+    folder.start(Evaluation("5coil", "hold", "pid-sqp", "min-delta", [], {}))
+    assert json.loads((folder.path / "summary.json").read_text())["complete"] is False
+    ev = _hold(
+        PidSqpPolicy("5coil", trajectory="hold"), trials=2, batch_size=1, on_trial=on_trial, keep_telemetry=False
+    )
+    assert [len(s["trials"]) for s in seen] == [1, 2] and all(s["complete"] is False for s in seen)
+    assert all(not t.telemetry for t in ev.trials)  # memory stays flat: telemetry went to disk
+    summary = folder.finish(ev)
+    assert summary["complete"] is True and json.loads((folder.path / "summary.json").read_text())["complete"]
+    tel = read_telemetry(folder.path / "trial_7.csv")
+    assert len(tel["t"]) == 360 and np.isfinite(tel["pos"]).all()
+    header = (folder.path / "trial_7.csv").read_text().splitlines()[0].split(",")
+    assert header == telemetry_columns(5)
+    for stem in FIGURE_NAMES:
+        assert (folder.path / f"{stem}_best.png").stat().st_size > 1000
+        assert (folder.path / f"{stem}_worst.png").exists()
+    assert not list(folder.path.glob("*.part"))
+
+
+def test_an_existing_folder_is_refused_unless_overwrite_and_overwrite_keeps_other_files(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "trial_99.csv").write_text("old")
+    with pytest.raises(FileExistsError, match="--overwrite"):
+        RunFolder(out)
+    RunFolder(out, overwrite=True)
+    assert (out / "notes.txt").read_text() == "mine" and not (out / "trial_99.csv").exists()
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(NotADirectoryError):
+        RunFolder(tmp_path / "file")
+
+
+def test_default_run_folders_never_collide(tmp_path: Path) -> None:
+    made: list[Path] = []
+    lock = threading.Lock()
+
+    def make() -> None:
+        for _ in range(20):
+            p = default_run_dir(tmp_path)
+            with lock:
+                made.append(p)
+
+    threads = [threading.Thread(target=make) for _ in range(4)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(timeout=30)
+    assert len(made) == 80 and len(set(made)) == 80 and all(p.is_dir() for p in made)
+
+
+def test_bad_trials_and_seeds_are_refused() -> None:
+    policy = PidSqpPolicy("5coil", trajectory="hold")
+    for trials in (0, -1, 10_001, 2.5, True):
+        with pytest.raises(ValueError, match="trials must be an integer in"):
+            evaluate(policy, "5coil", "hold", trials, 0, progress=False)
+    with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+        evaluate(policy, "5coil", "hold", 1, -3, progress=False)
