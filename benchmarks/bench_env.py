@@ -3,10 +3,13 @@
 * single env through ``gymnasium.make`` (all default wrappers) vs ``Pendulum-v1``
   through ``gymnasium.make``: target >= 0.2x Pendulum's steps/s;
 * the batched vector env at 256 trials vs a ``SyncVectorEnv`` of 8 Pendulums
-  (env-steps/s): target >= 3x.
+  (env-steps/s): target >= 3x, both with nothing ending (an open-loop hold) and
+  driven by small random actions, where most episodes end within seconds and
+  the autoresets are part of the cost (as in RL training);
+* a masked batched reset of k of 256 trials, in units of one batched step
+  (target: a few steps).
 
-The eddy envs hold the sphere open-loop on a stable current so no episode ends
-early.  Run: ``python -m benchmarks.bench_env``.
+Run: ``python -m benchmarks.bench_env``.
 """
 
 from __future__ import annotations
@@ -67,6 +70,61 @@ def main() -> None:
         print(
             f"batched EddySphere-5coil-v0 x{n_envs}: {rate:,.0f} env-steps/s = {rate / p8:.2f}x SyncVectorEnv(8 x Pendulum-v1) "
             f"at {p8:,.0f} env-steps/s{mark}"
+        )
+    main_resets(p8)
+
+
+def random_actions(n_envs: int, steps: int = 600, seed: int = 0) -> tuple[float, float]:
+    """Env-steps/s of the batched env under uniform random actions in [-0.5, 0.5] (autoresets on),
+    and the fraction of env-steps that were resets."""
+    vec = gym.make_vec("EddySphere-5coil-v0", num_envs=n_envs, vectorization_mode="vector_entry_point")
+    vec.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-0.5, 0.5, (steps + 100, n_envs, 5)).astype(np.float32)
+    ends = 0
+    for k in range(100):  # warm-up: the first episodes all start together
+        vec.step(actions[k])
+    t0 = time.perf_counter()
+    for k in range(100, steps + 100):
+        _, _, te, tr, _ = vec.step(actions[k])
+        ends += int(np.count_nonzero(te | tr))
+    rate = steps * n_envs / (time.perf_counter() - t0)
+    return rate, ends / (steps * n_envs)
+
+
+def reset_cost(n_envs: int = 256, rows: int = 8, repeats: int = 200) -> tuple[float, float]:
+    """Seconds of a masked reset of ``rows`` trials and of one batched step, 256 trials."""
+    vec = gym.make_vec("EddySphere-5coil-v0", num_envs=n_envs, vectorization_mode="vector_entry_point")
+    vec.reset(seed=0, options={"currents": HOLD * 100.0})
+    sim = vec.unwrapped.sim
+    rngs = [np.random.default_rng(k) for k in range(n_envs)]
+    mask = np.zeros(n_envs, dtype=bool)
+    mask[:rows] = True
+    actions = np.tile(HOLD, (n_envs, 1)).astype(float)
+    sim.reset(mask, rngs)
+    sim.step(actions, rngs)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        sim.reset(mask, rngs)
+    t_reset = (time.perf_counter() - t0) / repeats
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        sim.step(actions, rngs)
+    t_step = (time.perf_counter() - t0) / repeats
+    return t_reset, t_step
+
+
+def main_resets(p8: float) -> None:
+    rate, frac = random_actions(256)
+    print(
+        f"batched EddySphere-5coil-v0 x256 under random actions: {rate:,.0f} env-steps/s = {rate / p8:.2f}x "
+        f"SyncVectorEnv(8 x Pendulum-v1) (target >= 3x); {100 * frac:.2f}% of env-steps end an episode"
+    )
+    for rows in (1, 8, 64):
+        t_reset, t_step = reset_cost(rows=rows)
+        print(
+            f"masked reset of {rows:3d} of 256 trials: {t_reset * 1e6:,.0f} us = {t_reset / t_step:.2f} batched steps "
+            f"({t_step * 1e6:,.0f} us/step); {t_reset / rows * 1e6:.1f} us per trial"
         )
 
 

@@ -49,7 +49,7 @@ def _accel(p, v, cur, weight, ep, src_coil, mu, rho, fbuf, out):  # pragma: no c
 
 
 @njit(cache=True)
-def advance(e, plant, episode, const):  # pragma: no cover - compiled
+def advance(e, plant, episode, const, work):  # pragma: no cover - compiled
     """Advance trial ``e`` over one control period ``const.dt`` with ``const.n_sub`` RK4 steps.
 
     The coil currents follow the exact lag/slew solution toward ``plant[e].target``
@@ -57,25 +57,19 @@ def advance(e, plant, episode, const):  # pragma: no cover - compiled
     Hard walls: the centre is kept within [box_lo + radius, box_hi - radius] and
     the velocity into a wall is removed.  Updates ``pos``, ``vel``, ``cur``,
     ``force`` (the magnetic force at the end state) and ``contact`` in place.
+    ``work`` is scratch space, at least (13, max(3, n_coils)), reused across calls.
     """
     c = const[0]
     pl = plant[e]
     ep = episode[e]
     n_coil = pl.cur.shape[0]
     h = c.dt / c.n_sub
-    fbuf = np.empty(3)
-    k1 = np.empty(3)
-    k2 = np.empty(3)
-    k3 = np.empty(3)
-    k4 = np.empty(3)
-    kv2 = np.empty(3)
-    kv3 = np.empty(3)
-    kv4 = np.empty(3)
-    ptmp = np.empty(3)
-    i0 = pl.cur.copy()
-    c_start = pl.cur.copy()
-    c_half = np.empty(n_coil)
-    c_end = np.empty(n_coil)
+    fbuf, k1, k2, k3, k4 = work[0, :3], work[1, :3], work[2, :3], work[3, :3], work[4, :3]
+    kv2, kv3, kv4, ptmp = work[5, :3], work[6, :3], work[7, :3], work[8, :3]
+    i0, c_start, c_half, c_end = work[9, :n_coil], work[10, :n_coil], work[11, :n_coil], work[12, :n_coil]
+    for j in range(n_coil):
+        i0[j] = pl.cur[j]
+        c_start[j] = pl.cur[j]
     pl.contact = False
     p = pl.pos
     v = pl.vel

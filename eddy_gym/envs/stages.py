@@ -142,12 +142,16 @@ def detect(e, plant, episode, const, u, out):  # pragma: no cover - compiled
     :return: whether the frame gave a position
     """
     c = const[0]
-    ep = episode[e]
-    pos = plant[e].pos
     proj = c.projections
     n_cam = proj.shape[0]
-    px = np.empty((n_cam, 2))
-    seen = np.empty(n_cam, dtype=np.bool_)
+    return _detect_into(plant[e].pos, episode[e], c, u, np.empty((n_cam, 2)), np.empty(n_cam, dtype=np.bool_), out)
+
+
+@njit(cache=True)
+def _detect_into(pos, ep, c, u, px, seen, out):  # pragma: no cover - compiled
+    """:func:`detect` with caller-provided scratch ``px`` (C, 2) and ``seen`` (C,)."""
+    proj = c.projections
+    n_cam = proj.shape[0]
     for k in range(n_cam):
         hx = proj[k, 0, 3]
         hy = proj[k, 1, 3]
@@ -286,18 +290,21 @@ def step(active, cmd, uniforms, ref_pos, ref_vel, plant, episode, sensors, book,
     n_env = plant.shape[0]
     n_cam = c.projections.shape[0]
     meas = np.empty(3)
+    px = np.empty((n_cam, 2))
+    seen = np.empty(n_cam, dtype=np.bool_)
+    work = np.empty((13, max(3, cmd.shape[1])))
     for e in range(n_env):
         b = book[e]
         pl = plant[e]
         if active[e]:
             u = uniforms[e]
             mix_targets(e, plant, episode, cmd[e], const)
-            advance(e, plant, episode, const)
+            advance(e, plant, episode, const, work)
             pl.t += c.dt
             pl.k += 1
             z, _ = _box_muller(u[4 * n_cam], u[4 * n_cam + 1])
             drift_weight(e, plant, episode, const, z)
-            ok = detect(e, plant, episode, const, u, meas)
+            ok = _detect_into(pl.pos, episode[e], c, u, px, seen, meas)
             delay(e, sensors, episode, meas, ok)
             track(e, sensors, pl.t)
             b.switch = detect_switch(e, book, cmd[e], c.switch_threshold)
