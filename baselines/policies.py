@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from baselines.allocation import ForceAllocator
+from baselines.compiled_controller import STRATEGY_CODES, row_dtype, settings_dtype, step_rows
 from baselines.ekf import EKF, GATE_CHI2
 from baselines.islands import stable_islands
 from baselines.nominal import NominalModel
@@ -66,20 +67,37 @@ class BatchedPolicy:
         self.layout = ObservationLayout.of(system)
         self.spec = EnvSpec.from_parts(system.name, self.layout, self.control_hz)
         self._controllers: list[Any] = []
+        self._n_rows = 0
         self._pending = np.zeros(0, dtype=bool)
 
     def _new_controller(self) -> Any:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def _new_rows(self, n: int) -> None:
+        """Fresh controllers for a batch of ``n`` rows."""
+        self._controllers = [self._new_controller() for _ in range(n)]
+
+    def _act(self, batch: NDArray[np.float64], restart: NDArray[np.bool_]) -> NDArray[np.float32]:
+        """Actions (N, n) for a batch; rows in ``restart`` start a new episode first."""
+        decoded = self.layout.decode(batch)
+        out = np.empty((len(batch), self.system.n_coils), dtype=np.float32)
+        for k in range(len(batch)):
+            row = {name: value[k] for name, value in decoded.items()}
+            ctrl = self._controllers[k]
+            if restart[k]:
+                ctrl.reset(row)
+            out[k] = currents_to_actions(ctrl.act(row), self.system.current_limit)
+        return out
+
     def reset(self, mask: NDArray[np.bool_] | None = None) -> None:
         """Restart every row (``mask`` None: the next batch may have any size) or the rows in ``mask``."""
         if mask is None:
-            self._controllers = []
+            self._n_rows = 0
             self._pending = np.zeros(0, dtype=bool)
             return
         m = np.asarray(mask, dtype=bool).reshape(-1)
         if m.shape != self._pending.shape:
-            raise ValueError(f"reset mask has {m.size} rows; the policy holds {len(self._controllers)} controllers")
+            raise ValueError(f"reset mask has {m.size} rows; the policy holds {self._n_rows} controllers")
         self._pending |= m
 
     def predict(
@@ -105,39 +123,29 @@ class BatchedPolicy:
             if episode_start is None
             else np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (n,))
         )
-        if not self._controllers:  # new, or after reset(): every row starts an episode
-            self._controllers = [self._new_controller() for _ in range(n)]
-            self._pending = np.ones(n, dtype=bool)
-        elif n != len(self._controllers):
-            if not starts.all():
+        if n != self._n_rows:  # new, after reset(), or another batch size
+            if self._n_rows and not starts.all():
                 raise ValueError(
-                    f"batch of {n} observations, but the policy holds {len(self._controllers)} controllers: "
+                    f"batch of {n} observations, but the policy holds {self._n_rows} controllers: "
                     "call reset() or start every row's episode"
                 )
-            self._controllers = [self._new_controller() for _ in range(n)]
+            self._new_rows(n)
+            self._n_rows = n
             self._pending = np.ones(n, dtype=bool)
-        restart = starts | self._pending
-        decoded = self.layout.decode(batch)
-        out = np.empty((n, self.system.n_coils), dtype=np.float32)
-        for k in range(n):
-            row = {name: value[k] for name, value in decoded.items()}
-            ctrl = self._controllers[k]
-            if restart[k]:
-                ctrl.reset(row)
-            out[k] = currents_to_actions(ctrl.act(row), self.system.current_limit)
+        out = self._act(batch, starts | self._pending)
         self._pending[:] = False
         return (out[0] if single else out), state
 
     def position_estimate(self) -> NDArray[np.float64] | None:
         """Each row's position estimate (N, 3) (m) after the last ``predict``, or None if it keeps none."""
-        if not self._controllers or not hasattr(self._controllers[0], "estimate"):
+        if not self._n_rows or not hasattr(self._controllers[0], "estimate"):
             return None
         return np.array([c.estimate[:3] for c in self._controllers])
 
     @property
     def controller(self) -> Any:
         """The first row's controller (diagnostics: estimate, desired force, allocation result)."""
-        if not self._controllers:
+        if not self._n_rows:
             raise RuntimeError("the policy has no controller yet: call predict() first")
         return self._controllers[0]
 
@@ -199,6 +207,8 @@ class PidSqpPolicy(BatchedPolicy):
     :param gate: gate outlier measurements in the EKF
     :param control_hz: control rate (Hz)
     :param plan_margin: stability margin of the reference plan (N/m)
+    :param compiled: run every row in one compiled loop (:mod:`baselines.compiled_controller`, the
+        default) or one Python controller per row (the reference path, with per-row diagnostics)
     """
 
     def __init__(
@@ -212,6 +222,7 @@ class PidSqpPolicy(BatchedPolicy):
         gate_chi2: float = GATE_CHI2,
         control_hz: float = 30.0,
         plan_margin: float = 5e-3,
+        compiled: bool = True,
     ) -> None:
         system = load_system(system)
         super().__init__(system, control_hz)
@@ -238,6 +249,79 @@ class PidSqpPolicy(BatchedPolicy):
             )
         elif self.trajectory is not None:
             self.initial_currents(self.trajectory.start)
+        self.compiled = bool(compiled)
+        self._rows: NDArray[np.void] | None = None
+        if self.compiled:
+            self._settings, self._model_rec, self._template = self._compiled_settings()
+
+    # ------------------------------------------------------------------ the compiled path
+    def _compiled_settings(self) -> tuple[NDArray[np.void], NDArray[np.void], _PidSqpController]:
+        template = _PidSqpController(self)  # the per-row controller whose settings the kernel copies
+        ekf, pid, alloc = template.ekf, template.pid, self.allocator
+        plan_t = self.plan.times if self.plan is not None else np.zeros(2)
+        plan_i = self.plan.currents if self.plan is not None else np.zeros((2, self.system.n_coils))
+        src = alloc.src
+        self._plan_arrays = (np.ascontiguousarray(plan_t, dtype=float), np.ascontiguousarray(plan_i, dtype=float))
+        st = np.zeros(1, settings_dtype(self.system.n_coils, len(src.positions), len(alloc.fallback_starts)))
+        st["dt"], st["latency"], st["r"] = self.dt, ekf.latency, ekf.r
+        st["gate"] = -1.0 if ekf.gate is None else ekf.gate
+        st["max_rejections"], st["gains"] = ekf.max_rejections, pid.gains
+        st["integral_bound"], st["force_limit"], st["error_limit"] = (
+            pid._integral_bound,
+            pid.force_limit,
+            pid.error_limit,
+        )
+        st["weight"], st["drag"], st["alloc_scale"] = self.model.weight, self.model.drag, alloc.scale
+        st["w"], st["lb"], st["ub"], st["max_iter"] = alloc.w, alloc.lb, alloc.ub, alloc.max_iter
+        st["fallback"], st["strategy"] = alloc.fallback_starts, STRATEGY_CODES[self.strategy]
+        st["src_pos"], st["src_mom"], st["src_coil"] = src.positions, src.moments, src.coil
+        st["limit"], st["centre"], st["obs_off"] = (
+            self.system.current_limit,
+            self.layout.centre,
+            self.layout.core_offsets,
+        )
+        return st, ekf._model, template
+
+    def _new_rows(self, n: int) -> None:
+        if not self.compiled:
+            super()._new_rows(n)
+            return
+        self._rows = np.zeros(n, row_dtype(self.system.n_coils, self._template.ekf.latency))
+
+    def _act(self, batch: NDArray[np.float64], restart: NDArray[np.bool_]) -> NDArray[np.float32]:
+        if not self.compiled:
+            return super()._act(batch, restart)
+        rows = self._rows
+        assert rows is not None
+        if restart.any():
+            decoded = self.layout.decode(batch[restart])
+            ekf = self._template.ekf
+            for k, e in enumerate(np.nonzero(restart)[0]):
+                ekf.reset(decoded["meas_pos"][k], decoded["currents"][k])
+                r = rows[e : e + 1]
+                r["x_d"], r["p_d"], r["i_d"] = ekf.x_d, ekf.p_d, ekf.i_d
+                r["queued"] = ekf.latency
+                r["queue"][0, : ekf.latency] = ekf.i_d
+                r["x"], r["p"], r["i_now"] = ekf.x, ekf.p, ekf.i_now
+                r["rejections"], r["n_rejected"], r["integral"] = 0, 0, 0.0
+                r["success"], r["first"] = True, True
+                r["currents"] = self.initial_currents(decoded["ref_pos"][k])
+        out = np.empty((len(batch), self.system.n_coils), dtype=np.float32)
+        step_rows(batch, out, rows, self._settings, self._model_rec, *self._plan_arrays)
+        return out
+
+    def position_estimate(self) -> NDArray[np.float64] | None:
+        """Each row's position estimate (N, 3) (m) after the last ``predict``."""
+        if not self.compiled:
+            return super().position_estimate()
+        return None if self._rows is None or not self._n_rows else self._rows["x"][:, :3].copy()
+
+    def rejected_measurements(self) -> NDArray[np.int64]:
+        """Measurements each row's EKF has rejected as outliers since its episode started."""
+        if not self.compiled:
+            return np.array([c.ekf.n_rejected for c in self._controllers])
+        assert self._rows is not None
+        return self._rows["n_rejected"].copy()
 
     def initial_currents(self, position: NDArray[np.float64]) -> NDArray[np.float64]:
         """Currents at the episode start: the plan's first (reference) or the stiffest island at ``position``."""

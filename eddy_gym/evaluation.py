@@ -294,6 +294,7 @@ def evaluate(
     :param keep_telemetry: keep each trial's telemetry arrays in the result
     :raises ValueError: bad ``trials`` or ``seed``, or a policy built for another env
     """
+    from eddy_gym.calibration import load_system
     from eddy_gym.envs.eddy_sphere import EddySphereEnv
     from eddy_gym.envs.vector import EddySphereVectorEnv
 
@@ -348,6 +349,7 @@ def evaluate(
         "trials": int(trials),
         "env_kwargs": {k: repr(v) for k, v in kwargs.items()},
         "batched": batched,
+        "current_limit": float(load_system(system).current_limit),
     }
     return Evaluation(
         str(label), trajectory, policy_name, strategy, results, config, complete=len(results) == len(seeds)

@@ -65,7 +65,11 @@ def run_hold(gate: bool, outliers: float, seconds: float = 20.0):
         if k > 150:
             err_est.append(np.linalg.norm(policy.position_estimate()[0] - info["position"]))
             err_meas.append(np.linalg.norm(info["measurement"] - info["position"]))
-    return np.sqrt(np.mean(np.square(err_est))), np.sqrt(np.mean(np.square(err_meas))), policy.controller.ekf.n_rejected
+    return (
+        np.sqrt(np.mean(np.square(err_est))),
+        np.sqrt(np.mean(np.square(err_meas))),
+        policy.rejected_measurements()[0],
+    )
 
 
 def test_ekf_converges_on_the_simulated_plant() -> None:

@@ -1,0 +1,249 @@
+"""The compiled, batched path of the PID + SQP controller: one kernel call per batch and update.
+
+The per-row controller of :class:`baselines.policies.PidSqpPolicy` (EKF ->
+PID -> SQP allocation, in Python around compiled pieces) costs ~0.2 ms per row
+and update, most of it Python glue.  This module runs the same algorithm for
+every row of a batch inside one compiled loop, calling the same compiled
+pieces in the same order (:func:`baselines.ekf._predict`,
+:func:`baselines.ekf._kalman_update`, :func:`baselines.sqp_kernel.sqp_solve`,
+:func:`baselines.sqp_kernel.least_squares_force`), so it is the same
+controller; ``tests/test_compiled_controller.py`` checks it against the per-row
+path.  Restarts (the stable-island search at a new start point) stay in
+Python: they are rare.
+
+State per row is a record of :func:`row_dtype`; the fixed settings are one
+record of :func:`settings_dtype` (SI, forces scaled by
+:data:`baselines.scaling.FORCE_SCALE` inside the allocation, as there).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from baselines.ekf import _kalman_update, _predict
+from baselines.scaling import FORCE_SCALE
+from baselines.sqp_kernel import force_quadratics, least_squares_force, sqp_solve
+from eddy_gym.fastfield import actuation_at
+from eddy_gym.observation import CORE_FIELDS, POSITION_SCALE, TIME_SCALE, VELOCITY_SCALE
+
+__all__ = ["row_dtype", "settings_dtype", "STRATEGY_CODES", "step_rows", "forward_row"]
+
+STRATEGY_CODES = {"min-delta": 0, "min-power": 1, "reference": 2}
+_NAMES = tuple(f.name for f in CORE_FIELDS)
+_MEAS_POS, _REF_POS, _REF_VEL = _NAMES.index("meas_pos"), _NAMES.index("ref_pos"), _NAMES.index("ref_vel")
+_CURRENTS, _MEAS_FRESH, _TIME = _NAMES.index("currents"), _NAMES.index("meas_fresh"), _NAMES.index("time")
+
+
+def row_dtype(n_coils: int, latency: int) -> np.dtype:
+    """One row's controller state: the EKF's delayed and present estimates and its command queue,
+    the PID integral, the last allocation."""
+    return np.dtype(
+        [
+            ("x_d", "f8", (6,)),
+            ("p_d", "f8", (6, 6)),
+            ("i_d", "f8", (n_coils,)),
+            ("queue", "f8", (latency + 1, n_coils)),
+            ("queued", "i8"),
+            ("x", "f8", (6,)),
+            ("p", "f8", (6, 6)),
+            ("i_now", "f8", (n_coils,)),
+            ("rejections", "i8"),
+            ("n_rejected", "i8"),
+            ("integral", "f8", (3,)),
+            ("success", "b1"),
+            ("first", "b1"),
+            ("currents", "f8", (n_coils,)),
+            ("force_desired", "f8", (3,)),
+        ],
+        align=True,
+    )
+
+
+def settings_dtype(n_coils: int, n_sources: int, n_fallback: int) -> np.dtype:
+    """The controller's fixed settings (one record)."""
+    return np.dtype(
+        [
+            ("dt", "f8"),
+            ("latency", "i8"),
+            ("r", "f8", (3, 3)),
+            ("gate", "f8"),
+            ("max_rejections", "i8"),
+            ("gains", "f8", (3,)),
+            ("integral_bound", "f8"),
+            ("force_limit", "f8"),
+            ("error_limit", "f8"),
+            ("weight", "f8"),
+            ("drag", "f8"),
+            ("alloc_scale", "f8"),
+            ("w", "f8", (n_coils, n_coils)),
+            ("lb", "f8", (n_coils,)),
+            ("ub", "f8", (n_coils,)),
+            ("max_iter", "i8"),
+            ("fallback", "f8", (n_fallback, n_coils)),
+            ("strategy", "i8"),
+            ("src_pos", "f8", (n_sources, 3)),
+            ("src_mom", "f8", (n_sources, 3)),
+            ("src_coil", "i8", (n_sources,)),
+            ("limit", "f8"),
+            ("centre", "f8", (3,)),
+            ("obs_off", "i8", (len(CORE_FIELDS),)),
+        ],
+        align=True,
+    )
+
+
+@njit(cache=True)
+def forward_row(r, s, model):  # pragma: no cover - compiled
+    """The present estimate of row record ``r``: the delayed one propagated over the queued commands."""
+    x, p, i = r.x_d.copy(), r.p_d.copy(), r.i_d.copy()
+    for k in range(r.queued):
+        x, p, i = _predict(x, p, i, r.queue[k].copy(), s.dt, s.src_pos, s.src_mom, s.src_coil, model)
+    r.x[:] = x
+    r.p[:, :] = p
+    r.i_now[:] = i
+
+
+@njit(cache=True)
+def _ekf_step(r, s, model, command, z, fresh):  # pragma: no cover - compiled
+    """:meth:`baselines.ekf.EKF.step`: queue the command, advance the delayed estimate, update, forward."""
+    lat = s.latency
+    r.queue[r.queued] = command
+    r.queued += 1
+    if r.queued > lat:
+        oldest = r.queue[0].copy()
+        for k in range(r.queued - 1):
+            r.queue[k] = r.queue[k + 1]
+        r.queued -= 1
+        x, p, i = _predict(
+            r.x_d.copy(), r.p_d.copy(), r.i_d.copy(), oldest, s.dt, s.src_pos, s.src_mom, s.src_coil, model
+        )
+        r.x_d[:] = x
+        r.p_d[:, :] = p
+        r.i_d[:] = i
+    if fresh:
+        gate = np.inf if s.gate <= 0 or r.rejections >= s.max_rejections else s.gate
+        if _kalman_update(r.x_d, r.p_d, z, s.r, gate):
+            r.rejections = 0
+        else:
+            r.rejections += 1
+            r.n_rejected += 1
+    forward_row(r, s, model)
+
+
+@njit(cache=True)
+def _pid_force(r, s, ref_pos, ref_vel):  # pragma: no cover - compiled
+    """:meth:`baselines.pid.PID.force` on the present estimate, integrating while the last allocation succeeded."""
+    ki, kp, kd = s.gains[0], s.gains[1], s.gains[2]
+    el, lim, fl = s.error_limit, s.integral_bound, s.force_limit
+    out = np.empty(3)
+    for j in range(3):
+        e = min(max(r.x[j] - ref_pos[j], -el), el)
+        de = r.x[3 + j] - ref_vel[j]
+        if r.success:
+            r.integral[j] = min(max(r.integral[j] + e * s.dt, -lim), lim)
+        hover = s.weight if j == 2 else 0.0
+        f = hover + s.drag * ref_vel[j] - (ki * r.integral[j] + kp * e + kd * de)
+        out[j] = min(max(f, -fl), fl)
+    return out
+
+
+@njit(cache=True)
+def _plan_at(times, currents, t):  # pragma: no cover - compiled
+    """:meth:`baselines.planner.CurrentPlan.at`: linear interpolation, held after the end."""
+    m = times.shape[0]
+    t = min(max(t, times[0]), times[m - 1])
+    k = np.searchsorted(times, t, side="right") - 1
+    k = min(max(k, 0), m - 2)
+    w = (t - times[k]) / (times[k + 1] - times[k])
+    return (1 - w) * currents[k] + w * currents[k + 1]
+
+
+@njit(cache=True)
+def _allocate(r, s, position, force, iref):  # pragma: no cover - compiled
+    """:meth:`baselines.allocation.ForceAllocator.solve` warm-started from the last currents."""
+    n = iref.shape[0]
+    a = actuation_at(position, s.src_pos, s.src_mom, s.src_coil, n)
+    q = force_quadratics(a, s.alloc_scale * FORCE_SCALE)
+    fd = force * FORCE_SCALE
+    tol = max(1e-9 * FORCE_SCALE, 1e-6 * math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2]))
+    n_starts = 1
+    nonzero = False
+    for j in range(n):
+        if iref[j] != 0.0:
+            nonzero = True
+    if nonzero:
+        n_starts = 2
+    best_x = r.currents.copy()
+    best_res = np.inf
+    have_best = False
+    total = n_starts + s.fallback.shape[0]
+    for k in range(total):
+        if k >= n_starts and have_best and best_res <= tol:
+            break
+        if k == 0:
+            x0 = r.currents.copy()
+        elif k == 1 and nonzero:
+            x0 = iref.copy()
+        else:
+            x0 = s.fallback[k - n_starts].copy()
+        x, ok, _, res = sqp_solve(q, fd, s.w, iref, s.lb, s.ub, x0, s.max_iter, tol)
+        if ok:
+            return x, True
+        if res < best_res:
+            best_x, best_res, have_best = x, res, True
+    x, res = least_squares_force(q, fd, s.lb, s.ub, r.currents.copy(), 60)
+    finite = True
+    for j in range(n):
+        if not math.isfinite(x[j]):
+            finite = False
+    if not finite:
+        return np.zeros(n), False
+    return x, res <= tol
+
+
+@njit(cache=True)
+def step_rows(obs, out, rows, settings, model, plan_times, plan_currents):  # pragma: no cover - compiled
+    """One update of every row: decode the observation, EKF, PID, allocation; actions into ``out``.
+
+    :param obs: (N, D) observations; :param out: (N, n) float32 actions (currents / limit, clipped)
+    :param rows: (N,) records of :func:`row_dtype`; :param settings: (1,) record of :func:`settings_dtype`
+    :param model: the EKF's (1,) nominal-model record (:data:`baselines.ekf.MODEL_DTYPE`)
+    :param plan_times, plan_currents: the ``reference`` strategy's plan (s; A), (T,) and (T, n)
+    """
+    s = settings[0]
+    off = s.obs_off
+    n = out.shape[1]
+    z = np.empty(3)
+    ref_pos = np.empty(3)
+    ref_vel = np.empty(3)
+    cmd = np.empty(n)
+    for e in range(obs.shape[0]):
+        r = rows[e]
+        o = obs[e]
+        for j in range(3):
+            z[j] = float(o[off[_MEAS_POS] + j]) * POSITION_SCALE + s.centre[j]
+            ref_pos[j] = float(o[off[_REF_POS] + j]) * POSITION_SCALE + s.centre[j]
+            ref_vel[j] = float(o[off[_REF_VEL] + j]) * VELOCITY_SCALE
+        for j in range(n):
+            cmd[j] = float(o[off[_CURRENTS] + j]) * s.limit
+        fresh = float(o[off[_MEAS_FRESH]]) > 0.5
+        if r.first:
+            r.first = False  # the start observation seeds the filter; no update from it
+        else:
+            _ekf_step(r, s, model, cmd, z, fresh)
+        fd = _pid_force(r, s, ref_pos, ref_vel)
+        r.force_desired[:] = fd
+        if s.strategy == 0:
+            iref = r.currents.copy()
+        elif s.strategy == 1:
+            iref = np.zeros(n)
+        else:
+            iref = _plan_at(plan_times, plan_currents, float(o[off[_TIME]]) * TIME_SCALE)
+        x, ok = _allocate(r, s, r.x[:3].copy(), fd, iref)
+        r.success = ok
+        for j in range(n):
+            r.currents[j] = x[j]
+            out[e, j] = min(max(x[j] / s.limit, -1.0), 1.0)
