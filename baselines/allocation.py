@@ -1,4 +1,6 @@
-"""`ForceAllocator`: currents for a desired force, the paper's SQP force inversion (eq. 18).
+"""`ForceAllocator`: currents for a desired force, the paper's SQP force inversion
+(its force-inversion problem: minimise the weighted change from a current reference subject to
+the force and the current limits).
 
     min (I - I_r)^T W (I - I_r)   s.t.   F(I) = F_d,   |I_i| <= I_max
 

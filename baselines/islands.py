@@ -3,7 +3,7 @@
 At a point p the currents I with ``F(p, I) = F_d`` form a continuum; those
 with ``dF/dp`` negative definite are open-loop stable.  An **island** is a
 local maximum of the stability margin ``-max eig(dF/dp)`` over that set
-(DESIGN.md section 8).  We find them by maximising ``t`` subject to
+(see docs/baselines.md).  We find them by maximising ``t`` subject to
 ``F(I) = F_d`` and ``eig_j(dF/dp) <= -t`` with SLSQP from seeded random starts,
 with analytic Jacobians: ``F_k = I^T Q_k I`` and ``dF/dp = sum_cd I_c I_d M_cd``
 are quadratic in I (``M_cd`` from the per-coil field, gradient and Hessian),

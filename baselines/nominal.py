@@ -4,9 +4,9 @@
 | --- | --- | --- |
 | calibration | the system's nominal file (bundled stand-in or given) | paper: calibrated dipole model |
 | sphere | 10 mm aluminium, alpha from `sphere_alpha` at the system frequency | paper |
-| weight | 56 uN down | paper Fig. 9 |
+| weight | 56 uN down | paper (the "56 uN sample" of its reference-current figure) |
 | mass | 1.5 rho V (displaced water + added mass) | as the plant |
-| drag | Stokes, 6 pi mu a | paper eq. (14) (the plant's true drag is 2-4x higher) |
+| drag | Stokes, 6 pi mu a | paper (its drag equation, Stokes' law; the plant's true drag is 2-4x higher) |
 | force law | ``"correct"`` (alpha [B]_f G5) | docs/physics.md |
 | coil lag / slew | 100 ms / 1000 A/s | as the nominal actuators |
 | camera latency | 1 frame, measurement noise 0.15 mm per axis | the rig |

@@ -8,7 +8,7 @@ Discretised with a zero-order hold at the control rate, the gains
 ``s = -2 pi f_b (0.8, 1.0, 1.25)`` (three distinct real poles: no overshoot
 in the design model).  The default bandwidth ``f_b = 0.4 Hz`` sits below the
 ~0.6 Hz crossover cap that the 100 ms coil lag and the camera latency impose
-(paper: robust pole placement; DESIGN.md section 8).  The controller's output
+(the paper used robust pole placement; see docs/baselines.md).  The controller's output
 is the desired force ``F_d = W e_z + c v_ref - K x`` (N).
 
 Anti-windup: the integral stops growing while the allocator cannot reach the

@@ -1,4 +1,4 @@
-"""Baseline controller benchmarks (issue 4 targets), measured in one run.
+"""Baseline controller benchmarks (targets in docs/benchmarks.md), measured in one run.
 
 1. Force allocation along the cube: our compiled SQP vs scipy SLSQP (warm-started, analytic
    Jacobians, actuation computed once per solve) and vs the same SQP with qpsolvers' dense

@@ -36,11 +36,11 @@ PAPER = {
     "5coil/min-power": {"rmse_mm": [0.601, 0.620, 0.689, 0.539, 0.500], "switches": [5, 6, 9, 6, 3]},
 }
 PAPER_NOTES = {
-    "5coil/min-delta": "Table 1: RMSE 0.45-1.55 mm (mean 0.80), 2.2 switches per trial",
-    "5coil/min-power": "Table 2: RMSE 0.50-0.69 mm (mean 0.59), 5.8 switches; ~10x less power",
+    "5coil/min-delta": "paper's min-delta table: RMSE 0.45-1.55 mm (mean 0.80), 2.2 switches per trial",
+    "5coil/min-power": "paper's min-power table: RMSE 0.50-0.69 mm (mean 0.59), 5.8 switches; ~10x less power",
     "5coil/reference": "no appreciable RMSE change vs min-delta (p = 0.61); no switching events",
-    "5coil/open-loop": "typical trial 2.3 mm vs 0.4 mm closed loop (Fig. 11)",
-    "4coil/min-delta": "sub-mm; lower RMSE than 5-coil (Fig. 12)",
+    "5coil/open-loop": "typical trial 2.3 mm vs 0.4 mm closed loop (open- vs closed-loop figure)",
+    "4coil/min-delta": "sub-mm; lower RMSE than 5-coil (4- vs 5-coil figure)",
     "4coil/min-power": "sub-mm; lower than 5-coil (p < 0.05)",
     "4coil/reference": "sub-mm; lower than 5-coil (p < 0.05)",
 }

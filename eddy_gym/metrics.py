@@ -1,8 +1,8 @@
-"""Trial metrics (DESIGN.md section 7, a contract): RMSE, mean power, coil-switching events.
+"""Trial metrics (a public contract, described in docs/evaluation.md): RMSE, mean power, coil-switching events.
 
 * ``rmse_mm``: RMS over t >= settle (10 s for the cube) of the 3-D distance
   between the true position and the reference, in mm.
-* ``mean_power_A2``: the paper's P-bar (eq. 17), the mean of I.I over all
+* ``mean_power_A2``: the paper's P-bar (its average-power formula), the mean of I.I over all
   control updates of the trial, commanded currents (A^2).
 * ``switches``: coil-switching events.  **Detector** (one definition, used both
   online for ``info["coil_switch"]`` (in the env's compiled step) and offline here): at control update k a
@@ -11,7 +11,8 @@
   run of consecutive switching updates is an event; events (of any coil) that
   start within 1 s of the previous event count once.  The paper's definition
   ("large, destabilizing changes in coil current", a clear shift from positive
-  to negative) is qualitative; this one counts its Fig. 7 events and ignores
+  to negative) is qualitative; this one counts the events its
+  figure of the currents requested in a min-delta trial marks and ignores
   small sign flips near zero, which it found ambiguous under min-power.
 """
 

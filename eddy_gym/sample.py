@@ -83,7 +83,7 @@ def inertial_mass(radius: ArrayLike, fluid_density: float = WATER_DENSITY) -> ND
 
 
 def stokes_drag_coefficient(radius: float, viscosity: float = WATER_VISCOSITY) -> float:
-    """Stokes' linear drag coefficient 6 pi mu a (N s/m): the paper's eq. (14)."""
+    """Stokes' linear drag coefficient 6 pi mu a (N s/m): the paper's drag equation (Stokes' law)."""
     return 6.0 * math.pi * viscosity * radius
 
 

@@ -1,4 +1,4 @@
-"""Reference trajectories (DESIGN.md section 7): the paper's cube, a hold point, random paths.
+"""Reference trajectories (described in docs/env.md): the paper's cube, a hold point, random paths.
 
 A :class:`Trajectory` is a chain of segments between waypoints, each either
 straight at constant speed (``"linear"``, the paper's cube) or eased with a
@@ -7,7 +7,7 @@ random training paths).  Positions in m, times in s.
 
 * ``cube``: 10 s settle at the workspace centre, then at ~1 mm/s to the corner
   (-5, -5, z_lo) mm, the 10 mm square at z_lo, up to z_hi, the same square at
-  z_hi; 109 s in all.  5-coil z_lo/z_hi = 20/30 mm; 4-coil 52/62 mm (paper Fig. 4).
+  z_hi; 109 s in all.  5-coil z_lo/z_hi = 20/30 mm; 4-coil 52/62 mm (the paper's planned-trajectory figure).
 * ``hold``: one point (default the workspace centre) for ``duration`` s.
 * ``random``: smooth paths through random waypoints inside the workspace.
 """
@@ -32,7 +32,7 @@ __all__ = [
 ]
 
 CUBE_DURATION = 109.0
-"""Total duration of the cube trajectory (s), paper Fig. 4."""
+"""Total duration of the cube trajectory (s), from the paper's planned-trajectory figure."""
 SETTLE_TIME = 10.0
 """Settling time at the centre before the path starts (s); metrics skip it."""
 _PROFILES = ("linear", "smooth")

@@ -1,4 +1,4 @@
-"""DESIGN.md section 1: the allowed and forbidden imports, checked by import-linter."""
+"""The allowed and forbidden imports between the packages (README, Layout), checked by import-linter."""
 
 from __future__ import annotations
 

@@ -48,7 +48,7 @@ def test_gradient_matches_finite_differences_of_magpylib(rng: np.random.Generato
 
 
 def test_gradient_carries_the_moment_magnitude() -> None:
-    # The paper's eq. (12) uses unit vectors; the gradient must scale linearly with |m|.
+    # The paper's point-dipole gradient formula uses unit vectors; the gradient must scale linearly with |m|.
     p, s = np.array([0.01, 0.02, 0.03]), np.zeros(3)
     m = np.array([0.3, -0.2, 0.9])
     np.testing.assert_allclose(dipole_gradient(p, s, 7.5 * m), 7.5 * dipole_gradient(p, s, m), rtol=1e-14)

@@ -1,4 +1,4 @@
-"""Metrics (DESIGN.md section 7): RMSE, mean power, the coil-switching detector."""
+"""Metrics (docs/evaluation.md): RMSE, mean power, the coil-switching detector."""
 
 from __future__ import annotations
 

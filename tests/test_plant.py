@@ -62,7 +62,7 @@ def test_terminal_velocity_matches_the_drag_law() -> None:
         sim.step(np.zeros((1, 5)), rngs)
     v_expected = brentq(lambda v: drag_coefficient(v, sample.radius) * v - sample.weight, 1e-6, 1.0)
     assert sim.vel[0, 2] == pytest.approx(-v_expected, rel=1e-3)
-    assert 0.020 < v_expected < 0.030  # ~25 mm/s, DESIGN.md section 5
+    assert 0.020 < v_expected < 0.030  # ~25 mm/s terminal velocity of a falling sample (docs/env.md)
     assert abs(sim.vel[0, 0]) < 1e-12 and abs(sim.vel[0, 1]) < 1e-12
 
 

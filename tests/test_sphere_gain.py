@@ -11,14 +11,14 @@ from eddy_gym.physics import MU0, propagation_constant, skin_depth, sphere_alpha
 
 
 def closed_form_paper(a: float, sigma: float, f: float) -> complex:
-    """The paper's eq. (5), evaluated literally with complex numpy (fine at moderate |ak|)."""
+    """The paper's complex dipole-gain equation, evaluated literally with complex numpy (fine at moderate |ak|)."""
     w = 2 * np.pi * f
     k = np.sqrt(-1j * w * sigma * MU0)
     return complex(2j * np.pi * w * sigma * a / k**4 * (a**2 * k**2 - 3 + 3 * a * k / np.tan(a * k)))
 
 
 def gain_by_integrating_current_density(a: float, sigma: float, f: float) -> complex:
-    """m_z / B0 from m = 1/2 int r x J dV with Nagel's J (paper eq. 3), by quadrature.
+    """m_z / B0 from m = 1/2 int r x J dV with Nagel's J (the paper's induced current density), by quadrature.
 
     With J = B0 C j1(kr) sin(theta) phi_hat, (r x J)_z = r J_phi sin(theta), so
     m_z = (4 pi / 3) C B0 int_0^a r^3 j1(kr) dr.
@@ -40,7 +40,7 @@ def gain_by_integrating_current_density(a: float, sigma: float, f: float) -> com
 
 
 def test_alpha_of_the_papers_sphere_is_minus_2_235() -> None:
-    # DESIGN.md section 3 / issue 2: alpha(10 mm, 3.5e7 S/m, 14.5 kHz) = -2.235 A m^2/T
+    # docs/physics.md: alpha(10 mm, 3.5e7 S/m, 14.5 kHz) = -2.235 A m^2/T
     assert sphere_alpha(0.01, 3.5e7, 14.5e3) == pytest.approx(-2.235, abs=5e-4)
 
 

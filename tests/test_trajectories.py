@@ -1,4 +1,4 @@
-"""Trajectories (DESIGN.md section 7): the paper's cube, hold, random smooth paths."""
+"""Trajectories (docs/env.md): the paper's cube, hold, random smooth paths."""
 
 from __future__ import annotations
 

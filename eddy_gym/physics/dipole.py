@@ -13,7 +13,7 @@ With ``r = p - p_s``, ``C = mu0 / (4 pi)``:
 * gradient  ``dB_i/dx_j = 3 C [m_i r_j + r_i m_j + (m.r) delta_ij - 5 (m.r) r_i r_j / r^2] / r^5``
 * Hessian   ``d2B_i/dx_j dx_k``, fully symmetric in (i, j, k), see :func:`dipole_hessian`.
 
-The gradient carries the moment's magnitude |m| (the paper's eq. 12 uses unit
+The gradient carries the moment's magnitude |m| (the paper's point-dipole gradient formula uses unit
 vectors and drops it).
 """
 

@@ -6,7 +6,7 @@ For a sphere of coefficient ``alpha = Re(g)/2`` in a field of peak amplitude
     F = s * alpha * [B]_f G5 = s * (alpha / 2) grad |B|^2,
 
 with ``s = 1`` (``convention="correct"``, the default) or ``s = 2``
-(``convention="paper"``, the paper's eq. 10, which uses -m.B instead of
+(``convention="paper"``, the paper's force equation, which uses -m.B instead of
 -m.B/2 for the induced dipole's energy; see docs/physics.md).
 
 ``[B]_f`` is the paper's 3 x 5 force packing and ``G5 = [dBx/dx, dBx/dy,

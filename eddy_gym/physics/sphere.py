@@ -2,7 +2,7 @@
 
 The complex dipole gain ``g`` relates the complex induced moment to the applied
 field, ``m = g B`` (A m^2 per T).  It follows from integrating the eddy-current
-density of a sphere in a uniform oscillating field (Nagel 2017, eq. 3-5 of the
+density of a sphere in a uniform oscillating field (Nagel 2017; the complex dipole-gain equation of the
 paper).  The time-averaged force uses ``alpha = Re(g) / 2``.
 """
 
@@ -100,7 +100,7 @@ def sphere_gain(radius: ArrayLike, conductivity: ArrayLike, frequency: ArrayLike
     """Complex dipole gain ``g`` of a solid conducting sphere (A m^2 / T).
 
     ``g = -(2 pi a^3 / mu0) (1 - 3/x^2 + 3 cot(x)/x)`` with ``x = a k`` and
-    ``k = sqrt(-i omega sigma mu0)``: the paper's eq. (5) rewritten.  Inputs
+    ``k = sqrt(-i omega sigma mu0)``: the paper's complex dipole-gain equation rewritten.  Inputs
     broadcast against each other.
 
     Limits: low frequency ``g ~ -2 pi i omega sigma a^5 / 15``; high frequency
