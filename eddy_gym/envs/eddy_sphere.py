@@ -62,24 +62,46 @@ class EddySphereEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ## Starting State
     At rest within 3 mm of the trajectory's start (uniform in a ball), zero currents. Trial
     variation is always on: the true weight within +-10% of nominal, drifting slowly (2%, 60 s).
-    ``reset(options=...)`` accepts ``start`` (m), ``trajectory`` (name or Trajectory), ``currents``
-    (A, actual and commanded at t = 0) and ``weight`` (N).
+    ``reset(options=...)`` accepts ``start`` (m, a finite 3-vector at least one radius inside every
+    face), ``trajectory`` (name or Trajectory), ``currents`` (A, actual and commanded at t = 0,
+    within the current limit) and ``weight`` (the true nominal weight, N, finite, within +-1 N);
+    an unknown, non-finite or out-of-range option raises ``ValueError``.
 
     ## Episode End
     Terminated when the sphere is lost: its centre comes within one radius of a workspace face
-    (it touches the floor, a wall or the water surface). Truncated at the end of the trajectory
-    (``max_episode_steps`` = duration x control rate: 3270 for the cube at 30 Hz).
+    (it touches the floor, a wall or the water surface), or its position or velocity is no longer
+    finite. Truncated at the end of the trajectory, after duration x ``control_hz`` steps (3270
+    for the cube at 30 Hz, 6540 at 60 Hz; :attr:`max_episode_steps`). The env truncates itself:
+    no ``max_episode_steps`` is registered, so ``gymnasium.make`` and ``gymnasium.make_vec`` follow
+    the rate and the trajectory; ``max_episode_steps=N`` still truncates earlier. Stepping after
+    termination (or before the first reset) raises ``RuntimeError``.
 
     ## Arguments
     ``gymnasium.make("EddySphere-5coil-v0", trajectory="cube", randomize=False, control_hz=30,
-    ...)``; every keyword of :class:`eddy_gym.envs.simulation.EddySimulation` is accepted
-    (``system``, ``trajectory_kwargs``, ``substeps``, ``sample``, ``actuator``, ``camera_noise``,
-    ``trial``, ``cameras``, ``force_convention``, ``reward``) plus ``render_mode``
-    (``"rgb_array"`` or ``"human"``). ``randomize=True`` turns on domain randomization
-    (:class:`eddy_gym.randomization.DomainRandomization`).
+    ...)``; every keyword of :class:`eddy_gym.envs.simulation.EddySimulation` except ``n_envs`` is
+    accepted (``system``, ``trajectory``, ``trajectory_kwargs``, ``randomize``, ``control_hz``
+    (finite, in (0, 10000] Hz), ``substeps`` (1-1000), ``sample``, ``actuator``, ``camera_noise``,
+    ``trial``, ``cameras``, ``force_convention`` (``"correct"`` or ``"paper"``), ``reward``) plus
+    ``render_mode`` (``"rgb_array"``, ``"human"`` or None). ``randomize`` turns on domain
+    randomization: ``True`` or ``"default"`` (narrow ranges), ``"wide"``, or a
+    :class:`eddy_gym.randomization.DomainRandomization` with your own ranges. Bad values raise
+    ``ValueError``.
 
     ## Version History
+    The id stays ``-v0`` while nothing is released; these behaviour changes were made within v0:
+
     * v0: initial release.
+    * v0: the episode length follows the control rate and the trajectory (duration x
+      ``control_hz``) for ``gymnasium.make`` and ``gymnasium.make_vec`` alike; no
+      ``max_episode_steps`` is registered.
+    * v0: ``info`` gains ``camera_measurement``, the position delivered to the controller at
+      this update (NaN where none arrived).
+    * v0: stepping after termination raises ``RuntimeError``.
+    * v0: a non-finite plant state counts as lost (the episode terminates).
+    * v0: ``randomize`` accepts the levels ``"default"`` and ``"wide"`` and a
+      ``DomainRandomization``, besides ``True``/``False``.
+    * v0: a reset draws one block of uniforms per episode; random streams differ from the first
+      v0, so equal seeds give other trials than they did then.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 30}
