@@ -11,8 +11,8 @@
   run of consecutive switching updates is an event; events (of any coil) that
   start within 1 s of the previous event count once.  The paper's definition
   ("large, destabilizing changes in coil current", a clear shift from positive
-  to negative) is qualitative; this one counts the events its
-  figure of the currents requested in a min-delta trial marks and ignores
+  to negative) is qualitative; this one counts the events the
+  paper marks in its figure of the currents requested during a min-delta trial, and ignores
   small sign flips near zero, which it found ambiguous under min-power.
 """
 
