@@ -176,7 +176,6 @@ def _allocate(r, s, position, force, iref):  # pragma: no cover - compiled
             nonzero = True
     if nonzero:
         n_starts = 2
-    best_x = r.currents.copy()
     best_res = np.inf
     have_best = False
     total = n_starts + s.fallback.shape[0]
@@ -193,7 +192,7 @@ def _allocate(r, s, position, force, iref):  # pragma: no cover - compiled
         if ok:
             return x, True
         if res < best_res:
-            best_x, best_res, have_best = x, res, True
+            best_res, have_best = res, True
     x, res = least_squares_force(q, fd, s.lb, s.ub, r.currents.copy(), 60)
     finite = True
     for j in range(n):
