@@ -263,7 +263,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise CliError(str(exc)) from None
     strategy = args.strategy if args.policy == "pid-sqp" else None
-    folder.start(Evaluation(args.system, args.trajectory, args.policy, strategy, [], {"seed": args.seed}))
+    config = {"seed": args.seed, "trials": args.trials, "env_kwargs": {k: repr(v) for k, v in env_kwargs.items()}}
+    folder.start(Evaluation(args.system, args.trajectory, args.policy, strategy, [], config))
     _compile_notice()
     with _stop_on_signals() as stop:
         ev = evaluate(
@@ -296,10 +297,15 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         ]
         _print_table(rows, ["seed", "RMSE (mm)", "RMSE until lost (mm)", "switches", "mean power (A^2)"])
     r, s, p = summary["rmse_mm"], summary["switches"], summary["mean_power_A2"]
-    print(
-        f"mean RMSE {_fmt(r['mean'])} +- {_fmt(r['std'])} mm, switches {_fmt(s['mean'], 1)}, "
-        f"power {_fmt(p['mean'], 0)} A^2, lost {summary['lost_trials']}/{len(summary['trials'])}; wrote {out}/summary.json"
-    )
+    if r["mean"] is not None:
+        print(
+            f"mean RMSE {r['mean']:.3f} +- {r['std']:.3f} mm, switches {s['mean']:.1f}, power {p['mean']:.0f} A^2, "
+            f"lost {summary['lost_trials']}/{len(summary['trials'])}; wrote {out}/summary.json"
+        )
+    else:
+        print(
+            f"no trial finished without losing the sample ({len(summary['trials'])} finished); wrote {out}/summary.json"
+        )
     if not ev.complete:
         print(
             f"eddy-gym evaluate: interrupted: kept {len(ev.trials)} of {args.trials} trials in {out}", file=sys.stderr

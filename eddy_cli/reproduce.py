@@ -17,7 +17,7 @@ import numpy as np
 from baselines import OpenLoopPolicy, PidSqpPolicy
 from eddy_gym.evaluation import Evaluation, evaluate
 from eddy_gym.figures import comparison_figures, pvalue_matrix
-from eddy_gym.run_folder import RunFolder
+from eddy_gym.run_folder import RunFolder, write_text_atomic
 
 __all__ = ["CONDITIONS", "PAPER", "reproduce", "report_markdown"]
 
@@ -67,9 +67,9 @@ def reproduce(out: Path, trials: int = 5, seed: int = 0, progress: bool = True) 
         results[name] = ev
     comparison_figures(results, out)
     summary = {name: ev.summary() for name, ev in results.items()}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2))
     report = report_markdown(results)
-    (out / "report.md").write_text(report)
+    write_text_atomic(out / "report.md", report)
     return report
 
 

@@ -9,7 +9,9 @@ any other policy, or a custom ``make_env`` (wrapped envs: action levels, frame
 stacks), runs them one at a time through the same loop.
 
 Each trial's telemetry (time, reference, true, measured and estimated
-position, commanded and actual currents, switch flags) is kept in SI;
+position, commanded and actual currents, switch flags) is kept in SI, one row
+per control update; a row's estimate is the one the policy made from that
+update's observation (the last row has none);
 ``on_trial`` is called as each trial finishes, so results can be written as
 they come (:class:`eddy_gym.run_folder.RunFolder`).  A ``stop`` callable ends
 the run early between control updates, keeping the finished trials
@@ -130,7 +132,13 @@ class _Recorder:
         self.length = np.zeros(n, dtype=np.int64)
         self._step = 0
 
-    def add(self, rows: NDArray[np.bool_], info: dict[str, Any], estimate: NDArray[np.float64] | None) -> None:
+    def estimate(self, rows: NDArray[np.bool_], estimate: NDArray[np.float64] | None) -> None:
+        """The policy's estimate made from the last recorded update's observation: it belongs to that row."""
+        k = self._step - 1
+        if estimate is not None and 0 <= k < len(self.data["t"]):
+            self.data["est"][k, rows] = np.asarray(estimate)[rows]
+
+    def add(self, rows: NDArray[np.bool_], info: dict[str, Any]) -> None:
         k = self._step
         if k >= len(self.data["t"]):
             return
@@ -139,8 +147,6 @@ class _Recorder:
         d["ref"][k] = info["reference"]
         d["pos"][k] = info["position"]
         d["meas"][k] = info["measurement"]
-        if estimate is not None:
-            d["est"][k] = estimate
         d["i_cmd"][k] = info["currents_commanded"]
         d["i_act"][k] = info["currents"]
         d["switch"][k] = info["coil_switch"]
@@ -235,9 +241,11 @@ def _run(
         if stop is not None and stop():
             break
         action, _ = policy.predict(obs, episode_start=start, deterministic=True)
+        if estimating:
+            rec.estimate(~done, policy.position_estimate())  # type: ignore[attr-defined]
         start[:] = False
         obs, _, terminated, truncated, info = benv.step(np.asarray(action, dtype=np.float32).reshape(n, -1))
-        rec.add(~done, info, policy.position_estimate() if estimating else None)  # type: ignore[attr-defined]
+        rec.add(~done, info)
         finished = ~done & (np.asarray(terminated) | np.asarray(truncated))
         done |= finished
         for i in np.nonzero(finished)[0]:

@@ -28,7 +28,7 @@ from typing import Any
 from eddy_gym.evaluation import Evaluation, TrialResult, summarize
 from eddy_gym.telemetry import read_telemetry, write_telemetry
 
-__all__ = ["RunFolder", "FIGURE_NAMES", "default_run_dir"]
+__all__ = ["RunFolder", "FIGURE_NAMES", "default_run_dir", "write_text_atomic"]
 
 FIGURE_NAMES = ("tracking", "path3d", "currents")
 """Figure stems; each is written as ``<stem>_best.png`` and ``<stem>_worst.png``."""
@@ -50,6 +50,8 @@ def default_run_dir(root: str | Path = "runs") -> Path:
 
 def _is_run_file(path: Path) -> bool:
     name = path.name
+    if name.endswith(".part"):  # an interrupted write of one of the files below
+        name = name[: -len(".part")]
     if name == "summary.json" or (name.startswith("trial_") and name.endswith(".csv")):
         return True
     return name.endswith(".png") and any(name.startswith(stem + "_") for stem in FIGURE_NAMES)
@@ -112,7 +114,7 @@ class RunFolder:
         doc = summarize(ev) if ev is not None else {"trials": []}
         doc["complete"] = bool(complete)
         doc["trials"] = sorted(doc["trials"], key=lambda t: t["seed"])
-        _write_atomic(self.path / "summary.json", json.dumps(doc, indent=2))
+        write_text_atomic(self.path / "summary.json", json.dumps(doc, indent=2))
         return doc
 
 
@@ -128,7 +130,8 @@ def _best_and_worst(trials: list[TrialResult]) -> dict[str, TrialResult]:
     return {"best": ordered[0], "worst": ordered[-1]}
 
 
-def _write_atomic(path: Path, text: str) -> None:
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename: readers never see half a file."""
     tmp = path.with_name(path.name + ".part")
     tmp.write_text(text)
     os.replace(tmp, path)

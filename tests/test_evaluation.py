@@ -81,8 +81,12 @@ def test_metrics_include_the_estimate_and_actual_current_switches() -> None:
     ev = _hold(PidSqpPolicy("5coil", trajectory="hold"), trials=1)
     t = ev.trials[0]
     tel = t.telemetry
-    after = tel["t"] >= 10.0 - 1e-9
+    assert np.isnan(tel["est"][-1]).all() and np.isfinite(tel["est"][:-1]).all()  # no estimate after the last step
+    after = (tel["t"] >= 10.0 - 1e-9) & np.isfinite(tel["est"]).all(axis=1)
     expected = np.sqrt(np.mean(np.sum((tel["est"][after] - tel["ref"][after]) ** 2, axis=1))) * 1e3
+    lag = np.linalg.norm(tel["est"][1:-1] - tel["pos"][1:-1], axis=1).mean()  # each row's estimate of its own time
+    lead = np.linalg.norm(tel["est"][1:-1] - tel["pos"][2:], axis=1).mean()
+    assert lag < lead
     assert t.rmse_est_mm == pytest.approx(expected) and t.rmse_est_mm != t.rmse_mm
     s = ev.summary()
     assert set(s) >= {"rmse_mm", "rmse_est_mm", "switches", "switches_actual", "mean_power_A2", "complete"}

@@ -203,7 +203,11 @@ class EddySimulation:
             raise ValueError(f"system {self.system.name!r} has no workspace; add Workspace_Dimensions to its file")
         _check_count("n_envs", n_envs, 1, 1 << 20)
         _check_count("substeps", substeps, 1, 1000)
-        if not (isinstance(control_hz, (int, float)) and math.isfinite(control_hz) and 0 < control_hz <= 10_000):
+        if isinstance(control_hz, bool) or not (
+            isinstance(control_hz, (int, float, np.integer, np.floating))
+            and math.isfinite(control_hz)
+            and 0 < control_hz <= 10_000
+        ):
             raise ValueError(f"control_hz must be finite and in (0, 10000] Hz, got {control_hz!r}")
         self.force_factor = convention_factor(force_convention)
         self.force_convention = force_convention
