@@ -45,3 +45,13 @@ def stable_currents(system: CoilSystem, position: np.ndarray, weight: float, alp
     if best is None:
         raise AssertionError("no open-loop stable currents found")
     return best
+
+
+def python_output(code: str, timeout: float = 120.0) -> str:
+    """What a fresh Python process running ``code`` prints (stripped); fails on a non-zero exit."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.strip()

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import warnings
 
 import gymnasium as gym
@@ -16,6 +14,8 @@ from eddy_gym.actuators import ActuatorParams
 from eddy_gym.randomization import DomainRandomization, TrialVariation, reset_draws, sample_episodes
 from eddy_gym.sample import SphereSample
 from eddy_gym.sensors import CameraNoise
+
+from .helpers import python_output
 
 ENV_IDS = ["EddySphere-5coil-v0", "EddySphere-4coil-v0"]
 
@@ -55,9 +55,7 @@ def test_make_with_module_prefix_works_without_importing_eddy_gym() -> None:
         "assert 'eddy_gym' not in sys.modules; "
         "env = gym.make('eddy_gym:EddySphere-4coil-v0'); obs, _ = env.reset(seed=0); print(obs.shape)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "(22,)"
+    assert python_output(code) == "(22,)"
 
 
 def rollout(env: gym.Env, seed: int, steps: int, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -364,6 +362,4 @@ def test_importing_the_physics_does_not_build_the_envs() -> None:
         "if m in sys.modules)); "
         "import gymnasium as gym; print('EddySphere-5coil-v0' in gym.registry)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["[]", "True"]
+    assert python_output(code).split() == ["[]", "True"]

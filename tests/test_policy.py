@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -12,6 +9,8 @@ import pytest
 import eddy_gym
 from baselines import OpenLoopPolicy, PidSqpPolicy
 from eddy_gym.policy import EnvSpec, EstimatingPolicy, Policy, actions_to_currents, check_spec, currents_to_actions
+
+from .helpers import python_output
 
 
 def test_env_spec_of_single_vector_and_wrapped_envs_agree() -> None:
@@ -170,6 +169,4 @@ def test_the_policy_module_is_light() -> None:
         "heavy = [m for m in ('numba', 'scipy', 'matplotlib', 'torch', 'eddy_gym.envs.simulation') if m in sys.modules]; "
         "print(heavy)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "[]"
+    assert python_output(code) == "[]"
