@@ -4,10 +4,12 @@
    Jacobians, actuation computed once per solve) and vs the same SQP with qpsolvers' dense
    backends for the subproblem: time per solve, success rate, objective.  Target: >= 10x faster
    than SLSQP at equal quality, >= 99.5% success along the cube.
-2. A full control step (EKF + PID + allocation, one observation in, one action out): median.
-   Target < 0.2 ms.
+2. A full control step (EKF + PID + allocation, one observation in, one action out): median,
+   for the per-row Python controller and the compiled path.  Target < 0.2 ms.
 3. The island search at one point.  Target < 1 s.
-4. A 5-trial cube evaluation of pid-sqp/min-delta.  Target < 30 s.
+4. A 5-trial cube evaluation of pid-sqp/min-delta: trials one at a time with the per-row
+   controller, together in the batched env with the per-row controller, and together with the
+   compiled batched controller (the default).  Target < 30 s; batched compiled < 2 s.
 
 Run: ``python -m benchmarks.bench_baseline``.
 """
@@ -28,7 +30,7 @@ from eddy_gym.evaluation import evaluate, run_trial
 
 def record_cube_problems(strategy: str = "min-delta"):
     """(position, desired force, reference, warm start) of every allocation of one cube trial."""
-    policy = PidSqpPolicy("5coil", strategy)
+    policy = PidSqpPolicy("5coil", strategy, compiled=False)  # the per-row path calls the allocator
     problems = []
     orig = policy.allocator.solve
 
@@ -95,8 +97,8 @@ def allocation(problems) -> None:
 def control_step() -> None:
     import gymnasium as gym
 
-    for strategy in ("min-delta", "min-power", "reference"):
-        policy = PidSqpPolicy("5coil", strategy)
+    for strategy, compiled in [(s, c) for s in ("min-delta", "min-power", "reference") for c in (False, True)]:
+        policy = PidSqpPolicy("5coil", strategy, compiled=compiled)
         env = gym.make("EddySphere-5coil-v0")
         obs, _ = env.reset(seed=0)
         times = []
@@ -109,7 +111,7 @@ def control_step() -> None:
                 break
         t = np.array(times[30:]) * 1e3
         print(
-            f"control step (EKF + PID + allocation), {strategy:9s}: median {np.median(t):.3f} ms, p95 {np.percentile(t, 95):.3f} ms, max {t.max():.2f} ms (target median < 0.2 ms)"
+            f"control step (EKF + PID + allocation), {strategy:9s} {'compiled' if compiled else 'per-row '}: median {np.median(t):.3f} ms, p95 {np.percentile(t, 95):.3f} ms, max {t.max():.2f} ms (target median < 0.2 ms)"
         )
 
 
@@ -126,11 +128,20 @@ def islands() -> None:
 
 
 def cube_evaluation() -> None:
-    t0 = time.perf_counter()
-    s = evaluate(PidSqpPolicy("5coil", "min-delta"), "5coil", "cube", 5, 0, progress=False).summary()
-    print(
-        f"5-trial cube evaluation (pid-sqp min-delta, incl. setup): {time.perf_counter() - t0:.1f} s, RMSE {s['rmse_mm']['mean']:.3f} mm (target < 30 s)"
-    )
+    runs = [
+        ("one at a time, per-row controller", False, 1),
+        ("batched env, per-row controller", False, 10),
+        ("batched env, compiled controller (default)", True, 10),
+    ]
+    for label, compiled, batch in runs:
+        policy = PidSqpPolicy("5coil", "min-delta", compiled=compiled)
+        evaluate(policy, "5coil", "hold", 2, 0, env_kwargs={"trajectory_kwargs": {"duration": 11.0}}, progress=False)
+        t0 = time.perf_counter()
+        s = evaluate(policy, "5coil", "cube", 5, 0, progress=False, batch_size=batch).summary()
+        print(
+            f"5-trial cube evaluation, {label:44s}: {time.perf_counter() - t0:5.2f} s, RMSE {s['rmse_mm']['mean']:.4f} mm "
+            "(target < 30 s; batched compiled < 2 s)"
+        )
 
 
 def main() -> None:

@@ -189,11 +189,11 @@ class _SingleAsBatch:
 
     def reset(self, seeds: Sequence[int], options: dict[str, Any] | None) -> tuple[NDArray, dict[str, Any]]:
         obs, info = self.env.reset(seed=int(seeds[0]), options=options)
-        return np.asarray(obs)[None], _batched(info)
+        return np.asarray(obs)[None], info
 
     def step(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
         obs, r, te, tr, info = self.env.step(np.asarray(actions)[0])
-        return np.asarray(obs)[None], np.array([r]), np.array([te]), np.array([tr]), _batched(info)
+        return np.asarray(obs)[None], np.array([r]), np.array([te]), np.array([tr]), info  # info broadcasts as row 0
 
 
 class _VectorBatch:
@@ -208,10 +208,6 @@ class _VectorBatch:
 
     def step(self, actions: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, dict[str, Any]]:
         return self.env.step(actions)
-
-
-def _batched(info: dict[str, Any]) -> dict[str, Any]:
-    return {k: np.asarray(v)[None] for k, v in info.items()}
 
 
 def _run(
