@@ -36,16 +36,19 @@ def magnetic_force(positions, src_pos, src_mom, src_coil, currents, scale):
 
 
 @njit(cache=True)
-def _accel(p, v, cur, weight, ep, src_coil, mu, rho, fbuf, out):  # pragma: no cover - compiled
-    """Acceleration (m/s^2) of a sphere with episode record ``ep``: (F_mag + weight + drag) / mass,
-    Schiller-Naumann drag."""
-    _force_one(p, ep.src_pos, ep.src_mom, src_coil, cur, ep.scale, fbuf)
+def _accel(p, v, cur, src_pos, src_mom, src_coil, par, fbuf, out):  # pragma: no cover - compiled
+    """Acceleration (m/s^2): (F_mag + weight + drag) / mass, Schiller-Naumann drag.
+
+    ``par`` = [weight (N), force scale, radius (m), mass (kg), drag scale, mu (Pa s), rho (kg/m^3)].
+    """
+    weight, scale, radius, mass, drag_scale, mu, rho = par[0], par[1], par[2], par[3], par[4], par[5], par[6]
+    _force_one(p, src_pos, src_mom, src_coil, cur, scale, fbuf)
     speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    re = rho * speed * 2.0 * ep.radius / mu
-    c = ep.drag_scale * 6.0 * math.pi * mu * ep.radius * (1.0 + 0.15 * re**0.687)
-    out[0] = (fbuf[0] - c * v[0]) / ep.mass
-    out[1] = (fbuf[1] - c * v[1]) / ep.mass
-    out[2] = (fbuf[2] - weight - c * v[2]) / ep.mass
+    re = rho * speed * 2.0 * radius / mu
+    c = drag_scale * 6.0 * math.pi * mu * radius * (1.0 + 0.15 * re**0.687)
+    out[0] = (fbuf[0] - c * v[0]) / mass
+    out[1] = (fbuf[1] - c * v[1]) / mass
+    out[2] = (fbuf[2] - weight - c * v[2]) / mass
 
 
 @njit(cache=True)
@@ -57,7 +60,7 @@ def advance(e, plant, episode, const, work):  # pragma: no cover - compiled
     Hard walls: the centre is kept within [box_lo + radius, box_hi - radius] and
     the velocity into a wall is removed.  Updates ``pos``, ``vel``, ``cur``,
     ``force`` (the magnetic force at the end state) and ``contact`` in place.
-    ``work`` is scratch space, at least (13, max(3, n_coils)), reused across calls.
+    ``work`` is scratch space, at least (14, max(7, n_coils)), reused across calls.
     """
     c = const[0]
     pl = plant[e]
@@ -73,25 +76,29 @@ def advance(e, plant, episode, const, work):  # pragma: no cover - compiled
     pl.contact = False
     p = pl.pos
     v = pl.vel
-    src_coil, we, re_, mu, rho = c.src_coil, pl.weight, ep.radius, c.mu, c.rho
+    src_coil, re_ = c.src_coil, ep.radius
+    sp, sm = ep.src_pos, ep.src_mom
+    par = work[13, :7]
+    par[0], par[1], par[2], par[3] = pl.weight, ep.scale, ep.radius, ep.mass
+    par[4], par[5], par[6] = ep.drag_scale, c.mu, c.rho
     for k in range(c.n_sub):
         t0 = k * h
         for j in range(n_coil):
             c_half[j] = current_at(i0[j], pl.target[j], ep.tau, ep.slew, t0 + 0.5 * h)
             c_end[j] = current_at(i0[j], pl.target[j], ep.tau, ep.slew, t0 + h)
-        _accel(p, v, c_start, we, ep, src_coil, mu, rho, fbuf, k1)
+        _accel(p, v, c_start, sp, sm, src_coil, par, fbuf, k1)
         for d in range(3):
             ptmp[d] = p[d] + 0.5 * h * v[d]
             kv2[d] = v[d] + 0.5 * h * k1[d]
-        _accel(ptmp, kv2, c_half, we, ep, src_coil, mu, rho, fbuf, k2)
+        _accel(ptmp, kv2, c_half, sp, sm, src_coil, par, fbuf, k2)
         for d in range(3):
             ptmp[d] = p[d] + 0.5 * h * kv2[d]
             kv3[d] = v[d] + 0.5 * h * k2[d]
-        _accel(ptmp, kv3, c_half, we, ep, src_coil, mu, rho, fbuf, k3)
+        _accel(ptmp, kv3, c_half, sp, sm, src_coil, par, fbuf, k3)
         for d in range(3):
             ptmp[d] = p[d] + h * kv3[d]
             kv4[d] = v[d] + h * k3[d]
-        _accel(ptmp, kv4, c_end, we, ep, src_coil, mu, rho, fbuf, k4)
+        _accel(ptmp, kv4, c_end, sp, sm, src_coil, par, fbuf, k4)
         for d in range(3):
             p[d] += h / 6.0 * (v[d] + 2.0 * kv2[d] + 2.0 * kv3[d] + kv4[d])
             v[d] += h / 6.0 * (k1[d] + 2.0 * k2[d] + 2.0 * k3[d] + k4[d])
@@ -111,6 +118,6 @@ def advance(e, plant, episode, const, work):  # pragma: no cover - compiled
             c_start[j] = c_end[j]
     for j in range(n_coil):
         pl.cur[j] = c_start[j]
-    _force_one(p, ep.src_pos, ep.src_mom, src_coil, c_start, ep.scale, fbuf)
+    _force_one(p, sp, sm, src_coil, c_start, ep.scale, fbuf)
     for d in range(3):
         pl.force[d] = fbuf[d]

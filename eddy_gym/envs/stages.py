@@ -292,7 +292,7 @@ def step(active, cmd, uniforms, ref_pos, ref_vel, plant, episode, sensors, book,
     meas = np.empty(3)
     px = np.empty((n_cam, 2))
     seen = np.empty(n_cam, dtype=np.bool_)
-    work = np.empty((13, max(3, cmd.shape[1])))
+    work = np.empty((14, max(7, cmd.shape[1])))
     for e in range(n_env):
         b = book[e]
         pl = plant[e]
