@@ -77,17 +77,20 @@ def report_markdown(results: dict[str, Evaluation]) -> str:
     """Tables of our numbers beside the paper's, and the RMSE t-test p-values."""
     lines = ["# eddy-gym reproduction of the paper's cube experiment", ""]
     lines += [
-        "| condition | trials | lost | RMSE mm (mean +- std) | switches (mean) | mean power A^2 | paper |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| condition | trials | lost | RMSE mm (mean +- std) | estimate RMSE mm | switches (mean) | switches, actual currents | mean power A^2 | paper |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, ev in results.items():
         s = ev.summary()
         r, sw, p = s["rmse_mm"], s["switches"], s["mean_power_A2"]
+        re_, swa = s["rmse_est_mm"], s["switches_actual"]
         rm = "-" if r["mean"] is None else f"{r['mean']:.3f} +- {r['std']:.3f}"
+        rem = "-" if re_["mean"] is None else f"{re_['mean']:.3f}"
         swm = "-" if sw["mean"] is None else f"{sw['mean']:.1f}"
+        swam = "-" if swa["mean"] is None else f"{swa['mean']:.1f}"
         pm = "-" if p["mean"] is None else f"{p['mean']:.0f}"
         lines.append(
-            f"| {name} | {len(ev.trials)} | {s['lost_trials']} | {rm} | {swm} | {pm} | {PAPER_NOTES.get(name, '')} |"
+            f"| {name} | {len(ev.trials)} | {s['lost_trials']} | {rm} | {rem} | {swm} | {swam} | {pm} | {PAPER_NOTES.get(name, '')} |"
         )
     lines.append("")
     md, mp = results.get("5coil/min-delta"), results.get("5coil/min-power")

@@ -13,7 +13,8 @@ Two kinds:
   convention seen from either side), calibration error (perturbed dipole
   positions, strengths and directions), current lag, cross-coupling, camera
   noise, dropouts, outliers and latency.  Levels: ``"default"`` (narrow: the
-  shipped baseline loses no trial) and ``"wide"`` (where it does).
+  shipped baseline loses about 1 trial in 10) and ``"wide"`` (it loses 1-4 in 10,
+  open loop most; docs/results.md).
 
 A reset draws one fixed-size block of uniforms per episode from that trial's
 Generator (:func:`reset_draws` numbers), and :func:`sample_episodes` turns the
