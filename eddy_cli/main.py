@@ -212,11 +212,17 @@ def _fmt(x: float | None, digits: int = 3) -> str:
     return "lost" if x is None else f"{x:.{digits}f}"
 
 
-def _compile_notice() -> None:
-    """Say once that the first run compiles the simulation kernels (numba caches them on disk)."""
-    cache = Path(__file__).resolve().parent.parent / "eddy_gym" / "envs" / "__pycache__"
-    if not any(cache.glob("stages.step-*.nbi")):
-        print("eddy-gym: compiling the simulation kernels (first run only, ~30 s)...", file=sys.stderr, flush=True)
+def _compile_notice(cache: Path | None = None) -> bool:
+    """Say once that the first run compiles the simulation kernels (numba caches them on disk);
+    returns whether it said so."""
+    if cache is None:
+        from eddy_gym.envs import stages
+
+        cache = Path(stages.__file__).resolve().parent / "__pycache__"
+    if any(cache.glob("stages.step-*.nbi")):
+        return False
+    print("eddy-gym: compiling the simulation kernels (first run only, ~30 s)...", file=sys.stderr, flush=True)
+    return True
 
 
 @contextlib.contextmanager

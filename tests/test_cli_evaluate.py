@@ -117,3 +117,38 @@ def test_a_lost_trial_reports_when_it_was_lost(
     assert t["lost"] and t["rmse_mm"] is None and 0 < t["lost_at_s"] < 10
     text = capsys.readouterr().out
     assert f"lost at {t['lost_at_s']:.1f} s" in text and "nan" not in text.lower()
+
+
+def test_the_first_run_says_it_compiles(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from eddy_cli.main import _compile_notice
+
+    assert _compile_notice(tmp_path) and "compiling the simulation kernels" in capsys.readouterr().err
+    (tmp_path / "stages.step-123.py311.nbi").write_text("")
+    assert not _compile_notice(tmp_path) and capsys.readouterr().err == ""
+
+
+def test_help_shows_defaults_and_choices(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--help"])
+    text = capsys.readouterr().out
+    assert "(default: 5coil)" in text and "{cube,hold,random}" in text and "(default: min-delta)" in text
+    assert "``" not in text
+
+
+def test_the_progress_bar_names_the_system_not_its_object(capsys: pytest.CaptureFixture[str]) -> None:
+    from baselines import PidSqpPolicy
+    from eddy_gym import load_system
+    from eddy_gym.evaluation import evaluate
+
+    system = load_system("5coil")
+    kw = {"trajectory_kwargs": {"duration": 11.0}}
+    evaluate(PidSqpPolicy(system, trajectory="hold"), system, "hold", 1, 0, env_kwargs=kw, policy_name="pid-sqp")
+    err = capsys.readouterr().err
+    assert "pid-sqp on eddy-gym 5-coil stand-in" in err and "CoilSystem(" not in err
+
+
+def test_an_out_folder_that_cannot_be_made_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "file").write_text("x")
+    assert main(["evaluate", "--trials", "1", "--out", str(tmp_path / "file" / "sub"), *FAST]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err and "file" in err
