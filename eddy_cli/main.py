@@ -221,7 +221,11 @@ def _compile_notice(cache: Path | None = None) -> bool:
         cache = Path(stages.__file__).resolve().parent / "__pycache__"
     if any(cache.glob("stages.step-*.nbi")):
         return False
-    print("eddy-gym: compiling the simulation kernels (first run only, ~30 s)...", file=sys.stderr, flush=True)
+    print(
+        "eddy-gym: compiling the simulation and controller kernels (first run only, about a minute)...",
+        file=sys.stderr,
+        flush=True,
+    )
     return True
 
 

@@ -122,7 +122,7 @@ def test_a_lost_trial_reports_when_it_was_lost(
 def test_the_first_run_says_it_compiles(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from eddy_cli.main import _compile_notice
 
-    assert _compile_notice(tmp_path) and "compiling the simulation kernels" in capsys.readouterr().err
+    assert _compile_notice(tmp_path) and "compiling the simulation and controller kernels" in capsys.readouterr().err
     (tmp_path / "stages.step-123.py311.nbi").write_text("")
     assert not _compile_notice(tmp_path) and capsys.readouterr().err == ""
 
