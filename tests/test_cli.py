@@ -231,15 +231,23 @@ def test_a_real_sigint_is_one_line_exit_130() -> None:
     import time
 
     # islands with many starts runs for minutes; interrupt it as Ctrl-C would, once main() is running
+    # a short search first compiles and loads every kernel (a fresh clone has no numba cache), so the
+    # interrupt lands in the long search itself, not in the compiler
     code = (
-        "import sys; from eddy_cli import main; print('ready', file=sys.stderr, flush=True); "
+        "import sys, io, contextlib; from eddy_cli import main; "
+        "contextlib.redirect_stdout(io.StringIO()).__enter__(); main(['islands', '--starts', '2']); "
+        "sys.stdout = sys.__stdout__; print('ready', file=sys.stderr, flush=True); "
         "sys.exit(main(['islands', '--starts', '100000']))"
     )
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    assert proc.stderr.readline() == "ready\n"
-    time.sleep(1.0)
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
+    try:
+        assert proc.stderr.readline() == "ready\n"
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
     assert proc.returncode == 130, err
     assert err.strip().splitlines() == ["eddy-gym islands: interrupted"], err
 
