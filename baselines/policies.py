@@ -316,6 +316,24 @@ class PidSqpPolicy(BatchedPolicy):
             return super().position_estimate()
         return None if self._rows is None or not self._n_rows else self._rows["x"][:, :3].copy()
 
+    @property
+    def controller(self) -> Any:
+        """The first row's controller object (per-row path only: ``compiled=False``)."""
+        if self.compiled:
+            raise RuntimeError(
+                "the compiled path keeps its rows' state in arrays, not controller objects: build the policy "
+                "with compiled=False for per-row diagnostics, or use position_estimate(), desired_force() "
+                "and rejected_measurements()"
+            )
+        return super().controller
+
+    def desired_force(self) -> NDArray[np.float64]:
+        """Each row's PID force request (N, 3) (N) at the last ``predict``."""
+        if not self.compiled:
+            return np.array([c.force_desired for c in self._controllers])
+        assert self._rows is not None
+        return self._rows["force_desired"].copy()
+
     def rejected_measurements(self) -> NDArray[np.int64]:
         """Measurements each row's EKF has rejected as outliers since its episode started."""
         if not self.compiled:

@@ -213,13 +213,14 @@ def _fmt(x: float | None, digits: int = 3) -> str:
 
 
 def _compile_notice(cache: Path | None = None) -> bool:
-    """Say once that the first run compiles the simulation kernels (numba caches them on disk);
-    returns whether it said so."""
+    """Say once that the first run compiles the simulation kernels (numba caches them on disk, in
+    ``NUMBA_CACHE_DIR`` if set, else beside the code); returns whether it said so."""
     if cache is None:
         from eddy_gym.envs import stages
 
-        cache = Path(stages.__file__).resolve().parent / "__pycache__"
-    if any(cache.glob("stages.step-*.nbi")):
+        root = os.environ.get("NUMBA_CACHE_DIR")
+        cache = Path(root) if root else Path(stages.__file__).resolve().parent / "__pycache__"
+    if any(cache.rglob("stages.step-*.nbi")):
         return False
     print(
         "eddy-gym: compiling the simulation and controller kernels (first run only, about a minute)...",
@@ -254,44 +255,49 @@ def _check_range(name: str, value: int, low: int, high: int) -> None:
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from eddy_cli.policies import resolve_policy
     from eddy_gym.envs.registration import CONTROL_HZ
-    from eddy_gym.evaluation import MAX_TRIALS, Evaluation, evaluate
+    from eddy_gym.evaluation import MAX_SEED, MAX_TRIALS, Evaluation, evaluate
     from eddy_gym.observation import ObservationLayout
     from eddy_gym.policy import EnvSpec, check_spec
     from eddy_gym.run_folder import RunFolder
 
     _check_range("--trials", args.trials, 1, MAX_TRIALS)
+    _check_range("--seed", args.seed, 0, MAX_SEED - args.trials)
     system = _system(args.system)
     env_kwargs = {"randomize": args.randomize} if args.randomize else {}
+    _compile_notice()
     try:
         policy = resolve_policy(args.policy, system, args.strategy, args.trajectory)
         spec = EnvSpec.from_parts(system.name, ObservationLayout.of(system), CONTROL_HZ)
         check_spec(policy, spec, f"--policy {args.policy}")
     except ValueError as exc:
-        raise CliError(str(exc)) from None
+        raise CliError(str(exc)) from exc
     try:
         folder = RunFolder(args.out, overwrite=args.overwrite)
     except OSError as exc:
-        raise CliError(str(exc)) from None
+        raise CliError(describe_os_error(exc)) from exc
     strategy = args.strategy if args.policy == "pid-sqp" else None
     config = {"seed": args.seed, "trials": args.trials, "env_kwargs": {k: repr(v) for k, v in env_kwargs.items()}}
     folder.start(Evaluation(args.system, args.trajectory, args.policy, strategy, [], config))
-    _compile_notice()
-    with _stop_on_signals() as stop:
-        ev = evaluate(
-            policy,
-            system,
-            args.trajectory,
-            args.trials,
-            args.seed,
-            env_kwargs,
-            policy_name=args.policy,
-            strategy=strategy,
-            progress=not args.no_progress,
-            system_name=args.system,
-            on_trial=folder.add,
-            stop=stop,
-            keep_telemetry=False,
-        )
+    try:
+        with _stop_on_signals() as stop:
+            ev = evaluate(
+                policy,
+                system,
+                args.trajectory,
+                args.trials,
+                args.seed,
+                env_kwargs,
+                policy_name=args.policy,
+                strategy=strategy,
+                progress=not args.no_progress,
+                system_name=args.system,
+                on_trial=folder.add,
+                stop=stop,
+                keep_telemetry=False,
+            )
+    except ValueError as exc:  # the inputs cannot run together (a start outside this workspace, ...)
+        folder.discard_if_empty()
+        raise CliError(str(exc)) from exc
     summary = folder.finish(ev, figures=not args.no_figures)
     out = folder.path
     if summary["trials"]:
@@ -326,16 +332,21 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from eddy_cli.reproduce import reproduce
+    from eddy_gym.evaluation import MAX_SEED
     from eddy_gym.run_folder import default_run_dir
 
     _check_range("--trials", args.trials, 1, 1000)
+    _check_range("--seed", args.seed, 0, MAX_SEED - args.trials)
     out = Path(args.out) if args.out else default_run_dir()
     if out.exists() and not out.is_dir():
         raise CliError(f"--out {out} is a file, not a folder")
     if out.is_dir() and any(out.iterdir()) and not args.overwrite:
         raise CliError(f"--out {out} exists and is not empty: choose another folder or pass --overwrite")
     _compile_notice()
-    report = reproduce(out, trials=args.trials, seed=args.seed, progress=not args.no_progress)
+    try:
+        report = reproduce(out, trials=args.trials, seed=args.seed, progress=not args.no_progress)
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
     print(report)
     return 0
 

@@ -24,7 +24,8 @@ Metrics (mm, A^2; aggregates over trials not lost):
 * ``switches``: coil-switching events on the commanded currents;
 * ``switches_actual``: the same detector on the actual (lagged) currents, after the settle;
 * ``mean_power_A2``: mean I.I of the commanded currents;
-* a lost trial has no ``rmse_mm``: its ``rmse_until_lost_mm`` and ``lost_at_s`` are reported.
+* a lost trial has no ``rmse_mm``: its ``rmse_until_lost_mm`` (after the settle, or from the
+  start if it was lost during the settle) and ``lost_at_s`` are reported.
 """
 
 from __future__ import annotations
@@ -40,10 +41,12 @@ from numpy.typing import NDArray
 from eddy_gym.metrics import count_switches, mean_power, rmse_mm
 from eddy_gym.policy import EnvSpec, EstimatingPolicy, Policy, check_spec
 
-__all__ = ["TrialResult", "Evaluation", "run_trial", "run_trials", "evaluate", "summarize", "MAX_TRIALS"]
+__all__ = ["TrialResult", "Evaluation", "run_trial", "run_trials", "evaluate", "summarize", "MAX_TRIALS", "MAX_SEED"]
 
 MAX_TRIALS = 10_000
 """Most trials one evaluation runs (results stream to disk; memory stays flat without telemetry)."""
+MAX_SEED = 2**63 - 1
+"""Largest trial seed (numpy seeds are non-negative integers; trial k uses seed + k)."""
 
 _TELEMETRY = ("t", "ref", "pos", "meas", "est", "i_cmd", "i_act", "switch")
 
@@ -163,6 +166,8 @@ def _score(
 ) -> TrialResult:
     t = tel["t"]
     rmse = rmse_mm(t, tel["pos"], tel["ref"], settle)
+    if lost and not math.isfinite(rmse) and len(t):  # lost during the settle: the error from the start
+        rmse = rmse_mm(t, tel["pos"], tel["ref"], 0.0)
     est_ok = np.isfinite(tel["est"]).all(axis=1)
     rmse_est = rmse_mm(t[est_ok], tel["est"][est_ok], tel["ref"][est_ok], settle) if est_ok.any() else math.nan
     after = t >= settle - 1e-9
@@ -304,8 +309,8 @@ def evaluate(
 
     if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or not 1 <= trials <= MAX_TRIALS:
         raise ValueError(f"trials must be an integer in [1, {MAX_TRIALS}], got {trials!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**63 - MAX_TRIALS:
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= MAX_SEED - trials:
+        raise ValueError(f"seed must be an integer in [0, {MAX_SEED - trials}] for {trials} trials, got {seed!r}")
     label = system_name or (system if isinstance(system, str) else getattr(system, "name", str(system)))
     pol = policy() if callable(policy) and not hasattr(policy, "predict") else policy
     kwargs = dict(env_kwargs or {})

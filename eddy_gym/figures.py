@@ -2,9 +2,9 @@
 
 Per trial (:func:`trial_figures`, for the best and the worst trial of a condition): x/y/z
 against the reference (the paper's tracking figure), the 3-D path, and the currents with
-the switching events marked.  Across conditions
-(:func:`comparison_figures`): RMSE per condition with std error bars , the p-value
-heat map of two-sample t-tests , mean power per condition , 4- vs 5-coil .
+the switching events marked.  Across conditions (:func:`comparison_figures`): RMSE per
+condition with std error bars, the p-value heat map of two-sample t-tests, and mean power
+per condition.
 """
 
 from __future__ import annotations
@@ -84,7 +84,7 @@ def trial_figures(
     for k in range(tel["i_cmd"].shape[1]):
         ax.plot(t, tel["i_cmd"][:, k], lw=1, label=f"coil {k + 1}")
     dt = float(t[1] - t[0]) if len(t) > 1 else 1 / 30
-    limit = float(ev.config.get("current_limit", 100.0))
+    limit = float(ev.config["current_limit"])
     for ts in switch_times(tel["i_cmd"], dt, limit):
         ax.axvline(ts, color="red", ls="--", lw=0.8)
     ax.set_xlabel("t (s)")

@@ -34,7 +34,7 @@ from scipy.special import ndtri
 from eddy_gym.actuators import ActuatorParams, cross_coupling
 from eddy_gym.calibration import CoilSystem
 from eddy_gym.sample import SphereSample, inertial_mass
-from eddy_gym.sensors import CameraNoise
+from eddy_gym.sensors import MAX_LATENCY_FRAMES, CameraNoise
 
 __all__ = [
     "TrialVariation",
@@ -118,8 +118,11 @@ class DomainRandomization:
             _check_range(name, getattr(self, name))
         for name in ("pixel_std", "dropout", "outlier"):
             _check_range(name, getattr(self, name), positive=False)
-        if self.latency_frames[0] < 0 or self.latency_frames[0] > self.latency_frames[1]:
-            raise ValueError(f"latency_frames must be (low, high) with 0 <= low <= high, got {self.latency_frames!r}")
+        lo, hi = self.latency_frames
+        if not 0 <= lo <= hi <= MAX_LATENCY_FRAMES:
+            raise ValueError(
+                f"latency_frames must be (low, high) with 0 <= low <= high <= {MAX_LATENCY_FRAMES}, got {self.latency_frames!r}"
+            )
         for name in ("calibration_position", "calibration_strength", "calibration_direction", "coupling"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):

@@ -108,6 +108,14 @@ class RunFolder:
                 trial_figures(tel, trial, ev, self.path, tag)
         return summary
 
+    def discard_if_empty(self) -> None:
+        """After a run that could not start: remove this run's summary (and the folder, if now empty)."""
+        if self.trials:
+            return
+        (self.path / "summary.json").unlink(missing_ok=True)
+        if not any(self.path.iterdir()):
+            self.path.rmdir()
+
     def _write_summary(self, complete: bool, ev: Evaluation | None = None) -> dict[str, Any]:
         if ev is None:
             ev = Evaluation(**self.header, trials=self.trials) if self.header else None  # type: ignore[arg-type]

@@ -159,6 +159,10 @@ def triangulate(
     return pts, ok
 
 
+MAX_LATENCY_FRAMES = 100
+"""Longest camera latency the simulator models (frames): every trial keeps a delay line this long."""
+
+
 @dataclass(frozen=True)
 class CameraNoise:
     """Detection errors of the simulated cameras (per camera, per frame).
@@ -183,8 +187,8 @@ class CameraNoise:
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must be a probability in [0, 1], got {value!r}")
-        if int(self.latency_frames) < 0:
-            raise ValueError(f"latency_frames must be >= 0, got {self.latency_frames!r}")
+        if not 0 <= int(self.latency_frames) <= MAX_LATENCY_FRAMES:
+            raise ValueError(f"latency_frames must be in [0, {MAX_LATENCY_FRAMES}], got {self.latency_frames!r}")
 
 
 def simulate_detections(

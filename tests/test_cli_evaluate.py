@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from eddy_cli.main import RANDOMIZE_CHOICES, STRATEGY_CHOICES, main
@@ -114,9 +115,10 @@ def test_a_lost_trial_reports_when_it_was_lost(
     out = tmp_path / "lost"
     assert main(["evaluate", "--trials", "1", "--out", str(out), *FAST]) == 0
     t = json.loads((out / "summary.json").read_text())["trials"][0]
-    assert t["lost"] and t["rmse_mm"] is None and 0 < t["lost_at_s"] < 10
+    assert t["lost"] and t["rmse_mm"] is None and 0 < t["lost_at_s"] < 10 and t["rmse_until_lost_mm"] > 1.0
     text = capsys.readouterr().out
-    assert f"lost at {t['lost_at_s']:.1f} s" in text and "nan" not in text.lower()
+    assert f"lost at {t['lost_at_s']:.1f} s" in text and f"{t['rmse_until_lost_mm']:.3f}" in text
+    assert "nan" not in text.lower()
 
 
 def test_the_first_run_says_it_compiles(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -152,3 +154,32 @@ def test_an_out_folder_that_cannot_be_made_is_one_line(tmp_path: Path, capsys: p
     assert main(["evaluate", "--trials", "1", "--out", str(tmp_path / "file" / "sub"), *FAST]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err and "file" in err
+
+
+def test_inputs_that_cannot_run_together_are_one_line_and_leave_no_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import eddy_gym
+    from eddy_gym.calibration import save_calibration
+
+    small = eddy_gym.CoilSystem(
+        "short tank",
+        eddy_gym.load_system("5coil").coils,
+        workspace=np.array([[-0.025, 0.025], [-0.025, 0.025], [0.0, 0.019]]),
+    )
+    path = save_calibration(small, tmp_path / "short.yaml")
+    out = tmp_path / "never"
+    assert main(["evaluate", "--system", str(path), "--policy", "open-loop", "--out", str(out), *FAST]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "too small for a sphere of radius 10 mm" in err and not out.exists()
+    assert main(["evaluate", "--seed", str(2**63 - 2), "--trials", "5", *FAST, "--out", str(out)]) == 2
+    assert "--seed must be in [0, " in capsys.readouterr().err and not out.exists()
+
+
+def test_the_compiled_baseline_reports_diagnostics_not_objects() -> None:
+    from baselines import PidSqpPolicy
+
+    policy = PidSqpPolicy("5coil")
+    with pytest.raises(RuntimeError, match="compiled=False"):
+        _ = policy.controller
+    assert PidSqpPolicy("5coil", compiled=False).compiled is False

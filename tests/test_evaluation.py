@@ -45,7 +45,10 @@ def test_a_lost_trial_in_a_batch_ends_alone() -> None:
     ev = _hold(DropsSeed8("5coil", trajectory="hold"))
     lost = [t for t in ev.trials if t.lost]
     assert [t.seed for t in lost] == [8] and lost[0].duration_s < 6.0
-    assert lost[0].rmse_mm is None and lost[0].rmse_until_lost_mm is None  # lost before the settle ended
+    assert lost[0].rmse_mm is None  # lost before the settle ended: its error from the start instead
+    tel = lost[0].telemetry
+    from_start = np.sqrt(np.mean(np.sum((tel["pos"] - tel["ref"]) ** 2, axis=1))) * 1e3
+    assert lost[0].rmse_until_lost_mm == pytest.approx(from_start) and from_start > 1.0
     assert all(t.rmse_mm is not None and t.rmse_mm < 1.0 for t in ev.trials if not t.lost)
     assert ev.summary()["lost_trials"] == 1 and ev.summary()["trials"][1]["lost_at_s"] == round(lost[0].duration_s, 3)
 
@@ -167,5 +170,5 @@ def test_bad_trials_and_seeds_are_refused() -> None:
     for trials in (0, -1, 10_001, 2.5, True):
         with pytest.raises(ValueError, match="trials must be an integer in"):
             evaluate(policy, "5coil", "hold", trials, 0, progress=False)
-    with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+    with pytest.raises(ValueError, match=r"seed must be an integer in \[0, "):
         evaluate(policy, "5coil", "hold", 1, -3, progress=False)

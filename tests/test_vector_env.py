@@ -101,3 +101,36 @@ def test_bad_vector_arguments() -> None:
         vec.step(np.zeros((3, 5)))
     with pytest.raises(ValueError, match="seed list must have 2 entries"):
         vec.reset(seed=[1, 2, 3])
+
+
+def test_without_autoreset_a_finished_trial_is_held_as_it_ended() -> None:
+    vec = make_vec(2, autoreset_mode=AutoresetMode.DISABLED)
+    vec.reset(seed=0)
+    actions = np.zeros((2, 5), np.float32)
+    for _ in range(300):
+        _, _, terminated, _, _ = vec.step(actions)
+        if terminated.any():
+            break
+    i = int(np.argmax(terminated))
+    sim = vec.unwrapped.sim
+    k, pos = sim.k[i], sim.pos[i].copy()
+    _, reward, terminated, truncated, _ = vec.step(actions)
+    assert sim.k[i] == k and np.array_equal(sim.pos[i], pos)  # not stepped again
+    assert reward[i] == 0.0 and not terminated[i] and not truncated[i]  # no repeated loss penalty
+    vec.reset(options={"reset_mask": np.eye(2, dtype=bool)[i]})
+    vec.step(actions)
+    assert sim.k[i] == 1
+
+
+def test_hostile_trajectory_and_latency_arguments_are_refused() -> None:
+    from eddy_gym.sensors import CameraNoise
+
+    for kwargs, message in [
+        ({"trajectory": "hold", "trajectory_kwargs": {"duration": float("nan")}}, "must be finite"),
+        ({"trajectory": "hold", "trajectory_kwargs": {"duration": 1e9}}, r"duration must be in \(0, 3600\] s"),
+        ({"trajectory": "hold", "trajectory_kwargs": {"speed": 2.0}}, "does not take trajectory_kwargs"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            make_vec(2, **kwargs)
+    with pytest.raises(ValueError, match=r"latency_frames must be in \[0, 100\]"):
+        CameraNoise(latency_frames=10**7)

@@ -69,6 +69,9 @@ INFO_KEYS = (
 RESET_OPTIONS = ("currents", "start", "trajectory", "weight")
 """The keys ``reset(options=...)`` accepts."""
 
+MAX_DURATION = 3600.0
+"""Longest trajectory an episode follows (s); its reference table is precomputed."""
+
 
 @dataclass(frozen=True)
 class RewardWeights:
@@ -201,6 +204,13 @@ class EddySimulation:
         self.system = load_system(system)
         if self.system.workspace is None:
             raise ValueError(f"system {self.system.name!r} has no workspace; add Workspace_Dimensions to its file")
+        radius = (sample or SphereSample()).radius
+        span = self.system.workspace[:, 1] - self.system.workspace[:, 0]
+        if np.any(span <= 2.0 * radius):
+            raise ValueError(
+                f"system {self.system.name!r}: its workspace {np.round(span * 1e3, 2).tolist()} mm is too small for "
+                f"a sphere of radius {radius * 1e3:g} mm (each side must exceed the diameter)"
+            )
         _check_count("n_envs", n_envs, 1, 1 << 20)
         _check_count("substeps", substeps, 1, 1000)
         if isinstance(control_hz, bool) or not (
@@ -320,7 +330,16 @@ class EddySimulation:
         spec = self.trajectory_spec
         if isinstance(spec, Trajectory):
             return spec
-        return make_trajectory(spec, self.system.workspace, rng=rng, **self.trajectory_kwargs)
+        for key, value in self.trajectory_kwargs.items():
+            arr = np.asarray(value) if isinstance(value, (int, float, list, tuple, np.ndarray)) else None
+            if arr is not None and arr.dtype.kind in "fi" and not np.all(np.isfinite(arr)):
+                raise ValueError(f"trajectory_kwargs[{key!r}] must be finite, got {value!r}")
+        try:
+            return make_trajectory(spec, self.system.workspace, rng=rng, **self.trajectory_kwargs)
+        except TypeError as exc:
+            raise ValueError(
+                f"trajectory {spec!r} does not take trajectory_kwargs {self.trajectory_kwargs!r}: {exc}"
+            ) from None
 
     def _table(self, traj: Trajectory) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         times = np.arange(self.max_steps + 1) * self.dt
@@ -339,6 +358,8 @@ class EddySimulation:
 
     def _set_trajectory(self, probe: Trajectory) -> None:
         """Fix the episode length and reference tables from a (probe) trajectory."""
+        if not (math.isfinite(probe.duration) and 0 < probe.duration <= MAX_DURATION):
+            raise ValueError(f"trajectory duration must be in (0, {MAX_DURATION:g}] s, got {probe.duration!r}")
         self.max_steps = max(1, int(round(probe.duration * self.control_hz)))
         self.const["max_steps"] = self.max_steps
         self._trajectories = [probe] * self.n

@@ -31,7 +31,8 @@ class EddySphereVectorEnv(VectorEnv):
     :param autoreset_mode: ``AutoresetMode`` or its value: ``NextStep`` (default; a finished
         trial resets on the next ``step``, whose action it ignores), ``SameStep`` (it resets in
         the same step; the final observation and info are in ``info["final_obs"]`` and
-        ``info["final_info"]``) or ``Disabled`` (call ``reset(options={"reset_mask": mask})``)
+        ``info["final_info"]``) or ``Disabled`` (a finished trial is held as it ended, not stepped, with
+        reward 0 and no flags, until ``reset(options={"reset_mask": mask})``)
     :param kwargs: the single env's arguments
     """
 
@@ -74,6 +75,7 @@ class EddySphereVectorEnv(VectorEnv):
         self._rngs = [seeding.np_random()[0] for _ in range(self.num_envs)]
         self._steps = np.zeros(self.num_envs, dtype=np.int64)
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._ended = np.zeros(self.num_envs, dtype=bool)
         self._renderer = None
         self._started = False
 
@@ -104,6 +106,7 @@ class EddySphereVectorEnv(VectorEnv):
         res = self.sim.reset(mask, self._rngs, options)
         self._steps[mask] = 0
         self._autoreset[mask] = False
+        self._ended[mask] = False
         self._started = True
         return res.obs, self._vector_info(self.sim.batch_info())
 
@@ -115,11 +118,13 @@ class EddySphereVectorEnv(VectorEnv):
         resetting = (
             self._autoreset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
         )
-        res = self.sim.step(actions, self._rngs, active=~resetting)
-        self._steps[~resetting] += 1
+        # without autoreset a finished trial stays as it ended until reset(options={"reset_mask": ...})
+        held = self._ended if self.autoreset_mode == AutoresetMode.DISABLED else resetting
+        res = self.sim.step(actions, self._rngs, active=~held)
+        self._steps[~held] += 1
         terminated, truncated = res.terminated, res.truncated
         if self.max_episode_steps is not None:
-            truncated = truncated | (~resetting & ~terminated & (self._steps >= self.max_episode_steps))
+            truncated = truncated | (~held & ~terminated & (self._steps >= self.max_episode_steps))
         obs, reward = res.obs, res.reward
         done = terminated | truncated
         if np.any(resetting):
@@ -139,6 +144,7 @@ class EddySphereVectorEnv(VectorEnv):
             info["final_info"] = final_info
             info["_final_info"] = done.copy()
         self._autoreset = done & (self.autoreset_mode == AutoresetMode.NEXT_STEP)
+        self._ended |= done & (self.autoreset_mode == AutoresetMode.DISABLED)
         return obs, reward, terminated, truncated, info
 
     def _vector_info(self, info: dict[str, NDArray[Any]]) -> dict[str, Any]:
