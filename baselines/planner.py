@@ -34,6 +34,7 @@ from scipy.optimize import minimize
 from baselines.islands import StabilityModel, maximise_margin, stable_islands
 from baselines.scaling import FORCE_SCALE, STIFFNESS_SCALE
 from eddy_gym.calibration import CoilSystem
+from eddy_gym.sample import SphereSample
 from eddy_gym.trajectories import Trajectory
 
 __all__ = ["CurrentPlan", "plan_open_loop"]
@@ -118,7 +119,7 @@ def plan_open_loop(
     system: CoilSystem,
     trajectory: Trajectory,
     alpha: float,
-    weight: float = 56e-6,
+    weight: float = SphereSample().weight,
     margin: float = 5e-3,
     step: float = 0.2,
     convention: str = "correct",

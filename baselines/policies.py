@@ -27,6 +27,7 @@ from baselines.nominal import NominalModel
 from baselines.pid import PID
 from baselines.planner import CurrentPlan, plan_open_loop
 from eddy_gym.calibration import CoilSystem, load_system
+from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.observation import ObservationLayout
 from eddy_gym.policy import EnvSpec, currents_to_actions
 from eddy_gym.trajectories import TRAJECTORIES, Trajectory, make_trajectory
@@ -61,7 +62,7 @@ class BatchedPolicy:
     supports_batch = True
     """``predict`` takes a batch (N, D), one controller per row."""
 
-    def __init__(self, system: CoilSystem, control_hz: float = 30.0) -> None:
+    def __init__(self, system: CoilSystem, control_hz: float = CONTROL_HZ) -> None:
         self.system = system
         self.control_hz = float(control_hz)
         self.layout = ObservationLayout.of(system)
@@ -220,7 +221,7 @@ class PidSqpPolicy(BatchedPolicy):
         force_convention: str = "correct",
         gate: bool = True,
         gate_chi2: float = GATE_CHI2,
-        control_hz: float = 30.0,
+        control_hz: float = CONTROL_HZ,
         plan_margin: float = 5e-3,
         compiled: bool = True,
     ) -> None:
@@ -387,7 +388,7 @@ class OpenLoopPolicy(BatchedPolicy):
         margin: float = 5e-3,
         weight: float | None = None,
         force_convention: str = "correct",
-        control_hz: float = 30.0,
+        control_hz: float = CONTROL_HZ,
     ) -> None:
         system = load_system(system)
         super().__init__(system, control_hz)

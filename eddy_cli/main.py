@@ -24,6 +24,7 @@ import numpy as np
 import eddy_gym
 from eddy_gym.calibration import save_calibration
 from eddy_gym.physics import sphere_alpha
+from eddy_gym.sample import SphereSample
 from eddy_gym.trajectories import TRAJECTORIES
 
 __all__ = ["main", "build_parser"]
@@ -440,7 +441,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("islands", help="open-loop stable islands at a point, as a table")
     p.add_argument("--system", default="5coil")
     p.add_argument("--at", default="0,0,25", help="position x,y,z (mm)")
-    p.add_argument("--weight", type=positive_float, default=56.0, help="effective weight (uN), > 0")
+    p.add_argument(
+        "--weight", type=positive_float, default=SphereSample().weight * 1e6, help="effective weight (uN), > 0"
+    )
     p.add_argument(
         "--radius", type=positive_float, default=10.0, help="sphere radius (mm); --at must be this far inside"
     )

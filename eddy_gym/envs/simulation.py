@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from eddy_gym.actuators import ActuatorParams
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.envs import stages
+from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.envs.state import SimState
 from eddy_gym.metrics import SWING_FRACTION, SWING_WINDOW
 from eddy_gym.observation import CORE_FIELDS, ObservationLayout
@@ -191,7 +192,7 @@ class EddySimulation:
         trajectory: str | Trajectory = "cube",
         trajectory_kwargs: dict[str, Any] | None = None,
         randomize: bool | str | DomainRandomization = False,
-        control_hz: float = 30.0,
+        control_hz: float = CONTROL_HZ,
         substeps: int = 2,
         sample: SphereSample | None = None,
         actuator: ActuatorParams | None = None,
