@@ -64,7 +64,7 @@ class EddyVecEnv(VecEnv):
         if options is None and any(self._options):
             raise ValueError("EddyVecEnv applies one options dict to every trial; got different options per trial")
         obs, info = self.venv.reset(seed=seeds if any(s is not None for s in seeds) else None, options=options or None)
-        self.reset_infos = self._split(info, np.ones(self.num_envs, dtype=bool))
+        self.reset_infos = self._split(info)
         self._reset_seeds()
         self._reset_options()
         return obs
@@ -78,7 +78,7 @@ class EddyVecEnv(VecEnv):
         obs, reward, terminated, truncated, info = self.venv.step(self._actions)
         self._actions = None
         done = terminated | truncated
-        infos = self._split(info.get("final_info", info) if done.any() else info, np.ones(self.num_envs, bool))
+        infos = self._split(info.get("final_info", info) if done.any() else info)
         if done.any():
             final_obs = info["final_obs"]
             for i in np.nonzero(done)[0]:
@@ -86,7 +86,7 @@ class EddyVecEnv(VecEnv):
                 infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
         return obs, reward.astype(np.float32), done, infos
 
-    def _split(self, info: dict[str, Any], rows: NDArray[np.bool_]) -> list[dict[str, Any]]:
+    def _split(self, info: dict[str, Any]) -> list[dict[str, Any]]:
         out: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         for key in self.info_keys:
             values = info[key]

@@ -15,7 +15,6 @@ import math
 import os
 import signal
 import sys
-import threading
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
@@ -231,18 +230,32 @@ def _compile_notice(cache: Path | None = None) -> bool:
     return True
 
 
+class _StopFlag:
+    """Set by Ctrl-C (SIGINT) or SIGTERM; remembers which, for the exit status (128 + signal)."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def __call__(self) -> bool:
+        return self.signum is not None
+
+    @property
+    def exit_status(self) -> int:
+        return 128 + (self.signum or signal.SIGINT)
+
+
 @contextlib.contextmanager
-def _stop_on_signals() -> Iterator[Callable[[], bool]]:
+def _stop_on_signals() -> Iterator[_StopFlag]:
     """Turn Ctrl-C and SIGTERM into a flag the run polls between control updates, so an
     interrupt never lands inside compiled code; the previous handlers come back afterwards."""
-    flag = threading.Event()
+    flag = _StopFlag()
 
     def handler(signum: int, frame: object) -> None:
-        flag.set()
+        flag.signum = signum
 
     previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        yield flag.is_set
+        yield flag
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)
@@ -327,7 +340,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         print(
             f"eddy-gym evaluate: interrupted: kept {len(ev.trials)} of {args.trials} trials in {out}", file=sys.stderr
         )
-        return 130
+        return stop.exit_status
     return 0
 
 

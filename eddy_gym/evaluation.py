@@ -48,7 +48,7 @@ MAX_TRIALS = 10_000
 MAX_SEED = 2**63 - 1
 """Largest trial seed (numpy seeds are non-negative integers; trial k uses seed + k)."""
 
-_TELEMETRY = ("t", "ref", "pos", "meas", "est", "i_cmd", "i_act", "switch")
+_TELEMETRY = ("t", "ref", "pos", "meas", "est", "i_cmd", "i_act", "switch", "latency", "weight")
 
 
 @dataclass
@@ -130,7 +130,7 @@ class _Recorder:
 
     def __init__(self, n: int, steps: int, n_coils: int) -> None:
         shapes = {"t": (), "ref": (3,), "pos": (3,), "meas": (3,), "est": (3,), "i_cmd": (n_coils,)}
-        shapes.update({"i_act": (n_coils,), "switch": ()})
+        shapes.update({"i_act": (n_coils,), "switch": (), "latency": (), "weight": ()})
         self.data = {k: np.full((steps, n) + shapes[k], np.nan) for k in _TELEMETRY}
         self.length = np.zeros(n, dtype=np.int64)
         self._step = 0
@@ -153,6 +153,8 @@ class _Recorder:
         d["i_cmd"][k] = info["currents_commanded"]
         d["i_act"][k] = info["currents"]
         d["switch"][k] = info["coil_switch"]
+        d["latency"][k] = info["measurement_latency"]
+        d["weight"][k] = info["weight"]
         self.length[rows] = k + 1
         self._step += 1
 

@@ -3,9 +3,12 @@
 Columns: ``t`` (s), ``ref_x ref_y ref_z`` (m), ``meas_x..`` (the last valid
 triangulated position, held; m), ``est_x..`` (the policy's estimate, empty
 where it has none; m), ``i_cmd_0..`` and ``i_meas_0..`` (commanded and actual
-currents, A), then the simulator's truth, every column prefixed ``true_``
-(``true_x true_y true_z``, m), and ``switch`` (the online coil-switch flag).
-Dropping the ``true_*`` columns leaves what a rig records.
+currents, A), ``latency_s`` (the age of the measurement in use at the
+command, since its capture; s), ``switch`` (the online coil-switch flag), then
+the simulator's truth, every column prefixed ``true_``: ``true_x true_y
+true_z`` (m) and ``true_weight_N`` (the true effective weight, N).  Dropping
+the ``true_*`` columns leaves what a rig records (the switch flag is computed
+from the commanded currents alone).
 """
 
 from __future__ import annotations
@@ -26,18 +29,29 @@ def telemetry_columns(n_coils: int) -> list[str]:
     cols = ["t"]
     cols += [f"ref_{a}" for a in _XYZ] + [f"meas_{a}" for a in _XYZ] + [f"est_{a}" for a in _XYZ]
     cols += [f"i_cmd_{k}" for k in range(n_coils)] + [f"i_meas_{k}" for k in range(n_coils)]
-    cols += [f"true_{a}" for a in _XYZ] + ["switch"]
+    cols += ["latency_s", "switch"] + [f"true_{a}" for a in _XYZ] + ["true_weight_N"]
     return cols
 
 
 def write_telemetry(tel: dict[str, NDArray[np.float64]], path: Path) -> Path:
-    """Write a trial's telemetry arrays (keys t, ref, meas, est, i_cmd, i_act, pos, switch) to ``path``.
+    """Write a trial's telemetry arrays (keys t, ref, meas, est, i_cmd, i_act, latency, switch, pos, weight).
 
     Written to a temporary file beside it and renamed, so a reader never sees half a file.
     """
     n = tel["i_cmd"].shape[1]
     data = np.column_stack(
-        [tel["t"], tel["ref"], tel["meas"], tel["est"], tel["i_cmd"], tel["i_act"], tel["pos"], tel["switch"]]
+        [
+            tel["t"],
+            tel["ref"],
+            tel["meas"],
+            tel["est"],
+            tel["i_cmd"],
+            tel["i_act"],
+            tel["latency"],
+            tel["switch"],
+            tel["pos"],
+            tel["weight"],
+        ]  # fmt: skip
     )
     tmp = path.with_name(path.name + ".part")
     with tmp.open("w", newline="") as fh:
@@ -51,7 +65,7 @@ def write_telemetry(tel: dict[str, NDArray[np.float64]], path: Path) -> Path:
 def read_telemetry(path: str | Path) -> dict[str, NDArray[np.float64]]:
     """Telemetry arrays from a CSV written by :func:`write_telemetry` (or a rig log with its columns).
 
-    Missing ``est_*`` or ``true_*`` columns read as NaN.
+    Missing ``est_*``, ``latency_s`` or ``true_*`` columns read as NaN.
     :raises ValueError: the file has no ``t`` column or no currents
     """
     path = Path(path)
@@ -77,6 +91,8 @@ def read_telemetry(path: str | Path) -> dict[str, NDArray[np.float64]]:
         "est": cols([f"est_{a}" for a in _XYZ]),
         "i_cmd": cols([f"i_cmd_{k}" for k in range(n)]),
         "i_act": cols([f"i_meas_{k}" for k in range(n)]),
-        "pos": cols([f"true_{a}" for a in _XYZ]),
+        "latency": cols(["latency_s"])[:, 0],
         "switch": cols(["switch"])[:, 0],
+        "pos": cols([f"true_{a}" for a in _XYZ]),
+        "weight": cols(["true_weight_N"])[:, 0],
     }

@@ -185,3 +185,17 @@ def test_bundled_four_coil_runs_the_same_stages() -> None:
     sim.reset(np.ones(2, bool), [np.random.default_rng(0), np.random.default_rng(1)])
     res = sim.step(np.zeros((2, 4)), [np.random.default_rng(0), np.random.default_rng(1)])
     assert res.obs.shape == (2, 22) and np.isfinite(res.obs).all()
+
+
+@pytest.mark.parametrize("latency", [1, 3])
+def test_measurement_latency_is_the_age_since_capture(latency: int) -> None:
+    env = eddy_gym.EddySphereEnv(camera_noise=CameraNoise(dropout=0.3, latency_frames=latency))
+    env.reset(seed=2)
+    dt = 1 / 30
+    for _ in range(60):
+        _, _, _, _, info = env.step(np.array([0.2, 0, 0, 0, 0.5], np.float32))
+        fresh = np.isfinite(info["camera_measurement"]).all()
+        if fresh:
+            assert info["measurement_latency"] == pytest.approx(latency * dt)
+        else:
+            assert info["measurement_latency"] > latency * dt

@@ -95,7 +95,7 @@ class EddySphereEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       ``control_hz``) for ``gymnasium.make`` and ``gymnasium.make_vec`` alike; no
       ``max_episode_steps`` is registered.
     * v0: ``info`` gains ``camera_measurement``, the position delivered to the controller at
-      this update (NaN where none arrived).
+      this update (NaN where none arrived), and ``measurement_latency`` (s).
     * v0: stepping after termination raises ``RuntimeError``.
     * v0: a non-finite plant state counts as lost (the episode terminates).
     * v0: ``randomize`` accepts the levels ``"default"`` and ``"wide"`` and a

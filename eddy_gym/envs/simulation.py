@@ -64,6 +64,7 @@ INFO_KEYS = (
     "weight",
     "measurement",
     "camera_measurement",
+    "measurement_latency",
 )
 """The keys of ``info``, single and batched (see :meth:`EddySimulation.trial_info`)."""
 
@@ -529,6 +530,7 @@ class EddySimulation:
             "weight": pl["weight"],
             "measurement": s["last"],
             "camera_measurement": s["delivered"],
+            "measurement_latency": s["age"] + self.episode["latency"] * self.dt,
         }
         return {key: views[key] for key in INFO_KEYS}
 
@@ -540,8 +542,9 @@ class EddySimulation:
         """The ``info`` of trial ``i`` (keys :data:`INFO_KEYS`): time (s), true position (m) and
         velocity (m/s), reference (m, m/s), actual and commanded currents (A), magnetic force (N),
         power I.I (A^2), coil-switch flag, lost flag, true weight (N), the last valid measurement
-        (m) and ``camera_measurement``, the triangulated position delivered at this update (m,
-        NaN where none arrived)."""
+        (m), ``camera_measurement``, the triangulated position delivered at this update (m,
+        NaN where none arrived), and ``measurement_latency``, the age of the last valid measurement
+        since its capture (s: the time since it arrived plus the camera latency)."""
         return {
             key: value[i].item() if value.ndim == 1 else value[i].copy() for key, value in self._info_views().items()
         }
