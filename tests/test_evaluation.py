@@ -125,7 +125,9 @@ def test_results_stream_into_the_run_folder(tmp_path: Path) -> None:
     assert summary["complete"] is True and json.loads((folder.path / "summary.json").read_text())["complete"]
     tel = read_telemetry(folder.path / "trial_7.csv")
     assert len(tel["t"]) == 360 and np.isfinite(tel["pos"]).all()
-    assert np.all((tel["weight"] > 40e-6) & (tel["weight"] < 75e-6)) and np.all(tel["latency"] >= 1 / 30 - 1e-12)
+    assert np.all((tel["weight"] > 40e-6) & (tel["weight"] < 75e-6)) and np.all(
+        tel["latency"] >= 1 / 30 - 1e-8
+    )  # CSV keeps 9 decimals
     header = (folder.path / "trial_7.csv").read_text().splitlines()[0].split(",")
     assert header == telemetry_columns(5)
     for stem in FIGURE_NAMES:
