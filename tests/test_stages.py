@@ -199,3 +199,12 @@ def test_measurement_latency_is_the_age_since_capture(latency: int) -> None:
             assert info["measurement_latency"] == pytest.approx(latency * dt)
         else:
             assert info["measurement_latency"] > latency * dt
+
+
+def test_a_start_no_camera_saw_begins_where_the_sample_was_put_not_at_its_true_position() -> None:
+    env = eddy_gym.EddySphereEnv(camera_noise=CameraNoise(dropout=1.0))
+    obs, info = env.reset(seed=3)
+    start = env.trajectory.start
+    assert not np.allclose(info["position"], start, atol=1e-4)  # the true start is a few mm off
+    np.testing.assert_array_equal(info["measurement"], start)
+    assert np.isnan(info["camera_measurement"]).all()

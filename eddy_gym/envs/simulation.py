@@ -435,9 +435,10 @@ class EddySimulation:
             u[:, : self.n_reset], self.system, self.sample, self.actuator, self.camera_noise, self.trial, self.domain
         )
         if "start" in options:
-            start = np.broadcast_to(options["start"], (len(rows), 3))
+            start = assumed = np.broadcast_to(options["start"], (len(rows), 3))
         else:
-            start = np.stack([self._trajectories[i].start for i in rows]) + d.start_offset
+            assumed = np.stack([self._trajectories[i].start for i in rows])  # where the sample is put
+            start = assumed + d.start_offset
         margin = d.radius[:, None]
         bad = np.any(start - margin <= self.const["box_lo"][0], axis=1) | np.any(
             start + margin >= self.const["box_hi"][0], axis=1
@@ -475,7 +476,10 @@ class EddySimulation:
         bk = self.book
         bk["switch_hist"][rows], bk["switch_count"][rows], bk["switch"][rows] = 0.0, 0, False
         bk["reward"][rows], bk["terminated"][rows], bk["truncated"][rows] = 0.0, False, False
-        stages.start_sensors(rows, np.ascontiguousarray(u[:, self.n_reset :]), pl, ep, self.sensors, self.const)
+        stages.start_sensors(
+            rows, np.ascontiguousarray(u[:, self.n_reset :]), np.ascontiguousarray(assumed), pl, ep, self.sensors,
+            self.const,
+        )  # fmt: skip
         self._blocks.restart(rows)
 
     # ------------------------------------------------------------------ step

@@ -327,10 +327,11 @@ def step(active, cmd, uniforms, ref_pos, ref_vel, plant, episode, sensors, book,
 
 
 @njit(cache=True)
-def start_sensors(rows, uniforms, plant, episode, sensors, const):  # pragma: no cover - compiled
+def start_sensors(rows, uniforms, assumed, plant, episode, sensors, const):  # pragma: no cover - compiled
     """Sensors of freshly reset trials ``rows``: the sample rests at its start, so every buffered
     frame sees it there (one capture with ``uniforms[k]`` for row ``rows[k]``); the tracker starts
-    from that measurement (or the true start if the frame gave none), at rest, at t = 0."""
+    from that measurement, at rest, at t = 0, or from ``assumed[k]`` (m; where the sample was put,
+    as an operator knows it, not its true position) if the frame gave none."""
     meas = np.empty(3)
     for k in range(rows.shape[0]):
         e = rows[k]
@@ -342,7 +343,7 @@ def start_sensors(rows, uniforms, plant, episode, sensors, const):  # pragma: no
             s.valid_buf[slot] = 1 if ok else 0
         for j in range(3):
             s.delivered[j] = meas[j] if ok else np.nan
-            s.last[j] = meas[j] if ok else plant[e].pos[j]
+            s.last[j] = meas[j] if ok else assumed[k, j]
             s.vel[j] = 0.0
         s.last_t = plant[e].t
         s.age = 0.0
