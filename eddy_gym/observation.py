@@ -305,7 +305,7 @@ class MeasurementTracker:
 
 
 class Observer:
-    """The latency-free part of what a controller sees, for one trial (numpy).
+    """The latency-free part of what a controller sees, for one trial (numpy state; the shared compiled row fill).
 
     What the hardware bridge runs between the cameras and the policy.  Reset
     it with ``t = 0`` and the episode's first measured position, then feed it
