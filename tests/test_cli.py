@@ -233,7 +233,10 @@ def test_a_real_sigint_is_one_line_exit_130() -> None:
     # islands with many starts runs for minutes; interrupt it as Ctrl-C would, once main() is running
     # a short search first compiles and loads every kernel (a fresh clone has no numba cache), so the
     # interrupt lands in the long search itself, not in the compiler
+    # (the default Ctrl-C handler is restored first: a shell starts background jobs with SIGINT ignored,
+    # and a CI runner may run us as one)
     code = (
+        "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
         "import sys, io, contextlib; from eddy_cli import main; "
         "contextlib.redirect_stdout(io.StringIO()).__enter__(); main(['islands', '--starts', '2']); "
         "sys.stdout = sys.__stdout__; print('ready', file=sys.stderr, flush=True); "
