@@ -74,12 +74,18 @@ def model_record(model: NominalModel, accel_noise: float) -> NDArray[np.void]:
 
 
 @njit(cache=True)
+def _currents(i0, cmd, m, t):  # pragma: no cover - compiled
+    """The modelled coil currents (A) a time t (s) after ``cmd`` was commanded from ``i0``."""
+    cur = np.empty(i0.shape[0])
+    for j in range(i0.shape[0]):
+        cur[j] = current_at(i0[j], cmd[j], m.tau, m.slew, t)
+    return cur
+
+
+@njit(cache=True)
 def _deriv(x, i0, cmd, t, src_pos, src_mom, src_coil, model, out):  # pragma: no cover - compiled
     m = model[0]
-    n = i0.shape[0]
-    cur = np.empty(n)
-    for j in range(n):
-        cur[j] = current_at(i0[j], cmd[j], m.tau, m.slew, t)
+    cur = _currents(i0, cmd, m, t)
     f = force_at(x[:3], src_pos, src_mom, src_coil, cur, m.scale)
     for d in range(3):
         out[d] = x[3 + d]
@@ -110,10 +116,7 @@ def dp5_step(x, i0, cmd, dt, src_pos, src_mom, src_coil, model):  # pragma: no c
 @njit(cache=True)
 def _predict(x, p_cov, i0, cmd, dt, src_pos, src_mom, src_coil, model):  # pragma: no cover - compiled
     m = model[0]
-    n = i0.shape[0]
-    cur = np.empty(n)
-    for j in range(n):
-        cur[j] = current_at(i0[j], cmd[j], m.tau, m.slew, 0.5 * dt)  # linearise mid-interval
+    cur = _currents(i0, cmd, m, 0.5 * dt)  # linearise mid-interval
     _, kmat = force_and_stiffness_at(x[:3], src_pos, src_mom, src_coil, cur, m.scale)
     a = np.zeros((6, 6))
     for d in range(3):
@@ -136,10 +139,7 @@ def _predict(x, p_cov, i0, cmd, dt, src_pos, src_mom, src_coil, model):  # pragm
         qd[3 + d, 3 + d] = q * dt
     x_new = dp5_step(x, i0, cmd, dt, src_pos, src_mom, src_coil, model)
     p_new = phi @ p_cov @ phi.T + qd
-    i_new = np.empty(n)
-    for j in range(n):
-        i_new[j] = current_at(i0[j], cmd[j], m.tau, m.slew, dt)
-    return x_new, p_new, i_new
+    return x_new, p_new, _currents(i0, cmd, m, dt)
 
 
 @njit(cache=True)
