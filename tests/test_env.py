@@ -335,6 +335,8 @@ def test_stepping_a_terminated_env_is_an_error() -> None:
         ({"weight": float("inf")}, "'weight' must be a finite weight"),
         ({"weight": "heavy"}, "'weight' must be a finite weight"),
         ({"start": [0, 0, float("nan")]}, "'start' must be a finite 3-vector"),
+        ({"start": "centre"}, "'start' must be a finite 3-vector"),
+        ({"currents": {"coil": 1}}, "'currents' must be 5 finite values"),
         ({"currents": [0, 0, 0, 0, float("nan")]}, "'currents' must be 5 finite values"),
         ({"trajectory": "spiral"}, "unknown trajectory 'spiral'"),
         ({"mass": 1.0}, r"unknown reset options \['mass'\]"),

@@ -404,8 +404,8 @@ class EddySimulation:
             if not np.all(mask):
                 raise ValueError("reset(options={'trajectory': ...}) must reset every trial at once")
         if "start" in options:
-            start = np.asarray(options["start"], dtype=float)
-            if start.shape != (3,) or not np.all(np.isfinite(start)):
+            start = _float_array(options["start"])
+            if start is None or start.shape != (3,) or not np.all(np.isfinite(start)):
                 raise ValueError(f"reset option 'start' must be a finite 3-vector (m), got {options['start']!r}")
             options["start"] = start
         if "weight" in options:
@@ -414,9 +414,9 @@ class EddySimulation:
                 raise ValueError(f"reset option 'weight' must be a finite weight within +-1 N, got {w!r}")
             options["weight"] = float(w)
         if "currents" in options:
-            cur = np.asarray(options["currents"], dtype=float)
+            cur = _float_array(options["currents"])
             n = self.system.n_coils
-            if cur.shape != (n,) or not np.all(np.isfinite(cur)) or np.any(np.abs(cur) > self.limit):
+            if cur is None or cur.shape != (n,) or not np.all(np.isfinite(cur)) or np.any(np.abs(cur) > self.limit):
                 raise ValueError(
                     f"reset option 'currents' must be {n} finite values within +-{self.limit:g} A, got {options['currents']!r}"
                 )
@@ -552,6 +552,14 @@ class EddySimulation:
         return {
             key: value[i].item() if value.ndim == 1 else value[i].copy() for key, value in self._info_views().items()
         }
+
+
+def _float_array(value: Any) -> NDArray[np.float64] | None:
+    """``value`` as a float array, or None if it is not numbers."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return None
 
 
 def _check_count(name: str, value: Any, low: int, high: int) -> None:
