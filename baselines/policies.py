@@ -32,7 +32,7 @@ from eddy_gym.observation import ObservationLayout
 from eddy_gym.policy import EnvSpec, currents_to_actions
 from eddy_gym.trajectories import TRAJECTORIES, Trajectory, make_trajectory
 
-__all__ = ["PidSqpPolicy", "OpenLoopPolicy", "STRATEGIES", "BatchedPolicy"]
+__all__ = ["PidSqpPolicy", "PidSqpController", "OpenLoopPolicy", "STRATEGIES", "BatchedPolicy"]
 
 STRATEGIES = ("min-delta", "min-power", "reference")
 
@@ -151,7 +151,13 @@ class BatchedPolicy:
         return self._controllers[0]
 
 
-class _PidSqpController:
+class PidSqpController:
+    """One row of :class:`PidSqpPolicy` in Python: EKF -> PID force request -> allocation.
+
+    ``reset(d)`` and ``act(d)`` take one decoded observation (``ObservationLayout.decode``);
+    ``request`` and ``allocate`` are its two halves (a residual agent adds its correction between).
+    """
+
     def __init__(self, policy: PidSqpPolicy) -> None:
         self.policy = policy
         m = policy.model
@@ -175,20 +181,30 @@ class _PidSqpController:
         self._first = True
 
     def act(self, d: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
-        p = self.policy
+        """The currents (A) for one decoded observation ``d``: :meth:`request` then :meth:`allocate`."""
+        return self.allocate(d, self.request(d))
+
+    def request(self, d: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
+        """Update the EKF with observation ``d`` and return the PID's force request (N)."""
         if self._first:
             self._first = False  # the reset observation seeds the filter; no update from it
         else:
             self.ekf.step(d["currents"], d["meas_pos"] if d["meas_fresh"] > 0.5 else None)
         x = self.ekf.x
         self.force_desired = self.pid.force(x[:3], x[3:], d["ref_pos"], d["ref_vel"], integrate=self.success)
+        return self.force_desired
+
+    def allocate(self, d: dict[str, NDArray[np.float64]], force: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Currents (A) producing ``force`` (N) at the estimated position, by the policy's strategy."""
+        p = self.policy
+        x = self.ekf.x
         if p.strategy == "min-delta":
             ref = self.currents
         elif p.strategy == "min-power":
             ref = p.zeros
         else:
             ref = p.plan.at(float(d["time"]))
-        self.result = p.allocator.solve(x[:3], self.force_desired, reference=ref, initial=self.currents)
+        self.result = p.allocator.solve(x[:3], force, reference=ref, initial=self.currents)
         self.success = self.result.success
         self.currents = self.result.currents
         return self.currents
@@ -256,8 +272,8 @@ class PidSqpPolicy(BatchedPolicy):
             self._settings, self._model_rec, self._template = self._compiled_settings()
 
     # ------------------------------------------------------------------ the compiled path
-    def _compiled_settings(self) -> tuple[NDArray[np.void], NDArray[np.void], _PidSqpController]:
-        template = _PidSqpController(self)  # the per-row controller whose settings the kernel copies
+    def _compiled_settings(self) -> tuple[NDArray[np.void], NDArray[np.void], PidSqpController]:
+        template = PidSqpController(self)  # the per-row controller whose settings the kernel copies
         ekf, pid, alloc = template.ekf, template.pid, self.allocator
         plan_t = self.plan.times if self.plan is not None else np.zeros(2)
         plan_i = self.plan.currents if self.plan is not None else np.zeros((2, self.system.n_coils))
@@ -358,8 +374,8 @@ class PidSqpPolicy(BatchedPolicy):
             self._islands[key] = islands[0].currents
         return self._islands[key].copy()
 
-    def _new_controller(self) -> _PidSqpController:
-        return _PidSqpController(self)
+    def _new_controller(self) -> PidSqpController:
+        return PidSqpController(self)
 
 
 class _OpenLoopController:

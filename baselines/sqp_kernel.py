@@ -155,6 +155,8 @@ def sqp_solve(q, fd, w, iref, lb, ub, x0, max_iter, tol):
         jac = np.empty((3, n))
         for k in range(3):
             jac[k] = 2.0 * (q[k] @ x)
+        if np.sum(jac * jac) == 0.0:  # at I = 0 the force has no linearisation: a failed start, not NaN
+            return x, False, it, math.sqrt(c @ c)
         h = 2.0 * w
         for k in range(3):
             h = h + 2.0 * lam[k] * q[k]

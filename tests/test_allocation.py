@@ -127,3 +127,12 @@ def test_bad_arguments(system) -> None:
         ForceAllocator(system, -2.2, weights=[1, 1, 1, 1, -1])
     with pytest.raises(ValueError, match="finite 3-vectors"):
         ForceAllocator(system, -2.2).solve([0, 0, np.nan], [0, 0, 1e-5])
+
+
+def test_a_start_at_zero_current_is_a_failed_start_not_an_error(alpha: float) -> None:
+    """At I = 0 the force has no linearisation; the allocator moves on to its other starts."""
+    allocator = ForceAllocator("5coil", alpha)
+    p, fd = np.array([-0.0024, -0.0005, 0.0248]), np.array([-93e-6, 50e-6, -16e-6])
+    result = allocator.solve(p, fd, reference=np.zeros(5), initial=np.zeros(5))
+    assert result.success and np.isfinite(result.currents).all() and result.iterations > 0
+    np.testing.assert_allclose(allocator.force(p, result.currents), fd, atol=1e-9)
