@@ -22,6 +22,8 @@ from gymnasium.vector import AutoresetMode
 from numpy.typing import NDArray
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
+import eddy_gym  # noqa: F401  (registers the env ids)
+
 __all__ = ["EddyVecEnv"]
 
 

@@ -71,3 +71,15 @@ def _tank():
     return eddy_gym.CoilSystem(
         "tank", eddy_gym.load_system("5coil").coils, workspace=np.array([[-1.0, 1], [-1, 1], [-1, 1]])
     )
+
+
+def test_sb3_ppo_trains_on_the_adapter_in_a_fresh_process() -> None:
+    from .helpers import python_output
+
+    code = (
+        "from stable_baselines3 import PPO; from agents.vec_env import EddyVecEnv; "
+        "venv = EddyVecEnv('EddySphere-5coil-v0', num_envs=4, trajectory='random', randomize=True); "
+        "model = PPO('MlpPolicy', venv, n_steps=32, batch_size=64, n_epochs=1, seed=0, device='cpu'); "
+        "model.learn(256); print(model.num_timesteps)"
+    )
+    assert python_output(code, timeout=300) == "256"
