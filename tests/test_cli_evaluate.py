@@ -36,7 +36,8 @@ def test_the_cli_choices_are_the_library_ones() -> None:
     assert STRATEGY_CHOICES == STRATEGIES and RANDOMIZE_CHOICES == RANDOMIZATION_LEVELS
 
 
-def test_sigint_keeps_the_finished_trials_and_exits_130(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("signum", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_an_interrupt_keeps_the_finished_trials(tmp_path: Path, signum: int, status: int) -> None:
     out = tmp_path / "run"
     proc = _cli("evaluate", "--trials", "40", "--out", str(out), *FAST)
     summary = out / "summary.json"
@@ -50,12 +51,12 @@ def test_sigint_keeps_the_finished_trials_and_exits_130(tmp_path: Path) -> None:
             time.sleep(0.2)
         else:
             pytest.fail("no trial finished in time")
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signum)
         stdout, stderr = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 130, stderr
+    assert proc.returncode == status, stderr
     assert "Traceback" not in stderr and "SystemError" not in stderr
     assert "interrupted: kept" in stderr and len(stderr.strip().splitlines()) <= 2
     doc = json.loads(summary.read_text())
