@@ -20,11 +20,18 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
 from numpy.typing import NDArray
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+from stable_baselines3.common.vec_env.base_vec_env import (
+    VecEnv,
+    VecEnvIndices,
+    VecEnvObs,
+    VecEnvStepReturn,
+    VecEnvWrapper,
+)
 
 import eddy_gym  # noqa: F401  (registers the env ids)
+from agents.action_levels import ActionLevel, ObservationOptions
 
-__all__ = ["EddyVecEnv"]
+__all__ = ["EddyVecEnv", "LevelVecEnv"]
 
 
 class EddyVecEnv(VecEnv):
@@ -131,3 +138,52 @@ def _info_keys() -> tuple[str, ...]:
     from eddy_gym.envs.simulation import INFO_KEYS
 
     return INFO_KEYS
+
+
+class LevelVecEnv(VecEnvWrapper):
+    """An :class:`EddyVecEnv` seen through an action level: every trial's agent at once.
+
+    The batched twin of :class:`agents.action_levels.LevelWrapper` (tested equal to a
+    ``DummyVecEnv`` of wrapped single envs): the residual level's baseline runs as the
+    compiled batched controller, one call per update for all trials.
+
+    :param venv: the batched env
+    :param level: ``currents``, ``force`` or ``residual``
+    :param ekf_estimate, frame_stack: :class:`~agents.action_levels.ObservationOptions`
+    :param level_kwargs: the level's settings (``force_scale``, ``residual_scale``, ``strategy``, ``trajectory``)
+    """
+
+    def __init__(
+        self, venv: EddyVecEnv, level: str = "currents", ekf_estimate: bool = False, frame_stack: int = 1,
+        **level_kwargs: Any,
+    ) -> None:  # fmt: skip
+        self.level = ActionLevel(
+            level, venv.system, venv.control_hz, ObservationOptions(ekf_estimate, frame_stack), **level_kwargs
+        )
+        self.layout = self.level.layout
+        super().__init__(venv, self.level.observation_space(), self.level.action_space())
+
+    @property
+    def system(self) -> Any:
+        return self.venv.system
+
+    @property
+    def control_hz(self) -> float:
+        return self.venv.control_hz
+
+    def reset(self) -> VecEnvObs:
+        obs = self.venv.reset()
+        self.level.reset()
+        return self.level.observe(obs, np.ones(self.num_envs, bool))
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self.venv.step_async(self.level.actions(actions))
+
+    def step_wait(self) -> VecEnvStepReturn:
+        obs, reward, done, infos = self.venv.step_wait()
+        if done.any():
+            rows = np.nonzero(done)[0]
+            last = np.stack([infos[i]["terminal_observation"] for i in rows])
+            for i, o in zip(rows, self.level.peek(last, rows)):
+                infos[i]["terminal_observation"] = o
+        return self.level.observe(obs, done), reward, done, infos

@@ -29,7 +29,16 @@ from baselines.sqp_kernel import force_quadratics, least_squares_force, sqp_solv
 from eddy_gym.fastfield import actuation_at
 from eddy_gym.observation import CORE_FIELDS, POSITION_SCALE, TIME_SCALE, VELOCITY_SCALE
 
-__all__ = ["row_dtype", "settings_dtype", "STRATEGY_CODES", "step_rows", "forward_row"]
+__all__ = [
+    "row_dtype",
+    "settings_dtype",
+    "STRATEGY_CODES",
+    "step_rows",
+    "request_rows",
+    "allocate_rows",
+    "allocate_at",
+    "forward_row",
+]
 
 STRATEGY_CODES = {"min-delta": 0, "min-power": 1, "reference": 2}
 _NAMES = tuple(f.name for f in CORE_FIELDS)
@@ -162,8 +171,8 @@ def _plan_at(times, currents, t):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _allocate(r, s, position, force, iref):  # pragma: no cover - compiled
-    """:meth:`baselines.allocation.ForceAllocator.solve` warm-started from the last currents."""
+def _allocate(warm, s, position, force, iref):  # pragma: no cover - compiled
+    """:meth:`baselines.allocation.ForceAllocator.solve` warm-started from the currents ``warm`` (A)."""
     n = iref.shape[0]
     a = actuation_at(position, s.src_pos, s.src_mom, s.src_coil, n)
     q = force_quadratics(a, s.alloc_scale * FORCE_SCALE)
@@ -183,7 +192,7 @@ def _allocate(r, s, position, force, iref):  # pragma: no cover - compiled
         if k >= n_starts and have_best and best_res <= tol:
             break
         if k == 0:
-            x0 = r.currents.copy()
+            x0 = warm.copy()
         elif k == 1 and nonzero:
             x0 = iref.copy()
         else:
@@ -193,7 +202,7 @@ def _allocate(r, s, position, force, iref):  # pragma: no cover - compiled
             return x, True
         if res < best_res:
             best_res, have_best = res, True
-    x, res = least_squares_force(q, fd, s.lb, s.ub, r.currents.copy(), 60)
+    x, res = least_squares_force(q, fd, s.lb, s.ub, warm.copy(), 60)
     finite = True
     for j in range(n):
         if not math.isfinite(x[j]):
@@ -204,17 +213,16 @@ def _allocate(r, s, position, force, iref):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def step_rows(obs, out, rows, settings, model, plan_times, plan_currents):  # pragma: no cover - compiled
-    """One update of every row: decode the observation, EKF, PID, allocation; actions into ``out``.
+def request_rows(obs, rows, settings, model):  # pragma: no cover - compiled
+    """The first half of an update for every row: decode the observation, EKF, PID.
 
-    :param obs: (N, D) observations; :param out: (N, n) float32 actions (currents / limit, clipped)
-    :param rows: (N,) records of :func:`row_dtype`; :param settings: (1,) record of :func:`settings_dtype`
-    :param model: the EKF's (1,) nominal-model record (:data:`baselines.ekf.MODEL_DTYPE`)
-    :param plan_times, plan_currents: the ``reference`` strategy's plan (s; A), (T,) and (T, n)
+    Leaves each row's force request (N) in ``rows["force_desired"]``.
+    :param obs: (N, D) observations; :param rows: (N,) records of :func:`row_dtype`
+    :param settings: (1,) record of :func:`settings_dtype`; :param model: the EKF's (1,) model record
     """
     s = settings[0]
     off = s.obs_off
-    n = out.shape[1]
+    n = rows[0].currents.shape[0]
     z = np.empty(3)
     ref_pos = np.empty(3)
     ref_vel = np.empty(3)
@@ -233,16 +241,50 @@ def step_rows(obs, out, rows, settings, model, plan_times, plan_currents):  # pr
             r.first = False  # the start observation seeds the filter; no update from it
         else:
             _ekf_step(r, s, model, cmd, z, fresh)
-        fd = _pid_force(r, s, ref_pos, ref_vel)
-        r.force_desired[:] = fd
+        r.force_desired[:] = _pid_force(r, s, ref_pos, ref_vel)
+
+
+@njit(cache=True)
+def allocate_rows(obs, out, rows, settings, extra, plan_times, plan_currents):  # pragma: no cover - compiled
+    """The second half: allocate each row's force request plus ``extra`` (N, 3) (N) at its estimate.
+
+    :param out: (N, n) float32 actions (currents / limit, clipped)
+    :param plan_times, plan_currents: the ``reference`` strategy's plan (s; A), (T,) and (T, n)
+    """
+    s = settings[0]
+    off = s.obs_off
+    n = out.shape[1]
+    fd = np.empty(3)
+    for e in range(obs.shape[0]):
+        r = rows[e]
+        for j in range(3):
+            fd[j] = r.force_desired[j] + extra[e, j]
         if s.strategy == 0:
             iref = r.currents.copy()
         elif s.strategy == 1:
             iref = np.zeros(n)
         else:
-            iref = _plan_at(plan_times, plan_currents, float(o[off[_TIME]]) * TIME_SCALE)
-        x, ok = _allocate(r, s, r.x[:3].copy(), fd, iref)
+            iref = _plan_at(plan_times, plan_currents, float(obs[e, off[_TIME]]) * TIME_SCALE)
+        x, ok = _allocate(r.currents, s, r.x[:3].copy(), fd, iref)
         r.success = ok
         for j in range(n):
             r.currents[j] = x[j]
             out[e, j] = min(max(x[j] / s.limit, -1.0), 1.0)
+
+
+@njit(cache=True)
+def step_rows(obs, out, rows, settings, model, plan_times, plan_currents):  # pragma: no cover - compiled
+    """One update of every row (:func:`request_rows` then :func:`allocate_rows` with no extra force)."""
+    request_rows(obs, rows, settings, model)
+    allocate_rows(obs, out, rows, settings, np.zeros((obs.shape[0], 3)), plan_times, plan_currents)
+
+
+@njit(cache=True)
+def allocate_at(positions, forces, currents, success, settings):  # pragma: no cover - compiled
+    """Allocate ``forces`` (N, 3) (N) at ``positions`` (N, 3) (m), closest to and warm-started from
+    ``currents`` (N, n) (A, updated in place; ``success`` (N,) too): the force action level."""
+    s = settings[0]
+    for e in range(positions.shape[0]):
+        x, ok = _allocate(currents[e], s, positions[e].copy(), forces[e].copy(), currents[e].copy())
+        success[e] = ok
+        currents[e, :] = x

@@ -20,7 +20,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from baselines.allocation import ForceAllocator
-from baselines.compiled_controller import STRATEGY_CODES, row_dtype, settings_dtype, step_rows
+from baselines.compiled_controller import (
+    STRATEGY_CODES,
+    allocate_rows,
+    request_rows,
+    row_dtype,
+    settings_dtype,
+    step_rows,
+)
+from baselines.compiled_controller import allocate_at as _allocate_at
 from baselines.ekf import EKF, GATE_CHI2
 from baselines.islands import stable_islands
 from baselines.nominal import NominalModel
@@ -109,6 +117,14 @@ class BatchedPolicy:
         deterministic: bool = True,
     ) -> tuple[NDArray[np.float32], Any]:
         """Actions (normalised currents in [-1, 1]) for one observation (D,) or a batch (N, D)."""
+        batch, restart, single = self._prepare(observation, episode_start)
+        out = self._act(batch, restart)
+        return (out[0] if single else out), state
+
+    def _prepare(
+        self, observation: NDArray[np.floating], episode_start: NDArray[np.bool_] | bool | None
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_], bool]:
+        """Check a batch, size the rows to it; returns (batch (N, D), rows to restart, was it one row)."""
         obs = np.asarray(observation, dtype=np.float64)
         single = obs.ndim == 1
         batch = obs[None] if single else obs
@@ -133,9 +149,9 @@ class BatchedPolicy:
             self._new_rows(n)
             self._n_rows = n
             self._pending = np.ones(n, dtype=bool)
-        out = self._act(batch, starts | self._pending)
+        restart = starts | self._pending
         self._pending[:] = False
-        return (out[0] if single else out), state
+        return batch, restart, single
 
     def position_estimate(self) -> NDArray[np.float64] | None:
         """Each row's position estimate (N, 3) (m) after the last ``predict``, or None if it keeps none."""
@@ -308,6 +324,13 @@ class PidSqpPolicy(BatchedPolicy):
     def _act(self, batch: NDArray[np.float64], restart: NDArray[np.bool_]) -> NDArray[np.float32]:
         if not self.compiled:
             return super()._act(batch, restart)
+        self._restart_rows(batch, restart)
+        out = np.empty((len(batch), self.system.n_coils), dtype=np.float32)
+        step_rows(batch, out, self._rows, self._settings, self._model_rec, *self._plan_arrays)
+        return out
+
+    def _restart_rows(self, batch: NDArray[np.float64], restart: NDArray[np.bool_]) -> None:
+        """Seed the compiled rows in ``restart`` from their start observation."""
         rows = self._rows
         assert rows is not None
         if restart.any():
@@ -323,9 +346,82 @@ class PidSqpPolicy(BatchedPolicy):
                 r["rejections"], r["n_rejected"], r["integral"] = 0, 0, 0.0
                 r["success"], r["first"] = True, True
                 r["currents"] = self.initial_currents(decoded["ref_pos"][k])
+
+    def request(
+        self, observation: NDArray[np.floating], episode_start: NDArray[np.bool_] | bool | None = None
+    ) -> NDArray[np.float64]:
+        """The first half of ``predict``: update each row's EKF and return its PID force request (N, 3) (N).
+
+        :meth:`allocate` completes the update; ``allocate(zeros)`` after ``request`` is ``predict``.
+        A residual agent adds its correction in between.
+        """
+        batch, restart, _ = self._prepare(observation, episode_start)
+        self._batch = batch
+        if not self.compiled:
+            decoded = self.layout.decode(batch)
+            rows = [{name: value[k] for name, value in decoded.items()} for k in range(len(batch))]
+            for k, row in enumerate(rows):
+                if restart[k]:
+                    self._controllers[k].reset(row)
+                self._controllers[k].request(row)
+            self._decoded_rows = rows
+            return self.desired_force()
+        self._restart_rows(batch, restart)
+        request_rows(batch, self._rows, self._settings, self._model_rec)
+        return self.desired_force()
+
+    def allocate(self, extra_force: NDArray[np.floating]) -> NDArray[np.float32]:
+        """Actions (N, n) allocating each row's last request plus ``extra_force`` (N, 3) (N)."""
+        batch = getattr(self, "_batch", None)
+        if batch is None:
+            raise RuntimeError("allocate() needs a request() first")
+        extra = np.asarray(extra_force, dtype=np.float64).reshape(len(batch), 3)
+        self._batch = None
+        if not self.compiled:
+            out = np.empty((len(batch), self.system.n_coils), dtype=np.float32)
+            for k, row in enumerate(self._decoded_rows):
+                ctrl = self._controllers[k]
+                out[k] = currents_to_actions(
+                    ctrl.allocate(row, ctrl.force_desired + extra[k]), self.system.current_limit
+                )
+            return out
         out = np.empty((len(batch), self.system.n_coils), dtype=np.float32)
-        step_rows(batch, out, rows, self._settings, self._model_rec, *self._plan_arrays)
+        allocate_rows(batch, out, self._rows, self._settings, extra, *self._plan_arrays)
         return out
+
+    def allocate_at(
+        self, positions: NDArray[np.floating], forces: NDArray[np.floating], currents: NDArray[np.float64]
+    ) -> NDArray[np.bool_]:
+        """The controller's allocator alone: currents for ``forces`` (N, 3) (N) at ``positions`` (N, 3)
+        (m), closest to ``currents`` (N, n) (A, updated in place); returns each row's success."""
+        if not self.compiled:
+            raise RuntimeError("allocate_at runs the compiled allocator: build the policy with compiled=True")
+        pos = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1, 3)
+        f = np.ascontiguousarray(forces, dtype=np.float64).reshape(-1, 3)
+        if currents.shape != (len(pos), self.system.n_coils) or not currents.flags.c_contiguous:
+            raise ValueError(f"currents must be a C-contiguous ({len(pos)}, {self.system.n_coils}) array")
+        ok = np.zeros(len(pos), dtype=np.bool_)
+        _allocate_at(pos, f, currents, ok, self._settings)
+        return ok
+
+    def state_estimate(self) -> NDArray[np.float64]:
+        """Each row's EKF state (N, 6): position (m) and velocity (m/s), after the last update."""
+        if not self.compiled:
+            return np.array([c.estimate[:6] for c in self._controllers])
+        assert self._rows is not None
+        return self._rows["x"][:, :6].copy()
+
+    def peek_request(
+        self, observation: NDArray[np.floating], rows: NDArray[np.int64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """What :meth:`request` would give rows ``rows`` for ``observation`` (len(rows), D), changing
+        nothing: (force requests (M, 3) (N), EKF states (M, 6)). Compiled path only."""
+        if not self.compiled or self._rows is None:
+            raise RuntimeError("peek_request needs the compiled path and a request() first")
+        batch = np.asarray(observation, dtype=np.float64).reshape(len(rows), -1)
+        sub = self._rows[np.asarray(rows, dtype=np.int64)]  # a copy: the rows themselves are untouched
+        request_rows(batch, sub, self._settings, self._model_rec)
+        return sub["force_desired"].copy(), sub["x"][:, :6].copy()
 
     def position_estimate(self) -> NDArray[np.float64] | None:
         """Each row's position estimate (N, 3) (m) after the last ``predict``."""

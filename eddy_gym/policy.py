@@ -190,6 +190,6 @@ def _find(env: Any, name: str) -> Any:
             value = getattr(obj, name) if isinstance(value, property) else None
         if value is not None:
             return value
-        obj = getattr(obj, "env", None)
+        obj = getattr(obj, "env", None) or getattr(obj, "venv", None)  # Gymnasium or SB3 wrappers
         seen += 1
     return None

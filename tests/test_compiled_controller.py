@@ -47,3 +47,54 @@ def test_the_compiled_controller_handles_a_single_observation() -> None:
         assert a.shape == (5,) and a.dtype == np.float32
         np.testing.assert_array_equal(a, b)
         obs, *_ = env.step(a)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_request_then_allocate_is_predict_and_the_extra_force_is_allocated(compiled: bool) -> None:
+    n = 2
+    vec = gym.make_vec(
+        "EddySphere-5coil-v0", num_envs=n, vectorization_mode="vector_entry_point", trajectory="hold",
+        trajectory_kwargs={"duration": 14.0}, randomize=True,
+    )  # fmt: skip
+    whole = PidSqpPolicy("5coil", "min-delta", trajectory="hold", compiled=compiled)
+    halves = PidSqpPolicy("5coil", "min-delta", trajectory="hold", compiled=compiled)
+    obs, _ = vec.reset(seed=3)
+    start = np.ones(n, bool)
+    for k in range(60):
+        a, _ = whole.predict(obs, episode_start=start)
+        request = halves.request(obs, episode_start=start)
+        np.testing.assert_array_equal(request, whole.desired_force())
+        b = halves.allocate(np.zeros((n, 3)))
+        np.testing.assert_array_equal(a, b, err_msg=f"update {k}")
+        start[:] = False
+        obs, *_ = vec.step(a)
+    with pytest.raises(RuntimeError, match="request"):
+        halves.allocate(np.zeros((n, 3)))
+    # an extra force is allocated on top of the request: the currents produce request + extra
+    request = halves.request(obs)
+    extra = np.array([[2e-5, 0.0, -1e-5], [0.0, 0.0, 0.0]])
+    actions = halves.allocate(extra)
+    at = halves.position_estimate()
+    for k in range(n):
+        currents = actions[k].astype(float) * halves.system.current_limit  # float32 actions: ~1e-7 relative
+        f = halves.allocator.force(at[k], currents)
+        np.testing.assert_allclose(f, request[k] + extra[k], atol=1e-8)
+
+
+def test_the_compiled_allocator_alone_matches_the_force_allocator() -> None:
+    from baselines import ForceAllocator
+    from baselines.nominal import NominalModel
+
+    policy = PidSqpPolicy("5coil", trajectory="hold")
+    model = NominalModel.paper(policy.system)
+    allocator = ForceAllocator(policy.system, model.alpha)
+    rng = np.random.default_rng(4)
+    positions = np.array([0.0, 0.0, 0.025]) + rng.uniform(-3e-3, 3e-3, (4, 3))
+    forces = model.hover_force + rng.uniform(-3e-5, 3e-5, (4, 3))
+    start = np.tile(policy.initial_currents(np.array([0.0, 0.0, 0.025])), (4, 1))
+    currents = start.copy()
+    ok = policy.allocate_at(positions, forces, currents)
+    for k in range(4):
+        expected = allocator.solve(positions[k], forces[k], reference=start[k], initial=start[k])
+        assert ok[k] == expected.success
+        np.testing.assert_allclose(currents[k], expected.currents, rtol=1e-9, atol=1e-9)

@@ -56,8 +56,10 @@ class EddySphereEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ## Rewards
     ``r = -tracking * min(|p - r| / 1 mm, 10) - power * I.I / (n I_max^2) - current_change *
     |dI|^2 / (n I_max^2)`` with the true position p; on loss ``-loss_penalty`` minus the capped
-    tracking cost of every remaining step (losing is never cheaper than finishing). Defaults:
-    tracking 1, power 0, current_change 0, loss_penalty 100 (:class:`RewardWeights`).
+    tracking cost of the remaining steps, at most ``loss_horizon`` of them (for a discount up to
+    0.99, losing is never cheaper than holding the worst tracking). Defaults: tracking 1, power 0,
+    current_change 0, loss_penalty 100, loss_horizon 100 updates (:class:`RewardWeights`): a
+    loss costs at most 1100, a step at most 10.
 
     ## Starting State
     At rest within 3 mm of the trajectory's start (uniform in a ball), zero currents. Trial
@@ -102,6 +104,9 @@ class EddySphereEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       ``DomainRandomization``, besides ``True``/``False``.
     * v0: a reset draws one block of uniforms per episode; random streams differ from the first
       v0, so equal seeds give other trials than they did then.
+    * v0: a loss charges the error cap for at most ``loss_horizon`` (default 100) remaining
+      updates instead of all of them (a loss in a cube episode cost up to ~32,700, which set
+      the return scale and kept default PPO from learning); ``reward`` also takes a dict.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 30}

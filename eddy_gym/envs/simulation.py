@@ -79,8 +79,15 @@ MAX_DURATION = 3600.0
 class RewardWeights:
     """Reward ``r = -tracking * min(|e| / error_scale, error_cap) - power * I.I / (n I_max^2)
     - current_change * |dI|^2 / (n I_max^2)``, and on loss ``-loss_penalty`` minus the capped
-    tracking cost of every remaining step of the trajectory (so losing is never cheaper than
-    finishing).  ``e`` is the true 3-D tracking error.
+    tracking cost of the remaining updates of the trajectory, at most ``loss_horizon`` of them.
+    ``e`` is the true 3-D tracking error.
+
+    The default horizon (100 updates) is the discount horizon ``1 / (1 - gamma)`` of
+    ``gamma = 0.99``: for any discount up to that, losing costs more than holding the error cap
+    for the rest of the episode, so losing is never the cheaper way out; and a loss costs at most
+    1100, not tens of thousands, so a learner's return scale is not set by the rare loss alone.
+    ``loss_horizon=math.inf`` charges every remaining update (undiscounted: losing is never
+    cheaper than finishing).
 
     :param tracking: weight of the tracking error (per ``error_scale``)
     :param error_scale: error unit (m), 1 mm
@@ -88,6 +95,7 @@ class RewardWeights:
     :param power: weight of the normalised power
     :param current_change: weight of the normalised squared current change per update
     :param loss_penalty: one-off penalty when the sample is lost
+    :param loss_horizon: most remaining updates charged at the error cap on a loss (``inf``: all)
     """
 
     tracking: float = 1.0
@@ -96,8 +104,11 @@ class RewardWeights:
     power: float = 0.0
     current_change: float = 0.0
     loss_penalty: float = 100.0
+    loss_horizon: float = 100.0
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.loss_horizon, (int, float)) and self.loss_horizon >= 0):
+            raise ValueError(f"loss_horizon must be >= 0 updates (inf: all), got {self.loss_horizon!r}")
         for name in ("tracking", "error_scale", "error_cap", "power", "current_change", "loss_penalty"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
@@ -126,7 +137,8 @@ class RewardWeights:
             - self.power * np.sum(commanded**2, axis=-1) / n_i2
             - self.current_change * np.sum((commanded - previous) ** 2, axis=-1) / n_i2
         )
-        penalty = self.loss_penalty + self.tracking * self.error_cap * np.maximum(remaining, 0)
+        charged = np.minimum(np.maximum(remaining, 0), self.loss_horizon)
+        penalty = self.loss_penalty + self.tracking * self.error_cap * charged
         return np.where(lost, r - penalty, r)
 
 
@@ -183,7 +195,7 @@ class EddySimulation:
     :param sample, actuator, camera_noise, trial: nominal settings
     :param cameras: camera models (default: the rig's three)
     :param force_convention: the plant's force law, ``"correct"`` or ``"paper"``
-    :param reward: :class:`RewardWeights`
+    :param reward: :class:`RewardWeights`, or a dict of its fields (as in a YAML config)
     """
 
     def __init__(
@@ -201,7 +213,7 @@ class EddySimulation:
         trial: TrialVariation | None = None,
         cameras: list[PinholeCamera] | None = None,
         force_convention: str = "correct",
-        reward: RewardWeights | None = None,
+        reward: RewardWeights | dict[str, float] | None = None,
     ) -> None:
         self.system = load_system(system)
         if self.system.workspace is None:
@@ -233,7 +245,7 @@ class EddySimulation:
         self.actuator = actuator or ActuatorParams()
         self.camera_noise = camera_noise or CameraNoise()
         self.trial = trial or TrialVariation()
-        self.reward_weights = reward or RewardWeights()
+        self.reward_weights = _reward_weights(reward)
         self.cameras = cameras if cameras is not None else rig_cameras(self.system.workspace)
         self.cam = CameraArrays.of(self.cameras)
         self.limit = self.system.current_limit
@@ -268,6 +280,7 @@ class EddySimulation:
         c["switch_threshold"] = SWING_FRACTION * self.limit
         c["w_track"], c["err_scale"], c["err_cap"] = w.tracking, w.error_scale, w.error_cap
         c["w_power"], c["w_delta"], c["loss_penalty"] = w.power, w.current_change, w.loss_penalty
+        c["loss_horizon"] = w.loss_horizon
         c["n_i2"], c["limit"] = self.system.n_coils * self.limit**2, self.limit
         c["projections"], c["sizes"] = self.cam.projections, self.cam.sizes
         c["src_coil"] = self.system.source_coil
@@ -572,3 +585,18 @@ def _check_trajectory(spec: Any) -> None:
         raise ValueError(f"unknown trajectory {spec!r}; choose one of {sorted(TRAJECTORIES)}")
     if not isinstance(spec, (str, Trajectory)):
         raise ValueError(f"trajectory must be a name {sorted(TRAJECTORIES)} or a Trajectory, got {type(spec).__name__}")
+
+
+def _reward_weights(reward: RewardWeights | dict[str, float] | None) -> RewardWeights:
+    """The reward weights from None (defaults), a :class:`RewardWeights` or a dict of its fields."""
+    if reward is None:
+        return RewardWeights()
+    if isinstance(reward, RewardWeights):
+        return reward
+    if isinstance(reward, dict):
+        fields = list(RewardWeights.__dataclass_fields__)
+        unknown = sorted(set(reward) - set(fields))
+        if unknown:
+            raise ValueError(f"unknown reward weights {unknown}; allowed: {fields}")
+        return RewardWeights(**{k: float(v) for k, v in reward.items()})
+    raise ValueError(f"reward must be a RewardWeights or a dict of its fields, got {type(reward).__name__}")

@@ -274,7 +274,7 @@ def score(e, plant, ref_pos, cmd, prev_cmd, lost, const):  # pragma: no cover - 
         d2 += dd * dd
     r = -c.w_track * min(err, c.err_cap) - c.w_power * p2 / c.n_i2 - c.w_delta * d2 / c.n_i2
     if lost:
-        remaining = max(c.max_steps - pl.k, 0)
+        remaining = min(float(max(c.max_steps - pl.k, 0)), c.loss_horizon)
         r -= c.loss_penalty + c.w_track * c.err_cap * remaining
     return r
 

@@ -121,6 +121,7 @@ def const_dtype(n_cameras: int, n_sources: int, n_core_fields: int) -> np.dtype:
             ("w_power", "f8"),
             ("w_delta", "f8"),
             ("loss_penalty", "f8"),
+            ("loss_horizon", "f8"),
             ("n_i2", "f8"),
             ("limit", "f8"),
             ("identity_coupling", "b1"),
