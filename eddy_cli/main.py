@@ -469,6 +469,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("system")
     p.add_argument("out")
     p.set_defaults(run=cmd_export)
+
+    from eddy_cli.agents_commands import add_agent_commands
+
+    add_agent_commands(sub)
     return parser
 
 

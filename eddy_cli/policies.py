@@ -1,4 +1,6 @@
-"""The policy resolver: ``"pid-sqp"``, ``"open-loop"`` or a trained model path -> a policy object."""
+"""The policy resolver: ``"pid-sqp"``, ``"open-loop"`` or a trained model path (.zip, .onnx) -> a policy object.
+
+A ``.zip`` model holds pickled Python objects: load only files you trust; ``.onnx`` is the safe form."""
 
 from __future__ import annotations
 
@@ -24,16 +26,17 @@ def resolve_policy(name: str, system: Any, strategy: str = "min-delta", trajecto
     if name == "open-loop":
         return OpenLoopPolicy(system, trajectory=trajectory)
     path = Path(name)
+    if path.suffix not in (".zip", ".onnx"):
+        if not path.exists():
+            raise ValueError(
+                f"unknown policy {name!r}: use one of {list(POLICY_NAMES)} or the path of a trained model (.zip, .onnx)"
+            )
+        raise ValueError(f"policy file {name!r} is neither a Stable-Baselines3 model (.zip) nor an ONNX file (.onnx)")
     if not path.exists():
-        raise ValueError(
-            f"unknown policy {name!r}: use one of {list(POLICY_NAMES)} or the path of a trained model (.zip)"
-        )
-    if path.suffix != ".zip":
-        raise ValueError(f"policy file {name!r} is not a Stable-Baselines3 model (.zip)")
+        raise ValueError(f"model file {name!r} does not exist")
+    from agents.trained_policy import load_policy  # numpy only; the .zip path imports SB3 and torch itself
+
     try:
-        from agents import load_policy  # type: ignore[attr-defined]
-    except ImportError:
-        raise ValueError(
-            f"cannot load {name!r}: trained-model policies need the 'rl' extra and agents.load_policy"
-        ) from None
-    return load_policy(path)
+        return load_policy(path, trajectory=trajectory)  # bound to the env by its spec (check_spec) before any step
+    except ImportError as exc:
+        raise ValueError(f"cannot load {name!r}: trained models need the 'rl' extra ({exc})") from None

@@ -20,10 +20,10 @@ from eddy_gym.metrics import switch_times
 if TYPE_CHECKING:
     from eddy_gym.evaluation import Evaluation, TrialResult
 
-__all__ = ["trial_figures", "comparison_figures", "pvalue_matrix"]
+__all__ = ["trial_figures", "comparison_figures", "pvalue_matrix", "new_figure"]
 
 
-def _new_figure(**kwargs):
+def new_figure(**kwargs):
     """A figure on its own off-screen (Agg) canvas: no pyplot, so the process's backend is untouched."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -51,7 +51,7 @@ def trial_figures(
     label = f"{ev.policy}{' ' + ev.strategy if ev.strategy else ''} on {ev.system} {ev.trajectory}"
     head = f"{label}, {tag} trial (seed {trial.seed}): {_outcome(trial)}"
     paths = []
-    fig = _new_figure(figsize=(9, 7))
+    fig = new_figure(figsize=(9, 7))
     axes = fig.subplots(3, 1, sharex=True)
     has_est = np.isfinite(tel["est"]).any()
     for k, ax in enumerate(axes):
@@ -67,7 +67,7 @@ def trial_figures(
     paths.append(out / f"tracking_{tag}.png")
     fig.savefig(paths[-1], dpi=110)
 
-    fig = _new_figure(figsize=(6.5, 5.5))
+    fig = new_figure(figsize=(6.5, 5.5))
     ax = fig.add_subplot(projection="3d")
     ax.plot(*(tel["ref"] * 1e3).T, "k-", lw=1, label="reference")
     ax.plot(*(tel["pos"] * 1e3).T, color="tab:blue", lw=0.8, label="true path")
@@ -79,7 +79,7 @@ def trial_figures(
     paths.append(out / f"path3d_{tag}.png")
     fig.savefig(paths[-1], dpi=110)
 
-    fig = _new_figure(figsize=(10, 3.8))
+    fig = new_figure(figsize=(10, 3.8))
     ax = fig.add_subplot()
     for k in range(tel["i_cmd"].shape[1]):
         ax.plot(t, tel["i_cmd"][:, k], lw=1, label=f"coil {k + 1}")
@@ -122,7 +122,7 @@ def comparison_figures(conditions: dict[str, Evaluation], out: Path) -> list[Pat
         (rmse, "RMSE (mm)", "rmse.png", False),
         (power, "mean power I.I (A^2)", "power.png", True),
     ):
-        fig = _new_figure(figsize=(8, 4))
+        fig = new_figure(figsize=(8, 4))
         ax = fig.add_subplot()
         means = [np.mean(v) if v else np.nan for v in values]
         stds = [np.std(v, ddof=1) if len(v) > 1 else 0 for v in values]
@@ -139,7 +139,7 @@ def comparison_figures(conditions: dict[str, Evaluation], out: Path) -> list[Pat
     five = [n for n in names if n.startswith("5coil")]
     if len(five) > 1:
         p = pvalue_matrix([rmse[names.index(n)] for n in five])
-        fig = _new_figure(figsize=(6, 5))
+        fig = new_figure(figsize=(6, 5))
         ax = fig.add_subplot()
         im = ax.imshow(np.log10(np.maximum(p, 1e-300)), cmap="viridis_r", vmin=-6, vmax=0)
         for i in range(len(five)):

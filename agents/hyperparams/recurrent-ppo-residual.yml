@@ -1,0 +1,27 @@
+# recurrent-ppo at the residual level: the agent corrects the paper's PID force request by up to residual_scale (N) per axis.
+# Trained on random 30 s paths under the wide randomization (where the fixed baseline loses
+# trials in the first seconds); rewards and observations normalised (VecNormalize).
+# rl-baselines3-zoo format, keyed by env id:
+#   eddy-gym train --algo recurrent-ppo --action residual --out DIR
+#   rl_zoo3 train --algo ppo_lstm --env EddySphere-5coil-v0 --gym-packages eddy_gym -conf agents/hyperparams/recurrent-ppo-residual.yml
+EddySphere-5coil-v0: &config
+  n_envs: 32
+  n_timesteps: !!float 1e6
+  policy: MlpLstmPolicy
+  normalize: {norm_obs: true, norm_reward: true}
+  env_kwargs:
+    trajectory: random
+    trajectory_kwargs: {duration: 30.0}
+    randomize: wide
+  env_wrapper:
+    - agents.action_levels.ResidualAction: {residual_scale: 1.0e-4, ekf_estimate: true}
+  n_steps: 128
+  batch_size: 1024
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  policy_kwargs: {log_std_init: -2.0, net_arch: [64], lstm_hidden_size: 64}
+EddySphere-4coil-v0: *config

@@ -1,0 +1,336 @@
+"""``eddy-gym train``: train an SB3 agent at an action level on the batched env, evaluate it on the cube.
+
+The run folder gets (``DIR``):
+
+* ``config.yml``: the merged configuration, the command and the seed;
+* ``model.zip`` and ``model.json`` (the metadata every eddy-gym model carries, with the
+  observation normalisation and the final evaluation), ``vecnormalize.pkl`` (SB3's statistics);
+* ``checkpoints/`` (model and normalisation every ``checkpoint_every`` steps), ``tb/`` (TensorBoard);
+* ``evaluations.csv`` (steps, wall time, cube RMSE and lost trials of each periodic evaluation)
+  and ``curve.png`` (that and the training episode return against steps).
+
+Seeds: training trial ``k`` of run seed ``s`` draws from seed ``TRAIN_SEED_BASE + s * 10**4 + k``,
+far from every evaluation seed: periodic evaluations use ``VALIDATION_SEED`` onwards, the
+published results ``TEST_SEED`` onwards (the seeds the baseline's results use).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shlex
+import sys
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from agents.action_levels import ActionLevel
+from agents.algorithms import ALGORITHMS, algorithm_class, default_policy
+from agents.config import TrainConfig, apply_overrides, default_config, load_config
+from agents.trained_policy import METADATA_FORMAT, ObservationNormalizer, TrainedPolicy
+from eddy_gym.policy import EnvSpec
+
+__all__ = ["train", "TRAIN_SEED_BASE", "VALIDATION_SEED", "TEST_SEED", "build_env", "model_metadata"]
+
+TRAIN_SEED_BASE = 10**9
+VALIDATION_SEED = 5000
+TEST_SEED = 1000
+ENV_SYSTEMS = {"EddySphere-5coil-v0": "5coil", "EddySphere-4coil-v0": "4coil"}
+ENV_IDS = tuple(ENV_SYSTEMS)
+
+
+def _schedule(value: Any) -> Any:
+    """The zoo's ``lin_<x>`` linear schedule, or the value."""
+    if isinstance(value, str) and value.startswith("lin_"):
+        start = float(value[4:])
+        return lambda progress: progress * start
+    return value
+
+
+def build_env(cfg: TrainConfig, seed: int, n_envs: int | None = None) -> Any:
+    """The training env: batched env -> action level -> monitor -> normalisation (if configured)."""
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from agents.vec_env import EddyVecEnv, LevelVecEnv
+
+    venv = EddyVecEnv(cfg.env_id, num_envs=n_envs or cfg.n_envs, **cfg.env_kwargs)
+    venv.seed(TRAIN_SEED_BASE + seed * 10**4)
+    level = LevelVecEnv(
+        venv, cfg.level, ekf_estimate=cfg.options.ekf_estimate, frame_stack=cfg.options.frame_stack, **cfg.level_kwargs
+    )
+    env = VecMonitor(level)
+    if cfg.normalize is not None:
+        kwargs = {"gamma": cfg.hyperparams.get("gamma", 0.99), **cfg.normalize}
+        env = VecNormalize(env, **kwargs)
+    return env
+
+
+def _normalizer(env: Any) -> ObservationNormalizer:
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if isinstance(env, VecNormalize) and env.norm_obs:
+        return ObservationNormalizer(
+            np.asarray(env.obs_rms.mean, float).copy(), np.asarray(env.obs_rms.var, float).copy(),
+            float(env.clip_obs), float(env.epsilon),
+        )  # fmt: skip
+    return ObservationNormalizer()
+
+
+def model_metadata(cfg: TrainConfig, spec: EnvSpec, level: ActionLevel, normalizer: ObservationNormalizer) -> dict:
+    """The metadata of a model trained with ``cfg`` (see :data:`agents.trained_policy.METADATA_KEYS`)."""
+    return {
+        "system": ENV_SYSTEMS[cfg.env_id],
+        "format": METADATA_FORMAT,
+        "algorithm": cfg.algo,
+        "action_level": cfg.level,
+        "level_kwargs": level.kwargs,
+        "observation": cfg.options.to_dict(),
+        "env_spec": spec.to_dict(),
+        "normalization": normalizer.to_dict(),
+        "env_id": cfg.env_id,
+        "policy": cfg.policy,
+    }
+
+
+class _LiveActor:
+    """The model being trained, as an actor (deterministic)."""
+
+    def __init__(self, model: Any, recurrent: bool) -> None:
+        self.model, self.recurrent, self._state, self._rows = model, recurrent, None, 0
+
+    def __call__(self, obs: np.ndarray, starts: np.ndarray) -> np.ndarray:
+        if not self.recurrent:
+            return self.model.predict(obs, deterministic=True)[0]
+        if len(obs) != self._rows:
+            self._state, self._rows = None, len(obs)
+        action, self._state = self.model.predict(obs, state=self._state, episode_start=starts, deterministic=True)
+        return action
+
+
+def evaluate_model(
+    model: Any, meta: dict, trials: int, seed: int, randomize: Any, trajectory: str = "cube"
+) -> dict[str, Any]:
+    """Cube evaluation of a model (in memory) through :func:`eddy_gym.evaluation.evaluate`; its summary."""
+    from eddy_gym.evaluation import evaluate
+
+    policy = TrainedPolicy(_LiveActor(model, meta["algorithm"] == "recurrent-ppo"), meta, trajectory=trajectory)
+    ev = evaluate(
+        policy, system=meta["system"], trajectory=trajectory, trials=trials, seed=seed,
+        env_kwargs={"randomize": randomize}, policy_name=policy.name, progress=False, keep_telemetry=False,
+    )  # fmt: skip
+    return ev.summary()
+
+
+def train(
+    algo: str,
+    env_id: str = "EddySphere-5coil-v0",
+    action: str | None = None,
+    timesteps: int | None = None,
+    seed: int = 0,
+    out: str | Path = "runs/train",
+    config: str | Path | None = None,
+    overrides: Iterable[str] = (),
+    eval_every: int = 50_000,
+    eval_trials: int = 5,
+    eval_randomize: Any = None,
+    checkpoint_every: int = 100_000,
+    progress: bool = True,
+    threads: int = 1,
+    command: list[str] | None = None,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Train one agent; returns its metadata (also written as ``DIR/model.json``).
+
+    :param algo: ``ppo``, ``sac``, ``td3``, ``tqc`` or ``recurrent-ppo``
+    :param action: the action level (default: the config's ``env_wrapper``; the shipped config
+        of ``algo`` and this level when ``config`` is None)
+    :param timesteps: total env steps (default: the config's ``n_timesteps``)
+    :param eval_every: env steps between cube evaluations (0: only at the end)
+    :param eval_randomize: randomization of the evaluations (default: the training env's)
+    :param threads: torch threads (1: the fastest for these small networks on a CPU)
+    """
+    if algo not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algo!r}; choose one of {list(ALGORITHMS)}")
+    if env_id not in ENV_IDS:
+        raise ValueError(f"unknown env id {env_id!r}; choose one of {list(ENV_IDS)}")
+    if config is None:
+        path = default_config(algo, action or "residual")
+        if not path.is_file():
+            raise ValueError(f"no shipped config for {algo} at the {action!r} level ({path.name}); give --config FILE")
+    else:
+        path = Path(config)
+    entry = apply_overrides(load_config(path, env_id), overrides)
+    cfg = TrainConfig.parse(entry, env_id, algo, action, default_policy(algo))
+    if timesteps is not None:
+        cfg.n_timesteps = int(timesteps)
+    if cfg.n_timesteps < 1:
+        raise ValueError(f"timesteps must be >= 1, got {cfg.n_timesteps}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 10**5:
+        raise ValueError(f"seed must be an integer in [0, 100000), got {seed!r}")
+    algo_cls = algorithm_class(algo)  # before any work: a missing package is a one-line error
+    import torch
+
+    torch.set_num_threads(int(threads))
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+
+    run = Path(out)
+    run.mkdir(parents=True, exist_ok=True)
+    env = build_env(cfg, seed)
+    level_env = _find_level_env(env)
+    spec = EnvSpec.from_parts(level_env.system.name, level_env.level.env_layout, level_env.control_hz)
+    randomize = cfg.env_kwargs.get("randomize", False) if eval_randomize is None else eval_randomize
+    merged = {
+        "command": command or [sys.executable, "-m", "eddy_cli", "train", "--algo", algo, "--seed", str(seed)],
+        "seed": int(seed),
+        "config_file": str(path),
+        "overrides": list(overrides),
+        "eval": {"every": eval_every, "trials": eval_trials, "randomize": randomize, "seed": VALIDATION_SEED},
+        **cfg.to_dict(),
+    }
+    (run / "config.yml").write_text(yaml.safe_dump(merged, sort_keys=False))
+    hyper = {k: _schedule(v) for k, v in cfg.hyperparams.items()}
+    model = algo_cls(cfg.policy, env, seed=int(seed), device="cpu", verbose=0, tensorboard_log=str(run / "tb"), **hyper)
+    rows: list[dict[str, Any]] = []
+    history: list[tuple[int, float]] = []  # (env steps, training episode return)
+    last_summary: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+
+    def run_eval(steps: int) -> dict[str, Any]:
+        meta = model_metadata(cfg, spec, level_env.level, _normalizer(env))
+        summary = evaluate_model(model, meta, eval_trials, VALIDATION_SEED, randomize)
+        row = {
+            "steps": steps,
+            "wall_s": round(time.perf_counter() - t0, 2),
+            "rmse_mm": summary["rmse_mm"]["mean"],
+            "rmse_std_mm": summary["rmse_mm"]["std"],
+            "lost": summary["lost_trials"],
+            "trials": eval_trials,
+        }
+        rows.append(row)
+        last_summary[:] = [summary]
+        _write_rows(run / "evaluations.csv", rows)
+        log(f"steps {steps}: cube RMSE {_mm(row['rmse_mm'])} mm, lost {row['lost']}/{eval_trials}")
+        return summary
+
+    class _Periodic(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.next_at = eval_every if eval_every > 0 else None
+
+        def _on_step(self) -> bool:
+            for info in self.locals.get("infos", ()):
+                if "episode" in info:
+                    history.append((int(self.num_timesteps), float(info["episode"]["r"])))
+            if self.next_at is not None and self.num_timesteps >= self.next_at:
+                self.next_at += eval_every
+                summary = run_eval(self.num_timesteps)
+                rmse = summary["rmse_mm"]["mean"]
+                self.logger.record("eval/cube_rmse_mm", float("nan") if rmse is None else rmse)
+                self.logger.record("eval/lost_trials", summary["lost_trials"])
+            return True
+
+    callbacks = [_Periodic()]
+    if checkpoint_every > 0:
+        callbacks.append(
+            CheckpointCallback(
+                max(checkpoint_every // cfg.n_envs, 1),
+                str(run / "checkpoints"),
+                name_prefix="model",
+                save_vecnormalize=cfg.normalize is not None,
+            )  # fmt: skip
+        )
+    log(
+        f"training {algo} at the {cfg.level} level on {env_id}: {cfg.n_timesteps} steps, {cfg.n_envs} envs, "
+        f"seed {seed} -> {run}"
+    )
+    model.learn(cfg.n_timesteps, callback=CallbackList(callbacks), progress_bar=progress, tb_log_name=algo)
+    wall = time.perf_counter() - t0
+    model.save(run / "model.zip")
+    if cfg.normalize is not None:
+        env.save(str(run / "vecnormalize.pkl"))
+    steps_done = int(model.num_timesteps)
+    final = last_summary[0] if rows and rows[-1]["steps"] == steps_done else run_eval(steps_done)
+    meta = model_metadata(cfg, spec, level_env.level, _normalizer(env))
+    meta.update(
+        {
+            "training": {
+                "command": shlex.join(merged["command"]),
+                "seed": int(seed),
+                "steps": int(model.num_timesteps),
+                "wall_s": round(wall, 1),
+                "n_envs": cfg.n_envs,
+                "config": merged,
+            },
+            "validation": {
+                "trajectory": "cube",
+                "randomize": randomize,
+                "seeds": [VALIDATION_SEED, VALIDATION_SEED + eval_trials - 1],
+                "rmse_mm": final["rmse_mm"],
+                "lost_trials": final["lost_trials"],
+            },
+        }
+    )
+    (run / "model.json").write_text(json.dumps(meta, indent=1, default=_json_default))
+    _curve(run, rows, history)
+    _write_rows(run / "episodes.csv", [{"steps": s, "return": r} for s, r in history], ["steps", "return"])
+    env.close()
+    return meta
+
+
+def _find_level_env(env: Any) -> Any:
+    from agents.vec_env import LevelVecEnv
+
+    obj = env
+    while not isinstance(obj, LevelVecEnv):
+        obj = obj.venv
+    return obj
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _mm(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.3f}"
+
+
+def _write_rows(path: Path, rows: list[dict[str, Any]], fields: list[str] | None = None) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields or list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _curve(run: Path, rows: list[dict[str, Any]], history: list[tuple[int, float]]) -> None:
+    """``curve.png``: training episode return and the cube evaluations against env steps."""
+    from eddy_gym.figures import new_figure
+
+    monitor = history
+    fig = new_figure(figsize=(7.0, 5.0))
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    if monitor:
+        steps, returns = zip(*monitor)
+        ax1.plot(steps, returns, ".", ms=2, alpha=0.4, label="episode")
+        k = max(len(returns) // 20, 1)
+        smooth = np.convolve(returns, np.ones(k) / k, mode="valid")
+        ax1.plot(steps[k - 1 :], smooth, "-", label=f"mean of {k}")
+        ax1.legend(loc="lower right")
+    ax1.set_ylabel("training return")
+    steps = [r["steps"] for r in rows]
+    ax2.plot(steps, [np.nan if r["rmse_mm"] is None else r["rmse_mm"] for r in rows], "o-", label="RMSE (mm)")
+    ax2.set_ylabel("cube RMSE (mm)")
+    ax3 = ax2.twinx()
+    ax3.step(steps, [r["lost"] for r in rows], "r--", where="post", label="lost")
+    ax3.set_ylabel("lost trials", color="r")
+    ax2.set_xlabel("env steps")
+    fig.suptitle(run.name)
+    fig.tight_layout()
+    fig.savefig(run / "curve.png", dpi=110)

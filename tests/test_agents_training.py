@@ -1,0 +1,229 @@
+"""Training, loading, ONNX export and the CLI of the RL agents (short runs)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents.train import train  # noqa: E402
+from agents.trained_policy import METADATA_KEYS, ModelFileError, load_policy  # noqa: E402
+from eddy_gym.evaluation import evaluate  # noqa: E402
+
+TINY = [
+    "n_envs=4", "n_steps=64", "batch_size=64", "n_epochs=1",
+    "env_kwargs.trajectory_kwargs.duration=8.0", "policy_kwargs.net_arch=[16,16]",
+]  # fmt: skip
+HOLD = {"trajectory": "hold", "trajectory_kwargs": {"duration": 11.0}}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """One tiny PPO run per action level (the residual one with both observation options)."""
+    root = tmp_path_factory.mktemp("train")
+    runs = {}
+    for level in ("currents", "force", "residual"):
+        extra = ["env_wrapper=[{agents.action_levels.ResidualAction: {ekf_estimate: true, frame_stack: 2}}]"]
+        overrides = TINY + (
+            extra if level == "residual" else [f"env_wrapper=agents.action_levels.{level.title()}Action"]
+        )
+        train(
+            "ppo", action=level, timesteps=512, seed=1, out=root / level, overrides=overrides, eval_every=256,
+            eval_trials=1, progress=False, log=lambda _: None,
+        )  # fmt: skip
+        runs[level] = root / level
+    return runs
+
+
+@pytest.mark.parametrize("level", ["currents", "force", "residual"])
+def test_a_short_run_writes_a_model_that_loads_and_evaluates(trained: dict[str, Path], level: str) -> None:
+    run = trained[level]
+    for name in ("model.zip", "model.json", "vecnormalize.pkl", "config.yml", "evaluations.csv", "curve.png"):
+        assert (run / name).is_file(), name
+    assert list((run / "tb").rglob("events.out.tfevents*")), "TensorBoard logs"
+    meta = json.loads((run / "model.json").read_text())
+    assert set(METADATA_KEYS) <= set(meta) and meta["action_level"] == level
+    assert meta["training"]["steps"] == 512 and meta["training"]["seed"] == 1
+    rows = (run / "evaluations.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2  # the periodic evaluation at 256 steps and the final one
+    policy = load_policy(run / "model.zip", trajectory="hold")
+    ev = evaluate(policy, trajectory="hold", trials=2, seed=3, env_kwargs={"trajectory_kwargs": HOLD["trajectory_kwargs"]},
+                  progress=False)  # fmt: skip
+    assert len(ev.trials) == 2
+    assert all(t.lost or np.isfinite(t.rmse_mm) for t in ev.trials)
+
+
+def test_the_loaded_policy_acts_as_the_model_does(trained: dict[str, Path]) -> None:
+    """The zip policy = the SB3 model on the level's observation, normalised with the saved statistics."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from agents.action_levels import ResidualAction
+
+    run = trained["residual"]
+    policy = load_policy(run / "model.zip", trajectory="hold")
+    model = PPO.load(run / "model.zip", device="cpu")
+    wrapped = DummyVecEnv(
+        [lambda: ResidualAction(gym.make("EddySphere-5coil-v0", **HOLD), ekf_estimate=True, frame_stack=2)]
+    )
+    norm = VecNormalize.load(str(run / "vecnormalize.pkl"), wrapped)
+    norm.training = False
+    env = gym.make("EddySphere-5coil-v0", **HOLD)
+    obs, _ = env.reset(seed=2)
+    agent_obs = wrapped.envs[0].reset(seed=2)[0]
+    for k in range(60):
+        ours, _ = policy.predict(obs, episode_start=k == 0)
+        action, _ = model.predict(norm.normalize_obs(agent_obs[None]), deterministic=True)
+        agent_obs, _, _, _, winfo = wrapped.envs[0].step(np.clip(action[0], -1, 1))
+        obs, _, _, _, info = env.step(ours)
+        np.testing.assert_allclose(info["currents_commanded"], winfo["currents_commanded"], atol=1e-4, err_msg=f"{k}")
+        np.testing.assert_allclose(info["position"], winfo["position"], rtol=0, atol=1e-9)
+
+
+def test_onnx_export_matches_the_zip_and_runs_without_torch(trained: dict[str, Path], tmp_path: Path) -> None:
+    pytest.importorskip("onnxruntime")
+    from agents.onnx_export import export_policy
+
+    for level in ("force", "residual"):
+        onnx_path = tmp_path / f"{level}.onnx"
+        meta = export_policy(trained[level] / "model.zip", onnx_path)
+        assert meta["action_level"] == level and meta["normalization"]["obs"] is False
+        zipped, onnxed = load_policy(trained[level] / "model.zip", "hold"), load_policy(onnx_path, "hold")
+        assert onnxed.metadata["env_spec"] == zipped.metadata["env_spec"]
+        env = gym.make("EddySphere-5coil-v0", **HOLD)
+        obs, _ = env.reset(seed=5)
+        for k in range(90):
+            a, _ = zipped.predict(obs, episode_start=k == 0)
+            b, _ = onnxed.predict(obs, episode_start=k == 0)
+            np.testing.assert_allclose(a, b, atol=1e-5, err_msg=f"{level} step {k}")
+            obs, _, terminated, truncated, _ = env.step(a)
+            if terminated or truncated:
+                break
+    from .helpers import python_output
+
+    code = (
+        "import sys, numpy as np, gymnasium as gym; from agents.trained_policy import load_policy; "
+        f"p = load_policy({str(tmp_path / 'residual.onnx')!r}, 'hold'); e = gym.make('EddySphere-5coil-v0', trajectory='hold'); "
+        "o, _ = e.reset(seed=0); a, _ = p.predict(o, episode_start=True); e.step(a); "
+        "print(a.shape[0], 'torch' in sys.modules, 'stable_baselines3' in sys.modules)"
+    )
+    assert python_output(code, timeout=300) == "5 False False"
+
+
+def test_bad_model_files_are_one_line_errors(trained: dict[str, Path], tmp_path: Path) -> None:
+    with pytest.raises(ModelFileError, match="does not exist"):
+        load_policy(tmp_path / "nothing.zip")
+    lonely = tmp_path / "lonely.zip"
+    shutil.copy(trained["force"] / "model.zip", lonely)
+    with pytest.raises(ModelFileError, match="no metadata file 'lonely.json'"):
+        load_policy(lonely)
+    corrupt = tmp_path / "corrupt.zip"
+    corrupt.write_bytes(b"not a zip at all")
+    shutil.copy(trained["force"] / "model.json", corrupt.with_suffix(".json"))
+    with pytest.raises(ModelFileError, match="cannot load .*corrupt.zip.* as a ppo model"):
+        load_policy(corrupt)
+    swapped = tmp_path / "swapped.zip"  # a currents network with the force level's metadata
+    shutil.copy(trained["currents"] / "model.zip", swapped)
+    shutil.copy(trained["force"] / "model.json", swapped.with_suffix(".json"))
+    with pytest.raises(ModelFileError, match="do not belong together"):
+        load_policy(swapped)
+    bad_json = tmp_path / "bad.zip"
+    shutil.copy(trained["force"] / "model.zip", bad_json)
+    bad_json.with_suffix(".json").write_text("{not json")
+    with pytest.raises(ModelFileError, match="not valid JSON"):
+        load_policy(bad_json)
+    garbage = tmp_path / "garbage.onnx"
+    garbage.write_bytes(b"\x00\x01garbage")
+    with pytest.raises(ModelFileError, match="cannot read .* as an ONNX model"):
+        load_policy(garbage)
+
+
+def _cli(*argv: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "eddy_cli", *argv], capture_output=True, text=True, timeout=timeout)
+
+
+def test_the_cli_trains_evaluates_and_exports(trained: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    sets = [x for s in TINY for x in ("--set", s)]
+    proc = _cli("train", "--algo", "ppo", "--action", "force", "--timesteps", "256", "--seed", "2", "--out", str(out),
+                "--eval-every", "0", "--eval-trials", "1", "--no-progress", *sets)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "done: 256 steps" in proc.stdout and (out / "model.zip").is_file()
+    meta = json.loads((out / "model.json").read_text())
+    assert meta["training"]["command"].startswith("eddy-gym train --algo ppo --action force")
+    proc = _cli("export-policy", str(out / "model.zip"))
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "model.onnx").is_file()
+    ev_out = tmp_path / "ev"
+    proc = _cli("evaluate", "--policy", str(out / "model.onnx"), "--trajectory", "hold", "--trials", "1",
+                "--out", str(ev_out), "--no-progress", "--no-figures")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((ev_out / "summary.json").read_text())
+    assert summary["policy"] == str(out / "model.onnx") and len(summary["trials"]) == 1
+    # a 5-coil model on the 4-coil system is refused before any trial
+    proc = _cli("evaluate", "--policy", str(out / "model.zip"), "--system", "4coil", "--trials", "1",
+                "--out", str(tmp_path / "ev4"), "--no-progress")  # fmt: skip
+    assert proc.returncode == 2 and "built for system" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["train", "--algo", "a2c", "--out", "x"], "invalid choice: 'a2c'"),
+        (["train", "--action", "torque", "--out", "x"], "invalid choice: 'torque'"),
+        (["train", "--env", "CartPole-v1", "--out", "x"], "invalid choice: 'CartPole-v1'"),
+        (["train", "--config", "missing.yml", "--out", "{tmp}/c"], "config file 'missing.yml' does not exist"),
+        (["train", "--set", "novalue", "--out", "{tmp}/s"], "--set expects KEY=VALUE"),
+        (["train", "--action", "force", "--config", "agents/hyperparams/ppo-residual.yml", "--out", "{tmp}/a"],
+         "the config's env_wrapper is the 'residual' level"),
+        (["evaluate", "--policy", "{tmp}/none.zip"], "model file '{tmp}/none.zip' does not exist"),
+        (["export-policy", "{tmp}/none.zip"], "does not exist"),
+    ],
+)  # fmt: skip
+def test_bad_agent_input_is_a_one_line_error(argv: list[str], message: str, tmp_path: Path) -> None:
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    proc = _cli(*argv, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    err = proc.stderr.strip()
+    assert message.replace("{tmp}", str(tmp_path)) in err
+    assert "Traceback" not in err and len(err.splitlines()) <= 2  # argparse adds its usage line
+
+
+def test_rl_zoo3_trains_on_our_config(tmp_path: Path) -> None:
+    pytest.importorskip("rl_zoo3")
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run(
+        [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "EddySphere-5coil-v0",
+         "--gym-packages", "eddy_gym", "-conf", str(root / "agents/hyperparams/ppo-residual.yml"), "-n", "128",
+         "--log-folder", str(tmp_path), "--seed", "0", "-params", "n_envs:2", "n_steps:64", "batch_size:64",
+         "n_epochs:1", "--eval-freq", "-1", "--vec-env", "dummy"],
+        capture_output=True, text=True, timeout=600, cwd=root,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    saved = list(tmp_path.rglob("EddySphere-5coil-v0.zip"))
+    assert saved, proc.stdout[-2000:]
+    from stable_baselines3 import PPO
+
+    model = PPO.load(saved[0], device="cpu")
+    assert model.observation_space.shape == (load_policy_layout_size(),)
+
+
+def load_policy_layout_size() -> int:
+    """The observation size the shipped residual config gives (its level and options)."""
+    from agents.action_levels import LevelWrapper
+    from agents.config import TrainConfig, load_config
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = TrainConfig.parse(load_config(root / "agents/hyperparams/ppo-residual.yml", "EddySphere-5coil-v0"),
+                            "EddySphere-5coil-v0", "ppo", None, "MlpPolicy")  # fmt: skip
+    wrapped = LevelWrapper(gym.make("EddySphere-5coil-v0"), cfg.level, **cfg.options.to_dict(), **cfg.level_kwargs)
+    return wrapped.observation_space.shape[0]
