@@ -65,14 +65,19 @@ class ObservationOptions:
     :param ekf_estimate: add the baseline EKF's estimate (``est_error`` = reference - estimated
         position, and ``est_vel``, at the scales of ``pos_error`` and ``meas_vel``: 1 cm, 1 cm/s)
     :param frame_stack: number of consecutive agent observations stacked (1: none)
+    :param include_time: keep the ``time`` field (time since the episode start); by default it
+        reads 0, so a controller trained on short episodes does not meet unseen times on a long
+        one (the 109 s cube after 30 s training paths)
     """
 
     ekf_estimate: bool = False
     frame_stack: int = 1
+    include_time: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.ekf_estimate, bool):
-            raise ValueError(f"ekf_estimate must be true or false, got {self.ekf_estimate!r}")
+        for name in ("ekf_estimate", "include_time"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         k = self.frame_stack
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= MAX_FRAME_STACK:
             raise ValueError(f"frame_stack must be an integer in [1, {MAX_FRAME_STACK}], got {k!r}")
@@ -179,6 +184,8 @@ class ActionLevel:
     def _frame(self, obs: NDArray[np.float32], request: NDArray[np.float64] | None, estimate: Any) -> NDArray:
         out = np.zeros((len(obs), self.layout.size), dtype=np.float32)
         out[:, : obs.shape[1]] = obs
+        if not self.options.include_time:
+            out[:, self.layout.slices["time"]] = 0.0
         extras: dict[str, NDArray[np.float64]] = {}
         if request is not None:
             extras["force_request"] = request
@@ -282,7 +289,7 @@ class LevelWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     :param env: an eddy-gym single env (possibly wrapped)
     :param level: ``currents``, ``force`` or ``residual``
-    :param ekf_estimate, frame_stack: :class:`ObservationOptions`
+    :param ekf_estimate, frame_stack, include_time: :class:`ObservationOptions`
     :param level_kwargs: the level's settings (``force_scale``, ``residual_scale``, ``strategy``, ``trajectory``)
     """
 
@@ -292,14 +299,17 @@ class LevelWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         level: str = "currents",
         ekf_estimate: bool = False,
         frame_stack: int = 1,
+        include_time: bool = False,
         **level_kwargs: Any,
     ) -> None:
         if not hasattr(self, "_saved_kwargs"):  # the subclasses record their own arguments
             gym.utils.RecordConstructorArgs.__init__(
-                self, level=level, ekf_estimate=ekf_estimate, frame_stack=frame_stack, **level_kwargs
-            )
+                self, level=level, ekf_estimate=ekf_estimate, frame_stack=frame_stack, include_time=include_time,
+                **level_kwargs,
+            )  # fmt: skip
         gym.Wrapper.__init__(self, env)
-        self.level = make_level(level, env, ObservationOptions(ekf_estimate, frame_stack), **level_kwargs)
+        options = ObservationOptions(ekf_estimate, frame_stack, include_time)
+        self.level = make_level(level, env, options, **level_kwargs)
         self.layout = self.level.layout
         self.observation_space = self.level.observation_space()
         self.action_space = self.level.action_space()
@@ -333,9 +343,13 @@ class LevelWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 class CurrentsAction(LevelWrapper):
     """The ``currents`` level (the env's own action), for its observation options."""
 
-    def __init__(self, env: gym.Env, ekf_estimate: bool = False, frame_stack: int = 1) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, ekf_estimate=ekf_estimate, frame_stack=frame_stack)
-        super().__init__(env, "currents", ekf_estimate, frame_stack)
+    def __init__(
+        self, env: gym.Env, ekf_estimate: bool = False, frame_stack: int = 1, include_time: bool = False
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self, ekf_estimate=ekf_estimate, frame_stack=frame_stack, include_time=include_time
+        )
+        super().__init__(env, "currents", ekf_estimate, frame_stack, include_time)
 
 
 class ForceAction(LevelWrapper):
@@ -345,12 +359,18 @@ class ForceAction(LevelWrapper):
     """
 
     def __init__(
-        self, env: gym.Env, force_scale: float = 1e-4, ekf_estimate: bool = False, frame_stack: int = 1
+        self,
+        env: gym.Env,
+        force_scale: float = 1e-4,
+        ekf_estimate: bool = False,
+        frame_stack: int = 1,
+        include_time: bool = False,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
-            self, force_scale=force_scale, ekf_estimate=ekf_estimate, frame_stack=frame_stack
-        )
-        super().__init__(env, "force", ekf_estimate, frame_stack, force_scale=force_scale)
+            self, force_scale=force_scale, ekf_estimate=ekf_estimate, frame_stack=frame_stack,
+            include_time=include_time,
+        )  # fmt: skip
+        super().__init__(env, "force", ekf_estimate, frame_stack, include_time, force_scale=force_scale)
 
 
 class ResidualAction(LevelWrapper):
@@ -369,12 +389,13 @@ class ResidualAction(LevelWrapper):
         trajectory: Any = "random",
         ekf_estimate: bool = False,
         frame_stack: int = 1,
+        include_time: bool = False,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self, residual_scale=residual_scale, strategy=strategy, trajectory=trajectory,
-            ekf_estimate=ekf_estimate, frame_stack=frame_stack,
+            ekf_estimate=ekf_estimate, frame_stack=frame_stack, include_time=include_time,
         )  # fmt: skip
         super().__init__(
-            env, "residual", ekf_estimate, frame_stack, residual_scale=residual_scale, strategy=strategy,
-            trajectory=trajectory,
+            env, "residual", ekf_estimate, frame_stack, include_time, residual_scale=residual_scale,
+            strategy=strategy, trajectory=trajectory,
         )  # fmt: skip

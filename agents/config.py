@@ -144,7 +144,7 @@ class TrainConfig:
         if ours:
             name, kwargs = ours[0]
             level = WRAPPERS[name] or kwargs.pop("level", "currents")
-            options = {k: kwargs.pop(k) for k in ("ekf_estimate", "frame_stack") if k in kwargs}
+            options = {k: kwargs.pop(k) for k in ("ekf_estimate", "frame_stack", "include_time") if k in kwargs}
             level_kwargs = kwargs
         if action is not None and action != level:
             if ours:
@@ -170,6 +170,17 @@ class TrainConfig:
         n_envs = _positive_int("n_envs", hp.pop("n_envs", 1))
         n_timesteps = _positive_int("n_timesteps", hp.pop("n_timesteps", 100_000))
         policy = hp.pop("policy", policy)
+        noise_type, noise_std = hp.pop("noise_type", None), hp.pop("noise_std", None)
+        if noise_type is not None:  # the zoo's exploration-noise keys (TD3, SAC, TQC)
+            if noise_type not in ("normal", "ornstein-uhlenbeck"):
+                raise ValueError(f"noise_type must be 'normal' or 'ornstein-uhlenbeck', got {noise_type!r}")
+            try:
+                std = float(noise_std if noise_std is not None else 0.1)
+            except (TypeError, ValueError):
+                raise ValueError(f"noise_std must be a number, got {noise_std!r}") from None
+            if not std > 0:
+                raise ValueError(f"noise_std must be > 0, got {noise_std!r}")
+            hp["action_noise"] = {"type": noise_type, "std": std}
         if isinstance(hp.get("policy_kwargs"), str):
             raise ValueError("policy_kwargs must be a YAML mapping here (the zoo's string form is evaluated code)")
         return cls(

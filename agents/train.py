@@ -6,8 +6,11 @@ The run folder gets (``DIR``):
 * ``model.zip`` and ``model.json`` (the metadata every eddy-gym model carries, with the
   observation normalisation and the final evaluation), ``vecnormalize.pkl`` (SB3's statistics);
 * ``checkpoints/`` (model and normalisation every ``checkpoint_every`` steps), ``tb/`` (TensorBoard);
-* ``evaluations.csv`` (steps, wall time, cube RMSE and lost trials of each periodic evaluation)
-  and ``curve.png`` (that and the training episode return against steps).
+* ``evaluations.csv`` (steps, wall time, cube RMSE and lost trials of each periodic evaluation),
+  ``episodes.csv`` (each training episode's return) and ``curve.png`` (both against steps).
+
+Ctrl-C keeps what was learned: ``interrupted.zip`` with its ``interrupted.json`` (a loadable
+model: ``load_policy``) and statistics, then the command exits 130.
 
 Seeds: training trial ``k`` of run seed ``s`` draws from seed ``TRAIN_SEED_BASE + s * 10**4 + k``,
 far from every evaluation seed: periodic evaluations use ``VALIDATION_SEED`` onwards, the
@@ -59,9 +62,7 @@ def build_env(cfg: TrainConfig, seed: int, n_envs: int | None = None) -> Any:
 
     venv = EddyVecEnv(cfg.env_id, num_envs=n_envs or cfg.n_envs, **cfg.env_kwargs)
     venv.seed(TRAIN_SEED_BASE + seed * 10**4)
-    level = LevelVecEnv(
-        venv, cfg.level, ekf_estimate=cfg.options.ekf_estimate, frame_stack=cfg.options.frame_stack, **cfg.level_kwargs
-    )
+    level = LevelVecEnv(venv, cfg.level, **cfg.options.to_dict(), **cfg.level_kwargs)
     env = VecMonitor(level)
     if cfg.normalize is not None:
         kwargs = {"gamma": cfg.hyperparams.get("gamma", 0.99), **cfg.normalize}
@@ -193,6 +194,13 @@ def train(
     }
     (run / "config.yml").write_text(yaml.safe_dump(merged, sort_keys=False))
     hyper = {k: _schedule(v) for k, v in cfg.hyperparams.items()}
+    if isinstance(hyper.get("action_noise"), dict):
+        from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+        spec_noise = hyper.pop("action_noise")
+        size = level_env.level.action_size
+        noise_cls = NormalActionNoise if spec_noise["type"] == "normal" else OrnsteinUhlenbeckActionNoise
+        hyper["action_noise"] = noise_cls(np.zeros(size), spec_noise["std"] * np.ones(size))
     model = algo_cls(cfg.policy, env, seed=int(seed), device="cpu", verbose=0, tensorboard_log=str(run / "tb"), **hyper)
     rows: list[dict[str, Any]] = []
     history: list[tuple[int, float]] = []  # (env steps, training episode return)
@@ -247,7 +255,18 @@ def train(
         f"training {algo} at the {cfg.level} level on {env_id}: {cfg.n_timesteps} steps, {cfg.n_envs} envs, "
         f"seed {seed} -> {run}"
     )
-    model.learn(cfg.n_timesteps, callback=CallbackList(callbacks), progress_bar=progress, tb_log_name=algo)
+    try:
+        model.learn(cfg.n_timesteps, callback=CallbackList(callbacks), progress_bar=progress, tb_log_name=algo)
+    except KeyboardInterrupt:
+        # keep what was learned: the model so far, its statistics and a note, then stop as asked
+        model.save(run / "interrupted.zip")
+        if cfg.normalize is not None:
+            env.save(str(run / "interrupted-vecnormalize.pkl"))
+        note = {**model_metadata(cfg, spec, level_env.level, _normalizer(env)), "interrupted_at": model.num_timesteps}
+        (run / "interrupted.json").write_text(json.dumps(note, indent=1, default=_json_default))
+        _write_rows(run / "episodes.csv", [{"steps": s, "return": r} for s, r in history], ["steps", "return"])
+        env.close()
+        raise
     wall = time.perf_counter() - t0
     model.save(run / "model.zip")
     if cfg.normalize is not None:

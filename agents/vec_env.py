@@ -155,11 +155,10 @@ class LevelVecEnv(VecEnvWrapper):
 
     def __init__(
         self, venv: EddyVecEnv, level: str = "currents", ekf_estimate: bool = False, frame_stack: int = 1,
-        **level_kwargs: Any,
+        include_time: bool = False, **level_kwargs: Any,
     ) -> None:  # fmt: skip
-        self.level = ActionLevel(
-            level, venv.system, venv.control_hz, ObservationOptions(ekf_estimate, frame_stack), **level_kwargs
-        )
+        options = ObservationOptions(ekf_estimate, frame_stack, include_time)
+        self.level = ActionLevel(level, venv.system, venv.control_hz, options, **level_kwargs)
         self.layout = self.level.layout
         super().__init__(venv, self.level.observation_space(), self.level.action_space())
 

@@ -39,7 +39,9 @@ def test_the_wrappers_pass_both_env_checkers(wrap) -> None:
 @pytest.mark.parametrize("strategy", ["min-delta", "min-power"])
 def test_a_zero_residual_is_exactly_the_baseline(strategy: str) -> None:
     plain = gym.make("EddySphere-5coil-v0", **HOLD)
-    wrapped = ResidualAction(gym.make("EddySphere-5coil-v0", **HOLD), strategy=strategy, trajectory="hold")
+    wrapped = ResidualAction(
+        gym.make("EddySphere-5coil-v0", **HOLD), strategy=strategy, trajectory="hold", include_time=True
+    )
     policy = PidSqpPolicy("5coil", strategy, trajectory="hold", compiled=False)  # the per-row reference path
     obs, _ = plain.reset(seed=4)
     wobs, _ = wrapped.reset(seed=4)
@@ -168,3 +170,19 @@ def test_the_batched_level_env_equals_dummy_vec_env_of_wrappers(level: str, kwar
                 np.testing.assert_allclose(a["terminal_observation"], b["terminal_observation"], rtol=0, atol=1e-6)
                 ends += 1
     assert ends >= 1  # the auto-reset path (and the peeked terminal observation) was exercised
+
+
+def test_the_time_field_reads_zero_unless_asked_for() -> None:
+    env = gym.make("EddySphere-5coil-v0", **HOLD)
+    obs, _ = env.reset(seed=0)
+    for _ in range(40):
+        obs, *_ = env.step(np.zeros(5, np.float32))
+    for include_time, expected in ((False, 0.0), (True, 40 / 30)):
+        wrapped = CurrentsAction(gym.make("EddySphere-5coil-v0", **HOLD), include_time=include_time)
+        wobs, _ = wrapped.reset(seed=0)
+        for _ in range(40):
+            wobs, *_ = wrapped.step(np.zeros(5, np.float32))
+        assert wrapped.layout.decode(wobs)["time"] == pytest.approx(expected, abs=1e-5)
+        others = [n for n, _, _ in wrapped.layout.fields if n != "time"]
+        for name in others:
+            np.testing.assert_array_equal(wrapped.layout.decode(wobs)[name], env.unwrapped.layout.decode(obs)[name])

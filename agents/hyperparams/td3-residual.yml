@@ -17,6 +17,8 @@ EddySphere-5coil-v0: &config
     - agents.action_levels.ResidualAction: {residual_scale: 1.0e-4, ekf_estimate: true}
   buffer_size: 300000
   learning_starts: 5000
+  noise_type: normal
+  noise_std: 0.1
   batch_size: 256
   train_freq: 1
   gradient_steps: 2
