@@ -7,8 +7,8 @@ and writes ``DIR/results.json`` and a markdown table (``DIR/results.md``, also p
 
 * lost trials per training seed, against the baseline's;
 * RMSE (mm) on the trials that both the agent and the baseline finish: mean and std over the
-  training seeds, the baseline's on the same trials, and a paired t-test (scipy) over every
-  (training seed, trial) pair;
+  training seeds, the baseline's on the same trials, and a paired t-test (scipy) across trials
+  (each trial's agent RMSE averaged over the training seeds that finish it);
 * training steps and wall time from the models' metadata.
 
 Each model's per-trial results are also written into ``DIR/<model>.json`` so they can be
@@ -47,7 +47,10 @@ def compare(
     models: list[Path], randomize: Any, trials: int, seed: int, trajectory: str = "cube", progress: bool = False
 ) -> dict[str, Any]:
     """Evaluate the baseline and the models on the same seeds; the grouped comparison."""
-    system = json.loads(models[0].with_suffix(".json").read_text())["system"] if models else "5coil"
+    systems = {json.loads(m.with_suffix(".json").read_text())["system"] for m in models}
+    if len(systems) > 1:
+        raise ValueError(f"compare models of one system at a time, got {sorted(systems)}")
+    system = systems.pop() if systems else "5coil"
     env_kwargs = {"randomize": randomize}
     base = evaluate(
         PidSqpPolicy(system), system=system, trajectory=trajectory, trials=trials, seed=seed, env_kwargs=env_kwargs,
@@ -72,7 +75,8 @@ def compare(
         groups[group_name(path)].append(path.stem)
     rows = []
     for name, members in groups.items():
-        lost, means, base_means, pairs_a, pairs_b = [], [], [], [], []
+        lost, means, base_means = [], [], []
+        per_trial: dict[int, list[float]] = defaultdict(list)  # trial -> the agents' RMSE over training seeds
         for m in members:
             r = per_model[m]["rmse_per_trial"]
             lost.append(per_model[m]["summary"]["lost_trials"])
@@ -80,8 +84,12 @@ def compare(
             if both:
                 means.append(float(np.mean([r[k] for k in both])))
                 base_means.append(float(np.mean([base_rmse[k] for k in both])))
-                pairs_a += [r[k] for k in both]
-                pairs_b += [base_rmse[k] for k in both]
+            for k in both:
+                per_trial[k].append(r[k])
+        # one pair per evaluation trial (the agents' mean over training seeds against the baseline's):
+        # reusing a baseline trial once per training seed would overstate the evidence
+        pairs_a = [float(np.mean(v)) for _, v in sorted(per_trial.items())]
+        pairs_b = [base_rmse[k] for k in sorted(per_trial)]
         p = float(stats.ttest_rel(pairs_a, pairs_b).pvalue) if len(pairs_a) >= 2 else None
         rows.append(
             {

@@ -37,6 +37,13 @@ class Sb3Actor:
         self._state: Any = None
         self._rows = 0
 
+    @classmethod
+    def of_model(cls, model: Any, algorithm: str) -> Sb3Actor:
+        """The actor of a model in memory (the one being trained)."""
+        actor = cls.__new__(cls)
+        actor.model, actor.recurrent, actor._state, actor._rows = model, algorithm == "recurrent-ppo", None, 0
+        return actor
+
     @property
     def observation_size(self) -> int:
         return int(np.prod(self.model.observation_space.shape))

@@ -35,6 +35,7 @@ from agents.action_levels import ActionLevel
 from agents.algorithms import ALGORITHMS, algorithm_class, default_policy
 from agents.config import TrainConfig, apply_overrides, default_config, load_config
 from agents.trained_policy import METADATA_FORMAT, ObservationNormalizer, TrainedPolicy
+from eddy_gym.envs.registration import ENV_IDS as REGISTERED_IDS
 from eddy_gym.policy import EnvSpec
 
 __all__ = ["train", "TRAIN_SEED_BASE", "VALIDATION_SEED", "TEST_SEED", "build_env", "model_metadata"]
@@ -42,8 +43,14 @@ __all__ = ["train", "TRAIN_SEED_BASE", "VALIDATION_SEED", "TEST_SEED", "build_en
 TRAIN_SEED_BASE = 10**9
 VALIDATION_SEED = 5000
 TEST_SEED = 1000
-ENV_SYSTEMS = {"EddySphere-5coil-v0": "5coil", "EddySphere-4coil-v0": "4coil"}
+ENV_SYSTEMS = REGISTERED_IDS
+"""Env id -> the bundled system it runs."""
 ENV_IDS = tuple(ENV_SYSTEMS)
+
+
+def train_seed(seed: int) -> int:
+    """The seed of training trial 0 of run seed ``seed`` (trial k: this + k)."""
+    return TRAIN_SEED_BASE + int(seed) * 10**4
 
 
 def _schedule(value: Any) -> Any:
@@ -60,13 +67,19 @@ def build_env(cfg: TrainConfig, seed: int, n_envs: int | None = None) -> Any:
 
     from agents.vec_env import EddyVecEnv, LevelVecEnv
 
-    venv = EddyVecEnv(cfg.env_id, num_envs=n_envs or cfg.n_envs, **cfg.env_kwargs)
-    venv.seed(TRAIN_SEED_BASE + seed * 10**4)
+    try:
+        venv = EddyVecEnv(cfg.env_id, num_envs=n_envs or cfg.n_envs, **cfg.env_kwargs)
+    except TypeError as exc:
+        raise ValueError(f"env_kwargs {sorted(cfg.env_kwargs)}: {exc}") from None
+    venv.seed(train_seed(seed))
     level = LevelVecEnv(venv, cfg.level, **cfg.options.to_dict(), **cfg.level_kwargs)
     env = VecMonitor(level)
     if cfg.normalize is not None:
         kwargs = {"gamma": cfg.hyperparams.get("gamma", 0.99), **cfg.normalize}
-        env = VecNormalize(env, **kwargs)
+        try:
+            env = VecNormalize(env, **kwargs)
+        except TypeError as exc:
+            raise ValueError(f"normalize {cfg.normalize}: {exc}") from None
     return env
 
 
@@ -97,28 +110,14 @@ def model_metadata(cfg: TrainConfig, spec: EnvSpec, level: ActionLevel, normaliz
     }
 
 
-class _LiveActor:
-    """The model being trained, as an actor (deterministic)."""
-
-    def __init__(self, model: Any, recurrent: bool) -> None:
-        self.model, self.recurrent, self._state, self._rows = model, recurrent, None, 0
-
-    def __call__(self, obs: np.ndarray, starts: np.ndarray) -> np.ndarray:
-        if not self.recurrent:
-            return self.model.predict(obs, deterministic=True)[0]
-        if len(obs) != self._rows:
-            self._state, self._rows = None, len(obs)
-        action, self._state = self.model.predict(obs, state=self._state, episode_start=starts, deterministic=True)
-        return action
-
-
 def evaluate_model(
     model: Any, meta: dict, trials: int, seed: int, randomize: Any, trajectory: str = "cube"
 ) -> dict[str, Any]:
     """Cube evaluation of a model (in memory) through :func:`eddy_gym.evaluation.evaluate`; its summary."""
+    from agents.sb3_actor import Sb3Actor
     from eddy_gym.evaluation import evaluate
 
-    policy = TrainedPolicy(_LiveActor(model, meta["algorithm"] == "recurrent-ppo"), meta, trajectory=trajectory)
+    policy = TrainedPolicy(Sb3Actor.of_model(model, meta["algorithm"]), meta, trajectory=trajectory)
     ev = evaluate(
         policy, system=meta["system"], trajectory=trajectory, trials=trials, seed=seed,
         env_kwargs={"randomize": randomize}, policy_name=policy.name, progress=False, keep_telemetry=False,
@@ -201,10 +200,20 @@ def train(
         size = level_env.level.action_size
         noise_cls = NormalActionNoise if spec_noise["type"] == "normal" else OrnsteinUhlenbeckActionNoise
         hyper["action_noise"] = noise_cls(np.zeros(size), spec_noise["std"] * np.ones(size))
-    model = algo_cls(cfg.policy, env, seed=int(seed), device="cpu", verbose=0, tensorboard_log=str(run / "tb"), **hyper)
+    try:
+        model = algo_cls(
+            cfg.policy, env, seed=int(seed), device="cpu", verbose=0, tensorboard_log=str(run / "tb"), **hyper
+        )
+    except TypeError as exc:  # an unknown or misspelt hyperparameter
+        env.close()
+        raise ValueError(f"{algo} does not take these hyperparameters: {exc}") from None
+    # SB3 seeds the env with the run seed itself (trials s, s+1, ...): give the trials their own seeds
+    env.seed(train_seed(seed))
+    env.reset()
     rows: list[dict[str, Any]] = []
     history: list[tuple[int, float]] = []  # (env steps, training episode return)
     last_summary: list[dict[str, Any]] = []
+    best: list[tuple[int, float]] = []  # (lost, RMSE) of the best validation so far
     t0 = time.perf_counter()
 
     def run_eval(steps: int) -> dict[str, Any]:
@@ -220,6 +229,12 @@ def train(
         }
         rows.append(row)
         last_summary[:] = [summary]
+        score = (row["lost"], float("inf") if row["rmse_mm"] is None else row["rmse_mm"])
+        if not best or score < best[0]:
+            best[:] = [score]
+            model.save(run / "best.zip")
+            best_meta = {**meta, "selected_at": {"steps": steps, "rmse_mm": row["rmse_mm"], "lost": row["lost"]}}
+            (run / "best.json").write_text(json.dumps(best_meta, indent=1, default=_json_default))
         _write_rows(run / "evaluations.csv", rows)
         log(f"steps {steps}: cube RMSE {_mm(row['rmse_mm'])} mm, lost {row['lost']}/{eval_trials}")
         return summary
@@ -234,7 +249,8 @@ def train(
                 if "episode" in info:
                     history.append((int(self.num_timesteps), float(info["episode"]["r"])))
             if self.next_at is not None and self.num_timesteps >= self.next_at:
-                self.next_at += eval_every
+                while self.next_at <= self.num_timesteps:
+                    self.next_at += eval_every
                 summary = run_eval(self.num_timesteps)
                 rmse = summary["rmse_mm"]["mean"]
                 self.logger.record("eval/cube_rmse_mm", float("nan") if rmse is None else rmse)
@@ -282,6 +298,7 @@ def train(
                 "steps": int(model.num_timesteps),
                 "wall_s": round(wall, 1),
                 "n_envs": cfg.n_envs,
+                "trial_seeds": _trial_seeds(env),
                 "config": merged,
             },
             "validation": {
@@ -298,6 +315,12 @@ def train(
     _write_rows(run / "episodes.csv", [{"steps": s, "return": r} for s, r in history], ["steps", "return"])
     env.close()
     return meta
+
+
+def _trial_seeds(env: Any) -> list[int]:
+    """The first and last trial seed of the training env's last seeded reset."""
+    seeds = _find_level_env(env).venv.reset_seeds
+    return [int(seeds[0]), int(seeds[-1])] if seeds else []
 
 
 def _find_level_env(env: Any) -> Any:

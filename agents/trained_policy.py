@@ -71,10 +71,9 @@ class ObservationNormalizer:
     epsilon: float = 1e-8
 
     def __call__(self, obs: NDArray[np.floating]) -> NDArray[np.float32]:
-        o = np.asarray(obs, dtype=np.float32)
         if self.mean is None or self.var is None:
-            return o
-        z = (o - self.mean.astype(np.float32)) / np.sqrt(self.var.astype(np.float32) + np.float32(self.epsilon))
+            return np.asarray(obs, dtype=np.float32)
+        z = (np.asarray(obs, dtype=np.float64) - self.mean) / np.sqrt(self.var + self.epsilon)  # as VecNormalize
         return np.clip(z, -self.clip, self.clip).astype(np.float32)
 
     def to_dict(self) -> dict[str, Any]:
@@ -109,6 +108,12 @@ def check_metadata(meta: Mapping[str, Any], source: str) -> dict[str, Any]:
         raise ModelFileError(f"{source}: metadata format {meta['format']!r}, expected {METADATA_FORMAT!r}")
     if meta["action_level"] not in ACTION_LEVELS:
         raise ModelFileError(f"{source}: unknown action level {meta['action_level']!r}; known: {list(ACTION_LEVELS)}")
+    allowed = {"force_scale", "residual_scale", "strategy"}
+    if not isinstance(meta["level_kwargs"], Mapping) or set(meta["level_kwargs"]) - allowed:
+        raise ModelFileError(f"{source}: level_kwargs must be a mapping with keys among {sorted(allowed)}")
+    norm = meta["normalization"]
+    if not isinstance(norm, Mapping) or (norm.get("obs") and not {"mean", "var"} <= set(norm)):
+        raise ModelFileError(f"{source}: normalization must be a mapping, with 'mean' and 'var' when 'obs' is true")
     try:
         EnvSpec.from_dict(meta["env_spec"])
         ObservationOptions(**meta["observation"])

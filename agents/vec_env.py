@@ -63,6 +63,7 @@ class EddyVecEnv(VecEnv):
         if unknown:
             raise ValueError(f"unknown info keys {unknown}; the env's info has {list(_info_keys())}")
         self.env_id = env_id
+        self.reset_seeds: list[int | None] = []
         self._actions: NDArray[np.float32] | None = None
         super().__init__(inner.num_envs, inner.single_observation_space, inner.single_action_space)
 
@@ -72,7 +73,10 @@ class EddyVecEnv(VecEnv):
         options = self._options[0] if self._options and all(o == self._options[0] for o in self._options) else None
         if options is None and any(self._options):
             raise ValueError("EddyVecEnv applies one options dict to every trial; got different options per trial")
-        obs, info = self.venv.reset(seed=seeds if any(s is not None for s in seeds) else None, options=options or None)
+        seeded = any(s is not None for s in seeds)
+        if seeded:
+            self.reset_seeds = seeds  # the trial seeds of the last seeded reset
+        obs, info = self.venv.reset(seed=seeds if seeded else None, options=options or None)
         self.reset_infos = self._split(info)
         self._reset_seeds()
         self._reset_options()
@@ -158,7 +162,10 @@ class LevelVecEnv(VecEnvWrapper):
         include_time: bool = False, **level_kwargs: Any,
     ) -> None:  # fmt: skip
         options = ObservationOptions(ekf_estimate, frame_stack, include_time)
-        self.level = ActionLevel(level, venv.system, venv.control_hz, options, **level_kwargs)
+        try:
+            self.level = ActionLevel(level, venv.system, venv.control_hz, options, **level_kwargs)
+        except TypeError as exc:
+            raise ValueError(f"the {level} level does not take {sorted(level_kwargs)}: {exc}") from None
         self.layout = self.level.layout
         super().__init__(venv, self.level.observation_space(), self.level.action_space())
 

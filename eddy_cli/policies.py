@@ -37,6 +37,11 @@ def resolve_policy(name: str, system: Any, strategy: str = "min-delta", trajecto
     from agents.trained_policy import load_policy  # numpy only; the .zip path imports SB3 and torch itself
 
     try:
-        return load_policy(path, trajectory=trajectory)  # bound to the env by its spec (check_spec) before any step
+        policy = load_policy(path, trajectory=trajectory)  # bound to the env by its spec (check_spec) before any step
     except ImportError as exc:
         raise ValueError(f"cannot load {name!r}: trained models need the 'rl' extra ({exc})") from None
+    if path.suffix == ".zip":
+        import torch
+
+        torch.set_num_threads(1)  # this process only runs small networks: one thread is the fastest
+    return policy

@@ -52,6 +52,8 @@ def test_a_short_run_writes_a_model_that_loads_and_evaluates(trained: dict[str, 
     meta = json.loads((run / "model.json").read_text())
     assert set(METADATA_KEYS) <= set(meta) and meta["action_level"] == level
     assert meta["training"]["steps"] == 512 and meta["training"]["seed"] == 1
+    assert meta["training"]["trial_seeds"] == [10**9 + 10**4, 10**9 + 10**4 + 3]  # not SB3's 1, 2, ...
+    assert (run / "best.zip").is_file() and load_policy(run / "best.zip").metadata["action_level"] == level
     rows = (run / "evaluations.csv").read_text().splitlines()
     assert len(rows) == 1 + 2  # the periodic evaluation at 256 steps and the final one
     policy = load_policy(run / "model.zip", trajectory="hold")
@@ -227,3 +229,51 @@ def load_policy_layout_size() -> int:
                             "EddySphere-5coil-v0", "ppo", None, "MlpPolicy")  # fmt: skip
     wrapped = LevelWrapper(gym.make("EddySphere-5coil-v0"), cfg.level, **cfg.options.to_dict(), **cfg.level_kwargs)
     return wrapped.observation_space.shape[0]
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "tqc", "recurrent-ppo"])
+def test_every_shipped_algorithm_config_trains_briefly(algo: str, tmp_path: Path) -> None:
+    if algo in ("tqc", "recurrent-ppo"):
+        pytest.importorskip("sb3_contrib")
+    tiny = ["n_envs=2", "env_kwargs.trajectory_kwargs.duration=8.0", "policy_kwargs.net_arch=[16,16]"]
+    if algo == "recurrent-ppo":
+        tiny += ["n_steps=32", "batch_size=64", "n_epochs=1", "policy_kwargs.lstm_hidden_size=8"]
+    else:
+        tiny += ["learning_starts=16", "buffer_size=1000", "batch_size=16", "gradient_steps=1"]
+    meta = train(algo, action="residual", timesteps=64, seed=0, out=tmp_path, overrides=tiny, eval_every=0,
+                 eval_trials=1, checkpoint_every=0, progress=False, log=lambda _: None)  # fmt: skip
+    assert meta["algorithm"] == algo and meta["training"]["steps"] >= 64
+    policy = load_policy(tmp_path / "model.zip", trajectory="hold")
+    onnx = None
+    if algo != "recurrent-ppo":
+        pytest.importorskip("onnxruntime")
+        from agents.onnx_export import export_policy
+
+        export_policy(tmp_path / "model.zip", tmp_path / "model.onnx")  # the off-policy actors export too
+        onnx = load_policy(tmp_path / "model.onnx", trajectory="hold")
+    env = gym.make("EddySphere-5coil-v0", **HOLD)
+    obs, _ = env.reset(seed=0)
+    for k in range(5):
+        a, _ = policy.predict(obs, episode_start=k == 0)
+        assert a.shape == (5,) and np.all(np.abs(a) <= 1)
+        if onnx is not None:
+            np.testing.assert_allclose(onnx.predict(obs, episode_start=k == 0)[0], a, atol=1e-5)
+        obs, *_ = env.step(a)
+
+
+def test_the_cli_choices_are_the_library_lists() -> None:
+    from agents.action_levels import ACTION_LEVELS
+    from agents.algorithms import ALGORITHMS
+    from agents.train import ENV_IDS
+    from eddy_cli.agents_commands import ACTION_CHOICES, ALGO_CHOICES, ENV_CHOICES
+
+    assert ALGO_CHOICES == tuple(ALGORITHMS) and ACTION_CHOICES == ACTION_LEVELS and ENV_CHOICES == ENV_IDS
+
+
+def test_bad_hyperparameters_and_wrapper_arguments_are_value_errors(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="ppo does not take these hyperparameters"):
+        train("ppo", action="residual", timesteps=64, out=tmp_path / "a", overrides=[*TINY, "n_step=64"],
+              eval_every=0, progress=False, log=lambda _: None)  # fmt: skip
+    with pytest.raises(ValueError, match="the residual level does not take"):
+        train("ppo", action="residual", timesteps=64, out=tmp_path / "b", progress=False, log=lambda _: None,
+              overrides=[*TINY, "env_wrapper=[{agents.action_levels.ResidualAction: {gain: 2}}]"])  # fmt: skip

@@ -33,8 +33,8 @@ def test_models_are_shipped_with_metadata_and_curves() -> None:
 @pytest.mark.parametrize("path", MODELS, ids=[p.stem for p in MODELS])
 def test_a_shipped_model_reproduces_its_recorded_results(path: Path) -> None:
     meta = json.loads(path.with_suffix(".json").read_text())
-    policy = load_policy(path, trajectory="cube")
     for rec in meta["results"]:
+        policy = load_policy(path, trajectory=rec["trajectory"])
         ev = evaluate(
             policy, system=meta["system"], trajectory=rec["trajectory"], trials=CHECKED_TRIALS, seed=rec["seed"],
             env_kwargs={"randomize": rec["randomize"]}, progress=False, keep_telemetry=False,

@@ -1,6 +1,6 @@
 # td3 at the currents level: the env's own action: the agent learns the force inversion itself.
-# Trained on random 30 s paths under the wide randomization (where the fixed baseline loses
-# trials in the first seconds); rewards and observations normalised (VecNormalize).
+# Trained on random 30 s paths under the default randomization (the nominal plant with its
+# trial variation: the condition the paper's controller is tuned for); rewards and observations normalised (VecNormalize).
 # rl-baselines3-zoo format, keyed by env id:
 #   eddy-gym train --algo td3 --action currents --out DIR
 #   rl_zoo3 train --algo td3 --env EddySphere-5coil-v0 --gym-packages eddy_gym -conf agents/hyperparams/td3-currents.yml
@@ -12,7 +12,7 @@ EddySphere-5coil-v0: &config
   env_kwargs:
     trajectory: random
     trajectory_kwargs: {duration: 30.0}
-    randomize: wide
+    randomize: default
   env_wrapper:
     - agents.action_levels.CurrentsAction: {ekf_estimate: true}
   buffer_size: 300000
