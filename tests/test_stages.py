@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -208,3 +209,23 @@ def test_a_start_no_camera_saw_begins_where_the_sample_was_put_not_at_its_true_p
     assert not np.allclose(info["position"], start, atol=1e-4)  # the true start is a few mm off
     np.testing.assert_array_equal(info["measurement"], start)
     assert np.isnan(info["camera_measurement"]).all()
+
+
+@pytest.mark.parametrize("horizon", [100.0, 7.0, math.inf])
+def test_a_loss_charges_the_error_cap_for_at_most_the_loss_horizon(horizon: float) -> None:
+    sim = EddySimulation("5coil", reward={"loss_horizon": horizon})
+    sim.reset(np.ones(1, bool), [np.random.default_rng(0)])
+    cmd = np.zeros(5)
+    for k, remaining in ((sim.max_steps - 3, 3), (10, sim.max_steps - 10)):
+        sim.k[0] = k
+        ref = sim.pos[0].copy()  # zero tracking error: the reward is the loss term alone
+        got = stages.score(0, sim.plant, ref, cmd, cmd, True, sim.const)
+        assert got == pytest.approx(-(100.0 + 10.0 * min(remaining, horizon)))
+        want = sim.reward_weights.reward(
+            np.zeros(1), cmd[None], cmd[None], np.ones(1, bool), np.array([remaining]), 100.0
+        )
+        assert got == pytest.approx(want[0])
+    with pytest.raises(ValueError, match="loss_horizon must be >= 0"):
+        RewardWeights(loss_horizon=-1.0)
+    with pytest.raises(ValueError, match=r"unknown reward weights \['bonus'\]"):
+        EddySimulation("5coil", reward={"bonus": 1.0})
