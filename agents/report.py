@@ -69,7 +69,8 @@ def compare(
         per_model[path.stem] = {
             "summary": summary,
             "rmse_per_trial": _per_trial(summary),
-            "steps": meta.get("training", {}).get("steps"),
+            "steps": meta.get("selection", {}).get("steps", meta.get("training", {}).get("steps")),
+            "trained_steps": meta.get("training", {}).get("steps"),
             "wall_s": meta.get("training", {}).get("wall_s"),
         }
         groups[group_name(path)].append(path.stem)
@@ -103,6 +104,7 @@ def compare(
                 "paired_t_p": p,
                 "pairs": len(pairs_a),
                 "steps": [per_model[m]["steps"] for m in members],
+                "trained_steps": [per_model[m]["trained_steps"] for m in members],
                 "wall_s": [per_model[m]["wall_s"] for m in members],
             }
         )
@@ -159,7 +161,7 @@ def markdown(result: dict[str, Any]) -> str:
         f"Cube, randomize={r}, seeds {result['seeds'][0]}-{result['seeds'][1]}; baseline pid-sqp min-delta: "
         f"RMSE {_fmt(result['baseline']['rmse_mm']['mean'])} mm, lost {result['baseline']['lost_trials']}\n\n"
         "| agent | training seeds | lost per seed (baseline) | RMSE on trials both finish, mm (baseline) | ratio | "
-        "paired t-test p (pairs) | steps | wall time per seed (s) |\n|---|---|---|---|---|---|---|---|\n"
+        "paired t-test p (pairs) | steps of the model (trained) | training wall time per seed (s) |\n|---|---|---|---|---|---|---|---|\n"
     )
     lines = []
     for row in result["rows"]:
@@ -167,7 +169,8 @@ def markdown(result: dict[str, Any]) -> str:
         lines.append(
             f"| {row['agent']} | {row['training_seeds']} | {', '.join(map(str, row['lost']))} ({row['baseline_lost']}) | "
             f"{_fmt(rm['mean'])} +- {_fmt(rm['std'])} ({_fmt(row['baseline_rmse_both_mm'])}) | {_fmt(row['ratio'], 2)} | "
-            f"{_fmt(row['paired_t_p'], 4)} ({row['pairs']}) | {', '.join(str(s) for s in row['steps'])} | "
+            f"{_fmt(row['paired_t_p'], 4)} ({row['pairs']}) | {', '.join(f'{a // 1000}k' for a in row['steps'])} "
+            f"({', '.join(f'{b // 1000}k' for b in row['trained_steps'])}) | "
             f"{', '.join(_fmt(w, 0) for w in row['wall_s'])} |"
         )
     return head + "\n".join(lines) + "\n"
