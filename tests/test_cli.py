@@ -109,7 +109,8 @@ def test_islands_prints_the_table_of_the_islands_found(capsys: pytest.CaptureFix
     [
         (["evaluate", "--system", "6coil"], "unknown coil system '6coil'"),
         (["evaluate", "--strategy", "fastest"], "invalid choice: 'fastest'"),
-        (["evaluate", "--policy", "models/none.zip"], "unknown policy 'models/none.zip'"),
+        (["evaluate", "--policy", "models/none.zip"], "model file 'models/none.zip' does not exist"),
+        (["evaluate", "--policy", "pid"], "unknown policy 'pid'"),
         (["evaluate", "--trials", "-2"], "--trials must be in [1, 10000], got -2"),
         (["evaluate", "--trials", "100001"], "--trials must be in [1, 10000], got 100001"),
         (["evaluate", "--seed", "-1"], "--seed: must be an integer >= 0, got '-1'"),

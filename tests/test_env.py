@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import gymnasium as gym
@@ -174,18 +175,28 @@ def test_reward_is_tracking_error_and_penalties() -> None:
     assert r == pytest.approx(expected, rel=1e-9)
 
 
-def test_losing_is_never_cheaper_than_finishing() -> None:
-    env = gym.make("EddySphere-5coil-v0")
+@pytest.mark.parametrize("horizon", [None, math.inf])
+def test_losing_is_never_cheaper_than_finishing(horizon: float | None) -> None:
+    """Default horizon: discounted at 0.99, losing costs more than the error cap held to the end;
+    ``loss_horizon=inf``: also undiscounted."""
+    kwargs = {} if horizon is None else {"reward": {"loss_horizon": horizon}}
+    env = gym.make("EddySphere-5coil-v0", **kwargs)
     env.reset(seed=0)
-    total, steps = 0.0, 0
+    rewards = []
     while True:
         _, r, terminated, truncated, _ = env.step(np.zeros(5, np.float32))
-        total += r
-        steps += 1
+        rewards.append(r)
         if terminated or truncated:
             break
     assert terminated
-    assert total < -10.0 * (3270 - steps)  # worse than finishing with the capped error every step
+    steps, gamma = len(rewards), 0.99
+    remaining = 3270 - steps + 1
+    # at the loss: its cost beats holding the cap for every remaining update, discounted at 0.99
+    assert rewards[-1] < -10.0 * sum(gamma**k for k in range(remaining))
+    if horizon == math.inf:
+        assert sum(rewards) < -10.0 * (3270 - steps)  # undiscounted too
+    else:
+        assert rewards[-1] >= -(100 + 10 * 100 + 10)  # a loss costs at most 1100 plus the step's tracking
 
 
 def test_truncated_at_the_end_of_the_trajectory() -> None:
