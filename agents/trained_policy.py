@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.action_levels import ACTION_LEVELS, ActionLevel, ObservationOptions
+from baselines.policies import BatchedPolicy
 from eddy_gym.policy import EnvSpec
 
 __all__ = [
@@ -141,94 +142,56 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
     return check_metadata(meta, str(meta_path))
 
 
-class TrainedPolicy:
+class TrainedPolicy(BatchedPolicy):
     """A trained network behind its action level, as an eddy-gym policy.
+
+    The batch bookkeeping (a fixed batch size, rows restarted only when told) is the baselines'
+    :class:`~baselines.policies.BatchedPolicy`; here a batch goes through the level, the
+    normalisation and the network.
 
     :param actor: the network (:class:`Actor`)
     :param metadata: the model's metadata (:data:`METADATA_KEYS`)
     :param trajectory: the trajectory a ``residual`` model with the ``reference`` strategy plans for
     """
 
-    supports_batch = True
-
     def __init__(self, actor: Actor, metadata: Mapping[str, Any], trajectory: Any = "random") -> None:
-        self.metadata = check_metadata(metadata, "model")
-        self.actor = actor
-        self.spec = EnvSpec.from_dict(self.metadata["env_spec"])
-        self.level = ActionLevel(
-            self.metadata["action_level"],
-            self.metadata["system"],
-            self.spec.control_hz,
-            ObservationOptions(**self.metadata["observation"]),
+        meta = check_metadata(metadata, "model")
+        described = EnvSpec.from_dict(meta["env_spec"])
+        level = ActionLevel(
+            meta["action_level"],
+            meta["system"],
+            described.control_hz,
+            ObservationOptions(**meta["observation"]),
             trajectory=trajectory,
-            **self.metadata["level_kwargs"],
+            **meta["level_kwargs"],
         )
-        own = EnvSpec.from_parts(self.spec.system, self.level.env_layout, self.spec.control_hz)
-        diff = self.spec.mismatch(own)
+        super().__init__(level.system, described.control_hz)
+        diff = described.mismatch(self.spec)
         if diff is not None:
             raise ModelFileError(f"model metadata names {diff}, the system's own layout: the file is inconsistent")
-        self.normalizer = ObservationNormalizer.from_dict(self.metadata["normalization"], self.level.observation_size)
-        for what, own, described in (
-            ("observation", getattr(actor, "observation_size", None), self.level.observation_size),
-            ("action", getattr(actor, "action_size", None), self.level.action_size),
+        self.metadata, self.actor, self.level = meta, actor, level
+        self.normalizer = ObservationNormalizer.from_dict(meta["normalization"], level.observation_size)
+        for what, own, size in (
+            ("observation", getattr(actor, "observation_size", None), level.observation_size),
+            ("action", getattr(actor, "action_size", None), level.action_size),
         ):
-            if own is not None and own != described:
+            if own is not None and own != size:
                 raise ModelFileError(
-                    f"the network has {own} {what} entries, but its metadata describes {described}: "
+                    f"the network has {own} {what} entries, but its metadata describes {size}: "
                     "model and metadata do not belong together"
                 )
-        self._n_rows = 0
-        self._pending = np.zeros(0, dtype=bool)
 
     @property
     def name(self) -> str:
         return f"{self.metadata['algorithm']}-{self.metadata['action_level']}"
 
-    def reset(self, mask: NDArray[np.bool_] | None = None) -> None:
-        """Restart every row (``mask`` None) or the rows in ``mask`` at their next observation."""
-        if mask is None:
-            self._n_rows = 0
-            self._pending = np.zeros(0, dtype=bool)
-            self.level.reset()
-            return
-        m = np.asarray(mask, dtype=bool).reshape(-1)
-        if m.shape != self._pending.shape:
-            raise ValueError(f"reset mask has {m.size} rows; the policy holds {self._n_rows}")
-        self._pending |= m
+    def _new_rows(self, n: int) -> None:
+        self.level.reset()
 
-    def predict(
-        self,
-        observation: NDArray[np.floating],
-        state: Any = None,
-        episode_start: NDArray[np.bool_] | bool | None = None,
-        deterministic: bool = True,
-    ) -> tuple[NDArray[np.float32], Any]:
-        """Normalised currents (N, n) for env observations (N, D) or (D,)."""
-        obs = np.asarray(observation, dtype=np.float32)
-        single = obs.ndim == 1
-        batch = obs[None] if single else obs
-        size = self.level.env_layout.size
-        if batch.ndim != 2 or batch.shape[1] != size:
-            raise ValueError(f"observation must have {size} entries ({self.spec.system}), got shape {obs.shape}")
-        if not np.all(np.isfinite(batch)):
-            raise ValueError("observation contains NaN or inf")
-        n = len(batch)
-        starts = (
-            np.zeros(n, dtype=bool)
-            if episode_start is None
-            else np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (n,)).copy()
-        )
-        if n != self._n_rows:
-            if self._n_rows and not starts.all():
-                raise ValueError(f"batch of {n} observations, but the policy holds {self._n_rows} rows: call reset()")
-            self._n_rows, self._pending = n, np.ones(n, dtype=bool)
-            self.level.reset()
-        starts |= self._pending
-        self._pending[:] = False
-        agent_obs = self.normalizer(self.level.observe(batch, starts))
-        action = np.asarray(self.actor(agent_obs, starts), dtype=np.float32).reshape(n, self.level.action_size)
-        out = self.level.actions(action)
-        return (out[0] if single else out), state
+    def _act(self, batch: NDArray[np.float64], restart: NDArray[np.bool_]) -> NDArray[np.float32]:
+        agent_obs = self.normalizer(self.level.observe(batch, restart))
+        action = np.asarray(self.actor(agent_obs, restart), dtype=np.float32).reshape(len(batch), -1)
+        return self.level.actions(action)
 
     def position_estimate(self) -> NDArray[np.float64] | None:
         """The baseline EKF's position estimate (N, 3) (m), where the level runs one."""

@@ -284,6 +284,8 @@ class PidSqpPolicy(BatchedPolicy):
             self.initial_currents(self.trajectory.start)
         self.compiled = bool(compiled)
         self._rows: NDArray[np.void] | None = None
+        self._batch: NDArray[np.float64] | None = None  # the batch of the last request(), until allocate()
+        self._decoded_rows: list[dict[str, NDArray[np.float64]]] = []
         if self.compiled:
             self._settings, self._model_rec, self._template = self._compiled_settings()
 
@@ -372,7 +374,7 @@ class PidSqpPolicy(BatchedPolicy):
 
     def allocate(self, extra_force: NDArray[np.floating]) -> NDArray[np.float32]:
         """Actions (N, n) allocating each row's last request plus ``extra_force`` (N, 3) (N)."""
-        batch = getattr(self, "_batch", None)
+        batch = self._batch
         if batch is None:
             raise RuntimeError("allocate() needs a request() first")
         extra = np.asarray(extra_force, dtype=np.float64).reshape(len(batch), 3)
