@@ -8,7 +8,6 @@ metadata entry :data:`METADATA_KEY` (JSON).
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -39,9 +38,13 @@ def _session(path: Path) -> Any:
 
 def onnx_metadata(path: Path) -> dict[str, Any]:
     """The eddy-gym metadata embedded in an ONNX file."""
+    return _embedded_metadata(_session(path), path)
+
+
+def _embedded_metadata(session: Any, path: Path) -> dict[str, Any]:
     from agents.trained_policy import ModelFileError
 
-    props = _session(path).get_modelmeta().custom_metadata_map
+    props = session.get_modelmeta().custom_metadata_map
     if METADATA_KEY not in props:
         raise ModelFileError(f"{str(path)!r} carries no eddy-gym metadata: export it with eddy-gym export-policy")
     try:
@@ -53,8 +56,10 @@ def onnx_metadata(path: Path) -> dict[str, Any]:
 class OnnxActor:
     """Runs the ONNX network on a batch of agent observations (already raw: it normalises itself)."""
 
-    def __init__(self, path: Path, metadata: Mapping[str, Any]) -> None:
+    def __init__(self, path: Path) -> None:
         self.session = _session(path)
+        self.metadata = _embedded_metadata(self.session, path)
+        """The eddy-gym metadata the file carries (unchecked: see :func:`agents.trained_policy.check_metadata`)."""
         inp = self.session.get_inputs()[0]
         self._input = inp.name
         self.observation_size = int(inp.shape[-1])

@@ -208,8 +208,7 @@ def train(
         env.close()
         raise ValueError(f"{algo} does not take these hyperparameters: {exc}") from None
     # SB3 seeds the env with the run seed itself (trials s, s+1, ...): give the trials their own seeds
-    env.seed(train_seed(seed))
-    env.reset()
+    env.seed(train_seed(seed))  # applied at the reset that learn() starts with
     rows: list[dict[str, Any]] = []
     history: list[tuple[int, float]] = []  # (env steps, training episode return)
     last_summary: list[dict[str, Any]] = []
@@ -234,7 +233,7 @@ def train(
             best[:] = [score]
             model.save(run / "best.zip")
             best_meta = {**meta, "selected_at": {"steps": steps, "rmse_mm": row["rmse_mm"], "lost": row["lost"]}}
-            (run / "best.json").write_text(json.dumps(best_meta, indent=1, default=_json_default))
+            _write_json(run / "best.json", best_meta)
         _write_rows(run / "evaluations.csv", rows)
         log(f"steps {steps}: cube RMSE {_mm(row['rmse_mm'])} mm, lost {row['lost']}/{eval_trials}")
         return summary
@@ -279,8 +278,8 @@ def train(
         if cfg.normalize is not None:
             env.save(str(run / "interrupted-vecnormalize.pkl"))
         note = {**model_metadata(cfg, spec, level_env.level, _normalizer(env)), "interrupted_at": model.num_timesteps}
-        (run / "interrupted.json").write_text(json.dumps(note, indent=1, default=_json_default))
-        _write_rows(run / "episodes.csv", [{"steps": s, "return": r} for s, r in history], ["steps", "return"])
+        _write_json(run / "interrupted.json", note)
+        _write_episodes(run, history)
         env.close()
         raise
     wall = time.perf_counter() - t0
@@ -310,9 +309,9 @@ def train(
             },
         }
     )
-    (run / "model.json").write_text(json.dumps(meta, indent=1, default=_json_default))
+    _write_json(run / "model.json", meta)
     _curve(run, rows, history)
-    _write_rows(run / "episodes.csv", [{"steps": s, "return": r} for s, r in history], ["steps", "return"])
+    _write_episodes(run, history)
     env.close()
     return meta
 
@@ -330,6 +329,15 @@ def _find_level_env(env: Any) -> Any:
     while not isinstance(obj, LevelVecEnv):
         obj = obj.venv
     return obj
+
+
+def _write_json(path: Path, doc: dict[str, Any]) -> None:
+    path.write_text(json.dumps(doc, indent=1, default=_json_default))
+
+
+def _write_episodes(run: Path, history: list[tuple[int, float]]) -> None:
+    """``episodes.csv``: each training episode's return, by the env step it ended at."""
+    _write_rows(run / "episodes.csv", [{"steps": s, "return": r} for s, r in history], ["steps", "return"])
 
 
 def _json_default(o: Any) -> Any:

@@ -15,7 +15,7 @@ torch (the ONNX path runs without it).
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -205,12 +205,18 @@ def load_policy(path: str | Path, trajectory: Any = "random") -> TrainedPolicy:
     :raises ModelFileError: missing, corrupt or incomplete file (a one-line message)
     """
     p = Path(path)
-    meta = read_metadata(p)
-    factory: Callable[[Path, Mapping[str, Any]], Actor]
     if p.suffix == ".onnx":
-        from agents.onnx_actor import OnnxActor as factory
+        from agents.onnx_actor import OnnxActor
+
+        if not p.is_file():
+            raise ModelFileError(f"model file {str(p)!r} does not exist")
+        actor: Actor = OnnxActor(p)  # one session: the network and its embedded metadata
+        meta = check_metadata(actor.metadata, str(p))
     elif p.suffix == ".zip":
-        from agents.sb3_actor import Sb3Actor as factory
+        from agents.sb3_actor import Sb3Actor
+
+        meta = read_metadata(p)
+        actor = Sb3Actor(p, meta)
     else:
         raise ModelFileError(f"model file {str(p)!r}: expected a .zip (Stable-Baselines3) or .onnx file")
-    return TrainedPolicy(factory(p, meta), meta, trajectory=trajectory)
+    return TrainedPolicy(actor, meta, trajectory=trajectory)

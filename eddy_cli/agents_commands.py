@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +28,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         from agents.train import train
     except ImportError as exc:
         raise CliError(f"training needs the 'rl' extra (pip install 'eddy-gym[rl]'): {exc}") from None
-    command = ["eddy-gym", *sys.argv[1:]] if sys.argv and "train" in sys.argv else None
+    command = ["eddy-gym", *args.argv] if getattr(args, "argv", None) else None
     try:
         meta = train(
             args.algo, args.env, args.action, args.timesteps, args.seed, out, args.config, args.set or (),

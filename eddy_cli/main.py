@@ -502,6 +502,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # the command as typed, for run records
     prefix = f"eddy-gym {args.command}"
     try:
         return _run(args)
