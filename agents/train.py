@@ -208,7 +208,10 @@ def train(
         env.close()
         raise ValueError(f"{algo} does not take these hyperparameters: {exc}") from None
     # SB3 seeds the env with the run seed itself (trials s, s+1, ...): give the trials their own seeds
-    env.seed(train_seed(seed))  # applied at the reset that learn() starts with
+    env.seed(train_seed(seed))
+    # learn() resets once more; this seeded reset stays so the shipped models' recorded commands
+    # reproduce them (dropping it shifts every training episode by one draw)
+    env.reset()
     rows: list[dict[str, Any]] = []
     history: list[tuple[int, float]] = []  # (env steps, training episode return)
     last_summary: list[dict[str, Any]] = []
