@@ -473,6 +473,9 @@ def build_parser() -> argparse.ArgumentParser:
     from eddy_cli.agents_commands import add_agent_commands
 
     add_agent_commands(sub)
+    from eddy_cli.hardware_commands import add_hardware_commands
+
+    add_hardware_commands(sub)
     return parser
 
 

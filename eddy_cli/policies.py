@@ -7,9 +7,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from baselines import STRATEGIES, OpenLoopPolicy, PidSqpPolicy
+import numpy as np
 
-__all__ = ["resolve_policy", "POLICY_NAMES"]
+from baselines import STRATEGIES, OpenLoopPolicy, PidSqpPolicy
+from eddy_gym.trajectories import hold
+
+__all__ = ["resolve_policy", "start_currents", "POLICY_NAMES"]
 
 POLICY_NAMES = ("pid-sqp", "open-loop")
 
@@ -45,3 +48,10 @@ def resolve_policy(name: str, system: Any, strategy: str = "min-delta", trajecto
 
         torch.set_num_threads(1)  # this process only runs small networks: one thread is the fastest
     return policy
+
+
+def start_currents(system: Any, start: Any) -> np.ndarray:
+    """The open-loop stable currents (A) that hold the nominal sample at ``start`` (m): what the
+    hardware bridge (and the paper's rig) applies until the sample is detected steadily."""
+    plan = OpenLoopPolicy(system, trajectory=hold(system.workspace, np.asarray(start, dtype=float))).plan
+    return plan.at(0.0)

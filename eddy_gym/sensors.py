@@ -11,6 +11,7 @@ Camera file (YAML, a contract)::
         width: 640           # px
         height: 480
         projection: [[...4], [...4], [...4]]   # 3 x 4, world (m) -> homogeneous pixels
+        distortion: [k1, k2, p1, p2, k3]      # optional: OpenCV lens coefficients (the bridge undistorts)
 
 Pixels follow the OpenCV convention: u to the right, v down, origin at the top-left pixel.
 """
@@ -48,6 +49,9 @@ class PinholeCamera:
     :param width: image width (px)
     :param height: image height (px)
     :param source: where the bridge reads frames from (OpenCV index, file or URL)
+    :param distortion: OpenCV lens coefficients (k1, k2, p1, p2[, k3, ...]) of the raw image; empty: none.
+        The projection maps to undistorted pixels; the bridge undistorts its detections before
+        triangulating (the simulator's cameras have none)
     """
 
     name: str
@@ -55,6 +59,7 @@ class PinholeCamera:
     width: int
     height: int
     source: str | int = ""
+    distortion: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         p = np.asarray(self.projection, dtype=float)
@@ -62,7 +67,13 @@ class PinholeCamera:
             raise ValueError(f"camera {self.name!r}: projection must be a finite 3 x 4 matrix, got shape {p.shape}")
         if int(self.width) <= 0 or int(self.height) <= 0:
             raise ValueError(f"camera {self.name!r}: width and height must be > 0 px, got {self.width} x {self.height}")
+        d = tuple(float(x) for x in self.distortion)
+        if len(d) not in (0, 4, 5, 8, 12, 14) or not all(np.isfinite(d)):
+            raise ValueError(
+                f"camera {self.name!r}: distortion must be 4, 5, 8, 12 or 14 finite OpenCV coefficients, got {list(d)}"
+            )
         object.__setattr__(self, "projection", p)
+        object.__setattr__(self, "distortion", d)
 
     @classmethod
     def look_at(
@@ -258,11 +269,21 @@ def load_cameras(path: str | Path) -> list[PinholeCamera]:
         p = np.asarray(entry["projection"], dtype=float) if _is_matrix(entry["projection"]) else None
         if p is None or p.shape != (3, 4) or not np.all(np.isfinite(p)):
             raise _fail(origin, f"{key}.projection", "expected a finite 3 x 4 matrix")
+        dist = entry.get("distortion", [])
+        if not isinstance(dist, list) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in dist):
+            raise _fail(origin, f"{key}.distortion", "expected a list of numbers (OpenCV lens coefficients)")
         try:
             cams.append(
-                PinholeCamera(str(entry["name"]), p, int(entry["width"]), int(entry["height"]), entry.get("source", ""))
+                PinholeCamera(
+                    str(entry["name"]),
+                    p,
+                    int(entry["width"]),
+                    int(entry["height"]),
+                    entry.get("source", ""),
+                    tuple(dist),
+                )
             )
-        except ValueError as exc:
+        except (ValueError, TypeError) as exc:
             raise _fail(origin, key, str(exc)) from None
     return cams
 
@@ -273,8 +294,8 @@ def _is_matrix(value: Any) -> bool:
     )
 
 
-def save_cameras(cameras: Sequence[PinholeCamera], path: str | Path) -> Path:
-    """Write a camera file."""
+def save_cameras(cameras: Sequence[PinholeCamera], path: str | Path, extra: dict[str, Any] | None = None) -> Path:
+    """Write a camera file atomically; ``extra`` adds top-level keys (the emulator's ``driver`` URL)."""
     doc = {
         "cameras": [
             {
@@ -283,12 +304,16 @@ def save_cameras(cameras: Sequence[PinholeCamera], path: str | Path) -> Path:
                 "width": int(c.width),
                 "height": int(c.height),
                 "projection": c.projection.tolist(),
+                **({"distortion": list(c.distortion)} if c.distortion else {}),
             }
             for c in cameras
-        ]
+        ],
+        **dict(extra or {}),
     }
     path = Path(path)
-    path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    tmp.replace(path)  # atomic: a reader (or a process waiting for the file) never sees half of it
     return path
 
 

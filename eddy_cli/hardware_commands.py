@@ -1,0 +1,353 @@
+"""``eddy-gym rollout``, ``eddy-gym emulate`` and ``eddy-gym calibrate-camera``: the hardware bridge's commands.
+
+Millimetres at this edge only for calibration points; everything else is SI (s, A, A/s).
+A rollout that stops on a fault exits 1 with one line saying why; a signal exits 128 + its
+number; bad arguments exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import importlib
+import math
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["add_hardware_commands"]
+
+EXIT_FAULT = 1
+
+
+def _main() -> Any:
+    """The ``eddy_cli.main`` module (imported late: it imports this one)."""
+    return importlib.import_module("eddy_cli.main")
+
+
+def _hardware_imports() -> None:
+    try:
+        import cv2  # noqa: F401
+    except ImportError as exc:
+        raise _main().CliError(
+            f"the hardware bridge needs the 'hardware' extra (pip install 'eddy-gym[hardware]'): {exc}"
+        ) from None
+
+
+def _trajectory(system: Any, name: str) -> Any:
+    from eddy_gym.trajectories import make_trajectory
+
+    return make_trajectory(name, system.workspace)
+
+
+def cmd_rollout(args: argparse.Namespace) -> int:
+    m = _main()
+    CliError = m.CliError
+    _hardware_imports()
+    from eddy_cli.policies import resolve_policy, start_currents
+    from eddy_gym.policy import EnvSpec, check_spec
+    from eddy_gym.sensors import load_cameras
+    from hardware_bridge.cameras import CameraError, CameraStream
+    from hardware_bridge.driver import CoilDriver, DriverError
+    from hardware_bridge.localization import Localizer
+    from hardware_bridge.runner import RigSystem, Rollout, RolloutConfig
+    from hardware_bridge.safety import SafetyLimits
+    from hardware_bridge.telemetry_log import TelemetryWriter
+    from hardware_bridge.transport import TransportError, open_transport, parse_driver_url
+
+    system = m._system(args.system)
+    if system.workspace is None:
+        raise CliError(f"system {system.name!r} has no workspace")
+    try:
+        address = parse_driver_url(args.driver)
+        cameras = load_cameras(args.cameras)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    if not address.is_loopback and not args.confirm_hardware and not args.dry_run:
+        raise CliError(
+            f"--driver {address} is not on this machine: real coils will be energised; "
+            "pass --confirm-hardware to arm it (or --dry-run to check the setup without current)"
+        )
+    log = Path(args.log)
+    if log.exists() and not args.overwrite:
+        raise CliError(f"--log {str(log)!r} exists: pass --overwrite to replace it")
+    try:
+        safety = SafetyLimits(system.current_limit, args.slew_limit, args.thermal_continuous, args.thermal_budget)
+        traj = _trajectory(system, args.trajectory)
+        config = RolloutConfig(
+            control_hz=args.control_hz,
+            duration=args.duration,
+            hold_currents=None,
+            hold_timeout=args.hold_timeout,
+            lost_timeout=args.lost_timeout,
+            dry_run=args.dry_run,
+            safety=safety,
+        )
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    m._compile_notice()
+    t_start = time.perf_counter()
+    rig = RigSystem.of(system)
+    spec = EnvSpec.from_parts(system.name, rig.layout, args.control_hz)
+    try:
+        policy = resolve_policy(args.policy, system, args.strategy, args.trajectory)
+        check_spec(policy, spec, f"--policy {args.policy}")
+        hold = start_currents(system, traj.start)
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    config = dataclasses.replace(config, hold_currents=tuple(float(c) for c in hold))
+    streams: list[Any] = []
+    driver = None
+    try:
+        driver = CoilDriver(open_transport(address), system.n_coils, timeout=args.reply_timeout)
+        for cam in cameras:
+            streams.append(CameraStream(cam, timeout=args.camera_timeout).start())
+    except (TransportError, CameraError, DriverError) as exc:
+        for s in streams:
+            s.stop()
+        if driver is not None:
+            driver.close()
+        print(f"eddy-gym rollout: {m.terminal_safe(exc)}", file=sys.stderr)
+        return EXIT_FAULT
+    telemetry = TelemetryWriter(log, system.n_coils, len(cameras))
+    sidecar: dict[str, Any] = {
+        "kind": "eddy-gym rollout",
+        "command": ["eddy-gym", *getattr(args, "argv", [])],
+        "system": args.system,
+        "policy": args.policy,
+        "strategy": args.strategy if args.policy == "pid-sqp" else None,
+        "trajectory": args.trajectory,
+        "driver": str(address),
+        "cameras": [
+            {"name": c.name, "source": c.source, "projection": c.projection.tolist(), "distortion": list(c.distortion)}
+            for c in cameras
+        ],
+        "config": {
+            k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(config).items() if k != "safety"
+        },
+        "safety": {
+            "current_limit": safety.current_limit,
+            "slew_rate": safety.slew_rate,
+            "continuous": safety.i_cont,
+            "thermal_budget": safety.budget,
+        },
+        "units": "SI (m, s, A); t counts from the hand-over to the policy (hold rows: t < 0)",
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    telemetry.write_sidecar(sidecar)
+    rollout = Rollout(policy, spec, rig, traj, driver, streams, Localizer(cameras, system.workspace), telemetry, config)
+    with m._stop_on_signals() as stop:
+        rollout.stop_requested = lambda: stop.signum
+        sidecar["startup_s"] = time.perf_counter() - t_start
+        result = rollout.run()
+    for s in streams:
+        s.stop()
+    driver.close()
+    sidecar.update(
+        device=rollout.device, reason=result.reason, exit_code=result.exit_code, rows=result.rows, stats=result.stats
+    )
+    telemetry.write_sidecar(sidecar)
+    rmse = result.stats.get("rmse_measured_mm")
+    lat = result.stats.get("frame_to_command_s", {})
+    summary = (
+        f"{result.rows} rows in {log}"
+        + (f"; RMSE of the measured position {rmse:.3f} mm" if rmse is not None else "")
+        + (
+            f"; frame to command median {lat['median'] * 1e3:.1f} ms, p99 {lat['p99'] * 1e3:.1f} ms"
+            if lat.get("median")
+            else ""
+        )
+    )
+    if result.completed:
+        print(f"{result.reason}: {summary}")
+        return 0
+    print(
+        f"eddy-gym rollout: {m.terminal_safe(result.reason)} ({summary}; {result.stats.get('safe_state', '')})",
+        file=sys.stderr,
+    )
+    return result.exit_code
+
+
+def cmd_emulate(args: argparse.Namespace) -> int:
+    m = _main()
+    CliError = m.CliError
+    _hardware_imports()
+    from hardware_bridge.emulator import Emulator
+
+    out = Path(args.cameras_out)
+    if out.exists():
+        out.unlink()  # its appearance is the readiness signal: never leave a stale one
+    system = m._system(args.system)
+    m._compile_notice()
+    try:
+        traj = _trajectory(system, args.trajectory)
+        emu = Emulator(
+            system,
+            args.port,
+            traj,
+            args.seed,
+            args.randomize or False,
+            args.watchdog,
+            fps=args.fps,
+            camera_port=args.camera_port,
+        )
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    except OSError as exc:
+        raise CliError(f"cannot serve on 127.0.0.1 port {args.port}: {m.describe_os_error(exc)}") from None
+    done = threading.Event()
+
+    def handler(signum: int, frame: object) -> None:
+        done.set()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        emu.start()
+        emu.write_camera_file(out)
+        print(
+            f"emulating {system.name}: driver {emu.driver_url}, cameras {[c.source for c in emu.served_cameras()]}; "
+            f"camera file {out}",
+            flush=True,
+        )
+        done.wait(args.duration if args.duration else None)
+    finally:
+        emu.stop()
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+        if out.exists():
+            out.unlink()
+    c = emu.device.counters
+    print(f"emulator stopped: {c.connections} connections, {c.sets} sets, {c.trips} trips, {c.errors} bad requests")
+    return 0
+
+
+def _read_points(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    CliError = _main().CliError
+    need = ["x_mm", "y_mm", "z_mm", "u_px", "v_px"]
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as exc:
+        raise CliError(_main().describe_os_error(exc)) from None
+    if not rows or any(k not in rows[0] for k in need):
+        raise CliError(f"{path}: expected a CSV with columns {need}")
+    try:
+        table = np.array([[float(r[k]) for k in need] for r in rows])
+    except (TypeError, ValueError):
+        raise CliError(f"{path}: every {need} entry must be a number") from None
+    return table[:, :3] * 1e-3, table[:, 3:]
+
+
+def cmd_calibrate_camera(args: argparse.Namespace) -> int:
+    m = _main()
+    CliError = m.CliError
+    from eddy_gym.sensors import PinholeCamera, load_cameras, save_cameras
+    from hardware_bridge.camera_calibration import fit_projection
+
+    points, pixels = _read_points(Path(args.points))
+    try:
+        fit = fit_projection(points, pixels)
+        dist = tuple(m.parse_vector(args.distortion, None, "--distortion")) if args.distortion else ()
+        source: str | int = int(args.source) if args.source.isdigit() else args.source
+        cam = PinholeCamera(args.name, fit.projection, args.width, args.height, source, dist)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    out = Path(args.out)
+    cams = []
+    if out.exists():
+        try:
+            cams = [c for c in load_cameras(out) if c.name != args.name]
+        except ValueError as exc:
+            raise CliError(f"cannot add to {out}: {exc}") from None
+    save_cameras([*cams, cam], out)
+    print(
+        f"{args.name}: {len(points)} points, reprojection RMS {fit.rms_px:.3f} px (max {fit.max_px:.3f} px); "
+        f"wrote {out} ({len(cams) + 1} cameras)"
+    )
+    return 0
+
+
+def add_hardware_commands(sub: Any) -> None:
+    """Add ``rollout``, ``emulate`` and ``calibrate-camera`` to the ``eddy-gym`` subcommands."""
+    m = _main()
+    pos = m.positive_float
+    nonneg = m._typed(float, lambda v: math.isfinite(v) and v >= 0, "a finite number >= 0")
+
+    p = sub.add_parser("rollout", help="run a policy on the coil array and cameras (or the emulator)")
+    p.add_argument("--system", default="5coil", help="bundled name or mpem YAML path (the rig's calibration)")
+    p.add_argument("--policy", default="pid-sqp", help="pid-sqp, open-loop, or a trained model path (.zip, .onnx)")
+    p.add_argument("--strategy", default="min-delta", choices=m.STRATEGY_CHOICES, help="current reference (pid-sqp)")
+    p.add_argument("--trajectory", default="cube", choices=("cube", "hold"), help="reference trajectory")
+    p.add_argument("--duration", type=pos, default=None, help="policy run time (s; default: the trajectory's)")
+    p.add_argument("--driver", required=True, help="tcp://host:port or serial:///dev/ttyUSB0?baud=115200")
+    p.add_argument("--cameras", required=True, help="camera file (YAML)")
+    p.add_argument("--log", required=True, help="telemetry CSV (a JSON sidecar is written beside it)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --log")
+    p.add_argument("--dry-run", action="store_true", help="never arm: cameras, detection and the policy only")
+    p.add_argument("--confirm-hardware", action="store_true", help="allow arming a driver that is not on loopback")
+    p.add_argument("--control-hz", type=pos, default=30.0, help="update rate (Hz); must match the policy's")
+    p.add_argument("--hold-timeout", type=pos, default=10.0, help="longest wait for a steady detection (s)")
+    p.add_argument("--lost-timeout", type=pos, default=0.5, help="stop after this long without a position (s)")
+    p.add_argument("--camera-timeout", type=pos, default=1.0, help="a camera silent this long is lost (s)")
+    p.add_argument("--reply-timeout", type=pos, default=0.25, help="longest wait for a driver reply (s)")
+    p.add_argument("--slew-limit", type=pos, default=3000.0, help="largest commanded |dI/dt| (A/s)")
+    p.add_argument(
+        "--thermal-continuous",
+        type=pos,
+        default=None,
+        help="I^2 t: current a coil may hold (A; default 80%% of the limit)",
+    )
+    p.add_argument(
+        "--thermal-budget", type=nonneg, default=None, help="I^2 t budget above it (A^2 s; default 30 s at the limit)"
+    )
+    p.set_defaults(run=cmd_rollout)
+
+    p = sub.add_parser("emulate", help="emulate the coil driver and cameras on 127.0.0.1 (for rollout)")
+    p.add_argument("--system", default="5coil")
+    p.add_argument(
+        "--port",
+        type=m._typed(int, lambda v: 0 <= v < 65536, "a port in 0-65535"),
+        default=0,
+        help="driver TCP port (0: any free one; see the camera file's driver key)",
+    )
+    p.add_argument(
+        "--camera-port",
+        type=m._typed(int, lambda v: 0 <= v < 65536, "a port in 0-65535"),
+        default=0,
+        help="HTTP port of the camera streams (0: any)",
+    )
+    p.add_argument("--cameras-out", required=True, help="camera file to write once everything serves")
+    p.add_argument(
+        "--trajectory", default="cube", choices=("cube", "hold"), help="the sample starts at its start point"
+    )
+    p.add_argument("--seed", type=m.seed_type, default=0, help="seeds the plant's trial variation and the images")
+    p.add_argument(
+        "--randomize",
+        nargs="?",
+        const="default",
+        default=None,
+        choices=m.RANDOMIZE_CHOICES,
+        help="domain randomization",
+    )
+    p.add_argument("--watchdog", type=pos, default=0.25, help="watchdog period (s)")
+    p.add_argument("--fps", type=pos, default=30.0, help="camera frame rate (Hz)")
+    p.add_argument("--duration", type=pos, default=None, help="stop after this long (s; default: until SIGINT/SIGTERM)")
+    p.set_defaults(run=cmd_emulate)
+
+    p = sub.add_parser(
+        "calibrate-camera", help="fit a camera's projection (DLT) from known points and write the camera file"
+    )
+    p.add_argument("--points", required=True, help="CSV with columns x_mm, y_mm, z_mm, u_px, v_px (undistorted pixels)")
+    p.add_argument("--name", required=True, help="camera name (replaces an entry of that name in --out)")
+    p.add_argument("--source", default="0", help="OpenCV index, file or URL")
+    p.add_argument("--width", type=m.starts_type, default=640, help="image width (px)")
+    p.add_argument("--height", type=m.starts_type, default=480, help="image height (px)")
+    p.add_argument("--distortion", default=None, help="OpenCV lens coefficients k1,k2,p1,p2[,k3]")
+    p.add_argument("--out", required=True, help="camera file to write or add to")
+    p.set_defaults(run=cmd_calibrate_camera)

@@ -1,0 +1,142 @@
+"""Camera capture through OpenCV: one thread per camera keeps its latest frame's detection.
+
+``cv2.VideoCapture`` opens the camera file's ``source``: an index (a local camera), a file
+or a URL (the emulator serves MJPEG over HTTP).  Each :class:`CameraStream` thread reads
+frames as fast as they come, stamps each with the bridge's monotonic clock at arrival, runs
+its :class:`~hardware_bridge.detection.BlobDetector` on it, and keeps only the newest
+result, so the control loop never waits for a camera and never works on a stale backlog.
+A stream that fails to read, or delivers nothing for ``timeout`` s, reports itself lost.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+
+from eddy_gym.sensors import PinholeCamera
+from hardware_bridge.detection import BlobDetector, Detection, DetectorSettings, intrinsics_of, undistort_pixels
+
+__all__ = ["CameraStream", "FrameResult", "CameraError", "open_capture"]
+
+
+class CameraError(RuntimeError):
+    """A camera could not be opened or stopped delivering frames."""
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """One processed frame: its index (from 1), arrival time (s, ``time.monotonic``), the
+    detection (undistorted pixels) and the raw (distorted) pixels as detected."""
+
+    index: int
+    t: float
+    detection: Detection
+    raw_u: float
+    raw_v: float
+    process_s: float
+
+
+def open_capture(source: str | int, open_timeout_s: float = 3.0, read_timeout_s: float = 1.0) -> Any:
+    """A ``cv2.VideoCapture`` for an index, file or URL, with open and read timeouts where supported."""
+    src: str | int = (
+        int(source) if isinstance(source, int) or (isinstance(source, str) and source.isdigit()) else source
+    )
+    params = [
+        cv2.CAP_PROP_OPEN_TIMEOUT_MSEC,
+        int(open_timeout_s * 1000),
+        cv2.CAP_PROP_READ_TIMEOUT_MSEC,
+        int(read_timeout_s * 1000),
+    ]
+    cap = cv2.VideoCapture(src, cv2.CAP_ANY, params)
+    if not cap.isOpened():
+        raise CameraError(f"cannot open camera source {source!r}")
+    return cap
+
+
+class CameraStream:
+    """Captures and detects on one camera in a background thread.
+
+    :param camera: the calibrated camera (its ``source`` is opened; ``distortion`` undistorts detections)
+    :param settings: detector settings
+    :param timeout: no frame for this long (s) means the camera is lost
+    """
+
+    def __init__(self, camera: PinholeCamera, settings: DetectorSettings | None = None, timeout: float = 1.0) -> None:
+        self.camera = camera
+        self.detector = BlobDetector(settings)
+        self.timeout = float(timeout)
+        self._k = intrinsics_of(camera.projection) if camera.distortion else None
+        self._lock = threading.Lock()
+        self._latest: FrameResult | None = None
+        self._error: str | None = None
+        self._stop = threading.Event()
+        self._cap: Any = None
+        self._thread: threading.Thread | None = None
+        self.frames = 0
+        self.started_at = 0.0
+
+    def start(self) -> CameraStream:
+        self._cap = open_capture(self.camera.source)
+        self.started_at = time.monotonic()
+        self._thread = threading.Thread(target=self._run, name=f"camera-{self.camera.name}", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        count = 0
+        while not self._stop.is_set():
+            try:
+                ok, frame = self._cap.read()
+            except cv2.error as exc:  # pragma: no cover - backend failure
+                ok, frame = False, None
+                self._error = f"camera {self.camera.name}: read failed ({exc})"
+            t = time.monotonic()
+            if not ok or frame is None:
+                with self._lock:
+                    self._error = self._error or f"camera {self.camera.name} stopped delivering frames"
+                return
+            t0 = time.perf_counter()
+            det = self.detector.detect(frame)
+            raw_u, raw_v = det.u, det.v
+            if det.found and self._k is not None:
+                u, v = undistort_pixels([det.u, det.v], self._k, self.camera.distortion)
+                det = Detection(float(u), float(v), det.area, True)
+            count += 1
+            result = FrameResult(count, t, det, raw_u, raw_v, time.perf_counter() - t0)
+            with self._lock:
+                self._latest = result
+                self.frames = count
+
+    def latest(self) -> FrameResult | None:
+        """The newest processed frame, or None before the first."""
+        with self._lock:
+            return self._latest
+
+    def check(self, now: float | None = None) -> None:
+        """Raise :class:`CameraError` if this camera failed or delivered nothing for ``timeout`` s."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            error, latest = self._error, self._latest
+        if error:
+            raise CameraError(error)
+        last = latest.t if latest is not None else self.started_at
+        if now - last > self.timeout:
+            raise CameraError(
+                f"camera {self.camera.name} lost: no frame for {now - last:.1f} s (limit {self.timeout:g} s)"
+            )
+
+    def stop(self, join_timeout: float = 1.0) -> None:
+        """Stop the thread; the capture is released only if the thread ended (a read blocked in
+        the backend may not return; releasing under it is unsafe, so it is left to process exit)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(join_timeout)
+            if self._thread.is_alive():
+                return
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None

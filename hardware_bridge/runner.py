@@ -1,0 +1,440 @@
+"""The real-time rollout: sense, observe, predict, limit, send, log, at a fixed rate, failing safe.
+
+One :class:`Rollout` drives one run:
+
+1. **Bind.**  The policy is checked against the rig's :class:`~eddy_gym.policy.EnvSpec`
+   (:func:`~eddy_gym.policy.check_spec`); the driver's ``hello`` must report the system's
+   coil count, and a watchdog longer than two control periods.
+2. **Arm and hold.**  The driver is armed and the open-loop stable current for the start
+   point (``hold_currents``, A) is sent every update until the sample has been triangulated in
+   ``steady_updates`` consecutive updates within ``steady_tolerance`` (m) of each other.
+3. **Hand over.**  The observer restarts at that fix, the policy is reset, and from then on
+   each update builds the observation with :class:`eddy_gym.observation.Observer` (the
+   simulator's own builder), asks the policy, clips its action to [-1, 1] as the
+   environment does, converts it to currents and passes them through the
+   :class:`~hardware_bridge.safety.CurrentLimiter` before sending.
+4. **Stop.**  At the duration, or on any fault, the driver is sent zero currents and
+   disarmed, the telemetry is flushed and the reason is returned as one line.
+
+Faults that stop a run: a non-finite or wrongly shaped policy output; no fix for
+``lost_timeout`` s, or a fix closer than one sphere radius to a workspace face (the
+simulator's "lost"); a camera that stops delivering; a driver that times out, disconnects,
+answers badly, trips or reports faults; a stop request (SIGINT/SIGTERM); any exception.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from eddy_gym.metrics import SWING_WINDOW, switch_flags
+from eddy_gym.observation import ObservationLayout, Observer
+from eddy_gym.policy import EnvSpec, actions_to_currents, check_spec
+from eddy_gym.trajectories import Trajectory
+from hardware_bridge.cameras import CameraError, CameraStream
+from hardware_bridge.driver import CoilDriver, DriverError
+from hardware_bridge.localization import Fix, Localizer
+from hardware_bridge.safety import CurrentLimiter, SafetyLimits
+from hardware_bridge.telemetry_log import TelemetryWriter
+
+__all__ = ["Rollout", "RolloutConfig", "RolloutResult", "RigSystem", "EXIT_FAULT"]
+
+EXIT_FAULT = 1
+"""Exit status of a run stopped by a fault (a signal gives 128 + its number)."""
+
+
+@dataclass(frozen=True)
+class RigSystem:
+    """What the runner needs of the coil system: name, coils, current limit (A, peak), workspace (3 x 2, m)."""
+
+    name: str
+    n_coils: int
+    current_limit: float
+    workspace: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, system: Any) -> RigSystem:
+        return cls(system.name, int(system.n_coils), float(system.current_limit), np.asarray(system.workspace, float))
+
+    @property
+    def layout(self) -> ObservationLayout:
+        return ObservationLayout(self.n_coils, self.workspace.mean(axis=1), self.current_limit)
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """Settings of a run (SI units).
+
+    :param control_hz: update rate (Hz); :param duration: policy time (s; None: the trajectory's)
+    :param hold_currents: open-loop start currents (A); None holds zero (then hand-over needs a supported sample)
+    :param steady_updates: consecutive fixes that start the policy; :param steady_tolerance: their spread (m)
+    :param hold_timeout: longest wait for a steady fix after arming (s)
+    :param lost_timeout: longest time without a fix once the policy runs (s)
+    :param sample_radius: the sphere's radius (m), for the workspace-boundary check
+    :param dry_run: never arm: cameras, detection and the policy run, no current flows
+    :param safety: client-side current limits (None: the system's limit, the defaults)
+    """
+
+    control_hz: float = 30.0
+    duration: float | None = None
+    hold_currents: tuple[float, ...] | None = None
+    steady_updates: int = 15
+    steady_tolerance: float = 1e-3
+    hold_timeout: float = 10.0
+    lost_timeout: float = 0.5
+    sample_radius: float = 0.010
+    dry_run: bool = False
+    safety: SafetyLimits | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.control_hz) and 0 < self.control_hz <= 1000):
+            raise ValueError(f"control_hz must be in (0, 1000] Hz, got {self.control_hz!r}")
+        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"duration must be finite and > 0 s, got {self.duration!r}")
+        for name in ("steady_tolerance", "hold_timeout", "lost_timeout", "sample_radius"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        if int(self.steady_updates) < 1:
+            raise ValueError(f"steady_updates must be >= 1, got {self.steady_updates!r}")
+
+
+@dataclass
+class RolloutResult:
+    """How a run ended: ``reason`` (one line), ``exit_code`` (0 completed, 1 fault, 128+N signal),
+    rows written, and statistics (loop timing, RMSE of the measured position)."""
+
+    reason: str
+    exit_code: int
+    rows: int
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def completed(self) -> bool:
+        return self.exit_code == 0
+
+
+class _Stop(Exception):
+    """Ends the loop with a reason and an exit status."""
+
+    def __init__(self, reason: str, code: int = EXIT_FAULT) -> None:
+        super().__init__(reason)
+        self.code = code
+
+
+def _percentiles(values: Sequence[float]) -> dict[str, float | None]:
+    if not values:
+        return {"median": None, "p99": None, "max": None}
+    a = np.asarray(values, dtype=float)
+    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+class Rollout:
+    """One run of ``policy`` on the rig.
+
+    :param policy: any :class:`eddy_gym.policy.Policy` (resolved by the CLI)
+    :param spec: the rig's spec the policy must match
+    :param system: the rig's coils and workspace
+    :param trajectory: the reference, timed from the hand-over
+    :param driver: a connected (not yet armed) :class:`CoilDriver`
+    :param streams: started camera streams, in camera-file order
+    :param localizer: triangulation over the same cameras
+    :param telemetry: the log
+    :param stop_requested: polled every update; returns the signal number to stop with, or None
+    """
+
+    def __init__(
+        self,
+        policy: Any,
+        spec: EnvSpec,
+        system: RigSystem,
+        trajectory: Trajectory,
+        driver: CoilDriver,
+        streams: Sequence[CameraStream],
+        localizer: Localizer,
+        telemetry: TelemetryWriter,
+        config: RolloutConfig | None = None,
+        stop_requested: Callable[[], int | None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.policy = policy
+        self.spec = spec
+        self.system = system
+        self.trajectory = trajectory
+        self.driver = driver
+        self.streams = list(streams)
+        self.localizer = localizer
+        self.telemetry = telemetry
+        self.config = config or RolloutConfig(control_hz=spec.control_hz)
+        self.stop_requested = stop_requested or (lambda: None)
+        self.clock = clock
+        n = system.n_coils
+        hold = self.config.hold_currents
+        self.hold = np.zeros(n) if hold is None else np.asarray(hold, dtype=float)
+        if (
+            self.hold.shape != (n,)
+            or not np.all(np.isfinite(self.hold))
+            or np.any(np.abs(self.hold) > system.current_limit)
+        ):
+            raise ValueError(
+                f"hold currents must be {n} finite values within +-{system.current_limit:g} A, got {hold!r}"
+            )
+        self.limiter = CurrentLimiter(self.config.safety or SafetyLimits(system.current_limit), n)
+        self.observer = Observer(system.layout)
+        self.duration = float(self.config.duration if self.config.duration is not None else trajectory.duration)
+        self._window: deque[NDArray[np.float64]] = deque(
+            maxlen=max(2, int(round(SWING_WINDOW * self.config.control_hz)) + 1)
+        )
+        self.stats: dict[str, Any] = {}
+        self.device: dict[str, Any] = {}
+        self._pending: list[list[Any]] = []
+        self._t0 = 0.0
+        self._cam_t_col = 0
+
+    def _flush_hold(self, pending: list[list[Any]], end: float) -> None:
+        """Write the buffered hold rows with ``t`` (and camera times) counted from ``end`` (monotonic s).
+
+        Hold rows wait in memory until the hand-over (or the stop), because their time axis
+        is counted back from it; a kill during the hold loses them (at most ``hold_timeout``).
+        """
+        shift = end - self._t0
+        for row in pending:
+            row[0] = row[0] - shift
+            for k in range(len(self.streams)):
+                col = self._cam_t_col + 4 * k
+                row[col] = row[col] - shift
+            self.telemetry.write(row)
+        pending.clear()
+
+    # ------------------------------------------------------------------ checks
+    def _bind(self) -> None:
+        check_spec(self.policy, self.spec, "the policy")
+        if not math.isclose(self.spec.control_hz, self.config.control_hz, rel_tol=1e-9):
+            raise _Stop(f"the policy runs at {self.spec.control_hz:g} Hz, the rollout at {self.config.control_hz:g} Hz")
+        self._warm_up()
+        info = self.driver.hello()
+        self.device = {
+            "n_coils": info.n_coils,
+            "current_limit": info.current_limit,
+            "watchdog_s": info.watchdog_s,
+            **info.extra,
+        }
+        if info.current_limit + 1e-9 < self.system.current_limit:
+            raise _Stop(
+                f"the driver's current limit {info.current_limit:g} A is below the system's {self.system.current_limit:g} A: "
+                "use a calibration with the driver's limit"
+            )
+        if info.watchdog_s < 2.0 / self.config.control_hz:
+            raise _Stop(
+                f"the driver's watchdog {info.watchdog_s:g} s is shorter than two control periods at {self.config.control_hz:g} Hz"
+            )
+
+    def _warm_up(self) -> None:
+        """One prediction on a synthetic observation at the start point, then a reset: the
+        policy's first call (loading compiled code, planning) must not stall the armed loop."""
+        t0 = time.perf_counter()
+        obs = Observer(self.system.layout)
+        start = self.trajectory.start
+        obs.reset(0.0, start)
+        o = obs.observe(0.0, start, start, np.zeros(3), self.hold)
+        self.policy.predict(o, episode_start=np.array([True]), deterministic=True)
+        self.policy.reset()
+        self.stats["warm_up_s"] = time.perf_counter() - t0
+
+    def _check_fix(self, fix: Fix) -> None:
+        if not fix.ok:
+            return
+        ws, r = self.system.workspace, self.config.sample_radius
+        if np.any(fix.position - r <= ws[:, 0]) or np.any(fix.position + r >= ws[:, 1]):
+            at = np.round(fix.position * 1e3, 1).tolist()
+            raise _Stop(f"sample lost: measured at {at} mm, within one radius of the workspace boundary")
+
+    # ------------------------------------------------------------------ the loop
+    def run(self) -> RolloutResult:
+        """Run to the duration or the first fault; always ends with zero currents and the driver disarmed."""
+        reason, code = "completed", 0
+        armed = False
+        try:
+            self._bind()
+            if not self.config.dry_run:
+                self.driver.arm()
+                armed = True
+            self._loop()
+            reason = f"completed {self.duration:g} s of {self.trajectory.name}" + (
+                " (dry run)" if self.config.dry_run else ""
+            )
+        except _Stop as stop:
+            reason, code = str(stop), stop.code
+        except DriverError as exc:
+            reason, code = f"driver fault: {exc}", EXIT_FAULT
+        except CameraError as exc:
+            reason, code = str(exc), EXIT_FAULT
+        except ValueError as exc:
+            reason, code = f"refused: {exc}", EXIT_FAULT
+        except KeyboardInterrupt:
+            reason, code = "interrupted", 130
+        except Exception as exc:  # fail safe on anything: the currents go to zero below
+            reason, code = f"{type(exc).__name__}: {exc}", EXIT_FAULT
+        finally:
+            if self._pending:
+                self._flush_hold(self._pending, self.clock())
+            safe_state = self._make_safe(armed)
+        reason = " ".join(reason.split())
+        self.stats["safe_state"] = safe_state
+        return RolloutResult(reason, code, self.telemetry.rows, self.stats)
+
+    def _make_safe(self, armed: bool) -> str:
+        """Zero, then disarm; returns what the driver last reported (or why it could not)."""
+        notes = []
+        if armed:
+            try:
+                self.driver.set(np.zeros(self.system.n_coils), require_armed=False)
+            except DriverError as exc:
+                notes.append(f"zero command failed: {exc}")
+        try:
+            reply = self.driver.disarm()
+            notes.append(f"driver {reply.state}, measured {np.round(reply.currents, 2).tolist()} A")
+        except DriverError as exc:
+            notes.append(f"disarm failed: {exc}")
+        self.telemetry.close()
+        return "; ".join(notes)
+
+    def _loop(self) -> None:
+        cfg = self.config
+        dt = 1.0 / cfg.control_hz
+        n = self.system.n_coils
+        steady: deque[NDArray[np.float64]] = deque(maxlen=cfg.steady_updates)
+        loop_s: list[float] = []
+        late_s: list[float] = []
+        frame_to_cmd: list[float] = []
+        missed = 0
+        t0 = self.clock()
+        self._t0 = t0
+        handover: float | None = None
+        last_fix_t = t0
+        last_meas = np.full(3, np.nan)
+        last_meas_t = float("nan")
+        sent = self.hold.copy()
+        last_sent_t = t0
+        first = True
+        errors: list[float] = []
+        tick = 0
+        policy_updates = 0
+        ref_start = self.trajectory.start
+        pending: list[list[Any]] = self._pending
+        while True:
+            due = t0 + tick * dt
+            now = self.clock()
+            if due > now:
+                time.sleep(due - now)
+                now = self.clock()
+            late = now - due
+            if late > dt:
+                skip = int(late // dt)
+                missed += skip
+                tick += skip
+                due = t0 + tick * dt
+                late = now - due
+            tick += 1
+            signum = self.stop_requested()
+            if signum is not None:
+                raise _Stop(f"stopped by signal {signum}" if signum else "stopped", 128 + int(signum or 2))
+            for s in self.streams:
+                s.check(now)
+            results = [s.latest() for s in self.streams]
+            fix = self.localizer.update(results, now)
+            self._check_fix(fix)
+            if fix.ok:
+                last_fix_t = now
+                last_meas, last_meas_t = fix.position, fix.t
+            if handover is None:
+                if now - t0 > cfg.hold_timeout:
+                    raise _Stop(f"the sample was not detected steadily within {cfg.hold_timeout:g} s of the start")
+                if fix.ok:
+                    steady.append(fix.position)
+                elif fix.new:
+                    steady.clear()
+                ready = (
+                    len(steady) == cfg.steady_updates
+                    and float(np.max(np.linalg.norm(np.array(steady) - np.mean(steady, axis=0), axis=1)))
+                    <= cfg.steady_tolerance
+                )
+                if ready:
+                    handover = now
+                    self.observer.reset(0.0, fix.position)
+                    self.policy.reset()
+                    self.stats["handover_after_s"] = now - t0
+                    self.stats["handover_position_mm"] = np.round(fix.position * 1e3, 3).tolist()
+            if handover is None:
+                requested = self.hold
+                ref, est = ref_start, np.full(3, np.nan)
+                phase = 0
+                t_row = now - t0  # rewritten to time before the hand-over when the hold rows are written
+            else:
+                t_row = now - handover
+                if now - last_fix_t > cfg.lost_timeout:
+                    raise _Stop(f"sample lost: no position for {now - last_fix_t:.2f} s (limit {cfg.lost_timeout:g} s)")
+                pos, vel = self.trajectory.sample(np.array([t_row]))
+                ref = pos[0]
+                meas = fix.position if fix.ok else np.full(3, np.nan)
+                obs = self.observer.observe(t_row, meas, ref, vel[0], sent)
+                action, _ = self.policy.predict(obs, episode_start=np.array([first]), deterministic=True)
+                first = False
+                a = np.asarray(action, dtype=float)
+                if a.size != n or not np.all(np.isfinite(a)):
+                    raise _Stop(f"the policy returned {np.round(a, 4).tolist()}: need {n} finite actions in [-1, 1]")
+                requested = actions_to_currents(a.reshape(n), self.system.current_limit)
+                estimate = getattr(self.policy, "position_estimate", None)
+                e = estimate() if callable(estimate) else None
+                est = np.asarray(e, dtype=float).reshape(-1)[:3] if e is not None else np.full(3, np.nan)
+                phase = 1
+                if np.all(np.isfinite(last_meas)):
+                    errors.append(float(np.linalg.norm(last_meas - ref)))
+            sent = self.limiter.apply(requested, now - last_sent_t)
+            if cfg.dry_run:
+                reply = self.driver.status()
+            else:
+                reply = self.driver.set(sent)
+            t_cmd = self.clock()
+            last_sent_t = now
+            newest = max((r.t for r in results if r is not None), default=float("nan"))
+            if fix.new and math.isfinite(newest):
+                frame_to_cmd.append(t_cmd - newest)
+            loop_s.append(t_cmd - now)
+            late_s.append(late)
+            self._window.append(sent.copy())
+            switch = bool(switch_flags(np.array(self._window), dt, self.system.current_limit)[-1].any())
+            row: list[Any] = [t_row, *ref, *last_meas, *est, *sent, *reply.currents]
+            row += [t_cmd - last_meas_t if math.isfinite(last_meas_t) else math.nan, float(switch)]
+            row += [phase, t_cmd - now, late]
+            for r in results:
+                if r is None:
+                    row += [math.nan, math.nan, math.nan, math.nan]
+                else:
+                    row += [r.raw_u, r.raw_v, r.t - (handover if handover is not None else t0), r.index]
+            self._cam_t_col = len(row) - 4 * len(results) + 2
+            if phase == 0:
+                pending.append(row)
+            else:
+                self._flush_hold(pending, handover)
+                self.telemetry.write(row)
+                policy_updates += 1
+            self.stats.update(
+                loop_s=_percentiles(loop_s),
+                frame_to_command_s=_percentiles(frame_to_cmd),
+                late_s=_percentiles(late_s),
+                missed_updates=missed,
+                rejected_fixes=self.localizer.rejected,
+                policy_updates=policy_updates,
+            )
+            if errors:
+                self.stats["rmse_measured_mm"] = float(np.sqrt(np.mean(np.square(errors))) * 1e3)
+            if handover is not None and t_row >= self.duration - 1e-9:
+                return

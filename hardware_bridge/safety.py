@@ -1,0 +1,91 @@
+"""Client-side current safety: clip to the limit, a slew limit, and an I^2 t (thermal) budget per coil.
+
+Applied to every command before it is sent, in this order:
+
+1. **clip** to +-``current_limit`` (A, peak);
+2. **slew**: at most ``slew_rate * dt`` (A) change from the last command;
+3. **thermal**: each coil keeps a heat account ``H += (I^2 - I_cont^2) dt``, floored at 0
+   (A^2 s).  While ``H`` is at or above ``budget`` the coil is derated to ``+-I_cont``, so the
+   account cannot grow further; it recovers as soon as the coil runs below ``I_cont``.
+
+The defaults (``I_cont`` 80% of the limit, a budget of 30 s at the full limit) are assumptions,
+not the vendor's rating: set them from the amplifier's data sheet.  Non-finite input is not
+clipped: :meth:`CurrentLimiter.apply` raises, and the runner stops.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["SafetyLimits", "CurrentLimiter"]
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    """:param current_limit: |I| cap (A, peak); :param slew_rate: |dI/dt| cap of commands (A/s);
+    :param continuous: current a coil may carry indefinitely (A, peak; None: 80% of the limit);
+    :param thermal_budget: heat above ``continuous`` a coil may store (A^2 s; None: 30 s at the limit)"""
+
+    current_limit: float
+    slew_rate: float = 3000.0
+    continuous: float | None = None
+    thermal_budget: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("current_limit", "slew_rate"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        if self.continuous is not None and not 0 < self.continuous <= self.current_limit:
+            raise ValueError(
+                f"continuous must be in (0, current_limit {self.current_limit:g}] A, got {self.continuous!r}"
+            )
+        if self.thermal_budget is not None and not (math.isfinite(self.thermal_budget) and self.thermal_budget > 0):
+            raise ValueError(f"thermal_budget must be finite and > 0 (A^2 s), got {self.thermal_budget!r}")
+
+    @property
+    def i_cont(self) -> float:
+        return 0.8 * self.current_limit if self.continuous is None else float(self.continuous)
+
+    @property
+    def budget(self) -> float:
+        if self.thermal_budget is not None:
+            return float(self.thermal_budget)
+        return (self.current_limit**2 - self.i_cont**2) * 30.0
+
+
+class CurrentLimiter:
+    """Applies :class:`SafetyLimits` to a stream of commands for ``n_coils`` coils."""
+
+    def __init__(self, limits: SafetyLimits, n_coils: int) -> None:
+        self.limits = limits
+        self.last = np.zeros(n_coils)
+        self.heat = np.zeros(n_coils)
+        self.derated = np.zeros(n_coils, dtype=bool)
+
+    def reset(self, currents: ArrayLike | None = None) -> None:
+        """Restart from ``currents`` (A; default zero) with the heat accounts kept."""
+        self.last = np.zeros_like(self.last) if currents is None else np.asarray(currents, dtype=float).copy()
+
+    def apply(self, requested: ArrayLike, dt: float) -> NDArray[np.float64]:
+        """The currents (A) to send for ``requested`` (A) after ``dt`` (s) since the last command.
+
+        :raises ValueError: non-finite or wrongly shaped ``requested`` (never clipped into something)
+        """
+        r = np.asarray(requested, dtype=float).reshape(-1)
+        if r.shape != self.last.shape or not np.all(np.isfinite(r)):
+            raise ValueError(f"requested currents must be {self.last.size} finite values (A), got {r.tolist()}")
+        lim = self.limits
+        out = np.clip(r, -lim.current_limit, lim.current_limit)
+        step = lim.slew_rate * max(float(dt), 0.0)
+        out = np.clip(out, self.last - step, self.last + step)
+        self.derated = self.heat >= lim.budget
+        ic = lim.i_cont
+        out = np.where(self.derated, np.clip(out, -ic, ic), out)
+        self.heat = np.maximum(self.heat + (out**2 - ic**2) * max(float(dt), 0.0), 0.0)
+        self.last = out
+        return out.copy()
