@@ -65,6 +65,7 @@ class Detection:
 
 
 MISSED = Detection(float("nan"), float("nan"), 0.0, False)
+CLIPPED = Detection(float("nan"), float("nan"), -1.0, False)  # found, but cut by the window edge: search wider
 
 
 class BlobDetector:
@@ -101,9 +102,10 @@ class BlobDetector:
         else:
             x0, x1, y0, y1 = 0, w, 0, h
         det = self._find(gray, x0, x1, y0, y1)
-        if not det.found and self.last is not None:
-            self.last = None
+        if not det.found and (x1 - x0, y1 - y0) != (w, h):
             det = self._find(gray, 0, w, 0, h)
+        if det is CLIPPED:
+            det = MISSED
         self._update_background(gray, det)
         self.last = (det.u, det.v) if det.found else None
         return det
@@ -122,6 +124,18 @@ class BlobDetector:
                 best, best_area = k, area
         if best < 0:
             return MISSED
+        x, y, bw, bh = (
+            int(stats[best, c]) for c in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT)
+        )
+        h, w = gray.shape
+        clipped = (
+            (x == 0 and x0 > 0)
+            or (y == 0 and y0 > 0)
+            or (x + bw == x1 - x0 and x1 < w)
+            or (y + bh == y1 - y0 and y1 < h)
+        )
+        if clipped:  # the blob runs out of the window: only part of it was seen
+            return CLIPPED
         cu, cv_ = centroids[best]
         return Detection(float(cu) + x0, float(cv_) + y0, best_area, True)
 

@@ -1,0 +1,51 @@
+"""Client-side current safety: clip, slew limit and the I^2 t budget."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hardware_bridge.safety import CurrentLimiter, SafetyLimits
+
+
+def test_clip_and_slew() -> None:
+    lim = CurrentLimiter(SafetyLimits(100.0, slew_rate=600.0), 2)
+    out = lim.apply([500.0, -50.0], dt=0.1)  # slew allows 60 A per 0.1 s
+    np.testing.assert_allclose(out, [60.0, -50.0])
+    out = lim.apply([500.0, -50.0], dt=0.1)
+    np.testing.assert_allclose(out, [100.0, -50.0])  # clipped at the limit
+    out = lim.apply([-100.0, -50.0], dt=0.05)
+    np.testing.assert_allclose(out, [70.0, -50.0])
+
+
+def test_non_finite_requests_raise_instead_of_being_clipped() -> None:
+    lim = CurrentLimiter(SafetyLimits(100.0), 3)
+    for bad in ([math.nan, 0, 0], [0, math.inf, 0], [0, 0]):
+        with pytest.raises(ValueError, match="finite"):
+            lim.apply(bad, 0.03)
+
+
+def test_thermal_budget_derates_then_recovers() -> None:
+    limits = SafetyLimits(100.0, slew_rate=1e9, continuous=50.0, thermal_budget=7500.0 * 2.0)
+    lim = CurrentLimiter(limits, 1)
+    dt = 0.01
+    sent = [lim.apply([100.0], dt)[0] for _ in range(400)]  # (100^2 - 50^2) * t reaches the budget at t = 2 s
+    sent = np.array(sent)
+    t_derate = np.argmax(sent < 100.0) * dt
+    assert t_derate == pytest.approx(2.0, abs=2 * dt)
+    assert np.all(sent[int(2.1 / dt) :] == 50.0)  # held at the continuous rating, not above
+    assert lim.heat[0] == pytest.approx(limits.budget, rel=0.01)
+    for _ in range(100):  # running below the rating cools the coil
+        lim.apply([0.0], dt)
+    assert lim.heat[0] < limits.budget
+    assert lim.apply([100.0], dt)[0] == 100.0  # full current again
+
+
+def test_default_budget_allows_30_s_at_the_limit() -> None:
+    limits = SafetyLimits(100.0)
+    assert limits.i_cont == 80.0
+    assert limits.budget == pytest.approx((100**2 - 80**2) * 30.0)
+    with pytest.raises(ValueError, match="continuous"):
+        SafetyLimits(100.0, continuous=120.0)

@@ -1,0 +1,141 @@
+"""The camera path: rendered images, blob detection, undistortion, triangulation with rejection, DLT calibration.
+
+References are independent of the code under test: pixel positions from the projection
+matrix (the renderer draws there), lens distortion from OpenCV's ``projectPoints``.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+import eddy_gym
+from eddy_gym.sensors import PinholeCamera, load_cameras, project, rig_cameras, save_cameras
+from hardware_bridge.camera_calibration import fit_projection
+from hardware_bridge.cameras import FrameResult
+from hardware_bridge.detection import BlobDetector, Detection, intrinsics_of, undistort_pixels
+from hardware_bridge.localization import Localizer
+from hardware_bridge.rendering import SphereRenderer
+
+WS = eddy_gym.load_system("5coil").workspace
+CAMS = rig_cameras(WS)
+
+
+def _jpeg(img: np.ndarray) -> np.ndarray:
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+
+
+def test_rendered_sphere_is_detected_within_a_fifth_of_a_pixel() -> None:
+    rng = np.random.default_rng(0)
+    renderer = SphereRenderer(CAMS[0], rng)
+    det = BlobDetector()
+    errors = []
+    for p in rng.uniform(WS[:, 0] + 0.012, WS[:, 1] - 0.012, (40, 3)):
+        frame = _jpeg(renderer.render(p, 0.01))  # through JPEG, as the emulator serves it
+        d = det.detect(frame)
+        uv, _ = project(CAMS[0].projection, p)
+        assert d.found
+        errors.append(np.hypot(d.u - uv[0], d.v - uv[1]))
+    assert np.max(errors) < 0.2, np.max(errors)
+
+
+def test_static_sphere_does_not_fade_into_the_background() -> None:
+    renderer = SphereRenderer(CAMS[1], np.random.default_rng(1))
+    det = BlobDetector()
+    p = WS.mean(axis=1)
+    for _ in range(300):
+        d = det.detect(renderer.render(p, 0.01))
+    assert d.found and d.area > 0.8 * np.pi * renderer.sphere_circle(p, 0.01)[1] ** 2
+
+
+def test_moving_window_falls_back_to_the_whole_frame() -> None:
+    renderer = SphereRenderer(CAMS[2], np.random.default_rng(2))
+    det = BlobDetector()
+    a, b = np.array([-0.012, -0.012, 0.014]), np.array([0.012, 0.012, 0.036])
+    det.detect(renderer.render(a, 0.01))
+    d = det.detect(renderer.render(b, 0.01))  # jumped beyond the window
+    uv, _ = project(CAMS[2].projection, b)
+    assert d.found and np.hypot(d.u - uv[0], d.v - uv[1]) < 0.5
+
+
+def test_no_sphere_no_detection() -> None:
+    renderer = SphereRenderer(CAMS[0], np.random.default_rng(3))
+    det = BlobDetector()
+    assert not det.detect(renderer.render(np.array([5.0, 5.0, 5.0]), 0.01)).found  # far out of view
+
+
+def test_undistortion_inverts_opencv_lens_model() -> None:
+    cam = CAMS[0]
+    k = intrinsics_of(cam.projection)
+    dist = np.array([-0.3, 0.1, 0.001, -0.0005, 0.0])
+    centre = WS.mean(axis=1)
+    pts = centre + np.random.default_rng(4).uniform(-0.06, 0.06, (30, 3))  # out to the image corners
+    ideal, _ = project(cam.projection, pts)
+    # OpenCV's own forward model from the decomposed pose
+    _, r, t, *_ = cv2.decomposeProjectionMatrix(cam.projection)
+    c = (t[:3] / t[3]).ravel()
+    rvec, _ = cv2.Rodrigues(r)
+    distorted, _ = cv2.projectPoints(pts, rvec, -r @ c, k, dist)
+    back = undistort_pixels(distorted.reshape(-1, 2), k, dist)
+    np.testing.assert_allclose(back, ideal, atol=0.02)
+    assert np.max(np.abs(distorted.reshape(-1, 2) - ideal)) > 1.0  # the test distortion is not negligible
+
+
+def _results(pixels: np.ndarray, t: float, index: int) -> list[FrameResult]:
+    return [
+        FrameResult(index, t, Detection(float(u), float(v), 3000.0, True), float(u), float(v), 0.0) for u, v in pixels
+    ]
+
+
+def test_triangulation_rejects_one_inconsistent_view() -> None:
+    loc = Localizer(CAMS, WS)
+    p = np.array([0.004, -0.006, 0.027])
+    px = np.stack([project(c.projection, p)[0] for c in CAMS])
+    fix = loc.update(_results(px, 1.0, 1), now=1.0)
+    assert fix.ok and fix.used.all() and np.linalg.norm(fix.position - p) < 1e-6
+    bad = px.copy()
+    bad[1] += [40.0, -25.0]  # a reflection in camera 1
+    fix = loc.update(_results(bad, 1.03, 2), now=1.03)
+    assert fix.ok and fix.used.tolist() == [True, False, True]
+    assert np.linalg.norm(fix.position - p) < 1e-6
+    fix = loc.update(_results(bad, 1.06, 2), now=1.06)  # nothing new since
+    assert not fix.new and not fix.ok
+    stale = loc.update(_results(px, 1.0, 3), now=1.5)  # frames older than max_age are not used
+    assert stale.new and not stale.ok
+
+
+def test_two_views_that_disagree_give_no_fix() -> None:
+    loc = Localizer(CAMS[:2], WS)
+    p = WS.mean(axis=1)
+    px = np.stack([project(c.projection, p)[0] for c in CAMS[:2]])
+    px[0, 1] += 30.0
+    assert not loc.update(_results(px, 0.0, 1), now=0.0).ok
+    assert loc.rejected == 1
+
+
+def test_dlt_calibration_recovers_the_camera() -> None:
+    rng = np.random.default_rng(5)
+    cam = CAMS[1]
+    pts = rng.uniform(WS[:, 0], WS[:, 1], (20, 3))
+    px = project(cam.projection, pts)[0] + rng.normal(0, 0.3, (20, 2))
+    fit = fit_projection(pts, px)
+    assert 0.15 < fit.rms_px < 0.45  # the noise, not a worse fit
+    test = rng.uniform(WS[:, 0], WS[:, 1], (50, 3))
+    err = np.linalg.norm(project(fit.projection, test)[0] - project(cam.projection, test)[0], axis=1)
+    assert err.max() < 1.0
+    with pytest.raises(ValueError, match="one plane"):
+        fit_projection(np.c_[pts[:, :2], np.zeros(20)], px)
+    with pytest.raises(ValueError, match="at least 6"):
+        fit_projection(pts[:5], px[:5])
+
+
+def test_camera_file_keeps_distortion(tmp_path) -> None:
+    cam = PinholeCamera("c", CAMS[0].projection, 640, 480, "http://127.0.0.1:1/c.mjpg", (-0.2, 0.05, 0.0, 0.0, 0.0))
+    path = save_cameras([cam], tmp_path / "cams.yaml", extra={"driver": "tcp://127.0.0.1:1"})
+    back = load_cameras(path)[0]
+    assert back.distortion == cam.distortion and back.source == cam.source
+    (tmp_path / "bad.yaml").write_text(path.read_text().replace("- -0.2", "- nope"))
+    with pytest.raises(ValueError, match="distortion"):
+        load_cameras(tmp_path / "bad.yaml")
