@@ -26,7 +26,7 @@ from hardware_bridge.cameras import CameraStream
 from hardware_bridge.driver import CoilDriver
 from hardware_bridge.emulator import Emulator
 from hardware_bridge.localization import Localizer
-from hardware_bridge.runner import Rollout, RolloutConfig, RolloutResult, RigSystem
+from hardware_bridge.runner import RigSystem, Rollout, RolloutConfig, RolloutResult
 from hardware_bridge.telemetry_log import TelemetryWriter
 from hardware_bridge.transport import TcpTransport
 
