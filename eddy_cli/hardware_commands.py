@@ -53,13 +53,10 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     from eddy_cli.policies import resolve_policy, start_currents
     from eddy_gym.policy import EnvSpec, check_spec
     from eddy_gym.sensors import load_cameras
-    from hardware_bridge.cameras import CameraError, CameraStream
-    from hardware_bridge.driver import CoilDriver, DriverError
-    from hardware_bridge.localization import Localizer
-    from hardware_bridge.runner import RigSystem, Rollout, RolloutConfig
+    from hardware_bridge.runner import RigSystem, RolloutConfig
     from hardware_bridge.safety import SafetyLimits
-    from hardware_bridge.telemetry_log import TelemetryWriter
-    from hardware_bridge.transport import TransportError, open_transport, parse_driver_url
+    from hardware_bridge.session import StartError, run_rollout
+    from hardware_bridge.transport import parse_driver_url
 
     system = m._system(args.system)
     if system.workspace is None:
@@ -102,20 +99,6 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(str(exc)) from exc
     config = dataclasses.replace(config, hold_currents=tuple(float(c) for c in hold))
-    streams: list[Any] = []
-    driver = None
-    try:
-        driver = CoilDriver(open_transport(address), system.n_coils, timeout=args.reply_timeout)
-        for cam in cameras:
-            streams.append(CameraStream(cam, timeout=args.camera_timeout).start())
-    except (TransportError, CameraError, DriverError) as exc:
-        for s in streams:
-            s.stop()
-        if driver is not None:
-            driver.close()
-        print(f"eddy-gym rollout: {m.terminal_safe(exc)}", file=sys.stderr)
-        return EXIT_FAULT
-    telemetry = TelemetryWriter(log, system.n_coils, len(cameras))
     sidecar: dict[str, Any] = {
         "kind": "eddy-gym rollout",
         "command": ["eddy-gym", *getattr(args, "argv", [])],
@@ -140,19 +123,24 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         "units": "SI (m, s, A); t counts from the hand-over to the policy (hold rows: t < 0)",
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
-    telemetry.write_sidecar(sidecar)
-    rollout = Rollout(policy, spec, rig, traj, driver, streams, Localizer(cameras, system.workspace), telemetry, config)
-    with m._stop_on_signals() as stop:
-        rollout.stop_requested = lambda: stop.signum
+
+    def before_run(rollout: Any) -> None:
         sidecar["startup_s"] = time.perf_counter() - t_start
-        result = rollout.run()
-    for s in streams:
-        s.stop()
-    driver.close()
+        rollout.telemetry.write_sidecar(sidecar)
+
+    with m._stop_on_signals() as stop:
+        try:
+            result, rollout = run_rollout(
+                policy, spec, rig, traj, address, cameras, log, config, lambda: stop.signum,
+                reply_timeout=args.reply_timeout, camera_timeout=args.camera_timeout, before_run=before_run,
+            )  # fmt: skip
+        except StartError as exc:
+            print(f"eddy-gym rollout: {m.terminal_safe(exc)}", file=sys.stderr)
+            return EXIT_FAULT
     sidecar.update(
         device=rollout.device, reason=result.reason, exit_code=result.exit_code, rows=result.rows, stats=result.stats
     )
-    telemetry.write_sidecar(sidecar)
+    rollout.telemetry.write_sidecar(sidecar)
     rmse = result.stats.get("rmse_measured_mm")
     lat = result.stats.get("frame_to_command_s", {})
     summary = (
@@ -301,10 +289,10 @@ def add_hardware_commands(sub: Any) -> None:
         "--thermal-continuous",
         type=pos,
         default=None,
-        help="I^2 t: current a coil may hold (A; default 80%% of the limit)",
+        help="I^2 t: current a coil may hold indefinitely (A; default the limit: no derating)",
     )
     p.add_argument(
-        "--thermal-budget", type=nonneg, default=None, help="I^2 t budget above it (A^2 s; default 30 s at the limit)"
+        "--thermal-budget", type=nonneg, default=None, help="I^2 t budget above it (A^2 s; default 108,000 for a 100 A limit)"
     )
     p.set_defaults(run=cmd_rollout)
 

@@ -197,6 +197,7 @@ class Rollout:
         self._pending: list[list[Any]] = []
         self._t0 = 0.0
         self._cam_t_col = 0
+        self._timing: dict[str, Any] = {}
 
     def _flush_hold(self, pending: list[list[Any]], end: float) -> None:
         """Write the buffered hold rows with ``t`` (and camera times) counted from ``end`` (monotonic s).
@@ -215,7 +216,10 @@ class Rollout:
 
     # ------------------------------------------------------------------ checks
     def _bind(self) -> None:
-        check_spec(self.policy, self.spec, "the policy")
+        try:
+            check_spec(self.policy, self.spec, "the policy")
+        except ValueError as exc:
+            raise _Stop(f"refused: {exc}") from None
         if not math.isclose(self.spec.control_hz, self.config.control_hz, rel_tol=1e-9):
             raise _Stop(f"the policy runs at {self.spec.control_hz:g} Hz, the rollout at {self.config.control_hz:g} Hz")
         self._warm_up()
@@ -276,8 +280,6 @@ class Rollout:
             reason, code = f"driver fault: {exc}", EXIT_FAULT
         except CameraError as exc:
             reason, code = str(exc), EXIT_FAULT
-        except ValueError as exc:
-            reason, code = f"refused: {exc}", EXIT_FAULT
         except KeyboardInterrupt:
             reason, code = "interrupted", 130
         except Exception as exc:  # fail safe on anything: the currents go to zero below
@@ -286,9 +288,45 @@ class Rollout:
             if self._pending:
                 self._flush_hold(self._pending, self.clock())
             safe_state = self._make_safe(armed)
+            self._summarise()
         reason = " ".join(reason.split())
         self.stats["safe_state"] = safe_state
         return RolloutResult(reason, code, self.telemetry.rows, self.stats)
+
+    def _policy_step(
+        self, t: float, fix: Fix, sent: NDArray[np.float64], first: bool
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """One policy update at ``t`` (s since the hand-over): the reference (m), the requested
+        currents (A) and the policy's position estimate (m; NaN if it has none)."""
+        n = self.system.n_coils
+        pos, vel = self.trajectory.sample(np.array([t]))
+        ref = pos[0]
+        meas = fix.position if fix.ok else np.full(3, np.nan)
+        obs = self.observer.observe(t, meas, ref, vel[0], sent)
+        action, _ = self.policy.predict(obs, episode_start=np.array([first]), deterministic=True)
+        a = np.asarray(action, dtype=float)
+        if a.size != n or not np.all(np.isfinite(a)):
+            raise _Stop(f"the policy returned {np.round(a, 4).tolist()}: need {n} finite actions in [-1, 1]")
+        requested = actions_to_currents(a.reshape(n), self.system.current_limit)
+        estimate = getattr(self.policy, "position_estimate", None)
+        e = estimate() if callable(estimate) else None
+        est = np.asarray(e, dtype=float).reshape(-1)[:3] if e is not None else np.full(3, np.nan)
+        return ref, requested, est
+
+    def _summarise(self) -> None:
+        """Loop statistics into :attr:`stats`: timing percentiles (s), counts, RMSE of the measured position."""
+        t = self._timing
+        for key in ("loop_s", "late_s", "frame_to_command_s"):
+            self.stats[key] = _percentiles(t.get(key, []))
+        self.stats["missed_updates"] = t.get("missed_updates", 0)
+        self.stats["policy_updates"] = t.get("policy_updates", 0)
+        self.stats["rejected_fixes"] = self.localizer.rejected
+        self.stats["slew_limited_updates"] = self.limiter.slew_limited_updates
+        self.stats["thermally_derated_updates"] = self.limiter.derated_updates
+        errors = t.get("errors", [])
+        if errors:
+            self.stats["rmse_measured_mm"] = float(np.sqrt(np.mean(np.square(errors))) * 1e3)
+            self.stats["rmse_from_s"] = t.get("settle", 0.0)
 
     def _make_safe(self, armed: bool) -> str:
         """Zero, then disarm; returns what the driver last reported (or why it could not)."""
@@ -309,11 +347,12 @@ class Rollout:
     def _loop(self) -> None:
         cfg = self.config
         dt = 1.0 / cfg.control_hz
-        n = self.system.n_coils
         steady: deque[NDArray[np.float64]] = deque(maxlen=cfg.steady_updates)
         loop_s: list[float] = []
         late_s: list[float] = []
         frame_to_cmd: list[float] = []
+        errors: list[float] = []
+        self._timing = {"loop_s": loop_s, "late_s": late_s, "frame_to_command_s": frame_to_cmd, "errors": errors}
         missed = 0
         t0 = self.clock()
         self._t0 = t0
@@ -322,9 +361,9 @@ class Rollout:
         last_meas = np.full(3, np.nan)
         last_meas_t = float("nan")
         sent = self.hold.copy()
-        last_sent_t = t0
+        last_sent_t = t0 - dt  # the first command may move one period's slew
         first = True
-        errors: list[float] = []
+        settle = self.trajectory.settle if self.duration > self.trajectory.settle else 0.0
         tick = 0
         policy_updates = 0
         ref_start = self.trajectory.start
@@ -381,21 +420,10 @@ class Rollout:
                 t_row = now - handover
                 if now - last_fix_t > cfg.lost_timeout:
                     raise _Stop(f"sample lost: no position for {now - last_fix_t:.2f} s (limit {cfg.lost_timeout:g} s)")
-                pos, vel = self.trajectory.sample(np.array([t_row]))
-                ref = pos[0]
-                meas = fix.position if fix.ok else np.full(3, np.nan)
-                obs = self.observer.observe(t_row, meas, ref, vel[0], sent)
-                action, _ = self.policy.predict(obs, episode_start=np.array([first]), deterministic=True)
+                ref, requested, est = self._policy_step(t_row, fix, sent, first)
                 first = False
-                a = np.asarray(action, dtype=float)
-                if a.size != n or not np.all(np.isfinite(a)):
-                    raise _Stop(f"the policy returned {np.round(a, 4).tolist()}: need {n} finite actions in [-1, 1]")
-                requested = actions_to_currents(a.reshape(n), self.system.current_limit)
-                estimate = getattr(self.policy, "position_estimate", None)
-                e = estimate() if callable(estimate) else None
-                est = np.asarray(e, dtype=float).reshape(-1)[:3] if e is not None else np.full(3, np.nan)
                 phase = 1
-                if np.all(np.isfinite(last_meas)):
+                if np.all(np.isfinite(last_meas)) and t_row >= settle:
                     errors.append(float(np.linalg.norm(last_meas - ref)))
             sent = self.limiter.apply(requested, now - last_sent_t)
             if cfg.dry_run:
@@ -426,15 +454,6 @@ class Rollout:
                 self._flush_hold(pending, handover)
                 self.telemetry.write(row)
                 policy_updates += 1
-            self.stats.update(
-                loop_s=_percentiles(loop_s),
-                frame_to_command_s=_percentiles(frame_to_cmd),
-                late_s=_percentiles(late_s),
-                missed_updates=missed,
-                rejected_fixes=self.localizer.rejected,
-                policy_updates=policy_updates,
-            )
-            if errors:
-                self.stats["rmse_measured_mm"] = float(np.sqrt(np.mean(np.square(errors))) * 1e3)
+            self._timing.update(missed_updates=missed, policy_updates=policy_updates, settle=settle)
             if handover is not None and t_row >= self.duration - 1e-9:
                 return

@@ -8,8 +8,10 @@ Applied to every command before it is sent, in this order:
    (A^2 s).  While ``H`` is at or above ``budget`` the coil is derated to ``+-I_cont``, so the
    account cannot grow further; it recovers as soon as the coil runs below ``I_cont``.
 
-The defaults (``I_cont`` 80% of the limit, a budget of 30 s at the full limit) are assumptions,
-not the vendor's rating: set them from the amplifier's data sheet.  Non-finite input is not
+By default ``I_cont`` is the current limit, so the budget never binds: the paper's array holds
+its 100 A limit continuously, and the cube under ``min-delta`` runs four coils near it for the
+whole trajectory.  Set ``continuous`` (and ``thermal_budget``, default 30 s at the limit above
+80% of it) from the amplifier's data sheet where it is lower.  Non-finite input is not
 clipped: :meth:`CurrentLimiter.apply` raises, and the runner stops.
 """
 
@@ -27,8 +29,9 @@ __all__ = ["SafetyLimits", "CurrentLimiter"]
 @dataclass(frozen=True)
 class SafetyLimits:
     """:param current_limit: |I| cap (A, peak); :param slew_rate: |dI/dt| cap of commands (A/s);
-    :param continuous: current a coil may carry indefinitely (A, peak; None: 80% of the limit);
-    :param thermal_budget: heat above ``continuous`` a coil may store (A^2 s; None: 30 s at the limit)"""
+    :param continuous: current a coil may carry indefinitely (A, peak; None: the limit, so no derating);
+    :param thermal_budget: heat above ``continuous`` a coil may store (A^2 s; None: (1 - 0.8^2) x limit^2 x 30 s,
+        30 s at the limit for a coil rated at 80% of it)"""
 
     current_limit: float
     slew_rate: float = 3000.0
@@ -49,13 +52,13 @@ class SafetyLimits:
 
     @property
     def i_cont(self) -> float:
-        return 0.8 * self.current_limit if self.continuous is None else float(self.continuous)
+        return self.current_limit if self.continuous is None else float(self.continuous)
 
     @property
     def budget(self) -> float:
         if self.thermal_budget is not None:
             return float(self.thermal_budget)
-        return (self.current_limit**2 - self.i_cont**2) * 30.0
+        return (1.0 - 0.8**2) * self.current_limit**2 * 30.0
 
 
 class CurrentLimiter:
@@ -66,6 +69,8 @@ class CurrentLimiter:
         self.last = np.zeros(n_coils)
         self.heat = np.zeros(n_coils)
         self.derated = np.zeros(n_coils, dtype=bool)
+        self.derated_updates = 0
+        self.slew_limited_updates = 0
 
     def reset(self, currents: ArrayLike | None = None) -> None:
         """Restart from ``currents`` (A; default zero) with the heat accounts kept."""
@@ -82,8 +87,11 @@ class CurrentLimiter:
         lim = self.limits
         out = np.clip(r, -lim.current_limit, lim.current_limit)
         step = lim.slew_rate * max(float(dt), 0.0)
-        out = np.clip(out, self.last - step, self.last + step)
+        slewed = np.clip(out, self.last - step, self.last + step)
+        self.slew_limited_updates += int(np.any(slewed != out))
+        out = slewed
         self.derated = self.heat >= lim.budget
+        self.derated_updates += int(self.derated.any())
         ic = lim.i_cont
         out = np.where(self.derated, np.clip(out, -ic, ic), out)
         self.heat = np.maximum(self.heat + (out**2 - ic**2) * max(float(dt), 0.0), 0.0)

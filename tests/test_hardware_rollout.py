@@ -22,13 +22,9 @@ from eddy_gym.policy import EnvSpec
 from eddy_gym.sensors import load_cameras
 from eddy_gym.telemetry import read_telemetry, telemetry_columns
 from eddy_gym.trajectories import make_trajectory
-from hardware_bridge.cameras import CameraStream
-from hardware_bridge.driver import CoilDriver
 from hardware_bridge.emulator import Emulator
-from hardware_bridge.localization import Localizer
-from hardware_bridge.runner import RigSystem, Rollout, RolloutConfig, RolloutResult
-from hardware_bridge.telemetry_log import TelemetryWriter
-from hardware_bridge.transport import TcpTransport
+from hardware_bridge.runner import RigSystem, RolloutConfig, RolloutResult
+from hardware_bridge.session import run_rollout
 
 SYSTEM = eddy_gym.load_system("5coil")
 RIG = RigSystem.of(SYSTEM)
@@ -65,27 +61,13 @@ def run(
     **config: Any,
 ) -> tuple[RolloutResult, Path]:
     cams = load_cameras(tmp_path / "cams.yaml")
-    streams = [CameraStream(c).start() for c in cams]
     log = tmp_path / "run.csv"
-    driver = CoilDriver(TcpTransport("127.0.0.1", emu.server.port), SYSTEM.n_coils)
-    rollout = Rollout(
-        policy,
-        spec,
-        RIG,
-        HOLD,
-        driver,
-        streams,
-        Localizer(cams, SYSTEM.workspace),
-        TelemetryWriter(log, SYSTEM.n_coils, len(cams)),
-        RolloutConfig(duration=duration, hold_currents=hold, **config),
-        stop_requested=stop_requested,
-    )
     if during is not None:
         threading.Thread(target=during, daemon=True).start()
-    result = rollout.run()
-    for s in streams:
-        s.stop()
-    driver.close()
+    result, _ = run_rollout(
+        policy, spec, RIG, HOLD, emu.driver_url, cams, log,
+        RolloutConfig(duration=duration, hold_currents=hold, **config), stop_requested,
+    )  # fmt: skip
     return result, log
 
 

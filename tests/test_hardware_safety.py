@@ -43,9 +43,11 @@ def test_thermal_budget_derates_then_recovers() -> None:
     assert lim.apply([100.0], dt)[0] == 100.0  # full current again
 
 
-def test_default_budget_allows_30_s_at_the_limit() -> None:
+def test_default_never_derates_a_coil_held_at_the_limit() -> None:
     limits = SafetyLimits(100.0)
-    assert limits.i_cont == 80.0
-    assert limits.budget == pytest.approx((100**2 - 80**2) * 30.0)
+    assert limits.i_cont == 100.0 and limits.budget == pytest.approx((100**2 - 80**2) * 30.0)
+    lim = CurrentLimiter(limits, 1)
+    assert all(lim.apply([100.0], 0.1)[0] == 100.0 for _ in range(3000))  # 300 s at the limit
+    assert lim.derated_updates == 0
     with pytest.raises(ValueError, match="continuous"):
         SafetyLimits(100.0, continuous=120.0)

@@ -1,0 +1,84 @@
+"""One call that wires a rollout together: connect the driver, start the cameras, run, close.
+
+:func:`run_rollout` is what ``eddy-gym rollout`` (and the benchmarks) call: it opens the
+driver's transport, starts one :class:`~hardware_bridge.cameras.CameraStream` per camera,
+runs a :class:`~hardware_bridge.runner.Rollout` and always stops the streams and closes the
+connection.  A failure before the run starts (no driver, a camera that does not open) is a
+:class:`StartError` with one line; nothing was armed then.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from eddy_gym.policy import EnvSpec
+from eddy_gym.sensors import PinholeCamera
+from eddy_gym.trajectories import Trajectory
+from hardware_bridge.cameras import CameraError, CameraStream
+from hardware_bridge.driver import CoilDriver, DriverError
+from hardware_bridge.localization import Localizer
+from hardware_bridge.runner import RigSystem, Rollout, RolloutConfig, RolloutResult
+from hardware_bridge.telemetry_log import TelemetryWriter
+from hardware_bridge.transport import DriverAddress, TransportError, open_transport
+
+__all__ = ["run_rollout", "StartError"]
+
+
+class StartError(RuntimeError):
+    """The rollout could not start (driver or camera); nothing was armed."""
+
+
+def run_rollout(
+    policy: Any,
+    spec: EnvSpec,
+    system: RigSystem,
+    trajectory: Trajectory,
+    driver: str | DriverAddress,
+    cameras: Sequence[PinholeCamera],
+    log: str | Path,
+    config: RolloutConfig,
+    stop_requested: Callable[[], int | None] | None = None,
+    reply_timeout: float = 0.25,
+    camera_timeout: float = 1.0,
+    before_run: Callable[[Rollout], None] | None = None,
+) -> tuple[RolloutResult, Rollout]:
+    """Run ``policy`` on the rig at ``driver`` with ``cameras``, logging to ``log`` (CSV).
+
+    :param before_run: called with the ready :class:`Rollout` just before it runs (e.g. to write a sidecar)
+    :raises StartError: the driver or a camera could not be opened
+    """
+    streams: list[CameraStream] = []
+    coil_driver: CoilDriver | None = None
+    try:
+        coil_driver = CoilDriver(open_transport(driver), system.n_coils, timeout=reply_timeout)
+        for cam in cameras:
+            streams.append(CameraStream(cam, timeout=camera_timeout).start())
+    except (TransportError, CameraError, DriverError) as exc:
+        for s in streams:
+            s.stop()
+        if coil_driver is not None:
+            coil_driver.close()
+        raise StartError(str(exc)) from None
+    try:
+        telemetry = TelemetryWriter(log, system.n_coils, len(cameras))
+        rollout = Rollout(
+            policy,
+            spec,
+            system,
+            trajectory,
+            coil_driver,
+            streams,
+            Localizer(cameras, system.workspace),
+            telemetry,
+            config,
+            stop_requested,
+        )
+        if before_run is not None:
+            before_run(rollout)
+        return rollout.run(), rollout
+    finally:
+        for s in streams:
+            s.stop()
+        coil_driver.close()
