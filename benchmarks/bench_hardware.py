@@ -17,6 +17,7 @@ and the bridge share this machine's cores, as they would not on the rig.
 from __future__ import annotations
 
 import argparse
+import csv
 import tempfile
 import time
 from pathlib import Path
@@ -100,6 +101,14 @@ class _Recorder:
         return self.inner.position_estimate()
 
 
+def _column(path: Path, name: str) -> np.ndarray:
+    """One column of a telemetry CSV (empty cells NaN)."""
+    with path.open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    k = rows[0].index(name)
+    return np.array([float(r[k]) if r[k] else np.nan for r in rows[1:] if r])
+
+
 def rollout_through_emulator(trajectory: str, duration: float | None, seed: int, out: Path) -> dict[str, Any]:
     traj = make_trajectory(trajectory, SYSTEM.workspace)
     policy = PidSqpPolicy(SYSTEM, strategy="min-delta", trajectory=traj)
@@ -113,14 +122,16 @@ def rollout_through_emulator(trajectory: str, duration: float | None, seed: int,
         dropped = emu.device.counters.dropped_plant_steps
         render = emu.camera_server.render_s
     tel = read_telemetry(log)
-    rows = tel["t"] >= 0
+    policy_t = _column(log, "policy_t")
+    rows = np.isfinite(policy_t)
     truth = np.array(rec.truth[1:])  # the warm-up prediction comes first
     n = min(len(truth), int(rows.sum()))
     settle = traj.settle if (duration or traj.duration) > traj.settle else 0.0
+    t = policy_t[rows]
     return {
         "result": result,
-        "rmse_true_mm": rmse_mm(tel["t"][rows][:n], truth[:n], tel["ref"][rows][:n], settle),
-        "rmse_meas_mm": rmse_mm(tel["t"][rows], tel["meas"][rows], tel["ref"][rows], settle),
+        "rmse_true_mm": rmse_mm(t[:n], truth[:n], tel["ref"][rows][:n], settle),
+        "rmse_meas_mm": rmse_mm(t, tel["meas"][rows], tel["ref"][rows], settle),
         "latency_s": tel["latency"][rows],
         "dropped_plant_steps": dropped,
         "render_s": render,

@@ -24,6 +24,7 @@ import numpy as np
 __all__ = ["add_hardware_commands"]
 
 EXIT_FAULT = 1
+"""A rollout stopped by a fault (the runner's ``EXIT_FAULT``; tested equal)."""
 
 
 def _main() -> Any:
@@ -32,6 +33,7 @@ def _main() -> Any:
 
 
 def _hardware_imports() -> None:
+    importlib.import_module("hardware_bridge")  # sets OpenCV's log levels: must precede the first cv2 import
     try:
         import cv2  # noqa: F401
     except ImportError as exc:
@@ -120,7 +122,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
             "continuous": safety.i_cont,
             "thermal_budget": safety.budget,
         },
-        "units": "SI (m, s, A); t counts from the hand-over to the policy (hold rows: t < 0)",
+        "units": "SI (m, s, A); t counts from the start of the loop (after arming), policy_t from the hand-over",
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
 
@@ -137,6 +139,8 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         except StartError as exc:
             print(f"eddy-gym rollout: {m.terminal_safe(exc)}", file=sys.stderr)
             return EXIT_FAULT
+        except ValueError as exc:  # the configuration does not fit the system; nothing was armed
+            raise CliError(str(exc)) from None
     sidecar.update(
         device=rollout.device, reason=result.reason, exit_code=result.exit_code, rows=result.rows, stats=result.stats
     )
@@ -292,7 +296,10 @@ def add_hardware_commands(sub: Any) -> None:
         help="I^2 t: current a coil may hold indefinitely (A; default the limit: no derating)",
     )
     p.add_argument(
-        "--thermal-budget", type=nonneg, default=None, help="I^2 t budget above it (A^2 s; default 108,000 for a 100 A limit)"
+        "--thermal-budget",
+        type=nonneg,
+        default=None,
+        help="I^2 t budget above it (A^2 s; default 108,000 for a 100 A limit)",
     )
     p.set_defaults(run=cmd_rollout)
 

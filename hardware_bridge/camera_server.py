@@ -144,5 +144,7 @@ class CameraServer:
         self.stopping = True
         with self._cond:
             self._cond.notify_all()
-        self.http.shutdown()
+        if self._threads:  # shutdown() waits for serve_forever: only if it runs
+            self.http.shutdown()
+            self._threads = []
         self.http.server_close()

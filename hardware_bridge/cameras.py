@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,7 +21,7 @@ import cv2
 from eddy_gym.sensors import PinholeCamera
 from hardware_bridge.detection import BlobDetector, Detection, DetectorSettings, intrinsics_of, undistort_pixels
 
-__all__ = ["CameraStream", "FrameResult", "CameraError", "open_capture"]
+__all__ = ["CameraStream", "FrameResult", "CameraError", "open_capture", "stop_streams"]
 
 
 class CameraError(RuntimeError):
@@ -72,6 +73,7 @@ class CameraStream:
         self._k = intrinsics_of(camera.projection) if camera.distortion else None
         self._lock = threading.Lock()
         self._latest: FrameResult | None = None
+        self._backlog: deque[FrameResult] = deque(maxlen=256)
         self._error: str | None = None
         self._stop = threading.Event()
         self._cap: Any = None
@@ -87,6 +89,13 @@ class CameraStream:
         return self
 
     def _run(self) -> None:
+        try:
+            self._capture()
+        except Exception as exc:  # a detection bug must name itself, not look like a silent camera
+            with self._lock:
+                self._error = f"camera {self.camera.name}: {type(exc).__name__}: {exc}"
+
+    def _capture(self) -> None:
         count = 0
         while not self._stop.is_set():
             try:
@@ -109,12 +118,20 @@ class CameraStream:
             result = FrameResult(count, t, det, raw_u, raw_v, time.perf_counter() - t0)
             with self._lock:
                 self._latest = result
+                self._backlog.append(result)
                 self.frames = count
 
     def latest(self) -> FrameResult | None:
         """The newest processed frame, or None before the first."""
         with self._lock:
             return self._latest
+
+    def drain(self) -> list[FrameResult]:
+        """Every frame processed since the last call (at most the last 256), oldest first."""
+        with self._lock:
+            out = list(self._backlog)
+            self._backlog.clear()
+        return out
 
     def check(self, now: float | None = None) -> None:
         """Raise :class:`CameraError` if this camera failed or delivered nothing for ``timeout`` s."""
@@ -129,14 +146,27 @@ class CameraStream:
                 f"camera {self.camera.name} lost: no frame for {now - last:.1f} s (limit {self.timeout:g} s)"
             )
 
+    def request_stop(self) -> None:
+        """Ask the thread to end after its current frame (see :func:`stop_streams`)."""
+        self._stop.set()
+
     def stop(self, join_timeout: float = 1.0) -> None:
         """Stop the thread; the capture is released only if the thread ended (a read blocked in
         the backend may not return; releasing under it is unsafe, so it is left to process exit)."""
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(join_timeout)
+            self._thread.join(max(join_timeout, 0.0))
             if self._thread.is_alive():
                 return
         if self._cap is not None:
             self._cap.release()
             self._cap = None
+
+
+def stop_streams(streams: list[CameraStream], timeout: float = 1.0) -> None:
+    """Stop several streams within one shared ``timeout`` (s), not one timeout each."""
+    for s in streams:
+        s.request_stop()
+    deadline = time.monotonic() + timeout
+    for s in streams:
+        s.stop(deadline - time.monotonic())

@@ -26,6 +26,7 @@ from __future__ import annotations
 import socketserver
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -114,6 +115,8 @@ class EmulatedDevice:
         self.plant_started: float | None = None
         self.plant_steps = 0
         self.counters = DeviceCounters()
+        self.history: deque[tuple[str, tuple[float, ...] | None]] = deque(maxlen=64)
+        """The last accepted requests (op, currents of a set): what a test reads to see the order of commands."""
         self.lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -143,6 +146,11 @@ class EmulatedDevice:
                 return error_reply(str(exc))
 
     def _apply(self, req: Request, conn: _Connection, now: float) -> bytes:
+        reply = self._answer(req, conn, now)
+        self.history.append((req.op, req.currents))
+        return reply
+
+    def _answer(self, req: Request, conn: _Connection, now: float) -> bytes:
         if req.op == "hello":
             return self._reply(
                 now,
@@ -245,9 +253,15 @@ class _Handler(socketserver.StreamRequestHandler):
     server: DeviceServer
 
     def handle(self) -> None:
+        try:
+            self.server.open_sockets.add(self.connection)
+            self._serve()
+        finally:
+            self.server.open_sockets.discard(self.connection)
+
+    def _serve(self) -> None:
         device = self.server.device
         conn = _Connection()
-        self.server.open_sockets.add(self.connection)
         with device.lock:
             device.counters.connections += 1
         while not self.server.stopping:
@@ -299,7 +313,9 @@ class DeviceServer(socketserver.ThreadingTCPServer):
 
     def stop(self) -> None:
         self.stopping = True
-        self.shutdown()
+        if self._thread is not None:  # shutdown() waits for serve_forever: only if it runs
+            self.shutdown()
+            self._thread = None
         self.server_close()
         for sock in list(self.open_sockets):
             try:

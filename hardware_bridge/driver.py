@@ -1,6 +1,8 @@
 """The coil-driver client: hello, arm, disarm, status and set over a line transport.
 
-Each request waits for its reply within ``timeout`` (s).  Anything other than a valid
+Each request waits for its reply within ``timeout`` (s).  After a timeout, whatever arrives
+late is discarded before the next request, so a late reply is never read as the answer to a
+later one; a ``set`` reply that echoes ``seq`` must echo the one just sent.  Anything other than a valid
 successful reply (a timeout, a closed connection, an error reply, a malformed line, a reply
 for another number of coils, or a device that reports ``tripped`` or faults while we drive it)
 raises :class:`DriverError`: the runner treats every one of them as a faulty driver and stops.
@@ -14,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from hardware_bridge.protocol import ProtocolError, Reply, parse_reply, request_line
+from hardware_bridge.protocol import ProtocolError, Reply, finite_number, parse_reply, request_line
 from hardware_bridge.transport import LineTransport, TransportError
 
 __all__ = ["CoilDriver", "DriverError", "DeviceInfo"]
@@ -49,13 +51,18 @@ class CoilDriver:
         self.seq = 0
         self.last: Reply | None = None
         self.info: DeviceInfo | None = None
+        self._stale = False
 
     def _call(self, line: bytes, what: str) -> Reply:
         try:
+            if self._stale:  # a reply we gave up on may still arrive: drop it
+                self.transport.drain()
+                self._stale = False
             self.transport.write_line(line)
             raw = self.transport.read_line(self.timeout)
             reply = parse_reply(raw, self.n_coils)
         except TransportError as exc:
+            self._stale = True
             raise DriverError(str(exc)) from None
         except ProtocolError as exc:
             raise DriverError(f"{what}: {exc}") from None
@@ -66,15 +73,18 @@ class CoilDriver:
         """Ask the device what it is; refuses one with another coil count or a bad description."""
         reply = self._call(request_line("hello"), "hello")
         ex = reply.extra
+        if any(k not in ex for k in ("n_coils", "current_limit", "watchdog_s")):
+            raise DriverError("hello: the reply lacks n_coils, current_limit or watchdog_s")
+        n = ex["n_coils"]
         try:
-            n = ex["n_coils"]
-            limit, watchdog = float(ex["current_limit"]), float(ex["watchdog_s"])
-        except (KeyError, TypeError, ValueError):
-            raise DriverError("hello: the reply lacks n_coils, current_limit or watchdog_s") from None
-        if not isinstance(n, int) or n != self.n_coils:
-            raise DriverError(f"hello: the device has {n} coils, the system {self.n_coils}")
-        if not (np.isfinite(limit) and limit > 0 and np.isfinite(watchdog) and watchdog > 0):
-            raise DriverError(f"hello: bad current_limit {limit!r} or watchdog_s {watchdog!r}")
+            limit = finite_number(ex["current_limit"], "current_limit")
+            watchdog = finite_number(ex["watchdog_s"], "watchdog_s")
+        except ProtocolError as exc:
+            raise DriverError(f"hello: {exc}") from None
+        if isinstance(n, bool) or not isinstance(n, int) or n != self.n_coils:
+            raise DriverError(f"hello: the device has {str(n)[:20]} coils, the system {self.n_coils}")
+        if not (limit > 0 and watchdog > 0):
+            raise DriverError(f"hello: current_limit {limit!r} and watchdog_s {watchdog!r} must be > 0")
         convention = ex.get("current_convention", "peak")
         if convention != "peak":
             raise DriverError(f"hello: the device takes {convention!r} currents; this bridge sends peak amplitudes")
@@ -104,6 +114,9 @@ class CoilDriver:
             raise DriverError(f"set: refusing to send currents {c.tolist()} (need {self.n_coils} finite values)")
         self.seq += 1
         reply = self._call(request_line("set", self.seq, c.tolist()), "set")
+        echo = reply.extra.get("seq", self.seq)
+        if echo != self.seq:
+            raise DriverError(f"set: the reply is for seq {str(echo)[:20]}, not {self.seq}")
         if require_armed and (reply.state != "armed" or reply.faults):
             why = ", ".join(reply.faults) or "no fault given"
             raise DriverError(f"the driver is {reply.state} ({why})")

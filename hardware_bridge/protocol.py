@@ -14,6 +14,8 @@ Every reply (device to client) is one of::
      "t": device seconds, "faults": ["...", ...]}      # hello adds n_coils, current_limit, watchdog_s
     {"ok": false, "error": "..."}
 
+A ``set`` reply may echo ``"seq"``; the client then checks it is the one it sent.
+
 Currents are signed **peak** amplitudes (A) of the in-phase AC drive.  Both sides parse with
 the functions here, which never raise on bad input: a malformed line becomes a
 :class:`ProtocolError` naming what is wrong (the device answers it with an error reply, the
@@ -43,6 +45,7 @@ __all__ = [
     "encode",
     "error_reply",
     "request_line",
+    "finite_number",
 ]
 
 PROTOCOL_VERSION = 1
@@ -104,6 +107,11 @@ def _loads(line: bytes | str) -> Any:
 
 def _is_number(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def finite_number(x: Any, what: str) -> float:
+    """``x`` as a finite float; :class:`ProtocolError` for booleans, strings, huge or non-finite numbers."""
+    return _finite(x, what)
 
 
 def _finite(x: Any, what: str) -> float:

@@ -10,13 +10,17 @@ One :class:`Rollout` drives one run:
    ``steady_updates`` consecutive updates within ``steady_tolerance`` (m) of each other.
 3. **Hand over.**  The observer restarts at that fix, the policy is reset, and from then on
    each update builds the observation with :class:`eddy_gym.observation.Observer` (the
-   simulator's own builder), asks the policy, clips its action to [-1, 1] as the
-   environment does, converts it to currents and passes them through the
-   :class:`~hardware_bridge.safety.CurrentLimiter` before sending.
+   simulator's own builder), asks the policy, converts its action to currents and passes
+   them through the :class:`~hardware_bridge.safety.CurrentLimiter` before sending.
 4. **Stop.**  At the duration, or on any fault, the driver is sent zero currents and
    disarmed, the telemetry is flushed and the reason is returned as one line.
 
-Faults that stop a run: a non-finite or wrongly shaped policy output; no fix for
+Telemetry rows are written (and flushed) as they happen, from the first update after arming:
+``t`` counts from the start of the loop, ``policy_t`` from the hand-over.
+
+Faults that stop a run: a policy output that is not finite, not ``n_coils`` long, or outside
+[-1, 1] (the env would clip it; the rig refuses it, so a policy that relies on clipping is
+caught before it drives real coils at full current); no fix for
 ``lost_timeout`` s, or a fix closer than one sphere radius to a workspace face (the
 simulator's "lost"); a camera that stops delivering; a driver that times out, disconnects,
 answers badly, trips or reports faults; a stop request (SIGINT/SIGTERM); any exception.
@@ -42,12 +46,14 @@ from hardware_bridge.cameras import CameraError, CameraStream
 from hardware_bridge.driver import CoilDriver, DriverError
 from hardware_bridge.localization import Fix, Localizer
 from hardware_bridge.safety import CurrentLimiter, SafetyLimits
-from hardware_bridge.telemetry_log import TelemetryWriter
+from hardware_bridge.telemetry_log import DetectionWriter, TelemetryWriter
 
-__all__ = ["Rollout", "RolloutConfig", "RolloutResult", "RigSystem", "EXIT_FAULT"]
+__all__ = ["Rollout", "RolloutConfig", "RolloutResult", "RigSystem", "EXIT_FAULT", "ACTION_TOLERANCE"]
 
 EXIT_FAULT = 1
 """Exit status of a run stopped by a fault (a signal gives 128 + its number)."""
+ACTION_TOLERANCE = 1e-6
+"""How far outside [-1, 1] an action may be (rounding) before it is refused."""
 
 
 @dataclass(frozen=True)
@@ -147,6 +153,7 @@ class Rollout:
     :param streams: started camera streams, in camera-file order
     :param localizer: triangulation over the same cameras
     :param telemetry: the log
+    :param detections: optional log of every frame's detection (all frames, not only those used)
     :param stop_requested: polled every update; returns the signal number to stop with, or None
     """
 
@@ -162,6 +169,7 @@ class Rollout:
         telemetry: TelemetryWriter,
         config: RolloutConfig | None = None,
         stop_requested: Callable[[], int | None] | None = None,
+        detections: DetectionWriter | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.policy = policy
@@ -172,6 +180,7 @@ class Rollout:
         self.streams = list(streams)
         self.localizer = localizer
         self.telemetry = telemetry
+        self.detections = detections
         self.config = config or RolloutConfig(control_hz=spec.control_hz)
         self.stop_requested = stop_requested or (lambda: None)
         self.clock = clock
@@ -194,25 +203,8 @@ class Rollout:
         )
         self.stats: dict[str, Any] = {}
         self.device: dict[str, Any] = {}
-        self._pending: list[list[Any]] = []
         self._t0 = 0.0
-        self._cam_t_col = 0
         self._timing: dict[str, Any] = {}
-
-    def _flush_hold(self, pending: list[list[Any]], end: float) -> None:
-        """Write the buffered hold rows with ``t`` (and camera times) counted from ``end`` (monotonic s).
-
-        Hold rows wait in memory until the hand-over (or the stop), because their time axis
-        is counted back from it; a kill during the hold loses them (at most ``hold_timeout``).
-        """
-        shift = end - self._t0
-        for row in pending:
-            row[0] = row[0] - shift
-            for k in range(len(self.streams)):
-                col = self._cam_t_col + 4 * k
-                row[col] = row[col] - shift
-            self.telemetry.write(row)
-        pending.clear()
 
     # ------------------------------------------------------------------ checks
     def _bind(self) -> None:
@@ -252,6 +244,11 @@ class Rollout:
         self.policy.reset()
         self.stats["warm_up_s"] = time.perf_counter() - t0
 
+    def _check_stop(self) -> None:
+        signum = self.stop_requested()
+        if signum is not None:
+            raise _Stop(f"stopped by signal {signum}" if signum else "stopped", 128 + int(signum or 2))
+
     def _check_fix(self, fix: Fix) -> None:
         if not fix.ok:
             return
@@ -260,16 +257,17 @@ class Rollout:
             at = np.round(fix.position * 1e3, 1).tolist()
             raise _Stop(f"sample lost: measured at {at} mm, within one radius of the workspace boundary")
 
-    # ------------------------------------------------------------------ the loop
+    # ------------------------------------------------------------------ the run
     def run(self) -> RolloutResult:
         """Run to the duration or the first fault; always ends with zero currents and the driver disarmed."""
         reason, code = "completed", 0
         armed = False
         try:
             self._bind()
+            self._check_stop()  # a signal during start-up: do not arm at all
             if not self.config.dry_run:
+                armed = True  # from here on, zero before disarming, even if the arm reply is lost
                 self.driver.arm()
-                armed = True
             self._loop()
             reason = f"completed {self.duration:g} s of {self.trajectory.name}" + (
                 " (dry run)" if self.config.dry_run else ""
@@ -285,33 +283,31 @@ class Rollout:
         except Exception as exc:  # fail safe on anything: the currents go to zero below
             reason, code = f"{type(exc).__name__}: {exc}", EXIT_FAULT
         finally:
-            if self._pending:
-                self._flush_hold(self._pending, self.clock())
-            safe_state = self._make_safe(armed)
+            safe_state = self._make_safe(armed)  # first: nothing below may stand between a fault and zero
+            for close in (self.telemetry.close, *((self.detections.close,) if self.detections else ())):
+                try:
+                    close()
+                except OSError as exc:
+                    safe_state += f"; telemetry not closed: {exc}"
             self._summarise()
         reason = " ".join(reason.split())
         self.stats["safe_state"] = safe_state
         return RolloutResult(reason, code, self.telemetry.rows, self.stats)
 
-    def _policy_step(
-        self, t: float, fix: Fix, sent: NDArray[np.float64], first: bool
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """One policy update at ``t`` (s since the hand-over): the reference (m), the requested
-        currents (A) and the policy's position estimate (m; NaN if it has none)."""
-        n = self.system.n_coils
-        pos, vel = self.trajectory.sample(np.array([t]))
-        ref = pos[0]
-        meas = fix.position if fix.ok else np.full(3, np.nan)
-        obs = self.observer.observe(t, meas, ref, vel[0], sent)
-        action, _ = self.policy.predict(obs, episode_start=np.array([first]), deterministic=True)
-        a = np.asarray(action, dtype=float)
-        if a.size != n or not np.all(np.isfinite(a)):
-            raise _Stop(f"the policy returned {np.round(a, 4).tolist()}: need {n} finite actions in [-1, 1]")
-        requested = actions_to_currents(a.reshape(n), self.system.current_limit)
-        estimate = getattr(self.policy, "position_estimate", None)
-        e = estimate() if callable(estimate) else None
-        est = np.asarray(e, dtype=float).reshape(-1)[:3] if e is not None else np.full(3, np.nan)
-        return ref, requested, est
+    def _make_safe(self, armed: bool) -> str:
+        """Zero, then disarm; returns what the driver last reported (or why it could not)."""
+        notes = []
+        if armed:
+            try:
+                self.driver.set(np.zeros(self.system.n_coils), require_armed=False)
+            except DriverError as exc:
+                notes.append(f"zero command failed: {exc}")
+        try:
+            reply = self.driver.disarm()
+            notes.append(f"driver {reply.state}, measured {np.round(reply.currents, 2).tolist()} A")
+        except DriverError as exc:
+            notes.append(f"disarm failed: {exc}")
+        return "; ".join(notes)
 
     def _summarise(self) -> None:
         """Loop statistics into :attr:`stats`: timing percentiles (s), counts, RMSE of the measured position."""
@@ -328,21 +324,35 @@ class Rollout:
             self.stats["rmse_measured_mm"] = float(np.sqrt(np.mean(np.square(errors))) * 1e3)
             self.stats["rmse_from_s"] = t.get("settle", 0.0)
 
-    def _make_safe(self, armed: bool) -> str:
-        """Zero, then disarm; returns what the driver last reported (or why it could not)."""
-        notes = []
-        if armed:
-            try:
-                self.driver.set(np.zeros(self.system.n_coils), require_armed=False)
-            except DriverError as exc:
-                notes.append(f"zero command failed: {exc}")
-        try:
-            reply = self.driver.disarm()
-            notes.append(f"driver {reply.state}, measured {np.round(reply.currents, 2).tolist()} A")
-        except DriverError as exc:
-            notes.append(f"disarm failed: {exc}")
-        self.telemetry.close()
-        return "; ".join(notes)
+    # ------------------------------------------------------------------ one update
+    def _policy_step(
+        self, t: float, fix: Fix, sent: NDArray[np.float64], first: bool
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """One policy update at ``t`` (s since the hand-over): the reference (m), the requested
+        currents (A) and the policy's position estimate (m; NaN if it has none)."""
+        n = self.system.n_coils
+        pos, vel = self.trajectory.sample(np.array([t]))
+        ref = pos[0]
+        meas = fix.position if fix.ok else np.full(3, np.nan)
+        obs = self.observer.observe(t, meas, ref, vel[0], sent)
+        action, _ = self.policy.predict(obs, episode_start=np.array([first]), deterministic=True)
+        a = np.asarray(action, dtype=float)
+        if a.size != n or not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1.0 + ACTION_TOLERANCE):
+            raise _Stop(f"the policy returned {np.round(a, 4).tolist()}: need {n} finite actions in [-1, 1]")
+        requested = actions_to_currents(a.reshape(n), self.system.current_limit)
+        estimate = getattr(self.policy, "position_estimate", None)
+        e = estimate() if callable(estimate) else None
+        est = np.asarray(e, dtype=float).reshape(-1)[:3] if e is not None else np.full(3, np.nan)
+        return ref, requested, est
+
+    def _send(self, currents: NDArray[np.float64]) -> Any:
+        """Send (or, in a dry run, only check the driver is still disarmed) and return the reply."""
+        if not self.config.dry_run:
+            return self.driver.set(currents)
+        reply = self.driver.status()
+        if reply.state != "disarmed":
+            raise _Stop(f"dry run: the driver is {reply.state}, not disarmed")
+        return reply
 
     def _loop(self) -> None:
         cfg = self.config
@@ -352,22 +362,17 @@ class Rollout:
         late_s: list[float] = []
         frame_to_cmd: list[float] = []
         errors: list[float] = []
+        settle = self.trajectory.settle if self.duration > self.trajectory.settle else 0.0
         self._timing = {"loop_s": loop_s, "late_s": late_s, "frame_to_command_s": frame_to_cmd, "errors": errors}
-        missed = 0
-        t0 = self.clock()
-        self._t0 = t0
+        self._timing["settle"] = settle
+        t0 = self._t0 = self.clock()
         handover: float | None = None
         last_fix_t = t0
-        last_meas = np.full(3, np.nan)
-        last_meas_t = float("nan")
-        sent = self.hold.copy()
+        last_meas, last_meas_t = np.full(3, np.nan), math.nan
+        sent = self.limiter.last.copy()
         last_sent_t = t0 - dt  # the first command may move one period's slew
         first = True
-        settle = self.trajectory.settle if self.duration > self.trajectory.settle else 0.0
-        tick = 0
-        policy_updates = 0
-        ref_start = self.trajectory.start
-        pending: list[list[Any]] = self._pending
+        tick = missed = policy_updates = 0
         while True:
             due = t0 + tick * dt
             now = self.clock()
@@ -375,19 +380,19 @@ class Rollout:
                 time.sleep(due - now)
                 now = self.clock()
             late = now - due
-            if late > dt:
+            if late > dt:  # fell behind by whole periods: skip them, keep the schedule
                 skip = int(late // dt)
                 missed += skip
                 tick += skip
-                due = t0 + tick * dt
-                late = now - due
+                late -= skip * dt
             tick += 1
-            signum = self.stop_requested()
-            if signum is not None:
-                raise _Stop(f"stopped by signal {signum}" if signum else "stopped", 128 + int(signum or 2))
+            self._check_stop()
             for s in self.streams:
                 s.check(now)
             results = [s.latest() for s in self.streams]
+            if self.detections is not None:
+                for k, s in enumerate(self.streams):
+                    self.detections.write(k, s.drain(), t0)
             fix = self.localizer.update(results, now)
             self._check_fix(fix)
             if fix.ok:
@@ -400,60 +405,42 @@ class Rollout:
                     steady.append(fix.position)
                 elif fix.new:
                     steady.clear()
-                ready = (
-                    len(steady) == cfg.steady_updates
-                    and float(np.max(np.linalg.norm(np.array(steady) - np.mean(steady, axis=0), axis=1)))
-                    <= cfg.steady_tolerance
-                )
-                if ready:
-                    handover = now
-                    self.observer.reset(0.0, fix.position)
-                    self.policy.reset()
-                    self.stats["handover_after_s"] = now - t0
-                    self.stats["handover_position_mm"] = np.round(fix.position * 1e3, 3).tolist()
+                if len(steady) == cfg.steady_updates:
+                    spread = np.linalg.norm(np.array(steady) - np.mean(steady, axis=0), axis=1).max()
+                    if spread <= cfg.steady_tolerance:
+                        handover = now
+                        self.observer.reset(0.0, fix.position)
+                        self.policy.reset()
+                        self.stats["handover_after_s"] = now - t0
+                        self.stats["handover_position_mm"] = np.round(fix.position * 1e3, 3).tolist()
             if handover is None:
-                requested = self.hold
-                ref, est = ref_start, np.full(3, np.nan)
-                phase = 0
-                t_row = now - t0  # rewritten to time before the hand-over when the hold rows are written
+                requested, ref, est, policy_t = self.hold, self.trajectory.start, np.full(3, np.nan), math.nan
             else:
-                t_row = now - handover
+                policy_t = now - handover
                 if now - last_fix_t > cfg.lost_timeout:
                     raise _Stop(f"sample lost: no position for {now - last_fix_t:.2f} s (limit {cfg.lost_timeout:g} s)")
-                ref, requested, est = self._policy_step(t_row, fix, sent, first)
+                ref, requested, est = self._policy_step(policy_t, fix, sent, first)
                 first = False
-                phase = 1
-                if np.all(np.isfinite(last_meas)) and t_row >= settle:
+                policy_updates += 1
+                if np.all(np.isfinite(last_meas)) and policy_t >= settle:
                     errors.append(float(np.linalg.norm(last_meas - ref)))
             sent = self.limiter.apply(requested, now - last_sent_t)
-            if cfg.dry_run:
-                reply = self.driver.status()
-            else:
-                reply = self.driver.set(sent)
+            reply = self._send(sent)
             t_cmd = self.clock()
             last_sent_t = now
-            newest = max((r.t for r in results if r is not None), default=float("nan"))
+            newest = max((r.t for r in results if r is not None), default=math.nan)
             if fix.new and math.isfinite(newest):
                 frame_to_cmd.append(t_cmd - newest)
             loop_s.append(t_cmd - now)
             late_s.append(late)
             self._window.append(sent.copy())
             switch = bool(switch_flags(np.array(self._window), dt, self.system.current_limit)[-1].any())
-            row: list[Any] = [t_row, *ref, *last_meas, *est, *sent, *reply.currents]
+            row: list[Any] = [now - t0, *ref, *last_meas, *est, *sent, *reply.currents]
             row += [t_cmd - last_meas_t if math.isfinite(last_meas_t) else math.nan, float(switch)]
-            row += [phase, t_cmd - now, late]
+            row += [policy_t, 0 if handover is None else 1, t_cmd - now, late]
             for r in results:
-                if r is None:
-                    row += [math.nan, math.nan, math.nan, math.nan]
-                else:
-                    row += [r.raw_u, r.raw_v, r.t - (handover if handover is not None else t0), r.index]
-            self._cam_t_col = len(row) - 4 * len(results) + 2
-            if phase == 0:
-                pending.append(row)
-            else:
-                self._flush_hold(pending, handover)
-                self.telemetry.write(row)
-                policy_updates += 1
-            self._timing.update(missed_updates=missed, policy_updates=policy_updates, settle=settle)
-            if handover is not None and t_row >= self.duration - 1e-9:
+                row += [math.nan] * 4 if r is None else [r.raw_u, r.raw_v, r.t - t0, r.index]
+            self.telemetry.write(row)
+            self._timing.update(missed_updates=missed, policy_updates=policy_updates)
+            if handover is not None and policy_t >= self.duration - 1e-9:
                 return

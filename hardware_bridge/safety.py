@@ -84,6 +84,8 @@ class CurrentLimiter:
         r = np.asarray(requested, dtype=float).reshape(-1)
         if r.shape != self.last.shape or not np.all(np.isfinite(r)):
             raise ValueError(f"requested currents must be {self.last.size} finite values (A), got {r.tolist()}")
+        if not (math.isfinite(dt) and dt >= 0):
+            raise ValueError(f"dt must be finite and >= 0 (s), got {dt!r}")
         lim = self.limits
         out = np.clip(r, -lim.current_limit, lim.current_limit)
         step = lim.slew_rate * max(float(dt), 0.0)

@@ -16,14 +16,14 @@ from typing import Any
 from eddy_gym.policy import EnvSpec
 from eddy_gym.sensors import PinholeCamera
 from eddy_gym.trajectories import Trajectory
-from hardware_bridge.cameras import CameraError, CameraStream
+from hardware_bridge.cameras import CameraError, CameraStream, stop_streams
 from hardware_bridge.driver import CoilDriver, DriverError
 from hardware_bridge.localization import Localizer
 from hardware_bridge.runner import RigSystem, Rollout, RolloutConfig, RolloutResult
-from hardware_bridge.telemetry_log import TelemetryWriter
+from hardware_bridge.telemetry_log import DetectionWriter, TelemetryWriter
 from hardware_bridge.transport import DriverAddress, TransportError, open_transport
 
-__all__ = ["run_rollout", "StartError"]
+__all__ = ["run_rollout", "StartError", "detection_log_path"]
 
 
 class StartError(RuntimeError):
@@ -48,6 +48,7 @@ def run_rollout(
 
     :param before_run: called with the ready :class:`Rollout` just before it runs (e.g. to write a sidecar)
     :raises StartError: the driver or a camera could not be opened
+    :raises ValueError: ``config`` does not fit the system (its hold currents); nothing was armed
     """
     streams: list[CameraStream] = []
     coil_driver: CoilDriver | None = None
@@ -56,13 +57,13 @@ def run_rollout(
         for cam in cameras:
             streams.append(CameraStream(cam, timeout=camera_timeout).start())
     except (TransportError, CameraError, DriverError) as exc:
-        for s in streams:
-            s.stop()
+        stop_streams(streams)
         if coil_driver is not None:
             coil_driver.close()
         raise StartError(str(exc)) from None
     try:
         telemetry = TelemetryWriter(log, system.n_coils, len(cameras))
+        detections = DetectionWriter(detection_log_path(log))
         rollout = Rollout(
             policy,
             spec,
@@ -74,11 +75,17 @@ def run_rollout(
             telemetry,
             config,
             stop_requested,
+            detections,
         )
         if before_run is not None:
             before_run(rollout)
         return rollout.run(), rollout
     finally:
-        for s in streams:
-            s.stop()
+        stop_streams(streams)
         coil_driver.close()
+
+
+def detection_log_path(log: str | Path) -> Path:
+    """Where the detection log of telemetry ``log`` goes: ``run.csv`` -> ``run-detections.csv``."""
+    p = Path(log)
+    return p.with_name(p.stem + "-detections.csv")

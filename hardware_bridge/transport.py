@@ -35,6 +35,8 @@ class LineTransport(Protocol):
 
     def read_line(self, timeout: float) -> bytes: ...
 
+    def drain(self) -> int: ...
+
     def close(self) -> None: ...
 
 
@@ -160,6 +162,23 @@ class TcpTransport:
                 raise TransportError(f"the driver at {self.description} closed the connection")
             self.lines.buf += chunk
 
+    def drain(self) -> int:
+        """Discard whatever has arrived but not been read (late replies); returns the bytes dropped."""
+        dropped = len(self.lines.buf)
+        self.lines.buf.clear()
+        try:
+            self.sock.setblocking(False)
+            while True:
+                chunk = self.sock.recv(65536)
+                if not chunk:
+                    break
+                dropped += len(chunk)
+        except (BlockingIOError, InterruptedError):
+            pass
+        except OSError as exc:
+            raise TransportError(f"lost the driver at {self.description}: {exc.strerror or exc}") from None
+        return dropped
+
     def close(self) -> None:
         try:
             self.sock.close()
@@ -171,7 +190,10 @@ class SerialTransport:
     """A serial line to the driver through pyserial (any port name or pyserial URL)."""
 
     def __init__(self, port: str, baud: int = DEFAULT_BAUD) -> None:
-        import serial  # the 'hardware' extra
+        try:
+            import serial  # the 'hardware' extra
+        except ImportError:
+            raise TransportError("a serial driver needs pyserial: pip install 'eddy-gym[hardware]'") from None
 
         self.description = f"serial://{port}?baud={baud}"
         try:
@@ -201,6 +223,18 @@ class SerialTransport:
             except self._errors as exc:
                 raise TransportError(f"lost the driver at {self.description}: {exc}") from None
             self.lines.buf += chunk
+
+    def drain(self) -> int:
+        """Discard whatever has arrived but not been read (late replies); returns the bytes dropped."""
+        dropped = len(self.lines.buf)
+        self.lines.buf.clear()
+        try:
+            waiting = self.ser.in_waiting
+            if waiting:
+                dropped += len(self.ser.read(waiting))
+        except self._errors as exc:
+            raise TransportError(f"lost the driver at {self.description}: {exc}") from None
+        return dropped
 
     def close(self) -> None:
         try:

@@ -55,3 +55,14 @@ def python_output(code: str, timeout: float = 120.0) -> str:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout)
     assert out.returncode == 0, out.stderr
     return out.stdout.strip()
+
+
+def csv_columns(path) -> dict[str, np.ndarray]:
+    """Every column of a numeric CSV by name (empty cells are NaN), read with the csv module."""
+    import csv
+
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    header, body = rows[0], [r for r in rows[1:] if r]
+    table = np.array([[float(v) if v != "" else np.nan for v in r] for r in body]).reshape(len(body), len(header))
+    return {name: table[:, k] for k, name in enumerate(header)}

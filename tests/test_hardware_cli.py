@@ -75,10 +75,18 @@ def _rollout(tmp: Path, emu: Emulate, *extra: str) -> subprocess.Popen:
     )  # fmt: skip
 
 
+def _policy_rows(log: Path) -> int:
+    lines = log.read_text().splitlines() if log.exists() else []
+    if not lines:
+        return 0
+    k = lines[0].split(",").index("phase")
+    return sum(1 for line in lines[1:] if line.count(",") > k and line.split(",")[k] in ("1", "1.0"))
+
+
 def _wait_rows(log: Path, rows: int, timeout: float) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if log.exists() and sum(1 for line in log.read_text().splitlines()[1:] if not line.startswith("-")) >= rows:
+        if _policy_rows(log) >= rows:
             return
         time.sleep(0.1)
     pytest.fail(f"no {rows} policy rows in {log} within {timeout} s")
@@ -103,17 +111,18 @@ def test_killing_the_emulator_stops_the_rollout_within_3_s_and_keeps_the_log(tmp
         len(lines) == 1 and lines[0].startswith("eddy-gym rollout: ") and ("driver" in lines[0] or "camera" in lines[0])
     )
     tel = read_telemetry(tmp_path / "run.csv")
-    assert (tel["t"] >= 0).sum() >= 60  # everything up to the kill was kept
+    assert _policy_rows(tmp_path / "run.csv") >= 60  # everything up to the kill was kept
     side = json.loads((tmp_path / "run.json").read_text())
     assert side["exit_code"] == 1 and side["rows"] == len(tel["t"])
 
 
-def test_sigint_zeroes_and_disarms_the_driver(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_zeroes_and_disarms_the_driver(tmp_path: Path, sig: signal.Signals) -> None:
     emu = Emulate(tmp_path)
     ro = _rollout(tmp_path, emu, "--duration", "60")
     try:
         _wait_rows(tmp_path / "run.csv", 30, timeout=60)
-        ro.send_signal(signal.SIGINT)
+        ro.send_signal(sig)
         _, err = ro.communicate(timeout=10)
         status = CoilDriver(open_transport(emu.driver), 5, timeout=1.0)
         first = status.status()
@@ -124,8 +133,8 @@ def test_sigint_zeroes_and_disarms_the_driver(tmp_path: Path) -> None:
     finally:
         ro.kill()
         emu.close()
-    assert ro.returncode == 128 + signal.SIGINT
-    assert "stopped by signal 2" in err
+    assert ro.returncode == 128 + sig
+    assert err.strip().startswith("eddy-gym rollout: stopped by signal") and len(err.strip().splitlines()) == 1
 
 
 def test_rollout_completes_and_writes_its_sidecar(tmp_path: Path) -> None:
@@ -200,3 +209,10 @@ def test_calibrate_camera_writes_and_replaces_entries(tmp_path: Path) -> None:
     assert np.allclose(project(back[1].projection, p)[0], project(cams[0].projection, p)[0], atol=1e-3)
     (tmp_path / "bad.csv").write_text("x,y\n1,2\n")
     assert main(["calibrate-camera", "--points", str(tmp_path / "bad.csv"), "--name", "c", "--out", str(out)]) == 2
+
+
+def test_the_cli_and_the_runner_agree_on_the_fault_status() -> None:
+    from eddy_cli import hardware_commands
+    from hardware_bridge import runner
+
+    assert hardware_commands.EXIT_FAULT == runner.EXIT_FAULT

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -167,9 +168,10 @@ reply_like = st.fixed_dictionaries(
         "currents": st.one_of(st.lists(st.one_of(st.floats(), st.integers(), st.booleans()), max_size=7), json_values),
         "t": st.one_of(st.floats(), st.integers(), json_values),
         "faults": st.one_of(st.lists(st.text(max_size=5), max_size=3), json_values),
-        "n_coils": json_values,
-        "current_limit": json_values,
-        "watchdog_s": json_values,
+        "n_coils": st.one_of(st.just(5), json_values),
+        "current_limit": st.one_of(st.just(100.0), st.integers(-(10**400), 10**400), st.text(max_size=4), json_values),
+        "watchdog_s": st.one_of(st.just(0.25), st.booleans(), st.floats(), json_values),
+        "seq": st.one_of(st.just(1), json_values),
     },
 )
 
@@ -188,7 +190,8 @@ def test_client_turns_every_bad_reply_into_a_driver_error(reply: bytes, op: str)
     try:
         if op == "hello":
             info = driver.hello()
-            assert info.n_coils == 5 and math.isfinite(info.current_limit) and info.watchdog_s > 0
+            assert info.n_coils == 5 and math.isfinite(info.current_limit) and info.current_limit > 0
+            assert isinstance(info.watchdog_s, float) and math.isfinite(info.watchdog_s) and info.watchdog_s > 0
         elif op == "set":
             r = driver.set(np.zeros(5))
             assert r.state == "armed" and not r.faults
@@ -214,3 +217,51 @@ def test_client_refuses_to_send_non_finite_currents() -> None:
         driver.set([0, 0, math.nan, 0, 0])
     with pytest.raises(DriverError, match="refusing"):
         driver.set([0, 0, 0])
+
+
+def test_hello_refuses_strings_booleans_and_huge_numbers() -> None:
+    base = {"ok": True, "state": "disarmed", "currents": [0.0] * 5, "t": 0.0, "faults": [], "n_coils": 5}
+    for limit, watchdog in (("100", 0.25), (100.0, True), (10**400, 0.25), (100.0, -1.0)):
+        reply = json.dumps({**base, "current_limit": limit, "watchdog_s": watchdog}).encode()
+        with pytest.raises(DriverError, match="hello"):
+            CoilDriver(_ScriptedTransport(reply), 5).hello()
+
+
+def test_a_set_reply_for_another_seq_is_refused() -> None:
+    reply = json.dumps({"ok": True, "state": "armed", "currents": [0.0] * 5, "t": 0.0, "faults": [], "seq": 7}).encode()
+    with pytest.raises(DriverError, match="seq 7, not 1"):
+        CoilDriver(_ScriptedTransport(reply), 5).set(np.zeros(5))
+
+
+def test_a_late_reply_is_never_read_as_the_next_answer() -> None:
+    """After a timeout the client drops what arrives late, so the reply it reads is the one it asked for."""
+    import socket
+    import threading
+
+    from hardware_bridge.transport import TcpTransport
+
+    srv = socket.create_server(("127.0.0.1", 0))
+    port = srv.getsockname()[1]
+
+    def device() -> None:
+        conn, _ = srv.accept()
+        f = conn.makefile("rb")
+        f.readline()  # status 1: answered too late
+        time.sleep(0.3)
+        conn.sendall(encode({"ok": True, "state": "tripped", "currents": [9.0] * 5, "t": 1.0, "faults": ["late"]}))
+        f.readline()  # status 2: answered at once
+        conn.sendall(encode({"ok": True, "state": "disarmed", "currents": [0.0] * 5, "t": 2.0, "faults": []}))
+        time.sleep(0.5)
+        conn.close()
+
+    th = threading.Thread(target=device, daemon=True)
+    th.start()
+    d = CoilDriver(TcpTransport("127.0.0.1", port), 5, timeout=0.1)
+    with pytest.raises(DriverError, match="did not reply"):
+        d.status()
+    time.sleep(0.4)  # the late reply is in the socket now
+    r = d.status()
+    assert r.state == "disarmed" and r.t == 2.0
+    d.close()
+    th.join(2)
+    srv.close()

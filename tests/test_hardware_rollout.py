@@ -24,7 +24,8 @@ from eddy_gym.telemetry import read_telemetry, telemetry_columns
 from eddy_gym.trajectories import make_trajectory
 from hardware_bridge.emulator import Emulator
 from hardware_bridge.runner import RigSystem, RolloutConfig, RolloutResult
-from hardware_bridge.session import run_rollout
+from hardware_bridge.session import detection_log_path, run_rollout
+from tests.helpers import csv_columns
 
 SYSTEM = eddy_gym.load_system("5coil")
 RIG = RigSystem.of(SYSTEM)
@@ -78,8 +79,11 @@ def test_baseline_holds_through_emulated_cameras_within_2_mm(emulator, pid, hold
     rig_columns = [c for c in telemetry_columns(5) if not c.startswith("true_")]
     assert header[: len(rig_columns)] == rig_columns  # what evaluate's CSVs hold, minus the truth
     tel = read_telemetry(log)  # the evaluate tools read it
-    policy_rows = tel["t"] >= 0
+    cols = csv_columns(log)
+    policy_rows = cols["phase"] == 1
+    assert np.array_equal(policy_rows, np.isfinite(cols["policy_t"]))
     assert policy_rows.sum() == pytest.approx(5.0 * 30, abs=3)
+    assert np.all(np.diff(tel["t"]) > 0) and np.allclose(np.diff(tel["t"]), 1 / 30, atol=0.01)  # the 30 Hz schedule
     rmse = rmse_mm(tel["t"], tel["meas"], tel["ref"], settle=0.0)
     assert rmse < 2.0, rmse
     truth = emulator.device.truth()
@@ -87,7 +91,16 @@ def test_baseline_holds_through_emulated_cameras_within_2_mm(emulator, pid, hold
     assert np.all(np.isfinite(tel["est"][policy_rows]))  # the baseline's EKF estimate is logged
     lat = tel["latency"][policy_rows]
     assert np.all((lat > 0) & (lat < 0.2))
-    assert tel["t"][0] < 0  # the hold rows come first, before the hand-over
+    assert cols["phase"][0] == 0 and np.all(np.diff(cols["phase"]) >= 0)  # the open-loop hold comes first
+    np.testing.assert_allclose(
+        tel["i_cmd"][1 : np.argmax(policy_rows)], np.tile(hold_currents, (np.argmax(policy_rows) - 1, 1))
+    )
+    det = csv_columns(detection_log_path(log))  # every frame of every camera, also those between updates
+    for k in range(3):
+        frames = det["frame"][det["camera"] == k]
+        assert np.array_equal(frames, np.arange(frames[0], frames[0] + len(frames)))  # none missing
+        assert len(frames) >= 0.9 * 30 * (tel["t"][-1] - tel["t"][0])
+    assert det["found"].mean() > 0.99
     assert result.stats["frame_to_command_s"]["median"] < 0.05
     assert "disarmed" in result.stats["safe_state"]
     assert truth["state"] == "disarmed" and emulator.device.counters.trips == 0
@@ -113,9 +126,10 @@ def test_non_finite_policy_output_zeroes_and_disarms(emulator, pid, hold_current
     assert result.exit_code == 1 and "policy returned" in result.reason and "\n" not in result.reason
     tel = read_telemetry(log)
     assert np.all(np.isfinite(tel["i_cmd"]))  # nothing non-finite was ever sent or logged as sent
-    assert (tel["t"] >= 0).sum() >= 29  # the rows up to the fault are kept
+    assert (csv_columns(log)["phase"] == 1).sum() >= 29  # the rows up to the fault are kept
     assert emulator.device.truth()["state"] == "disarmed"
-    np.testing.assert_array_equal(emulator.device.commanded, 0.0)
+    last = list(emulator.device.history)[-2:]  # zero first, then disarm
+    assert last[0][0] == "set" and np.all(np.array(last[0][1]) == 0.0) and last[1][0] == "disarm"
 
 
 def test_policy_built_for_another_system_is_refused_before_arming(emulator, pid, hold_currents, tmp_path) -> None:
@@ -183,8 +197,9 @@ def test_dry_run_never_arms(emulator, pid, hold_currents, tmp_path) -> None:
     result, log = run(emulator, pid, tmp_path, hold_currents, duration=1.0, dry_run=True)
     assert result.completed and "dry run" in result.reason
     assert emulator.device.plant_started is None and emulator.device.counters.sets == 0
-    tel = read_telemetry(log)
-    assert (tel["t"] >= 0).sum() >= 29 and np.all(np.isfinite(tel["meas"][tel["t"] >= 0]))
+    tel, cols = read_telemetry(log), csv_columns(log)
+    rows = cols["phase"] == 1
+    assert rows.sum() >= 29 and np.all(np.isfinite(tel["meas"][rows]))
 
 
 def test_open_loop_and_a_trained_model_run_unchanged(emulator, hold_currents, tmp_path) -> None:
@@ -198,3 +213,78 @@ def test_open_loop_and_a_trained_model_run_unchanged(emulator, hold_currents, tm
     assert result.completed, result.reason
     tel = read_telemetry(log)
     assert rmse_mm(tel["t"], tel["meas"], tel["ref"], settle=0.0) < 2.0
+
+
+class _Scaled:
+    """Wraps a policy and scales its actions (x 1.5 from the ``after``-th prediction on)."""
+
+    def __init__(self, inner: Any, after: int) -> None:
+        self.inner, self.after, self.calls = inner, after, 0
+
+    def predict(self, obs: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True):
+        self.calls += 1
+        a, s = self.inner.predict(obs, state, episode_start, deterministic)
+        return (np.asarray(a) * 1.5 + 0.2 if self.calls > self.after else a), s
+
+    def reset(self, mask: Any = None) -> None:
+        self.inner.reset(mask)
+
+
+def test_actions_outside_the_action_space_stop_the_run(emulator, pid, hold_currents, tmp_path) -> None:
+    result, log = run(emulator, _Scaled(pid, after=10), tmp_path, hold_currents, duration=5.0)
+    assert result.exit_code == 1 and "in [-1, 1]" in result.reason
+    assert np.all(np.abs(read_telemetry(log)["i_cmd"]) <= 100.0)
+
+
+def test_a_sample_never_steady_times_out_the_hold(emulator, pid, hold_currents, tmp_path) -> None:
+    t0 = time.monotonic()
+    result, log = run(emulator, pid, tmp_path, hold_currents, duration=5.0, hold_timeout=1.5, steady_tolerance=1e-9)
+    assert result.exit_code == 1 and "not detected steadily within 1.5 s" in result.reason
+    assert time.monotonic() - t0 < 5.0
+    assert emulator.device.truth()["state"] == "disarmed"
+    cols = csv_columns(log)
+    assert np.all(cols["phase"] == 0) and len(cols["t"]) >= 40  # the hold rows were written as they happened
+
+
+def test_stop_during_the_hold_keeps_its_rows(emulator, pid, hold_currents, tmp_path) -> None:
+    t0 = time.monotonic()
+    result, log = run(
+        emulator, pid, tmp_path, hold_currents, duration=5.0,
+        stop_requested=lambda: 15 if time.monotonic() - t0 > 0.2 else None, steady_updates=1000,
+    )  # fmt: skip
+    assert result.exit_code == 128 + 15
+    cols = csv_columns(log)
+    assert len(cols["t"]) >= 3 and np.all(cols["phase"] == 0)
+    assert emulator.device.truth()["state"] == "disarmed"
+
+
+def test_losing_the_fix_times_out(emulator, pid, hold_currents, tmp_path, monkeypatch) -> None:
+    from hardware_bridge.localization import Fix, Localizer
+
+    original = Localizer.update
+    state = {"n": 0}
+
+    def blind_after_60(self: Localizer, results: Any, now: float) -> Fix:
+        fix = original(self, results, now)
+        state["n"] += 1
+        if state["n"] > 60:
+            return Fix(np.full(3, np.nan), False, fix.new, fix.used & False, float("nan"), float("nan"))
+        return fix
+
+    monkeypatch.setattr(Localizer, "update", blind_after_60)
+    result, _ = run(emulator, pid, tmp_path, hold_currents, duration=10.0, lost_timeout=0.3)
+    assert result.exit_code == 1 and "no position for" in result.reason and "limit 0.3 s" in result.reason
+
+
+def test_a_malformed_reply_mid_run_is_a_driver_fault(emulator, pid, hold_currents, tmp_path) -> None:
+    device = emulator.device
+    original = device.handle
+
+    def garbling(line: bytes, conn: Any) -> bytes:
+        reply = original(line, conn)
+        return b'{"ok": true, "state": "armed", "currents": [NaN]}\n' if device.counters.sets == 50 else reply
+
+    device.handle = garbling
+    result, _ = run(emulator, pid, tmp_path, hold_currents, duration=10.0)
+    assert result.exit_code == 1 and result.reason.startswith("driver fault: set:")
+    assert device.truth()["state"] == "disarmed"
