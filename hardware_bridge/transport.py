@@ -12,6 +12,7 @@ import ipaddress
 import socket
 import time
 import urllib.parse
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -122,6 +123,18 @@ class _Lines:
         del self.buf[: k + 1]
         return line
 
+    def read(self, timeout: float, receive: Callable[[float], bytes], description: str) -> bytes:
+        """The next line, calling ``receive(seconds_left)`` for more bytes (``b""``: none yet) until ``timeout`` (s)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            line = self.pop()
+            if line is not None:
+                return line
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TransportError(f"the driver at {description} did not reply within {timeout:g} s")
+            self.buf += receive(left)
+
 
 class TcpTransport:
     """A TCP connection to the driver (Nagle off: each short request leaves at once)."""
@@ -143,24 +156,19 @@ class TcpTransport:
             raise TransportError(f"lost the driver at {self.description}: {exc.strerror or exc}") from None
 
     def read_line(self, timeout: float) -> bytes:
-        deadline = time.monotonic() + timeout
-        while True:
-            line = self.lines.pop()
-            if line is not None:
-                return line
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise TransportError(f"the driver at {self.description} did not reply within {timeout:g} s")
-            try:
-                self.sock.settimeout(left)
-                chunk = self.sock.recv(65536)
-            except TimeoutError:
-                continue
-            except OSError as exc:
-                raise TransportError(f"lost the driver at {self.description}: {exc.strerror or exc}") from None
-            if not chunk:
-                raise TransportError(f"the driver at {self.description} closed the connection")
-            self.lines.buf += chunk
+        return self.lines.read(timeout, self._receive, self.description)
+
+    def _receive(self, left: float) -> bytes:
+        try:
+            self.sock.settimeout(left)
+            chunk = self.sock.recv(65536)
+        except TimeoutError:
+            return b""
+        except OSError as exc:
+            raise TransportError(f"lost the driver at {self.description}: {exc.strerror or exc}") from None
+        if not chunk:
+            raise TransportError(f"the driver at {self.description} closed the connection")
+        return chunk
 
     def drain(self) -> int:
         """Discard whatever has arrived but not been read (late replies); returns the bytes dropped."""
@@ -211,18 +219,13 @@ class SerialTransport:
             raise TransportError(f"lost the driver at {self.description}: {exc}") from None
 
     def read_line(self, timeout: float) -> bytes:
-        deadline = time.monotonic() + timeout
-        while True:
-            line = self.lines.pop()
-            if line is not None:
-                return line
-            if time.monotonic() >= deadline:
-                raise TransportError(f"the driver at {self.description} did not reply within {timeout:g} s")
-            try:
-                chunk = self.ser.read(max(1, self.ser.in_waiting))
-            except self._errors as exc:
-                raise TransportError(f"lost the driver at {self.description}: {exc}") from None
-            self.lines.buf += chunk
+        return self.lines.read(timeout, self._receive, self.description)
+
+    def _receive(self, left: float) -> bytes:
+        try:
+            return bytes(self.ser.read(max(1, self.ser.in_waiting)))  # returns within the port's 50 ms timeout
+        except self._errors as exc:
+            raise TransportError(f"lost the driver at {self.description}: {exc}") from None
 
     def drain(self) -> int:
         """Discard whatever has arrived but not been read (late replies); returns the bytes dropped."""

@@ -107,23 +107,25 @@ def test_baseline_holds_through_emulated_cameras_within_2_mm(emulator, pid, hold
     assert truth["state"] == "disarmed" and emulator.device.counters.trips == 0
 
 
-class _FailingPolicy:
-    """Wraps a policy and returns NaN from the ``after``-th prediction on."""
+class _Corrupted:
+    """Wraps a policy and passes its actions through ``corrupt`` from the ``after``-th prediction on."""
 
-    def __init__(self, inner: Any, after: int) -> None:
-        self.inner, self.after, self.calls = inner, after, 0
+    def __init__(self, inner: Any, after: int, corrupt: Any) -> None:
+        self.inner, self.after, self.corrupt, self.calls = inner, after, corrupt, 0
 
     def predict(self, obs: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True):
         self.calls += 1
         a, s = self.inner.predict(obs, state, episode_start, deterministic)
-        return (np.full_like(a, np.nan) if self.calls > self.after else a), s
+        return (self.corrupt(np.asarray(a)) if self.calls > self.after else a), s
 
     def reset(self, mask: Any = None) -> None:
         self.inner.reset(mask)
 
 
 def test_non_finite_policy_output_zeroes_and_disarms(emulator, pid, hold_currents, tmp_path) -> None:
-    result, log = run(emulator, _FailingPolicy(pid, after=30), tmp_path, hold_currents, duration=5.0)
+    result, log = run(
+        emulator, _Corrupted(pid, 30, lambda a: np.full_like(a, np.nan)), tmp_path, hold_currents, duration=5.0
+    )
     assert result.exit_code == 1 and "policy returned" in result.reason and "\n" not in result.reason
     tel = read_telemetry(log)
     assert np.all(np.isfinite(tel["i_cmd"]))  # nothing non-finite was ever sent or logged as sent
@@ -216,23 +218,8 @@ def test_open_loop_and_a_trained_model_run_unchanged(emulator, hold_currents, tm
     assert rmse_mm(tel["t"][rows], tel["meas"][rows], tel["ref"][rows], settle=0.0) < 2.0
 
 
-class _Scaled:
-    """Wraps a policy and scales its actions (x 1.5 from the ``after``-th prediction on)."""
-
-    def __init__(self, inner: Any, after: int) -> None:
-        self.inner, self.after, self.calls = inner, after, 0
-
-    def predict(self, obs: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True):
-        self.calls += 1
-        a, s = self.inner.predict(obs, state, episode_start, deterministic)
-        return (np.asarray(a) * 1.5 + 0.2 if self.calls > self.after else a), s
-
-    def reset(self, mask: Any = None) -> None:
-        self.inner.reset(mask)
-
-
 def test_actions_outside_the_action_space_stop_the_run(emulator, pid, hold_currents, tmp_path) -> None:
-    result, log = run(emulator, _Scaled(pid, after=10), tmp_path, hold_currents, duration=5.0)
+    result, log = run(emulator, _Corrupted(pid, 10, lambda a: a * 1.5 + 0.2), tmp_path, hold_currents, duration=5.0)
     assert result.exit_code == 1 and "in [-1, 1]" in result.reason
     assert np.all(np.abs(read_telemetry(log)["i_cmd"]) <= 100.0)
 
