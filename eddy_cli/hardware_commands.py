@@ -87,6 +87,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
             lost_timeout=args.lost_timeout,
             dry_run=args.dry_run,
             safety=safety,
+            frame_lock=not args.no_frame_lock,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -288,6 +289,10 @@ def add_hardware_commands(sub: Any) -> None:
     p.add_argument("--lost-timeout", type=pos, default=0.5, help="stop after this long without a position (s)")
     p.add_argument("--camera-timeout", type=pos, default=1.0, help="a camera silent this long is lost (s)")
     p.add_argument("--reply-timeout", type=pos, default=0.25, help="longest wait for a driver reply (s)")
+    p.add_argument(
+        "--no-frame-lock", action="store_true",
+        help="keep the loop's phase fixed instead of running each update just after the newest frame",
+    )  # fmt: skip
     p.add_argument("--slew-limit", type=pos, default=3000.0, help="largest commanded |dI/dt| (A/s)")
     p.add_argument(
         "--thermal-continuous",

@@ -86,6 +86,9 @@ class RolloutConfig:
     :param sample_radius: the sphere's radius (m), for the workspace-boundary check
     :param dry_run: never arm: cameras, detection and the policy run, no current flows
     :param safety: client-side current limits (None: the system's limit, the defaults)
+    :param frame_lock: shift the loop's phase (never its rate) so each update runs
+        ``frame_lock_margin`` s after the cameras' newest frame arrives, instead of at a random
+        phase against the cameras' clock (up to a period of extra latency)
     """
 
     control_hz: float = 30.0
@@ -98,6 +101,8 @@ class RolloutConfig:
     sample_radius: float = 0.010
     dry_run: bool = False
     safety: SafetyLimits | None = None
+    frame_lock: bool = True
+    frame_lock_margin: float = 0.004
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.control_hz) and 0 < self.control_hz <= 1000):
@@ -140,6 +145,17 @@ def _percentiles(values: Sequence[float]) -> dict[str, float | None]:
         return {"median": None, "p99": None, "max": None}
     a = np.asarray(values, dtype=float)
     return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def _phase_step(waited: float, margin: float, dt: float, gain: float = 0.2, most: float = 0.002) -> float:
+    """How far to move the schedule (s) when the newest frame ``waited`` s for this update.
+
+    The error against ``margin`` is wrapped into half a period either way (a frame that just
+    missed the update looks like one that waited a whole period) and corrected by ``gain``
+    per update, at most ``most`` s at a time, so the rate stays steady for the watchdog.
+    """
+    err = (waited - margin + dt / 2) % dt - dt / 2
+    return float(np.clip(-gain * err, -most, most))
 
 
 class Rollout:
@@ -373,8 +389,9 @@ class Rollout:
         last_sent_t = t0 - dt  # the first command may move one period's slew
         first = True
         tick = missed = policy_updates = 0
+        shift = 0.0  # the schedule's phase offset (s), moved by the frame lock
         while True:
-            due = t0 + tick * dt
+            due = t0 + tick * dt + shift
             now = self.clock()
             if due > now:
                 time.sleep(due - now)
@@ -431,6 +448,8 @@ class Rollout:
             newest = max((r.t for r in results if r is not None), default=math.nan)
             if fix.new and math.isfinite(newest):
                 frame_to_cmd.append(t_cmd - newest)
+                if cfg.frame_lock:
+                    shift += _phase_step(now - newest, cfg.frame_lock_margin, dt)
             loop_s.append(t_cmd - now)
             late_s.append(late)
             self._window.append(sent.copy())

@@ -51,3 +51,21 @@ def test_default_never_derates_a_coil_held_at_the_limit() -> None:
     assert lim.derated_updates == 0
     with pytest.raises(ValueError, match="continuous"):
         SafetyLimits(100.0, continuous=120.0)
+
+
+def test_frame_lock_converges_to_the_margin_after_the_newest_frame() -> None:
+    """Frames every 1/30 s at an arbitrary phase: the loop's phase settles to run 4 ms after each."""
+    from hardware_bridge.runner import _phase_step
+
+    dt = 1 / 30
+    for frame_phase in (0.0, 0.005, 0.017, 0.029, 0.0333):
+        shift, waits, steps = 0.0, [], []
+        for k in range(200):
+            tick = k * dt + shift
+            newest = frame_phase + np.floor((tick - frame_phase) / dt) * dt  # the last frame before the tick
+            step = _phase_step(tick - newest, 0.004, dt)
+            shift += step
+            waits.append(tick - newest)
+            steps.append(step)
+        assert abs(np.mean(waits[-20:]) - 0.004) < 5e-4, (frame_phase, waits[-5:])
+        assert max(abs(s) for s in steps) <= 0.002  # the rate never jumps by more than 2 ms
