@@ -276,3 +276,20 @@ def test_a_malformed_reply_mid_run_is_a_driver_fault(emulator, pid, hold_current
     result, _ = run(emulator, pid, tmp_path, hold_currents, duration=10.0)
     assert result.exit_code == 1 and result.reason.startswith("driver fault: set:")
     assert device.truth()["state"] == "disarmed"
+
+
+def test_the_four_coil_rig_runs_too(tmp_path) -> None:
+    system = eddy_gym.load_system("4coil")
+    rig = RigSystem.of(system)
+    traj = make_trajectory("hold", system.workspace)
+    policy = PidSqpPolicy(system, strategy="min-delta", trajectory=traj)
+    with Emulator(system, trajectory=traj, seed=1) as emu:
+        hold = tuple(start_currents(system, traj.start))
+        log = tmp_path / "run.csv"
+        result, _ = run_rollout(
+            policy, EnvSpec.from_parts(system.name, rig.layout, 30.0), rig, traj, emu.driver_url,
+            emu.served_cameras(), log, RolloutConfig(duration=3.0, hold_currents=hold),
+        )  # fmt: skip
+        assert result.completed, result.reason
+        assert np.linalg.norm(emu.device.truth()["position"] - traj.start) < 2e-3
+    assert read_telemetry(log)["i_cmd"].shape[1] == 4
