@@ -70,8 +70,14 @@ class RigSystem:
         return cls(system.name, int(system.n_coils), float(system.current_limit), np.asarray(system.workspace, float))
 
     @property
+    def workspace_center(self) -> NDArray[np.float64]:
+        """Centre of the workspace box (m), as :class:`~eddy_gym.CoilSystem` gives it."""
+        return self.workspace.mean(axis=1)
+
+    @property
     def layout(self) -> ObservationLayout:
-        return ObservationLayout(self.n_coils, self.workspace.mean(axis=1), self.current_limit)
+        """The core observation layout, built as the env builds it (:meth:`ObservationLayout.of`)."""
+        return ObservationLayout.of(self)
 
 
 @dataclass(frozen=True)
