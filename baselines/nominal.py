@@ -3,13 +3,13 @@
 | quantity | value | source |
 | --- | --- | --- |
 | calibration | the system's nominal file (bundled stand-in or given) | paper: calibrated dipole model |
-| sphere | 10 mm aluminium, alpha from `sphere_alpha` at the system frequency | paper |
+| sphere | 10 mm aluminium, alpha from `sphere_alpha` at the system frequency | paper: hollow aluminium sphere; the 10 mm radius is assumed (the paper does not state it) |
 | weight | 56 uN down | paper (the "56 uN sample" of its reference-current figure) |
 | mass | 1.5 rho V (displaced water + added mass) | as the plant |
 | drag | Stokes, 6 pi mu a | paper (its drag equation, Stokes' law; the plant's true drag is 2-4x higher) |
 | force law | ``"correct"`` (alpha [B]_f G5) | docs/physics.md |
-| coil lag / slew | 100 ms / 1000 A/s | as the nominal actuators |
-| camera latency | 1 frame, measurement noise 0.15 mm per axis | the rig |
+| coil lag / slew | 100 ms / 1000 A/s | as the nominal actuators (assumed; the paper gives no values) |
+| camera latency | 1 frame, measurement noise 0.15 mm per axis | assumed (the paper states neither) |
 
 Fixed and documented; not tuned per experiment.
 """

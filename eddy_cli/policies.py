@@ -52,6 +52,7 @@ def resolve_policy(name: str, system: Any, strategy: str = "min-delta", trajecto
 
 def start_currents(system: Any, start: Any) -> np.ndarray:
     """The open-loop stable currents (A) that hold the nominal sample at ``start`` (m): what the
-    hardware bridge (and the paper's rig) applies until the sample is detected steadily."""
+    hardware bridge applies until the sample is detected steadily (our choice; the paper does not
+    say how its rig holds the sample before a trial)."""
     plan = OpenLoopPolicy(system, trajectory=hold(system.workspace, np.asarray(start, dtype=float))).plan
     return plan.at(0.0)

@@ -40,7 +40,7 @@ PAPER_NOTES = {
     "5coil/min-power": "paper's min-power table: RMSE 0.50-0.69 mm (mean 0.59), 5.8 switches; ~10x less power",
     "5coil/reference": "no appreciable RMSE change vs min-delta (p = 0.61); no switching events",
     "5coil/open-loop": "typical trial 2.3 mm vs 0.4 mm closed loop (open- vs closed-loop figure)",
-    "4coil/min-delta": "sub-mm; lower RMSE than 5-coil (4- vs 5-coil figure)",
+    "4coil/min-delta": "sub-mm; no significant difference from 5-coil (4- vs 5-coil figure)",
     "4coil/min-power": "sub-mm; lower than 5-coil (p < 0.05)",
     "4coil/reference": "sub-mm; lower than 5-coil (p < 0.05)",
 }

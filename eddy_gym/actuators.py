@@ -29,7 +29,9 @@ __all__ = ["ActuatorParams", "current_at", "currents_at", "coil_targets", "cross
 class ActuatorParams:
     """Nominal actuator settings.
 
-    :param lag: first-order time constant tau (s); the paper's coils settle in ~0.1 s
+    :param lag: first-order time constant tau (s); 0.1 s is assumed: the paper gives no value,
+        only that "inductors cannot change current instantly" and that the coils take time
+        "to reach steady-state current"
     :param slew_rate: largest |dI/dt| (A/s); ``inf`` disables the limit
     :param coupling: n x n matrix, actual target = coupling @ commanded; None uses the
         coil system's ``coupling`` (identity for the bundled systems)

@@ -12,8 +12,10 @@
   start within 1 s of the previous event count once.  The paper's definition
   ("large, destabilizing changes in coil current", a clear shift from positive
   to negative) is qualitative; this one counts the events the
-  paper marks in its figure of the currents requested during a min-delta trial, and ignores
-  small sign flips near zero, which it found ambiguous under min-power.
+  paper marks in its figure of the currents requested during a min-delta trial.  It counts
+  any sign change with a swing of at least 40% of the limit within 0.5 s, however small the
+  currents: under min-power these are flips of a coil between about +-10 and +-40 A (swings
+  of 40-75 A), the events the paper found "much more ambiguous" to identify.
 """
 
 from __future__ import annotations

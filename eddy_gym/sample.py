@@ -39,9 +39,11 @@ WATER_VISCOSITY = 1.0016e-3
 class SphereSample:
     """The floating sphere.
 
-    :param radius: outer radius a (m); the paper's samples are 10 mm
+    :param radius: outer radius a (m); 10 mm is assumed (the paper does not state its
+        samples' radius)
     :param conductivity: shell conductivity sigma (S/m); aluminium 3.5e7. The gain is
-        that of a solid sphere: the shell is several skin depths (0.71 mm) thick
+        that of a solid sphere, assuming the shell is several skin depths (0.71 mm) thick
+        (the paper says only "hollow aluminum sphere" and gives no wall thickness)
     :param weight: effective weight, weight minus buoyancy (N, acting down)
     :param fluid_density: rho (kg/m^3)
     :param viscosity: dynamic viscosity mu (Pa s)

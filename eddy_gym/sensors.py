@@ -182,7 +182,8 @@ class CameraNoise:
     :param dropout: probability that a camera misses the sphere in a frame
     :param outlier: probability of a gross detection error (a reflection, a bubble)
     :param outlier_std: pixel displacement of an outlier (px)
-    :param latency_frames: frames between capture and delivery (the rig: one)
+    :param latency_frames: frames between capture and delivery (one by default, assumed; the
+        paper does not state its camera latency)
     """
 
     pixel_std: float = 0.5
@@ -232,8 +233,9 @@ def simulate_detections(
 
 
 def rig_cameras(workspace: ArrayLike, distance: float = 0.20, elevation_deg: float = 20.0) -> list[PinholeCamera]:
-    """Three cameras around the workspace as on the rig: 120 degrees apart, ``distance`` (m)
-    from the workspace centre, ``elevation_deg`` above it, 640 x 480 px, 700 px focal length."""
+    """Three cameras around the workspace, as on the paper's rig ("Three board-level cameras surround
+    the working area"); the layout is assumed: 120 degrees apart, ``distance`` (m) from the workspace
+    centre, ``elevation_deg`` above it, 640 x 480 px, 700 px focal length."""
     ws = np.asarray(workspace, dtype=float)
     centre = ws.mean(axis=1)
     cams = []

@@ -17,14 +17,16 @@ __all__ = ["EddySphereEnv"]
 class EddySphereEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     """
     ## Description
-    An aluminium sphere (10 mm radius, effective weight 56 uN after buoyancy) floats in a water
+    An aluminium sphere (10 mm radius, assumed; effective weight 56 uN after buoyancy, the
+    paper's "56 uN sample") floats in a water
     bath inside an AC electromagnet array (14.5 kHz; bundled systems ``5coil`` and ``4coil``,
     stand-ins for the paper's arrays, or any mpem calibration). The eddy currents make it an
     induced dipole pushed toward low field with a force quadratic in the coil currents. The task
     is to make the sphere follow a reference trajectory (by default the paper's 109 s cube)
-    using only what the lab's controller sees: three cameras at 30 Hz with one frame of latency,
-    pixel noise, dropouts and outliers. The coil currents lag the command (100 ms) and saturate
-    at the current limit (+-100 A).
+    using only what the lab's controller sees: three cameras (30 Hz with one frame of latency,
+    both assumed: the paper states neither), pixel noise, dropouts and outliers. The coil currents
+    lag the command (100 ms, assumed; the paper gives no value) and saturate at the current limit
+    (+-100 A, the paper's).
 
     ## Action Space
     ``Box(-1, 1, (n_coils,), float32)``: commanded coil currents as a fraction of the current

@@ -14,7 +14,7 @@ import gymnasium as gym
 __all__ = ["ENV_IDS", "register_envs"]
 
 CONTROL_HZ = 30.0
-"""The default control rate (Hz): the rig's 30 Hz cameras."""
+"""The default control rate (Hz): 30 Hz cameras, assumed (the paper states no camera or control rate)."""
 ENV_IDS = {"EddySphere-5coil-v0": "5coil", "EddySphere-4coil-v0": "4coil"}
 
 

@@ -7,7 +7,9 @@ For a sphere of coefficient ``alpha = Re(g)/2`` in a field of peak amplitude
 
 with ``s = 1`` (``convention="correct"``, the default) or ``s = 2``
 (``convention="paper"``, the paper's force equation, which uses -m.B instead of
--m.B/2 for the induced dipole's energy; see docs/physics.md).
+-m.B/2 for the induced dipole's energy; see docs/physics.md).  The paper's
+formula is exact for RMS amplitudes (``alpha grad |B_rms|^2 = 2 alpha [B_rms]_f G5_rms``,
+since ``|B|^2 = 2 |B_rms|^2``); the factor 2 appears only because we use peak amplitudes.
 
 ``[B]_f`` is the paper's 3 x 5 force packing and ``G5 = [dBx/dx, dBx/dy,
 dBx/dz, dBy/dy, dBy/dz]`` the five independent gradient terms.

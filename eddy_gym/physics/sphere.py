@@ -134,7 +134,8 @@ def sphere_alpha(radius: ArrayLike, conductivity: ArrayLike, frequency: ArrayLik
     """Time-averaged induced-dipole coefficient ``alpha = Re(g) / 2`` (A m^2 / T).
 
     Negative for any conductor: the sphere is pushed toward low field.  The
-    paper's 10 mm aluminium sphere (3.5e7 S/m) at 14.5 kHz:
+    default sample, a 10 mm aluminium sphere (3.5e7 S/m; the radius is assumed,
+    the paper does not state it), at the paper's 14.5 kHz:
 
     >>> round(sphere_alpha(0.01, 3.5e7, 14.5e3), 3)
     -2.235
