@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from eddy_cli.plant_options import add_plant_arguments, plant_kwargs
+
 __all__ = ["add_hardware_commands"]
 
 EXIT_FAULT = 1
@@ -179,16 +181,19 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     system = m._system(args.system)
     m._compile_notice()
     try:
+        plant = plant_kwargs(args)
         traj = _trajectory(system, args.trajectory)
         emu = Emulator(
             system,
             args.port,
             traj,
             args.seed,
-            args.randomize or False,
+            plant.get("randomize", False),
             args.watchdog,
             fps=args.fps,
             camera_port=args.camera_port,
+            plant=plant.get("plant", "nominal"),
+            plant_set=plant.get("plant_set"),
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -327,14 +332,7 @@ def add_hardware_commands(sub: Any) -> None:
         "--trajectory", default="cube", choices=("cube", "hold"), help="the sample starts at its start point"
     )
     p.add_argument("--seed", type=m.seed_type, default=0, help="seeds the plant's trial variation and the images")
-    p.add_argument(
-        "--randomize",
-        nargs="?",
-        const="default",
-        default=None,
-        choices=m.RANDOMIZE_CHOICES,
-        help="domain randomization",
-    )
+    add_plant_arguments(p, m.RANDOMIZE_CHOICES)
     p.add_argument("--watchdog", type=pos, default=0.25, help="watchdog period (s)")
     p.add_argument("--fps", type=pos, default=30.0, help="camera frame rate (Hz)")
     p.add_argument("--duration", type=pos, default=None, help="stop after this long (s; default: until SIGINT/SIGTERM)")

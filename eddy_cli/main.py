@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 import eddy_gym
+from eddy_cli.plant_options import PLANT_CHOICES, add_plant_arguments, plant_kwargs
 from eddy_gym.calibration import save_calibration
 from eddy_gym.physics import sphere_alpha
 from eddy_gym.sample import SphereSample
@@ -277,7 +278,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     _check_range("--trials", args.trials, 1, MAX_TRIALS)
     _check_range("--seed", args.seed, 0, MAX_SEED - args.trials)
     system = _system(args.system)
-    env_kwargs = {"randomize": args.randomize} if args.randomize else {}
+    try:
+        env_kwargs = plant_kwargs(args)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
     _compile_notice()
     try:
         policy = resolve_policy(args.policy, system, args.strategy, args.trajectory)
@@ -358,7 +362,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         raise CliError(f"--out {out} exists and is not empty: choose another folder or pass --overwrite")
     _compile_notice()
     try:
-        report = reproduce(out, trials=args.trials, seed=args.seed, progress=not args.no_progress)
+        report = reproduce(out, trials=args.trials, seed=args.seed, progress=not args.no_progress, plant=args.plant)
     except ValueError as exc:
         raise CliError(str(exc)) from exc
     print(report)
@@ -428,14 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=seed_type, default=0, help="seed of the first trial (>= 0)")
     p.add_argument("--out", default=None, help="output folder (default: a new runs/<time>-<suffix>)")
     p.add_argument("--overwrite", action="store_true", help="allow an existing non-empty --out")
-    p.add_argument(
-        "--randomize",
-        nargs="?",
-        const="default",
-        default=None,
-        choices=RANDOMIZE_CHOICES,
-        help="domain randomization; a bare --randomize means 'default'",
-    )
+    add_plant_arguments(p, RANDOMIZE_CHOICES)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="no figures")
     p.set_defaults(run=cmd_evaluate)
@@ -448,6 +445,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="allow an existing non-empty --out")
     p.add_argument("--trials", type=int, default=5, help="trials per condition")
     p.add_argument("--seed", type=seed_type, default=0, help="seed of the first trial (>= 0)")
+    p.add_argument(
+        "--plant",
+        default="nominal",
+        choices=PLANT_CHOICES,
+        help="the plant: nominal, or rig (the rig-realistic error sources, docs/plant.md)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=cmd_reproduce)
 

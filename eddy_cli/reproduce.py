@@ -50,17 +50,19 @@ def _name(system: str, policy: str, strategy: str | None) -> str:
     return f"{system}/{strategy or policy}"
 
 
-def reproduce(out: Path, trials: int = 5, seed: int = 0, progress: bool = True) -> str:
-    """Run every condition; returns the report (Markdown) and writes everything under ``out``."""
+def reproduce(out: Path, trials: int = 5, seed: int = 0, progress: bool = True, plant: str = "nominal") -> str:
+    """Run every condition on ``plant`` (``"nominal"`` or ``"rig"``); returns the report (Markdown)
+    and writes everything under ``out``."""
     out.mkdir(parents=True, exist_ok=True)
+    env_kwargs = {} if plant == "nominal" else {"plant": plant}
     results: dict[str, Evaluation] = {}
     for system, policy, strategy in CONDITIONS:
         pol = OpenLoopPolicy(system) if policy == "open-loop" else PidSqpPolicy(system, strategy=strategy)
         name = _name(system, policy, strategy)
         folder = RunFolder(out / name.replace("/", "_"), overwrite=True)
-        folder.start(Evaluation(system, "cube", policy, strategy, [], {"seed": seed}))
+        folder.start(Evaluation(system, "cube", policy, strategy, [], {"seed": seed, "plant": plant}))
         ev = evaluate(
-            pol, system, "cube", trials, seed, policy_name=policy, strategy=strategy, progress=progress,
+            pol, system, "cube", trials, seed, env_kwargs, policy_name=policy, strategy=strategy, progress=progress,
             on_trial=folder.add,
         )  # fmt: skip
         folder.finish(ev)
@@ -68,14 +70,20 @@ def reproduce(out: Path, trials: int = 5, seed: int = 0, progress: bool = True) 
     comparison_figures(results, out)
     summary = {name: ev.summary() for name, ev in results.items()}
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2))
-    report = report_markdown(results)
+    report = report_markdown(results, plant)
     write_text_atomic(out / "report.md", report)
     return report
 
 
-def report_markdown(results: dict[str, Evaluation]) -> str:
+def report_markdown(results: dict[str, Evaluation], plant: str = "nominal") -> str:
     """Tables of our numbers beside the paper's, and the RMSE t-test p-values."""
-    lines = ["# eddy-gym reproduction of the paper's cube experiment", ""]
+    lines = [f"# eddy-gym reproduction of the paper's cube experiment ({plant} plant)", ""]
+    lines += [
+        "The paper could score only what its rig measured: compare its RMSE with the estimate RMSE "
+        "(`rmse_est_mm`, the controller's own estimate against the reference); the RMSE column is the "
+        "simulator's true position against the reference.",
+        "",
+    ]
     lines += [
         "| condition | trials | lost | RMSE mm (mean +- std) | estimate RMSE mm | switches (mean) | switches, actual currents | mean power A^2 | paper |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",

@@ -37,18 +37,21 @@ def magnetic_force(positions, src_pos, src_mom, src_coil, currents, scale):
 
 @njit(cache=True)
 def _accel(p, v, cur, src_pos, src_mom, src_coil, par, fbuf, out):  # pragma: no cover - compiled
-    """Acceleration (m/s^2): (F_mag + weight + drag) / mass, Schiller-Naumann drag.
+    """Acceleration (m/s^2): (F_mag + weight + drag) / mass, Schiller-Naumann drag on the velocity
+    relative to the water.
 
-    ``par`` = [weight (N), force scale, radius (m), mass (kg), drag scale, mu (Pa s), rho (kg/m^3)].
+    ``par`` = [weight (N), force scale, radius (m), mass (kg), drag scale, mu (Pa s), rho (kg/m^3),
+    the water's flow velocity (3, m/s)].
     """
     weight, scale, radius, mass, drag_scale, mu, rho = par[0], par[1], par[2], par[3], par[4], par[5], par[6]
     _force_one(p, src_pos, src_mom, src_coil, cur, scale, fbuf)
-    speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    rx, ry, rz = v[0] - par[7], v[1] - par[8], v[2] - par[9]
+    speed = math.sqrt(rx * rx + ry * ry + rz * rz)
     re = rho * speed * 2.0 * radius / mu
     c = drag_scale * 6.0 * math.pi * mu * radius * (1.0 + 0.15 * re**0.687)
-    out[0] = (fbuf[0] - c * v[0]) / mass
-    out[1] = (fbuf[1] - c * v[1]) / mass
-    out[2] = (fbuf[2] - weight - c * v[2]) / mass
+    out[0] = (fbuf[0] - c * rx) / mass
+    out[1] = (fbuf[1] - c * ry) / mass
+    out[2] = (fbuf[2] - weight - c * rz) / mass
 
 
 @njit(cache=True)
@@ -60,7 +63,7 @@ def advance(e, plant, episode, const, work):  # pragma: no cover - compiled
     Hard walls: the centre is kept within [box_lo + radius, box_hi - radius] and
     the velocity into a wall is removed.  Updates ``pos``, ``vel``, ``cur``,
     ``force`` (the magnetic force at the end state) and ``contact`` in place.
-    ``work`` is scratch space, at least (14, max(7, n_coils)), reused across calls.
+    ``work`` is scratch space, at least (14, max(10, n_coils)), reused across calls.
     """
     c = const[0]
     pl = plant[e]
@@ -78,9 +81,10 @@ def advance(e, plant, episode, const, work):  # pragma: no cover - compiled
     v = pl.vel
     src_coil, re_ = c.src_coil, ep.radius
     sp, sm = ep.src_pos, ep.src_mom
-    par = work[13, :7]
+    par = work[13, :10]
     par[0], par[1], par[2], par[3] = pl.weight, ep.scale, ep.radius, ep.mass
     par[4], par[5], par[6] = ep.drag_scale, c.mu, c.rho
+    par[7], par[8], par[9] = pl.flow[0], pl.flow[1], pl.flow[2]
     for k in range(c.n_sub):
         t0 = k * h
         for j in range(n_coil):

@@ -91,6 +91,7 @@ class DomainRandomization:
     :param calibration_position: std of each true dipole position error (m)
     :param calibration_strength: relative std of each true dipole strength
     :param calibration_direction: std of each true dipole direction error (rad)
+    :param last_coil_error: the last coil's calibration errors as a multiple of the others' (1: the same)
     :param lag: coil current time constant range (s)
     :param coupling: std of the off-diagonal cross-coupling (3x for pairs with the last coil)
     :param pixel_std: camera pixel noise range (px)
@@ -106,6 +107,7 @@ class DomainRandomization:
     calibration_position: float = 0.5e-3
     calibration_strength: float = 0.02
     calibration_direction: float = math.radians(1.0)
+    last_coil_error: float = 1.0
     lag: tuple[float, float] = (0.05, 0.2)
     coupling: float = 0.01
     pixel_std: tuple[float, float] = (0.2, 2.0)
@@ -123,7 +125,13 @@ class DomainRandomization:
             raise ValueError(
                 f"latency_frames must be (low, high) with 0 <= low <= high <= {MAX_LATENCY_FRAMES}, got {self.latency_frames!r}"
             )
-        for name in ("calibration_position", "calibration_strength", "calibration_direction", "coupling"):
+        for name in (
+            "calibration_position",
+            "calibration_strength",
+            "calibration_direction",
+            "coupling",
+            "last_coil_error",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
@@ -238,15 +246,16 @@ def _perturbed_sources(
     system: CoilSystem, dr: DomainRandomization, pos_n: NDArray, tilt_n: NDArray, strength_n: NDArray
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """True dipoles (M, S, 3) from the nominal ones and standard normals (M, S, 3), (M, S, 3), (M, S)."""
-    pos = system.source_positions + dr.calibration_position * pos_n
+    factor = np.where(system.source_coil == system.n_coils - 1, dr.last_coil_error, 1.0)  # (S,)
+    pos = system.source_positions + dr.calibration_position * factor[:, None] * pos_n
     mom = system.source_moments
     strength = np.linalg.norm(mom, axis=1, keepdims=True)
     direction = mom / np.where(strength > 0, strength, 1.0)
-    tilt = dr.calibration_direction * tilt_n
+    tilt = dr.calibration_direction * factor[:, None] * tilt_n
     tilt -= np.sum(tilt * direction, axis=-1, keepdims=True) * direction  # perpendicular: a small rotation
     direction = direction + tilt
     direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
-    strength = strength * (1.0 + dr.calibration_strength * strength_n[..., None])
+    strength = strength * (1.0 + dr.calibration_strength * factor[:, None] * strength_n[..., None])
     return pos, direction * strength
 
 

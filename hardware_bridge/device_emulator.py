@@ -70,6 +70,8 @@ class EmulatedDevice:
     :param trajectory: where the sample starts (the trajectory's start point)
     :param seed: seeds the plant's trial variation (weight, drift) and randomization
     :param randomize: domain randomization as in the env (False, "default", "wide")
+    :param plant: ``"nominal"`` or ``"rig"`` (the rig-realistic plant; its camera errors do not apply:
+        the emulated cameras render images); :param plant_set: fixed plant parameters, as in the env
     :param watchdog_s: the watchdog period (s)
     :param plant_hz: plant update rate (Hz)
     """
@@ -83,6 +85,8 @@ class EmulatedDevice:
         watchdog_s: float = DEFAULT_WATCHDOG_S,
         plant_hz: float = 240.0,
         clock: Any = time.monotonic,
+        plant: str = "nominal",
+        plant_set: dict[str, float] | None = None,
     ) -> None:
         self.system = load_system(system)
         if not (np.isfinite(watchdog_s) and 0.01 <= watchdog_s <= 10.0):
@@ -97,6 +101,8 @@ class EmulatedDevice:
             control_hz=plant_hz,
             substeps=1,
             randomize=randomize,
+            plant=plant,
+            plant_set={k: v for k, v in (plant_set or {}).items() if k != "latency_s"},
         )
         self._rngs = [np.random.default_rng(seed)]
         self.sim.reset(np.ones(1, dtype=bool), [np.random.default_rng(0)], options={"start": self.start_point})

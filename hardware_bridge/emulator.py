@@ -30,6 +30,7 @@ class Emulator:
     :param seed: seeds the plant and the images; :param randomize: domain randomization as in the env
     :param cameras: emulated cameras (default: the simulator's three rig cameras)
     :param fps: camera frame rate (Hz); :param camera_port: HTTP port of the streams (0: any)
+    :param plant: ``"nominal"`` or ``"rig"``; :param plant_set: fixed plant parameters (as in the env)
     """
 
     def __init__(
@@ -43,8 +44,10 @@ class Emulator:
         cameras: list[PinholeCamera] | None = None,
         fps: float = 30.0,
         camera_port: int = 0,
+        plant: str = "nominal",
+        plant_set: dict[str, float] | None = None,
     ) -> None:
-        self.device = EmulatedDevice(system, trajectory, seed, randomize, watchdog_s)
+        self.device = EmulatedDevice(system, trajectory, seed, randomize, watchdog_s, plant=plant, plant_set=plant_set)
         ws = self.device.system.workspace
         self.cameras = cameras if cameras is not None else rig_cameras(ws)
         self.server = DeviceServer(self.device, port)

@@ -36,7 +36,7 @@ def test_detections_equal_the_numpy_simulator_and_triangulation(sim: EddySimulat
         e = int(rng.integers(4))
         sim.pos[e] = sim.system.workspace_center + rng.uniform(-0.015, 0.015, 3)
         u = rng.random(stages.n_uniforms(c))
-        ok = stages.detect(e, sim.plant, sim.episode, sim.const, u, out)
+        ok = stages.detect(e, sim.plant, sim.episode, sim.sensors, sim.const, u, out)
         per = u[: 4 * c].reshape(c, 4)
         r = np.sqrt(-2 * np.log(per[:, 2]))
         normals = np.stack([r * np.cos(2 * np.pi * per[:, 3]), r * np.sin(2 * np.pi * per[:, 3])], axis=-1)

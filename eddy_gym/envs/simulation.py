@@ -32,16 +32,19 @@ from eddy_gym.envs.state import SimState
 from eddy_gym.metrics import SWING_FRACTION, SWING_WINDOW
 from eddy_gym.observation import CORE_FIELDS, ObservationLayout
 from eddy_gym.physics import convention_factor, sphere_alpha
+from eddy_gym.plant_settings import check_plant_set, latency_frames_of
 from eddy_gym.policy import actions_to_currents
 from eddy_gym.randomization import (
     DomainRandomization,
+    EpisodeDraws,
     TrialVariation,
     domain_randomization,
     reset_draws,
     sample_episodes,
 )
+from eddy_gym.rig_plant import PLANTS, RigDraws, RigPlant, n_reset_uniforms, sample_rig
 from eddy_gym.sample import SphereSample
-from eddy_gym.sensors import CameraArrays, CameraNoise, PinholeCamera, rig_cameras
+from eddy_gym.sensors import MAX_LATENCY_FRAMES, CameraArrays, CameraNoise, PinholeCamera, rig_cameras
 from eddy_gym.trajectories import TRAJECTORIES, Trajectory, make_trajectory
 
 __all__ = ["EddySimulation", "RewardWeights", "StepResult", "RANDOM_BLOCK", "INFO_KEYS", "RESET_OPTIONS"]
@@ -196,6 +199,12 @@ class EddySimulation:
     :param cameras: camera models (default: the rig's three)
     :param force_convention: the plant's force law, ``"correct"`` or ``"paper"``
     :param reward: :class:`RewardWeights`, or a dict of its fields (as in a YAML config)
+    :param plant: ``"nominal"`` (the default), ``"rig"`` (the rig-realistic plant,
+        :mod:`eddy_gym.rig_plant`, with its documented error sources) or a :class:`RigPlant`;
+        the rig plant has its own per-trial ranges and does not combine with ``randomize``
+    :param plant_set: parameters fixed exactly in every trial, their variation off
+        (:mod:`eddy_gym.plant_settings`: ``force_scale``, ``weight_N``, ``drag_scale``, ``lag_s``,
+        ``latency_s``, ``slew_A_per_s``, ``pixel_std_px``)
     """
 
     def __init__(
@@ -214,6 +223,8 @@ class EddySimulation:
         cameras: list[PinholeCamera] | None = None,
         force_convention: str = "correct",
         reward: RewardWeights | dict[str, float] | None = None,
+        plant: str | RigPlant = "nominal",
+        plant_set: dict[str, float] | None = None,
     ) -> None:
         self.system = load_system(system)
         if self.system.workspace is None:
@@ -236,7 +247,6 @@ class EddySimulation:
         self.force_factor = convention_factor(force_convention)
         self.force_convention = force_convention
         _check_trajectory(trajectory)
-        self.domain: DomainRandomization | None = domain_randomization(randomize)
         self.n = int(n_envs)
         self.dt = 1.0 / control_hz
         self.control_hz = float(control_hz)
@@ -245,6 +255,27 @@ class EddySimulation:
         self.actuator = actuator or ActuatorParams()
         self.camera_noise = camera_noise or CameraNoise()
         self.trial = trial or TrialVariation()
+        self.rig = _rig_plant(plant, self.system.n_coils)
+        self.plant_name = "nominal" if self.rig is None else "rig"
+        self.plant_set = check_plant_set(plant_set)
+        self._latency_set = (
+            latency_frames_of(self.plant_set["latency_s"], self.control_hz) if "latency_s" in self.plant_set else None
+        )
+        if self.rig is not None:
+            if randomize is not False and randomize is not None:
+                raise ValueError(
+                    f"plant='rig' has its own per-trial ranges and does not combine with randomize={randomize!r}; "
+                    "use one or the other"
+                )
+            self.domain: DomainRandomization | None = self.rig.domain(self.sample.radius, self.sample.weight)
+            self.trial = TrialVariation(
+                weight_spread=self.rig.weight_spread,
+                weight_drift=self.rig.weight_drift,
+                drift_time=self.trial.drift_time,
+                start_radius=self.trial.start_radius,
+            )
+        else:
+            self.domain = domain_randomization(randomize)
         self.reward_weights = _reward_weights(reward)
         self.cameras = cameras if cameras is not None else rig_cameras(self.system.workspace)
         self.cam = CameraArrays.of(self.cameras)
@@ -255,9 +286,17 @@ class EddySimulation:
 
         n, nc, ns = self.n, self.system.n_coils, len(self.system.source_positions)
         lmax = self.camera_noise.latency_frames if self.domain is None else self.domain.latency_frames[1]
+        if self._latency_set is not None:
+            if self._latency_set > MAX_LATENCY_FRAMES:
+                raise ValueError(
+                    f"plant parameter latency_s = {self.plant_set['latency_s']!r} is {self._latency_set} control "
+                    f"periods; at most {MAX_LATENCY_FRAMES} are allowed"
+                )
+            lmax = self._latency_set
         window = max(1, int(round(SWING_WINDOW / self.dt)))
-        self.n_rand = stages.n_uniforms(len(self.cameras))
+        self.n_rand = stages.n_uniforms(len(self.cameras), rig=self.rig is not None)
         self.n_reset = reset_draws(nc, ns)
+        self.n_rig_reset = 0 if self.rig is None else n_reset_uniforms(len(self.cameras))
         self.state = SimState.allocate(n, nc, ns, int(lmax) + 1, window, len(self.cameras), len(CORE_FIELDS))
         self.plant, self.episode = self.state.plant, self.state.episode
         self.sensors, self.book, self.const = self.state.sensors, self.state.book, self.state.const
@@ -286,6 +325,13 @@ class EddySimulation:
         c["src_coil"] = self.system.source_coil
         c["obs_off"], c["centre"] = self.layout.core_offsets, self.layout.centre
         c["identity_coupling"] = True
+        rig = self.rig
+        c["rig"] = rig is not None
+        if rig is not None:
+            c["bias_decay"] = math.exp(-self.dt / rig.bias_time)
+            c["flow_decay"] = math.exp(-self.dt / rig.flow_time)
+            c["flow_noise"] = rig.flow_std * math.sqrt(1.0 - c["flow_decay"][0] ** 2)
+            c["burst_lo"], c["burst_hi"], c["burst_std"] = rig.burst_frames[0], rig.burst_frames[1], rig.outlier_std
 
     # ------------------------------------------------------------------ state views (SI)
     @property
@@ -443,10 +489,12 @@ class EddySimulation:
                 traj = self._make_trajectory(rngs[i])
                 self._trajectories[i] = traj
                 self._ref_pos[i], self._ref_vel[i] = self._table(traj)
-        u = np.stack([rngs[i].random(self.n_reset + self.n_rand) for i in rows])
+        u = np.stack([rngs[i].random(self.n_reset + self.n_rand + self.n_rig_reset) for i in rows])
         d = sample_episodes(
             u[:, : self.n_reset], self.system, self.sample, self.actuator, self.camera_noise, self.trial, self.domain
         )
+        rig = None if self.rig is None else sample_rig(u[:, self.n_reset + self.n_rand :], self.rig, len(self.cameras))
+        fixed = self._apply_plant_set(d, rig)
         if "start" in options:
             start = assumed = np.broadcast_to(options["start"], (len(rows), 3))
         else:
@@ -462,7 +510,7 @@ class EddySimulation:
                 f"start {np.round(first * 1e3, 2).tolist()} mm leaves less than one radius to a workspace face"
             )
         nominal = np.full(len(rows), options["weight"]) if "weight" in options else d.weight_nominal
-        drift = self.trial.weight_drift * np.abs(nominal)
+        drift = 0.0 * nominal if "weight_N" in fixed else self.trial.weight_drift * np.abs(nominal)
         weight = nominal + drift * d.drift_normal  # the drift's stationary distribution
         currents = options.get("currents", np.zeros(self.system.n_coils))
         alpha = (
@@ -477,6 +525,7 @@ class EddySimulation:
         pl["pos"][rows], pl["vel"][rows] = start, 0.0
         pl["cur"][rows] = pl["cmd"][rows] = pl["target"][rows] = currents
         pl["force"][rows], pl["weight"][rows] = 0.0, weight
+        pl["flow"][rows] = 0.0 if rig is None else rig.flow
         pl["contact"][rows], pl["lost"][rows] = False, False
         ep = self.episode
         ep["weight_nominal"][rows], ep["drift_std"][rows] = nominal, drift_std
@@ -486,14 +535,41 @@ class EddySimulation:
         ep["src_pos"][rows], ep["src_mom"][rows] = d.source_positions, d.source_moments
         ep["pixel_std"][rows], ep["dropout"][rows], ep["outlier"][rows] = d.pixel_std, d.dropout, d.outlier
         ep["outlier_std"][rows], ep["latency"][rows] = d.outlier_std, d.latency_frames
+        ep["weight_ramp"][rows] = 0.0 if rig is None or "weight_N" in fixed else rig.weight_ramp
+        ep["bias_std"][rows] = 0.0 if rig is None else rig.bias_std
+        ep["burst_p"][rows] = 0.0 if rig is None else rig.burst_p
+        sn = self.sensors
+        sn["bias"][rows] = 0.0 if rig is None else rig.bias
+        sn["burst_left"][rows], sn["burst_off"][rows] = 0, 0.0
         bk = self.book
         bk["switch_hist"][rows], bk["switch_count"][rows], bk["switch"][rows] = 0.0, 0, False
         bk["reward"][rows], bk["terminated"][rows], bk["truncated"][rows] = 0.0, False, False
         stages.start_sensors(
-            rows, np.ascontiguousarray(u[:, self.n_reset :]), np.ascontiguousarray(assumed), pl, ep, self.sensors,
-            self.const,
+            rows, np.ascontiguousarray(u[:, self.n_reset : self.n_reset + self.n_rand]), np.ascontiguousarray(assumed),
+            pl, ep, self.sensors, self.const,
         )  # fmt: skip
         self._blocks.restart(rows)
+
+    def _apply_plant_set(self, d: EpisodeDraws, rig: RigDraws | None) -> dict[str, float]:
+        """Fix the ``plant_set`` parameters in the episodes' draws (in place); returns them."""
+        fixed = self.plant_set
+        if rig is not None:
+            d.slew_rate = rig.slew
+        if "force_scale" in fixed:
+            d.force_scale = np.full_like(d.force_scale, fixed["force_scale"])
+        if "weight_N" in fixed:
+            d.weight_nominal = np.full_like(d.weight_nominal, fixed["weight_N"])
+        if "drag_scale" in fixed:
+            d.drag_scale = np.full_like(d.drag_scale, fixed["drag_scale"])
+        if "lag_s" in fixed:
+            d.lag = np.full_like(d.lag, fixed["lag_s"])
+        if "slew_A_per_s" in fixed:
+            d.slew_rate = np.full_like(d.slew_rate, fixed["slew_A_per_s"])
+        if "pixel_std_px" in fixed:
+            d.pixel_std = np.full_like(d.pixel_std, fixed["pixel_std_px"])
+        if self._latency_set is not None:
+            d.latency_frames = np.full_like(d.latency_frames, self._latency_set)
+        return fixed
 
     # ------------------------------------------------------------------ step
     def step(
@@ -565,6 +641,18 @@ class EddySimulation:
         return {
             key: value[i].item() if value.ndim == 1 else value[i].copy() for key, value in self._info_views().items()
         }
+
+
+def _rig_plant(plant: Any, n_coils: int) -> RigPlant | None:
+    """The rig plant's settings for ``plant=`` (None: the nominal plant).  ``"rig"`` concentrates the
+    calibration error at the last coil only on a 5-coil system (the paper's coil 5 under the workspace)."""
+    if isinstance(plant, RigPlant):
+        return plant
+    if plant == "rig":
+        return RigPlant() if n_coils >= 5 else RigPlant(last_coil_error=1.0)
+    if plant == "nominal":
+        return None
+    raise ValueError(f"unknown plant {plant!r}; choose one of {list(PLANTS)} or a RigPlant")
 
 
 def _float_array(value: Any) -> NDArray[np.float64] | None:

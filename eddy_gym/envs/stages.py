@@ -23,7 +23,9 @@ bookkeeping cost ~300 us per update of a single env, 20x the whole of Pendulum-v
 
 Random numbers: per trial and update, ``4 C + 2`` uniforms (C cameras): per
 camera dropout, outlier and two Box-Muller uniforms for the pixel noise, then
-two for the weight drift.
+two for the weight drift.  The rig plant (:mod:`eddy_gym.rig_plant`) draws
+``6 C + 4`` more after those (:func:`rig_errors`: pixel bias, outlier bursts,
+background flow), so the nominal plant's streams do not depend on it.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ __all__ = [
     "n_uniforms",
     "mix_targets",
     "drift_weight",
+    "rig_errors",
     "detect",
     "delay",
     "track",
@@ -53,9 +56,9 @@ __all__ = [
 ]
 
 
-def n_uniforms(n_cameras: int) -> int:
-    """Uniform draws per trial and update."""
-    return 4 * n_cameras + 2
+def n_uniforms(n_cameras: int, rig: bool = False) -> int:
+    """Uniform draws per trial and update (``rig``: on the rig plant)."""
+    return 4 * n_cameras + 2 + (6 * n_cameras + 4 if rig else 0)
 
 
 @njit(cache=True)
@@ -84,10 +87,49 @@ def mix_targets(e, plant, episode, cmd, const):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def drift_weight(e, plant, episode, const, z):  # pragma: no cover - compiled
-    """One Ornstein-Uhlenbeck step of trial ``e``'s true weight (N) with the standard normal ``z``."""
+    """One step of trial ``e``'s true weight (N): nominal + linear ramp (zero but on the rig plant)
+    + an Ornstein-Uhlenbeck drift, stepped with the standard normal ``z``."""
     ep = episode[e]
     pl = plant[e]
-    pl.weight = ep.weight_nominal + (pl.weight - ep.weight_nominal) * const[0].drift_decay + ep.drift_std * z
+    c = const[0]
+    before = ep.weight_nominal + ep.weight_ramp * (pl.t - c.dt)
+    centre = ep.weight_nominal + ep.weight_ramp * pl.t
+    pl.weight = centre + (pl.weight - before) * c.drift_decay + ep.drift_std * z
+
+
+@njit(cache=True)
+def rig_errors(e, plant, episode, sensors, const, u):  # pragma: no cover - compiled
+    """The rig plant's per-update errors of trial ``e`` from its uniforms ``u`` (:func:`n_uniforms`
+    beyond the nominal ones): one Ornstein-Uhlenbeck step of each camera's pixel bias and of the
+    bath's flow, and the outlier bursts (a burst starts with probability ``burst_p`` per frame,
+    lasts ``burst_lo..burst_hi`` frames and displaces the blob by one draw held for its length)."""
+    c = const[0]
+    ep = episode[e]
+    s = sensors[e]
+    pl = plant[e]
+    n_cam = s.bias.shape[0]
+    base = 4 * n_cam + 2
+    bias_noise = ep.bias_std * math.sqrt(1.0 - c.bias_decay * c.bias_decay)
+    for k in range(n_cam):
+        z1, z2 = _box_muller(u[base + 2 * k], u[base + 2 * k + 1])
+        s.bias[k, 0] = s.bias[k, 0] * c.bias_decay + bias_noise * z1
+        s.bias[k, 1] = s.bias[k, 1] * c.bias_decay + bias_noise * z2
+    base += 2 * n_cam
+    for k in range(n_cam):
+        if s.burst_left[k] > 0:
+            s.burst_left[k] -= 1
+        elif u[base + 4 * k] < ep.burst_p:
+            span = c.burst_hi - c.burst_lo + 1
+            s.burst_left[k] = min(c.burst_lo + int(u[base + 4 * k + 1] * span), c.burst_hi)
+            z1, z2 = _box_muller(u[base + 4 * k + 2], u[base + 4 * k + 3])
+            s.burst_off[k, 0] = c.burst_std * z1
+            s.burst_off[k, 1] = c.burst_std * z2
+    base += 4 * n_cam
+    f1, f2 = _box_muller(u[base], u[base + 1])
+    f3, _ = _box_muller(u[base + 2], u[base + 3])
+    pl.flow[0] = pl.flow[0] * c.flow_decay + c.flow_noise * f1
+    pl.flow[1] = pl.flow[1] * c.flow_decay + c.flow_noise * f2
+    pl.flow[2] = pl.flow[2] * c.flow_decay + c.flow_noise * f3
 
 
 @njit(cache=True)
@@ -134,7 +176,7 @@ def triangulate_one(projections, px, seen, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def detect(e, plant, episode, const, u, out):  # pragma: no cover - compiled
+def detect(e, plant, episode, sensors, const, u, out):  # pragma: no cover - compiled
     """One camera frame of trial ``e``: noisy detections of its true position, triangulated.
 
     :param u: this update's uniforms (at least 4 C)
@@ -144,12 +186,15 @@ def detect(e, plant, episode, const, u, out):  # pragma: no cover - compiled
     c = const[0]
     proj = c.projections
     n_cam = proj.shape[0]
-    return _detect_into(plant[e].pos, episode[e], c, u, np.empty((n_cam, 2)), np.empty(n_cam, dtype=np.bool_), out)
+    return _detect_into(
+        plant[e].pos, episode[e], sensors[e], c, u, np.empty((n_cam, 2)), np.empty(n_cam, dtype=np.bool_), out
+    )
 
 
 @njit(cache=True)
-def _detect_into(pos, ep, c, u, px, seen, out):  # pragma: no cover - compiled
-    """:func:`detect` with caller-provided scratch ``px`` (C, 2) and ``seen`` (C,)."""
+def _detect_into(pos, ep, s, c, u, px, seen, out):  # pragma: no cover - compiled
+    """:func:`detect` with caller-provided scratch ``px`` (C, 2) and ``seen`` (C,); on the rig plant
+    each camera's pixel bias and any outlier burst (sensor record ``s``) displace its detection."""
     proj = c.projections
     n_cam = proj.shape[0]
     for k in range(n_cam):
@@ -161,10 +206,16 @@ def _detect_into(pos, ep, c, u, px, seen, out):  # pragma: no cover - compiled
             hy += proj[k, 1, j] * pos[j]
             hz += proj[k, 2, j] * pos[j]
         is_out = u[4 * k + 1] < ep.outlier
-        s = ep.outlier_std if is_out else ep.pixel_std
+        sd = ep.outlier_std if is_out else ep.pixel_std
         n1, n2 = _box_muller(u[4 * k + 2], u[4 * k + 3])
-        px[k, 0] = hx / hz + s * n1
-        px[k, 1] = hy / hz + s * n2
+        px[k, 0] = hx / hz + sd * n1
+        px[k, 1] = hy / hz + sd * n2
+        if c.rig:
+            px[k, 0] += s.bias[k, 0]
+            px[k, 1] += s.bias[k, 1]
+            if s.burst_left[k] > 0:
+                px[k, 0] += s.burst_off[k, 0]
+                px[k, 1] += s.burst_off[k, 1]
         inside = hz > 0 and 0 <= px[k, 0] < c.sizes[k, 0] and 0 <= px[k, 1] < c.sizes[k, 1]
         seen[k] = inside and u[4 * k] >= ep.dropout
     return triangulate_one(proj, px, seen, out)
@@ -292,7 +343,7 @@ def step(active, cmd, uniforms, ref_pos, ref_vel, plant, episode, sensors, book,
     meas = np.empty(3)
     px = np.empty((n_cam, 2))
     seen = np.empty(n_cam, dtype=np.bool_)
-    work = np.empty((14, max(7, cmd.shape[1])))
+    work = np.empty((14, max(10, cmd.shape[1])))
     for e in range(n_env):
         b = book[e]
         pl = plant[e]
@@ -304,7 +355,9 @@ def step(active, cmd, uniforms, ref_pos, ref_vel, plant, episode, sensors, book,
             pl.k += 1
             z, _ = _box_muller(u[4 * n_cam], u[4 * n_cam + 1])
             drift_weight(e, plant, episode, const, z)
-            ok = _detect_into(pl.pos, episode[e], c, u, px, seen, meas)
+            if c.rig:
+                rig_errors(e, plant, episode, sensors, const, u)
+            ok = _detect_into(pl.pos, episode[e], sensors[e], c, u, px, seen, meas)
             delay(e, sensors, episode, meas, ok)
             track(e, sensors, pl.t)
             b.switch = detect_switch(e, book, cmd[e], c.switch_threshold)
@@ -335,7 +388,7 @@ def start_sensors(rows, uniforms, assumed, plant, episode, sensors, const):  # p
     meas = np.empty(3)
     for k in range(rows.shape[0]):
         e = rows[k]
-        ok = detect(e, plant, episode, const, uniforms[k], meas)
+        ok = detect(e, plant, episode, sensors, const, uniforms[k], meas)
         s = sensors[e]
         for slot in range(s.meas_buf.shape[0]):
             for j in range(3):

@@ -8,11 +8,11 @@ reads fields as views: ``sim.plant["pos"]`` is (N, 3).
 
 | group | fields (SI) |
 | --- | --- |
-| ``plant`` | ``t`` (s), ``k`` (update), ``pos`` (m), ``vel`` (m/s), ``cur`` actual, ``cmd`` commanded, ``target`` coil targets (A), ``force`` (N), ``weight`` true effective weight (N), ``contact``, ``lost`` |
-| ``episode`` | drawn at reset: ``weight_nominal``, ``drift_std`` (N), ``radius`` (m), ``mass`` (kg), ``drag_scale``, ``scale`` (force = scale G B), ``tau`` (s), ``slew`` (A/s), ``coupling``, ``src_pos`` (m), ``src_mom`` (T m^3/A), ``pixel_std``, ``outlier_std`` (px), ``dropout``, ``outlier``, ``latency`` (updates) |
-| ``sensors`` | ``meas_buf``/``valid_buf`` (the latency delay line), ``delivered`` (m, NaN if none), tracker: ``last`` (m), ``last_t`` (s), ``vel`` (m/s), ``age`` (s), ``fresh`` |
+| ``plant`` | ``t`` (s), ``k`` (update), ``pos`` (m), ``vel`` (m/s), ``cur`` actual, ``cmd`` commanded, ``target`` coil targets (A), ``force`` (N), ``weight`` true effective weight (N), ``flow`` background flow of the bath (m/s), ``contact``, ``lost`` |
+| ``episode`` | drawn at reset: ``weight_nominal``, ``drift_std`` (N), ``radius`` (m), ``mass`` (kg), ``drag_scale``, ``scale`` (force = scale G B), ``tau`` (s), ``slew`` (A/s), ``coupling``, ``src_pos`` (m), ``src_mom`` (T m^3/A), ``pixel_std``, ``outlier_std`` (px), ``dropout``, ``outlier``, ``latency`` (updates), rig plant: ``weight_ramp`` (N/s), ``bias_std`` (px), ``burst_p`` (per frame) |
+| ``sensors`` | rig plant: ``bias``, ``burst_off`` (px), ``burst_left`` (frames); ``meas_buf``/``valid_buf`` (the latency delay line), ``delivered`` (m, NaN if none), tracker: ``last`` (m), ``last_t`` (s), ``vel`` (m/s), ``age`` (s), ``fresh`` |
 | ``book`` | ``switch_hist`` (A), ``switch_count``, ``switch``, ``reward``, ``terminated``, ``truncated`` |
-| ``const`` | ``dt``, ``n_sub``, fluid ``mu``/``rho``, ``box_lo``/``box_hi`` (m), ``drift_decay``, ``switch_threshold`` (A), ``max_steps``, reward weights, ``limit`` (A), ``identity_coupling``, cameras, ``src_coil``, observation offsets and centre |
+| ``const`` | ``dt``, ``n_sub``, fluid ``mu``/``rho``, ``box_lo``/``box_hi`` (m), ``drift_decay``, ``switch_threshold`` (A), ``max_steps``, reward weights, ``limit`` (A), ``identity_coupling``, cameras, ``src_coil``, observation offsets and centre, rig plant: ``rig``, ``bias_decay``, ``flow_decay``, ``flow_noise`` (m/s), ``burst_lo``/``burst_hi`` (frames), ``burst_std`` (px) |
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ def plant_dtype(n_coils: int) -> np.dtype:
             ("target", "f8", (n_coils,)),
             ("force", "f8", (3,)),
             ("weight", "f8"),
+            ("flow", "f8", (3,)),
             ("contact", "b1"),
             ("lost", "b1"),
         ],
@@ -65,15 +66,22 @@ def episode_dtype(n_coils: int, n_sources: int) -> np.dtype:
             ("outlier", "f8"),
             ("outlier_std", "f8"),
             ("latency", "i8"),
+            ("weight_ramp", "f8"),
+            ("bias_std", "f8"),
+            ("burst_p", "f8"),
         ],
         align=True,
     )
 
 
-def sensor_dtype(n_buffer: int) -> np.dtype:
-    """Record of one trial's camera delay line and measurement tracker."""
+def sensor_dtype(n_buffer: int, n_cameras: int) -> np.dtype:
+    """Record of one trial's camera delay line and measurement tracker, and the rig plant's
+    camera errors (correlated pixel bias, outlier bursts)."""
     return np.dtype(
         [
+            ("bias", "f8", (n_cameras, 2)),
+            ("burst_left", "i8", (n_cameras,)),
+            ("burst_off", "f8", (n_cameras, 2)),
             ("meas_buf", "f8", (n_buffer, 3)),
             ("valid_buf", "u1", (n_buffer,)),  # 1 if that frame gave a position (numba has no nested bools)
             ("delivered", "f8", (3,)),
@@ -130,6 +138,13 @@ def const_dtype(n_cameras: int, n_sources: int, n_core_fields: int) -> np.dtype:
             ("src_coil", "i8", (n_sources,)),
             ("obs_off", "i8", (n_core_fields,)),
             ("centre", "f8", (3,)),
+            ("rig", "b1"),
+            ("bias_decay", "f8"),
+            ("flow_decay", "f8"),
+            ("flow_noise", "f8"),
+            ("burst_lo", "i8"),
+            ("burst_hi", "i8"),
+            ("burst_std", "f8"),
         ],
         align=True,
     )
@@ -149,7 +164,7 @@ class SimState:
     def allocate(
         cls, n: int, n_coils: int, n_sources: int, n_buffer: int, window: int, n_cameras: int, n_core_fields: int
     ) -> SimState:
-        sensors = np.zeros(n, sensor_dtype(n_buffer))
+        sensors = np.zeros(n, sensor_dtype(n_buffer, n_cameras))
         sensors["meas_buf"] = np.nan
         sensors["delivered"] = np.nan
         return cls(

@@ -1,0 +1,237 @@
+"""The rig-realistic plant (``plant="rig"``): the error sources of the paper's rig, each a seeded parameter.
+
+The nominal plant is kinder than the real rig: its coils are exactly the
+calibration's dipoles, its cameras see Gaussian pixel noise, its water is
+still.  :class:`RigPlant` adds what the paper ("Non-Contact Manipulation of
+Induced Magnetic Dipoles", arXiv 2511.02761) reports or implies, and labels
+what it does not state as an assumption.  Every value is documented in
+docs/plant.md with its evidence.
+
+Per episode (drawn at reset from the trial's Generator) and per update (from
+the same stream as the rest of the step):
+
+* **calibration error**: each true dipole's position, strength and direction
+  perturbed around the nominal calibration, larger for the last coil (the
+  paper: R^2 = 0.988 with the error concentrated near coil 5);
+  :func:`calibration_r2` measures the fit quality a draw corresponds to;
+* **cross-coupling** between coil drivers, 3x for pairs with the last coil;
+* **force scale** 1 +- 5% (sphere conductivity, amplitude calibration);
+* **weight** nominal +- 20% per trial, the slow drift of the trial variation,
+  and a linear ramp (water warming: about 5.7 uN/K for this sample);
+* **cameras**: white pixel noise, a slowly correlated bias per camera and axis
+  (an Ornstein-Uhlenbeck process: lighting, refraction through the bath wall),
+  and outliers in bursts of 3-15 frames, each burst a displaced blob held for
+  its length (a bubble, a reflection); latency of 2-3 frames;
+* **coils**: lag 100-200 ms and slew 500-1000 A/s per trial;
+* **drag** x1.3-2 (walls of the bath, the sample's surface);
+* **background flow** of the bath, an Ornstein-Uhlenbeck velocity of
+  ~0.5 mm/s per axis with a 20 s correlation time, which the drag acts on.
+
+The per-update draws come after the nominal plant's (:func:`n_step_uniforms`),
+and the reset draws after its reset block (:func:`n_reset_uniforms`), so the
+nominal plant's random streams are the same with or without this module.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.special import ndtri
+
+from eddy_gym.fastfield import actuation_at
+from eddy_gym.randomization import DomainRandomization
+
+__all__ = [
+    "RigPlant",
+    "PLANTS",
+    "RigDraws",
+    "n_step_uniforms",
+    "n_reset_uniforms",
+    "sample_rig",
+    "calibration_r2",
+]
+
+PLANTS = ("nominal", "rig")
+"""The plants ``plant=`` selects."""
+
+
+def _check_pair(name: str, lo_hi: tuple[float, float]) -> None:
+    lo, hi = lo_hi
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
+        raise ValueError(f"RigPlant.{name} must be a finite (low, high) range with 0 <= low <= high, got {lo_hi!r}")
+
+
+@dataclass(frozen=True)
+class RigPlant:
+    """The rig's error sources (SI; ranges are uniform per trial unless said).
+
+    :param calibration_position: std of each true dipole's position error (m), coils but the last
+    :param calibration_strength: relative std of each true dipole's strength, coils but the last
+    :param calibration_direction: std of each true dipole's direction error (rad), coils but the last
+    :param last_coil_error: the last coil's calibration errors as a multiple of the others'
+    :param coupling: std of the off-diagonal driver cross-coupling (3x for pairs with the last coil)
+    :param force_scale: force multiplier range (1 +- 5%)
+    :param weight_spread: true weight uniform in nominal * (1 +- spread) per trial
+    :param weight_drift: stationary std of the slow weight drift (fraction of nominal)
+    :param weight_ramp: largest |linear weight ramp| (N/s), uniform in +-
+    :param pixel_std: white pixel noise (px)
+    :param bias_std: stationary std range of the correlated pixel bias (px, per camera and axis)
+    :param bias_time: correlation time of the pixel bias (s)
+    :param outlier_fraction: fraction of frames that are outliers, range (per camera)
+    :param burst_frames: outlier burst length range (frames, inclusive)
+    :param outlier_std: std of a burst's pixel displacement (px)
+    :param dropout: per-frame dropout probability
+    :param latency_frames: camera latency range (frames, inclusive)
+    :param lag: coil current time constant range (s)
+    :param slew: coil slew-rate range (A/s)
+    :param drag_scale: drag multiplier range
+    :param flow_std: stationary std of the background flow per axis (m/s)
+    :param flow_time: correlation time of the background flow (s)
+    """
+
+    calibration_position: float = 1.0e-3
+    calibration_strength: float = 0.04
+    calibration_direction: float = math.radians(1.5)
+    last_coil_error: float = 2.25
+    coupling: float = 0.02
+    force_scale: tuple[float, float] = (0.95, 1.05)
+    weight_spread: float = 0.20
+    weight_drift: float = 0.02
+    weight_ramp: float = 0.01e-6
+    pixel_std: float = 1.0
+    bias_std: tuple[float, float] = (0.5, 1.0)
+    bias_time: float = 10.0
+    outlier_fraction: tuple[float, float] = (0.01, 0.02)
+    burst_frames: tuple[int, int] = (3, 15)
+    outlier_std: float = 8.0
+    dropout: float = 0.01
+    latency_frames: tuple[int, int] = (2, 3)
+    lag: tuple[float, float] = (0.10, 0.20)
+    slew: tuple[float, float] = (500.0, 1000.0)
+    drag_scale: tuple[float, float] = (1.3, 2.0)
+    flow_std: float = 0.5e-3
+    flow_time: float = 20.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, tuple):
+                _check_pair(f.name, value)
+            elif not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"RigPlant.{f.name} must be finite and >= 0, got {value!r}")
+        for name in ("bias_time", "flow_time"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"RigPlant.{name} must be > 0 s, got {getattr(self, name)!r}")
+        if self.force_scale[0] <= 0 or self.lag[0] <= 0 or self.slew[0] <= 0 or self.drag_scale[0] <= 0:
+            raise ValueError("RigPlant.force_scale, lag, slew and drag_scale ranges must be > 0")
+        if self.burst_frames[0] < 1 or self.outlier_fraction[1] >= 1 or self.dropout > 1:
+            raise ValueError(
+                f"RigPlant: burst_frames must be >= 1 frame, outlier_fraction < 1 and dropout <= 1, got "
+                f"{self.burst_frames!r}, {self.outlier_fraction!r}, {self.dropout!r}"
+            )
+
+    def domain(self, radius: float, weight: float) -> DomainRandomization:
+        """The per-trial ranges the nominal sampler draws (radius and weight are the sample's nominal ones)."""
+        return DomainRandomization(
+            radius=(radius, radius),
+            weight=(weight, weight),
+            drag_scale=self.drag_scale,
+            force_scale=self.force_scale,
+            calibration_position=self.calibration_position,
+            calibration_strength=self.calibration_strength,
+            calibration_direction=self.calibration_direction,
+            last_coil_error=self.last_coil_error,
+            lag=self.lag,
+            coupling=self.coupling,
+            pixel_std=(self.pixel_std, self.pixel_std),
+            dropout=(self.dropout, self.dropout),
+            outlier=(0.0, 0.0),  # the rig's outliers come in bursts (per-update stage)
+            latency_frames=self.latency_frames,
+        )
+
+    def burst_start_probability(self, fraction: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Per-frame probability that a burst starts, for a long-run outlier ``fraction``."""
+        mean_len = 0.5 * (self.burst_frames[0] + self.burst_frames[1])
+        f = np.asarray(fraction, dtype=float)
+        return f / (mean_len * (1.0 - f))
+
+
+def n_step_uniforms(n_cameras: int) -> int:
+    """Extra uniforms per trial and update on the rig plant: per camera two for the bias
+    noise, one for a burst start, one for its length, two for its displacement; four for the flow."""
+    return 6 * n_cameras + 4
+
+
+def n_reset_uniforms(n_cameras: int) -> int:
+    """Extra uniforms per episode on the rig plant (after the nominal reset block)."""
+    return 2 * n_cameras + 7
+
+
+@dataclass
+class RigDraws:
+    """The rig-only parameters of M episodes (leading dimension M, SI)."""
+
+    slew: NDArray[np.float64]
+    weight_ramp: NDArray[np.float64]
+    bias_std: NDArray[np.float64]
+    bias: NDArray[np.float64]
+    """Starting pixel bias (M, C, 2) (px), from the stationary distribution."""
+    burst_p: NDArray[np.float64]
+    flow: NDArray[np.float64]
+    """Starting background flow (M, 3) (m/s), from the stationary distribution."""
+
+
+def sample_rig(u: NDArray[np.float64], rig: RigPlant, n_cameras: int) -> RigDraws:
+    """The rig-only parameters from the episodes' extra uniforms ``u`` (M, :func:`n_reset_uniforms`)."""
+    m, c = u.shape[0], n_cameras
+    normal = ndtri(np.clip(u, 1e-300, 1.0 - 1e-16))
+    k = 0
+    slew = rig.slew[0] + (rig.slew[1] - rig.slew[0]) * u[:, k]
+    k += 1
+    ramp = rig.weight_ramp * (2.0 * u[:, k] - 1.0)
+    k += 1
+    bias_std = rig.bias_std[0] + (rig.bias_std[1] - rig.bias_std[0]) * u[:, k]
+    k += 1
+    frac = rig.outlier_fraction[0] + (rig.outlier_fraction[1] - rig.outlier_fraction[0]) * u[:, k]
+    k += 1
+    bias = bias_std[:, None, None] * normal[:, k : k + 2 * c].reshape(m, c, 2)
+    k += 2 * c
+    flow = rig.flow_std * normal[:, k : k + 3]
+    return RigDraws(
+        slew=slew, weight_ramp=ramp, bias_std=bias_std, bias=bias, burst_p=rig.burst_start_probability(frac), flow=flow
+    )
+
+
+def calibration_r2(
+    nominal_positions: NDArray[np.float64],
+    nominal_moments: NDArray[np.float64],
+    true_positions: NDArray[np.float64],
+    true_moments: NDArray[np.float64],
+    source_coil: NDArray[np.int64],
+    workspace: NDArray[np.float64],
+    current_limit: float,
+    rng: np.random.Generator,
+    n_points: int = 400,
+) -> float:
+    """R^2 of the nominal dipole model against the true field, as a calibration fit would report it.
+
+    The "measurements" are the true field at ``n_points`` uniform points of the workspace (m),
+    each with uniform random currents within +-``current_limit`` (A); R^2 = 1 - SS_res / SS_tot
+    over all field components.
+    """
+    n_coils = int(source_coil.max()) + 1
+    lo, hi = workspace[:, 0], workspace[:, 1]
+    pts = lo + (hi - lo) * rng.random((n_points, 3))
+    cur = current_limit * (2.0 * rng.random((n_points, n_coils)) - 1.0)
+    b_true = np.empty((n_points, 3))
+    b_nom = np.empty((n_points, 3))
+    coil = np.ascontiguousarray(source_coil, dtype=np.int64)
+    for k in range(n_points):
+        b_true[k] = actuation_at(pts[k], true_positions, true_moments, coil, n_coils)[:3] @ cur[k]
+        b_nom[k] = actuation_at(pts[k], nominal_positions, nominal_moments, coil, n_coils)[:3] @ cur[k]
+    ss_res = float(np.sum((b_true - b_nom) ** 2))
+    ss_tot = float(np.sum((b_true - b_true.mean(axis=0)) ** 2))
+    return 1.0 - ss_res / ss_tot
