@@ -479,6 +479,9 @@ def build_parser() -> argparse.ArgumentParser:
     from eddy_cli.hardware_commands import add_hardware_commands
 
     add_hardware_commands(sub)
+    from eddy_cli.identify_command import add_identify_command
+
+    add_identify_command(sub)
     return parser
 
 

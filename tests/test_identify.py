@@ -1,0 +1,296 @@
+"""``eddy-gym identify``: plant parameters fitted from a trial's rig columns alone.
+
+Telemetry with known parameters comes from the paper's baseline in the simulator under a
+degenerate domain randomization that fixes each parameter; the CSV is written, rewritten
+without its ``true_*`` columns, and identified from that file.  The true weight is the
+mean of the trial's ``true_weight_N`` (trial variation draws it within +-10% and drifts it).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from baselines import PidSqpPolicy
+from eddy_cli.main import main
+from eddy_gym.actuators import current_at
+from eddy_gym.evaluation import evaluate
+from eddy_gym.identification import (
+    PARAMETERS,
+    fit_lag,
+    identify,
+    identify_file,
+    load_rig_telemetry,
+    write_parameters,
+)
+from eddy_gym.randomization import DomainRandomization
+from eddy_gym.telemetry import write_telemetry
+
+DT = 1.0 / 30.0
+
+# (weight N, force scale, lag s, drag scale, seed): far from nominal (56 uN, 1, 0.1 s, 1)
+CASES = {
+    "light-weak-fast": (40e-6, 0.6, 0.07, 1.0, 11),
+    "heavy-strong-slow": (80e-6, 1.6, 0.18, 1.8, 12),
+    "heavy-weak-slow": (80e-6, 0.6, 0.18, 1.4, 13),
+    "light-strong-fast": (40e-6, 1.6, 0.07, 1.2, 14),
+}
+
+
+def _simulate(weight: float, scale: float, lag: float, drag: float, seed: int, trajectory: str = "cube") -> dict:
+    dr = DomainRandomization(
+        radius=(0.01, 0.01), weight=(weight, weight), drag_scale=(drag, drag), force_scale=(scale, scale),
+        calibration_position=0.0, calibration_strength=0.0, calibration_direction=0.0, lag=(lag, lag),
+        coupling=0.0, pixel_std=(0.5, 0.5), dropout=(0.01, 0.01), outlier=(0.002, 0.002), latency_frames=(1, 1),
+    )  # fmt: skip
+    ev = evaluate(
+        PidSqpPolicy("5coil", strategy="min-delta"), "5coil", trajectory, trials=1, seed=seed,
+        env_kwargs={"randomize": dr}, progress=False,
+    )  # fmt: skip
+    trial = ev.trials[0]
+    assert not trial.lost, "the baseline lost the sample: pick another seed"
+    return trial.telemetry
+
+
+def _rewrite(src: Path, dst: Path, drop: tuple[str, ...] = ("true_",), edit=None) -> Path:
+    """Copy a telemetry CSV leaving out columns whose names start with any of ``drop``;
+    ``edit(header, rows)`` may change the rows (lists of strings) in place."""
+    with src.open(newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader)
+        rows = list(reader)
+    cols = [k for k, name in enumerate(header) if not name.startswith(drop)]
+    header = [header[k] for k in cols]
+    rows = [[r[k] for k in cols] for r in rows]
+    if edit is not None:
+        edit(header, rows)
+    with dst.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+    return dst
+
+
+@pytest.fixture(scope="module")
+def trials(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict]:
+    """Each case's truth and its CSVs: ``full`` (with true_*) and ``rig`` (without)."""
+    root = tmp_path_factory.mktemp("identify")
+    out = {}
+    for name, (weight, scale, lag, drag, seed) in CASES.items():
+        tel = _simulate(weight, scale, lag, drag, seed)
+        full = write_telemetry(tel, root / f"{name}-full.csv")
+        rig = _rewrite(full, root / f"{name}.csv")
+        truth = {"force_scale": scale, "weight_N": float(np.mean(tel["weight"])), "lag_s": lag, "drag_scale": drag}
+        out[name] = {"truth": truth, "full": full, "rig": rig, "root": root}
+    return out
+
+
+@pytest.fixture(scope="module")
+def fits(trials: dict[str, dict]) -> dict[str, tuple]:
+    """Each case identified from its rig-only CSV, with the wall time of the call (s)."""
+    out = {}
+    for name, case in trials.items():
+        start = time.perf_counter()
+        ident = identify_file(case["rig"], "5coil")
+        out[name] = (ident, time.perf_counter() - start)
+    return out
+
+
+# ---------------------------------------------------------------------------------- accuracy
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_identifies_force_scale_weight_and_lag_from_the_rig_columns(name: str, trials: dict, fits: dict) -> None:
+    truth = trials[name]["truth"]
+    ident, wall = fits[name]
+    header = trials[name]["rig"].read_text().splitlines()[0]
+    assert "true_" not in header
+    s, w, lag = ident.force_scale, ident.weight_N, ident.lag_s
+    assert s.value == pytest.approx(truth["force_scale"], rel=0.15)
+    assert w.value == pytest.approx(truth["weight_N"], rel=0.15)
+    assert lag.value == pytest.approx(truth["lag_s"], rel=0.20)
+    # the uncertainties are honest: the error is within a few standard deviations, and not vanishing
+    for est, key in ((s, "force_scale"), (w, "weight_N")):
+        assert 0.003 * abs(est.value) < est.std < 0.15 * abs(est.value)
+        assert abs(est.value - truth[key]) < 5.0 * est.std
+    assert math.isfinite(ident.drag_scale.value) and ident.drag_scale.std > 0
+    # latency from the latency_s column: one camera frame at 30 Hz
+    assert ident.latency_s.value == pytest.approx(DT, abs=1e-6)
+    assert ident.fit["latency_source"].startswith("latency_s column")
+    assert ident.fit["estimator"].startswith("instrumental variables")
+    assert wall < 10.0
+
+
+def test_true_columns_are_never_read(trials: dict, tmp_path: Path) -> None:
+    """Garbage in every true_* column changes nothing."""
+    case = trials["heavy-strong-slow"]
+
+    def scramble(header: list[str], rows: list[list[str]]) -> None:
+        idx = [k for k, n in enumerate(header) if n.startswith("true_")]
+        assert len(idx) == 4
+        for r in rows:
+            for k in idx:
+                r[k] = "-12345.0"
+
+    scrambled = _rewrite(case["full"], tmp_path / "scrambled.csv", drop=(), edit=scramble)
+    a = identify_file(case["rig"], "5coil").as_dict()
+    b = identify_file(scrambled, "5coil").as_dict()
+    for key in PARAMETERS:
+        assert a[key] == b[key]
+
+
+def test_latency_from_the_data_without_a_latency_column(trials: dict, tmp_path: Path) -> None:
+    case = trials["light-strong-fast"]
+    csv_path = _rewrite(case["rig"], tmp_path / "no-latency.csv", drop=("latency_s",))
+    tel = load_rig_telemetry(csv_path)
+    assert not bool(tel["has_latency"])
+    ident = identify(tel, "5coil", source=str(csv_path))
+    assert ident.fit["latency_source"].startswith("data")
+    frames = ident.latency_s.value / DT
+    assert frames == pytest.approx(round(frames), abs=1e-6) and 0 <= round(frames) <= 4
+    assert ident.latency_s.std >= DT / math.sqrt(12.0) * (1 - 1e-6)  # at least the quantisation
+    truth = case["truth"]
+    assert ident.force_scale.value == pytest.approx(truth["force_scale"], rel=0.15)
+    assert ident.weight_N.value == pytest.approx(truth["weight_N"], rel=0.15)
+
+
+def test_a_still_reference_falls_back_to_least_squares() -> None:
+    """``hold`` gives the instruments nothing to work with: the fit says so rather than failing."""
+    tel = _simulate(56e-6, 1.0, 0.1, 1.0, seed=21, trajectory="hold")
+    rig = {k: v for k, v in tel.items() if k not in ("pos", "weight")}
+    ident = identify(rig, "5coil")
+    assert ident.fit["estimator"].startswith("least squares")
+    assert all(math.isfinite(getattr(ident, k).value) and getattr(ident, k).std > 0 for k in PARAMETERS)
+    assert ident.force_scale.value == pytest.approx(1.0, rel=0.5)
+
+
+def test_fit_lag_recovers_a_slew_limited_lag() -> None:
+    rng = np.random.default_rng(3)
+    n, tau, slew = 600, 0.12, 400.0
+    t = np.arange(n) * DT
+    cmd = np.repeat(rng.uniform(-100, 100, (n // 15, 3)), 15, axis=0)
+    cur = np.zeros((n, 3))
+    for k in range(1, n):
+        cur[k] = [current_at(cur[k - 1, j], cmd[k, j], tau, slew, DT) for j in range(3)]
+    lag = fit_lag(t, cmd, cur, 100.0)
+    assert lag["tau"] == pytest.approx(tau, rel=1e-4)
+    assert lag["slew_fitted"] and lag["slew"] == pytest.approx(slew, rel=1e-3)
+    assert 0 < lag["tau_std"] < 1e-3
+
+
+# ---------------------------------------------------------------------------------- output
+
+
+def test_the_parameter_file_round_trips(trials: dict, capsys: pytest.CaptureFixture[str]) -> None:
+    case = trials["light-weak-fast"]
+    out = case["root"] / "params.json"
+    assert main(["identify", str(case["rig"]), "--system", "5coil", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "force scale" in printed and str(out) in printed
+    doc = json.loads(out.read_text())
+    assert set(doc) == {*PARAMETERS, "fit"}
+    for key in PARAMETERS:
+        assert set(doc[key]) == {"value", "std"}
+        assert math.isfinite(doc[key]["value"]) and math.isfinite(doc[key]["std"]) and doc[key]["std"] > 0
+    assert doc["fit"]["system"] == "5coil" and doc["fit"]["rows"] == 3270
+    assert doc["fit"]["residual_rms_m"] < 1e-3
+    again = identify_file(case["rig"], "5coil").as_dict()
+    assert {k: again[k] for k in PARAMETERS} == {k: doc[k] for k in PARAMETERS}
+    assert [p.name for p in out.parent.iterdir() if p.name.endswith(".part")] == []
+    # the file is replaced only when asked
+    assert main(["identify", str(case["rig"]), "--out", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    write_parameters(identify_file(case["rig"], "5coil"), out)
+    rewritten = json.loads(out.read_text())
+    assert {k: rewritten[k] for k in PARAMETERS} == {k: doc[k] for k in PARAMETERS}
+
+
+# ---------------------------------------------------------------------------------- bad input
+
+
+def _first_rows(seconds: float):
+    def edit(header: list[str], rows: list[list[str]]) -> None:
+        t = header.index("t")
+        rows[:] = [r for r in rows if float(r[t]) <= seconds]
+
+    return edit
+
+
+def _set_cell(column: str, value: str, row: int = 100):
+    def edit(header: list[str], rows: list[list[str]]) -> None:
+        rows[row][header.index(column)] = value
+
+    return edit
+
+
+def _blank_measurements(fraction: float):
+    def edit(header: list[str], rows: list[list[str]]) -> None:
+        cols = [header.index(f"meas_{a}") for a in "xyz"]
+        for r in rows[: int(fraction * len(rows))]:
+            for k in cols:
+                r[k] = ""
+
+    return edit
+
+
+BAD = {
+    "missing-column": (dict(drop=("true_", "i_meas_2")), "i_meas_2"),
+    "not-numbers": (dict(edit=_set_cell("meas_x", "abc")), "abc"),
+    "nan-current": (dict(edit=_set_cell("i_cmd_1", "nan")), "i_cmd_1"),
+    "inf-current": (dict(edit=_set_cell("i_meas_4", "inf", row=7)), "i_meas_4"),
+    "too-short": (dict(edit=_first_rows(12.0)), "at least 20 s"),
+    "few-measurements": (dict(edit=_blank_measurements(0.7)), "valid measurement"),
+    "no-rows": (dict(edit=lambda header, rows: rows.clear()), "no rows"),
+}
+
+
+@pytest.fixture(scope="module")
+def bad_files(trials: dict) -> dict[str, tuple[Path, str]]:
+    case = trials["light-weak-fast"]
+    out = {}
+    for name, (kwargs, needle) in BAD.items():
+        out[name] = (_rewrite(case["full"], case["root"] / f"bad-{name}.csv", **kwargs), needle)
+    empty = case["root"] / "bad-empty.csv"
+    empty.write_text("")
+    out["empty"] = (empty, "empty")
+    return out
+
+
+@pytest.mark.parametrize("name", [*BAD, "empty"])
+def test_bad_telemetry_is_refused_in_one_line(name: str, bad_files: dict) -> None:
+    path, needle = bad_files[name]
+    with pytest.raises(ValueError) as info:
+        identify_file(path, "5coil")
+    message = str(info.value)
+    assert "\n" not in message
+    assert needle in message and "allowed" in message
+
+
+def test_wrong_coil_count_for_the_system_is_refused(trials: dict) -> None:
+    with pytest.raises(ValueError, match=r"5 coils .* has 4; allowed"):
+        identify_file(trials["light-weak-fast"]["rig"], "4coil")
+
+
+@pytest.mark.parametrize("name", ["missing-column", "nan-current", "too-short", "few-measurements", "empty"])
+def test_the_cli_exits_2_with_one_line(name: str, bad_files: dict, capsys: pytest.CaptureFixture[str]) -> None:
+    path, needle = bad_files[name]
+    out = path.with_suffix(".json")
+    assert main(["identify", str(path), "--system", "5coil", "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("eddy-gym identify: error: ") and needle in lines[0]
+    assert captured.out == "" and not out.exists()
+
+
+def test_the_cli_refuses_a_system_that_does_not_match(trials: dict, capsys: pytest.CaptureFixture[str]) -> None:
+    case = trials["light-weak-fast"]
+    out = case["root"] / "wrong-system.json"
+    assert main(["identify", str(case["rig"]), "--system", "4coil", "--out", str(out)]) == 2
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1 and "has 4" in lines[0] and not out.exists()
