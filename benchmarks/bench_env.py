@@ -6,6 +6,7 @@
   (env-steps/s): target >= 3x, both with nothing ending (an open-loop hold) and
   driven by small random actions, where most episodes end within seconds and
   the autoresets are part of the cost (as in RL training);
+* the batched env at 256 trials on the rig plant against the nominal plant;
 * a masked batched reset of k of 256 trials, in units of one batched step
   (target: a few steps).
 
@@ -71,7 +72,17 @@ def main() -> None:
             f"batched EddySphere-5coil-v0 x{n_envs}: {rate:,.0f} env-steps/s = {rate / p8:.2f}x SyncVectorEnv(8 x Pendulum-v1) "
             f"at {p8:,.0f} env-steps/s{mark}"
         )
+    nominal = vector(_vec(256), np.tile(HOLD, (256, 1)), opts, n=800)
+    rig = vector(_vec(256, plant="rig"), np.tile(HOLD, (256, 1)), opts, n=800)
+    print(
+        f"batched x256, hold, rig plant: {rig:,.0f} env-steps/s = {rig / nominal:.2f}x the nominal plant's "
+        f"{nominal:,.0f} (its camera bias, outlier bursts and bath flow per update)"
+    )
     main_resets(p8)
+
+
+def _vec(n_envs: int, **kwargs: object) -> gym.vector.VectorEnv:
+    return gym.make_vec("EddySphere-5coil-v0", num_envs=n_envs, vectorization_mode="vector_entry_point", **kwargs)
 
 
 def random_actions(n_envs: int, steps: int = 600, seed: int = 0) -> tuple[float, float]:

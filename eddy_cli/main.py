@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 import eddy_gym
-from eddy_cli.plant_options import PLANT_CHOICES, add_plant_arguments, plant_kwargs
+from eddy_cli.plant_options import add_plant_argument, add_plant_arguments, plant_kwargs
 from eddy_gym.calibration import save_calibration
 from eddy_gym.physics import sphere_alpha
 from eddy_gym.sample import SphereSample
@@ -445,12 +445,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="allow an existing non-empty --out")
     p.add_argument("--trials", type=int, default=5, help="trials per condition")
     p.add_argument("--seed", type=seed_type, default=0, help="seed of the first trial (>= 0)")
-    p.add_argument(
-        "--plant",
-        default="nominal",
-        choices=PLANT_CHOICES,
-        help="the plant: nominal, or rig (the rig-realistic error sources, docs/plant.md)",
-    )
+    add_plant_argument(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=cmd_reproduce)
 

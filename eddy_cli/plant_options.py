@@ -6,10 +6,20 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-__all__ = ["PLANT_CHOICES", "add_plant_arguments", "plant_kwargs"]
+__all__ = ["PLANT_CHOICES", "add_plant_argument", "add_plant_arguments", "plant_kwargs"]
 
 # written here so that `eddy-gym --help` does not import the simulation; a test checks it equals eddy_gym.rig_plant.PLANTS
 PLANT_CHOICES = ("nominal", "rig")
+
+
+def add_plant_argument(p: argparse.ArgumentParser) -> None:
+    """Add ``--plant`` alone (``reproduce`` takes no other plant option)."""
+    p.add_argument(
+        "--plant",
+        default="nominal",
+        choices=PLANT_CHOICES,
+        help="the plant: nominal, or rig (the rig-realistic error sources, docs/plant.md)",
+    )
 
 
 def add_plant_arguments(p: argparse.ArgumentParser, randomize_choices: tuple[str, ...]) -> None:
@@ -22,12 +32,7 @@ def add_plant_arguments(p: argparse.ArgumentParser, randomize_choices: tuple[str
         choices=randomize_choices,
         help="domain randomization; a bare --randomize means 'default'",
     )
-    p.add_argument(
-        "--plant",
-        default="nominal",
-        choices=PLANT_CHOICES,
-        help="the plant: nominal, or rig (the rig-realistic error sources, docs/plant.md)",
-    )
+    add_plant_argument(p)
     p.add_argument(
         "--plant-set",
         action="append",

@@ -66,11 +66,18 @@ def current_at(i0: float, target: float, tau: float, slew: float, t: float) -> f
 
 
 def currents_at(i0: ArrayLike, target: ArrayLike, tau: ArrayLike, slew: ArrayLike, t: ArrayLike) -> NDArray[np.float64]:
-    """Vectorised :func:`current_at` over broadcast arrays (A)."""
-    args = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (i0, target, tau, slew, t)))
-    flat = [a.ravel() for a in args]
-    out = np.array([current_at(*vals) for vals in zip(*flat)])
-    return out.reshape(args[0].shape)
+    """Vectorised :func:`current_at` over broadcast arrays (A): the same closed form, in numpy."""
+    i0, target, tau, slew, t = (np.asarray(x, dtype=float) for x in (i0, target, tau, slew, t))
+    e0 = target - i0
+    band = slew * tau
+    sign = np.sign(e0)
+    with np.errstate(invalid="ignore"):  # inf - inf where there is no slew limit: that branch is unused
+        t_ramp = (np.abs(e0) - band) / slew
+    linear = target - e0 * np.exp(-t / tau)
+    ramped = np.where(
+        t <= t_ramp, i0 + sign * slew * t, target - sign * band * np.exp(-np.maximum(t - t_ramp, 0.0) / tau)
+    )
+    return np.where(np.abs(e0) <= band, linear, ramped)
 
 
 def coil_targets(commanded: NDArray[np.float64], coupling: NDArray[np.float64], limit: float) -> NDArray[np.float64]:

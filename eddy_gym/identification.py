@@ -24,7 +24,7 @@ Method:
 
 1. **Lag.**  Row k's ``i_cmd`` is the command over the control period ending at row k,
    ``i_meas`` the current at row k, so ``i_meas[k] = current_at(i_meas[k-1], i_cmd[k],
-   tau, S, t[k] - t[k-1])`` (:func:`eddy_gym.actuators.current_at`, vectorised here).
+   tau, S, t[k] - t[k-1])`` (:func:`eddy_gym.actuators.currents_at`).
    ``tau`` and the slew limit ``S`` (A/s) are fitted over all coils and rows by
    ``scipy.optimize.least_squares`` (soft-L1 loss); ``S`` is kept only if it binds at ten
    or more coil-rows (else it cannot be seen, and the nominal 1000 A/s is used).
@@ -69,7 +69,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -80,7 +79,8 @@ from scipy.ndimage import median_filter
 from scipy.optimize import least_squares
 from scipy.signal import savgol_filter
 
-from eddy_gym.actuators import ActuatorParams
+from eddy_gym.actuators import ActuatorParams, currents_at
+from eddy_gym.atomic_file import write_text_atomic
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.sample import SphereSample, drag_coefficient
 from eddy_gym.sensors import MAX_LATENCY_FRAMES
@@ -271,31 +271,16 @@ def _drop_outliers(meas: NDArray[np.float64], fresh: NDArray[np.bool_]) -> NDArr
 # ---------------------------------------------------------------------------------- current lag
 
 
-def _current_step(
-    i0: NDArray[np.float64], target: NDArray[np.float64], tau: float, slew: float, t: NDArray[np.float64]
+def _clustered_cov(
+    bread: NDArray[np.float64], inst: NDArray[np.float64], res: NDArray[np.float64], groups: NDArray[np.int64]
 ) -> NDArray[np.float64]:
-    """Vectorised :func:`eddy_gym.actuators.current_at` (A)."""
-    e0 = target - i0
-    band = slew * tau
-    sign = np.sign(e0)
-    t_ramp = (np.abs(e0) - band) / slew  # > 0 where the slew limit binds first
-    linear = target - e0 * np.exp(-t / tau)
-    ramped = np.where(
-        t <= t_ramp,
-        i0 + sign * slew * t,
-        target - sign * band * np.exp(-np.maximum(t - t_ramp, 0.0) / tau),
-    )
-    return np.where(np.abs(e0) <= band, linear, ramped)
-
-
-def _clustered_cov(jac: NDArray[np.float64], res: NDArray[np.float64], groups: NDArray[np.int64]) -> NDArray:
-    """Sandwich covariance of least squares, residuals correlated within ``groups``."""
-    bread = np.linalg.pinv(jac.T @ jac)
+    """Sandwich covariance of the estimate solving ``inst^T (b - a theta) = 0``, ``bread =
+    pinv(inst^T a)``, residuals ``res`` correlated within ``groups`` and independent between them
+    (least squares: ``inst = a``)."""
     n_groups = int(groups.max()) + 1
-    score = np.zeros((n_groups, jac.shape[1]))
-    np.add.at(score, groups, jac * res[:, None])
-    scale = n_groups / max(n_groups - 1, 1)
-    return bread @ (score.T @ score) @ bread * scale
+    score = np.zeros((n_groups, inst.shape[1]))
+    np.add.at(score, groups, inst * res[:, None])
+    return bread @ (score.T @ score) @ bread.T * n_groups / max(n_groups - 1, 1)
 
 
 def fit_lag(
@@ -319,7 +304,7 @@ def fit_lag(
     def residual(x: NDArray[np.float64], slew_fixed: float | None) -> NDArray[np.float64]:
         tau = math.exp(x[0])
         slew = slew_fixed if slew_fixed is not None else math.exp(x[1])
-        return (_current_step(i0, target, tau, slew, h) - i1).ravel()
+        return (currents_at(i0, target, tau, slew, h) - i1).ravel()
 
     def solve(x0: list[float], slew_fixed: float | None) -> Any:
         lo = [math.log(1e-4)] + ([] if slew_fixed is not None else [math.log(1.0)])
@@ -345,7 +330,7 @@ def fit_lag(
             for e in np.eye(len(sol.x))
         ]
     )
-    cov = _clustered_cov(jac, residual(sol.x, fixed), groups)
+    cov = _clustered_cov(np.linalg.pinv(jac.T @ jac), jac, residual(sol.x, fixed), groups)
     return {
         "tau": tau,
         "tau_std": tau * math.sqrt(max(float(cov[0, 0]), 0.0)),
@@ -467,8 +452,8 @@ def _solve(a: NDArray, b: NDArray, z: NDArray | None, n_windows: int, keep0: NDA
     rk = np.where(keep, r, 0.0)
     ik = inst * keep[:, None]
     bread = np.linalg.pinv(ik.T @ (a * keep[:, None]))
-    score = (ik * rk[:, None]).reshape(n_windows, -1, a.shape[1]).sum(1)
-    cov = bread @ (score.T @ score) @ bread.T * n_windows / max(n_windows - 1, 1)
+    windows = np.arange(len(b)) // (len(b) // n_windows)  # rows are grouped by window, in order
+    cov = _clustered_cov(bread, ik, rk, windows)
     naive = bread @ (ik.T @ ik) @ bread.T * float(np.sum(rk**2)) / max(int(keep.sum()) - a.shape[1], 1)
     vif = float(np.max(np.diag(cov) / np.maximum(np.diag(naive), 1e-300)))
     return _Fit(theta, cov, r, keep, estimator, r2, vif)
@@ -549,7 +534,7 @@ def identify(
 
     # lag
     lag = fit_lag(t, i_cmd, i_meas, sys_.current_limit)
-    i_mid = _current_step(
+    i_mid = currents_at(
         i_meas[:-1], np.clip(i_cmd[1:], -sys_.current_limit, sys_.current_limit), lag["tau"], lag["slew"],
         np.diff(t)[:, None] / 2.0,
     )  # fmt: skip
@@ -701,14 +686,4 @@ def identify_file(
 
 def write_parameters(ident: Identification, path: str | Path) -> Path:
     """Write :meth:`Identification.as_dict` as JSON, atomically (a temporary file beside it, renamed)."""
-    path = Path(path)
-    doc = ident.as_dict()
-    text = json.dumps(doc, indent=2, allow_nan=False) + "\n"
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    return write_text_atomic(path, json.dumps(ident.as_dict(), indent=2, allow_nan=False) + "\n")

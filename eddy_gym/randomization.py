@@ -44,6 +44,8 @@ __all__ = [
     "EpisodeDraws",
     "reset_draws",
     "sample_episodes",
+    "standard_normals",
+    "uniform_between",
 ]
 
 
@@ -232,12 +234,13 @@ class _Columns:
         self.total = k
 
 
-def _normal(u: NDArray[np.float64]) -> NDArray[np.float64]:
+def standard_normals(u: NDArray[np.float64]) -> NDArray[np.float64]:
     """Standard normals from uniforms in [0, 1) (inverse CDF)."""
     return ndtri(np.clip(u, 1e-300, 1.0 - 1e-16))
 
 
-def _between(u: NDArray[np.float64], lo_hi: tuple[float, float]) -> NDArray[np.float64]:
+def uniform_between(u: NDArray[np.float64], lo_hi: tuple[float, float]) -> NDArray[np.float64]:
+    """Uniforms in [0, 1) mapped onto [low, high)."""
     lo, hi = lo_hi
     return lo + (hi - lo) * u
 
@@ -288,34 +291,36 @@ def sample_episodes(
         dropout, outlier = camera.dropout * ones, camera.outlier * ones
         latency = np.full(m, int(camera.latency_frames), dtype=np.int64)
     else:
-        radius = _between(u[:, col["radius"]][:, 0], domain.radius)
-        weight = _between(u[:, col["weight"]][:, 0], domain.weight)
-        drag = _between(u[:, col["drag"]][:, 0], domain.drag_scale)
-        log_f = _between(u[:, col["force"]][:, 0], (math.log(domain.force_scale[0]), math.log(domain.force_scale[1])))
+        radius = uniform_between(u[:, col["radius"]][:, 0], domain.radius)
+        weight = uniform_between(u[:, col["weight"]][:, 0], domain.weight)
+        drag = uniform_between(u[:, col["drag"]][:, 0], domain.drag_scale)
+        log_f = uniform_between(
+            u[:, col["force"]][:, 0], (math.log(domain.force_scale[0]), math.log(domain.force_scale[1]))
+        )
         force = np.exp(log_f)
-        lag = _between(u[:, col["lag"]][:, 0], domain.lag)
+        lag = uniform_between(u[:, col["lag"]][:, 0], domain.lag)
         src_pos, src_mom = _perturbed_sources(
             system,
             domain,
-            _normal(u[:, col["src_pos"]]).reshape(m, s, 3),
-            _normal(u[:, col["src_tilt"]]).reshape(m, s, 3),
-            _normal(u[:, col["src_strength"]]),
+            standard_normals(u[:, col["src_pos"]]).reshape(m, s, 3),
+            standard_normals(u[:, col["src_tilt"]]).reshape(m, s, 3),
+            standard_normals(u[:, col["src_strength"]]),
         )
         pattern = cross_coupling(n, strength=1.0) - np.eye(n)  # the coupling rule: 3x for the last coil
-        coupling = coupling + domain.coupling * pattern * _normal(u[:, col["coupling"]]).reshape(m, n, n)
+        coupling = coupling + domain.coupling * pattern * standard_normals(u[:, col["coupling"]]).reshape(m, n, n)
         cam = u[:, col["camera"]]
-        pixel = _between(cam[:, 0], domain.pixel_std)
-        dropout = _between(cam[:, 1], domain.dropout)
-        outlier = _between(cam[:, 2], domain.outlier)
+        pixel = uniform_between(cam[:, 0], domain.pixel_std)
+        dropout = uniform_between(cam[:, 1], domain.dropout)
+        outlier = uniform_between(cam[:, 2], domain.outlier)
         lo, hi = domain.latency_frames
         latency = np.minimum(lo + np.floor(cam[:, 3] * (hi - lo + 1)), hi).astype(np.int64)
     nominal_weight = weight * (1.0 + trial.weight_spread * (2.0 * u[:, col["spread"]][:, 0] - 1.0))
-    direction = _normal(u[:, col["direction"]])
+    direction = standard_normals(u[:, col["direction"]])
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
     offset = direction * (trial.start_radius * u[:, col["distance"]] ** (1.0 / 3.0))
     return EpisodeDraws(
         weight_nominal=nominal_weight,
-        drift_normal=_normal(u[:, col["drift"]][:, 0]),
+        drift_normal=standard_normals(u[:, col["drift"]][:, 0]),
         radius=radius,
         mass=inertial_mass(radius, sample.fluid_density),
         drag_scale=drag,

@@ -39,10 +39,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import ndtri
 
 from eddy_gym.fastfield import actuation_at
-from eddy_gym.randomization import DomainRandomization
+from eddy_gym.randomization import DomainRandomization, standard_normals, uniform_between
 
 __all__ = [
     "RigPlant",
@@ -187,19 +186,12 @@ class RigDraws:
 def sample_rig(u: NDArray[np.float64], rig: RigPlant, n_cameras: int) -> RigDraws:
     """The rig-only parameters from the episodes' extra uniforms ``u`` (M, :func:`n_reset_uniforms`)."""
     m, c = u.shape[0], n_cameras
-    normal = ndtri(np.clip(u, 1e-300, 1.0 - 1e-16))
-    k = 0
-    slew = rig.slew[0] + (rig.slew[1] - rig.slew[0]) * u[:, k]
-    k += 1
-    ramp = rig.weight_ramp * (2.0 * u[:, k] - 1.0)
-    k += 1
-    bias_std = rig.bias_std[0] + (rig.bias_std[1] - rig.bias_std[0]) * u[:, k]
-    k += 1
-    frac = rig.outlier_fraction[0] + (rig.outlier_fraction[1] - rig.outlier_fraction[0]) * u[:, k]
-    k += 1
-    bias = bias_std[:, None, None] * normal[:, k : k + 2 * c].reshape(m, c, 2)
-    k += 2 * c
-    flow = rig.flow_std * normal[:, k : k + 3]
+    slew = uniform_between(u[:, 0], rig.slew)
+    ramp = rig.weight_ramp * (2.0 * u[:, 1] - 1.0)
+    bias_std = uniform_between(u[:, 2], rig.bias_std)
+    frac = uniform_between(u[:, 3], rig.outlier_fraction)
+    bias = bias_std[:, None, None] * standard_normals(u[:, 4 : 4 + 2 * c]).reshape(m, c, 2)
+    flow = rig.flow_std * standard_normals(u[:, 4 + 2 * c : 7 + 2 * c])
     return RigDraws(
         slew=slew, weight_ramp=ramp, bias_std=bias_std, bias=bias, burst_p=rig.burst_start_probability(frac), flow=flow
     )

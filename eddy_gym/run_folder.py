@@ -19,12 +19,12 @@ Layout of a folder (telemetry at the top level)::
 from __future__ import annotations
 
 import json
-import os
 import secrets
 from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from eddy_gym.atomic_file import write_text_atomic
 from eddy_gym.evaluation import Evaluation, TrialResult, summarize
 from eddy_gym.telemetry import read_telemetry, write_telemetry
 
@@ -136,10 +136,3 @@ def _best_and_worst(trials: list[TrialResult]) -> dict[str, TrialResult]:
 
     ordered = sorted(trials, key=badness)
     return {"best": ordered[0], "worst": ordered[-1]}
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename: readers never see half a file."""
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text)
-    os.replace(tmp, path)

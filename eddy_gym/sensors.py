@@ -27,6 +27,8 @@ import numpy as np
 import yaml
 from numpy.typing import ArrayLike, NDArray
 
+from eddy_gym.atomic_file import write_text_atomic
+
 __all__ = [
     "PinholeCamera",
     "CameraNoise",
@@ -312,11 +314,7 @@ def save_cameras(cameras: Sequence[PinholeCamera], path: str | Path, extra: dict
         ],
         **dict(extra or {}),
     }
-    path = Path(path)
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
-    tmp.replace(path)  # atomic: a reader (or a process waiting for the file) never sees half of it
-    return path
+    return write_text_atomic(path, yaml.safe_dump(doc, sort_keys=False))
 
 
 @dataclass

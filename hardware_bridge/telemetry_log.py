@@ -31,6 +31,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from eddy_gym.atomic_file import write_text_atomic
 from eddy_gym.telemetry import telemetry_columns
 
 __all__ = ["TelemetryWriter", "DetectionWriter", "bridge_columns", "DETECTION_COLUMNS"]
@@ -79,10 +80,7 @@ class TelemetryWriter:
 
     def write_sidecar(self, doc: dict[str, Any]) -> Path:
         """Write ``doc`` as strict JSON (NaN and infinities become null) beside the log, atomically."""
-        tmp = self.sidecar.with_name(self.sidecar.name + ".part")
-        tmp.write_text(json.dumps(_json_safe(doc), indent=2, default=str, allow_nan=False), encoding="utf-8")
-        tmp.replace(self.sidecar)
-        return self.sidecar
+        return write_text_atomic(self.sidecar, json.dumps(_json_safe(doc), indent=2, default=str, allow_nan=False))
 
     def close(self) -> None:
         if not self._fh.closed:

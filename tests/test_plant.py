@@ -173,3 +173,13 @@ def test_camera_noise_does_not_move_the_sphere(alpha: float) -> None:
             sim.step(np.full((1, 5), 0.3), rngs)
         runs.append(sim.pos[0].copy())
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_the_vectorised_currents_equal_the_compiled_closed_form() -> None:
+    rng = np.random.default_rng(3)
+    i0, target = rng.uniform(-100, 100, 400), rng.uniform(-100, 100, 400)
+    tau, t = rng.uniform(0.02, 0.3, 400), rng.uniform(0.0, 0.5, 400)
+    for slew in (np.inf, 300.0, rng.uniform(100.0, 3000.0, 400)):
+        s = np.broadcast_to(slew, (400,))
+        expected = [current_at(a, b, c, d, e) for a, b, c, d, e in zip(i0, target, tau, s, t)]
+        np.testing.assert_allclose(currents_at(i0, target, tau, slew, t), expected, rtol=1e-12, atol=1e-12)

@@ -53,8 +53,14 @@ def test_rig_calibration_error_matches_the_papers_fit_quality_and_sits_at_coil_5
     s = sim.system
     r2 = [
         calibration_r2(
-            s.source_positions, s.source_moments, sim.episode["src_pos"][k], sim.episode["src_mom"][k],
-            s.source_coil, s.workspace, s.current_limit, np.random.default_rng(k),
+            s.source_positions,
+            s.source_moments,
+            sim.episode["src_pos"][k],
+            sim.episode["src_mom"][k],
+            s.source_coil,
+            s.workspace,
+            s.current_limit,
+            np.random.default_rng(k),
         )  # fmt: skip
         for k in range(40)
     ]

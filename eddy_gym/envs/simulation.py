@@ -42,7 +42,7 @@ from eddy_gym.randomization import (
     reset_draws,
     sample_episodes,
 )
-from eddy_gym.rig_plant import PLANTS, RigDraws, RigPlant, n_reset_uniforms, sample_rig
+from eddy_gym.rig_plant import PLANTS, RigPlant, n_reset_uniforms, sample_rig
 from eddy_gym.sample import SphereSample
 from eddy_gym.sensors import MAX_LATENCY_FRAMES, CameraArrays, CameraNoise, PinholeCamera, rig_cameras
 from eddy_gym.trajectories import TRAJECTORIES, Trajectory, make_trajectory
@@ -494,7 +494,9 @@ class EddySimulation:
             u[:, : self.n_reset], self.system, self.sample, self.actuator, self.camera_noise, self.trial, self.domain
         )
         rig = None if self.rig is None else sample_rig(u[:, self.n_reset + self.n_rand :], self.rig, len(self.cameras))
-        fixed = self._apply_plant_set(d, rig)
+        if rig is not None:
+            d.slew_rate = rig.slew
+        self._apply_plant_set(d)
         if "start" in options:
             start = assumed = np.broadcast_to(options["start"], (len(rows), 3))
         else:
@@ -510,7 +512,7 @@ class EddySimulation:
                 f"start {np.round(first * 1e3, 2).tolist()} mm leaves less than one radius to a workspace face"
             )
         nominal = np.full(len(rows), options["weight"]) if "weight" in options else d.weight_nominal
-        drift = 0.0 * nominal if "weight_N" in fixed else self.trial.weight_drift * np.abs(nominal)
+        drift = np.zeros_like(nominal) if "weight_N" in self.plant_set else self.trial.weight_drift * np.abs(nominal)
         weight = nominal + drift * d.drift_normal  # the drift's stationary distribution
         currents = options.get("currents", np.zeros(self.system.n_coils))
         alpha = (
@@ -535,7 +537,7 @@ class EddySimulation:
         ep["src_pos"][rows], ep["src_mom"][rows] = d.source_positions, d.source_moments
         ep["pixel_std"][rows], ep["dropout"][rows], ep["outlier"][rows] = d.pixel_std, d.dropout, d.outlier
         ep["outlier_std"][rows], ep["latency"][rows] = d.outlier_std, d.latency_frames
-        ep["weight_ramp"][rows] = 0.0 if rig is None or "weight_N" in fixed else rig.weight_ramp
+        ep["weight_ramp"][rows] = 0.0 if rig is None or "weight_N" in self.plant_set else rig.weight_ramp
         ep["bias_std"][rows] = 0.0 if rig is None else rig.bias_std
         ep["burst_p"][rows] = 0.0 if rig is None else rig.burst_p
         sn = self.sensors
@@ -550,26 +552,11 @@ class EddySimulation:
         )  # fmt: skip
         self._blocks.restart(rows)
 
-    def _apply_plant_set(self, d: EpisodeDraws, rig: RigDraws | None) -> dict[str, float]:
-        """Fix the ``plant_set`` parameters in the episodes' draws (in place); returns them."""
-        fixed = self.plant_set
-        if rig is not None:
-            d.slew_rate = rig.slew
-        if "force_scale" in fixed:
-            d.force_scale = np.full_like(d.force_scale, fixed["force_scale"])
-        if "weight_N" in fixed:
-            d.weight_nominal = np.full_like(d.weight_nominal, fixed["weight_N"])
-        if "drag_scale" in fixed:
-            d.drag_scale = np.full_like(d.drag_scale, fixed["drag_scale"])
-        if "lag_s" in fixed:
-            d.lag = np.full_like(d.lag, fixed["lag_s"])
-        if "slew_A_per_s" in fixed:
-            d.slew_rate = np.full_like(d.slew_rate, fixed["slew_A_per_s"])
-        if "pixel_std_px" in fixed:
-            d.pixel_std = np.full_like(d.pixel_std, fixed["pixel_std_px"])
-        if self._latency_set is not None:
-            d.latency_frames = np.full_like(d.latency_frames, self._latency_set)
-        return fixed
+    def _apply_plant_set(self, d: EpisodeDraws) -> None:
+        """Fix the ``plant_set`` parameters in the episodes' draws (in place)."""
+        for key, value in self.plant_set.items():
+            name = _DRAW_OF_PARAMETER[key]
+            setattr(d, name, np.full_like(getattr(d, name), self._latency_set if key == "latency_s" else value))
 
     # ------------------------------------------------------------------ step
     def step(
@@ -641,6 +628,18 @@ class EddySimulation:
         return {
             key: value[i].item() if value.ndim == 1 else value[i].copy() for key, value in self._info_views().items()
         }
+
+
+_DRAW_OF_PARAMETER = {
+    "force_scale": "force_scale",
+    "weight_N": "weight_nominal",
+    "drag_scale": "drag_scale",
+    "lag_s": "lag",
+    "latency_s": "latency_frames",
+    "slew_A_per_s": "slew_rate",
+    "pixel_std_px": "pixel_std",
+}
+"""The :class:`EpisodeDraws` field each ``plant_set`` key fixes (``latency_s`` in control periods)."""
 
 
 def _rig_plant(plant: Any, n_coils: int) -> RigPlant | None:
