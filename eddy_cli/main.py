@@ -477,6 +477,9 @@ def build_parser() -> argparse.ArgumentParser:
     from eddy_cli.identify_command import add_identify_command
 
     add_identify_command(sub)
+    from eddy_cli.sweep_command import add_sweep_command
+
+    add_sweep_command(sub)
     return parser
 
 

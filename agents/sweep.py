@@ -1,0 +1,475 @@
+"""``eddy-gym sweep``: many training seeds and an optional hyperparameter search on Ray Tune.
+
+Each Tune trial runs :func:`agents.train.train` once (one configuration, one seed) and reports its
+final cube evaluation (validation seeds) as the trial's metric. The sweep folder ``DIR`` gets:
+
+* ``results.csv``: one row per trial: trial id, status, seed, the searched values, steps, wall time,
+  cube RMSE (mm), lost trials, the score and, for a failed trial, its error;
+* ``<algo>-<action>-<system>-best.zip`` with its ``.json`` (the metadata of every eddy-gym model,
+  plus a ``sweep`` entry: trial, seed, configuration): the best trial's model, loadable with
+  ``--policy``;
+* ``models/<algo>-<action>-<system>[-c<config hash>]-s<seed>.zip`` with ``.json``: every finished
+  trial's model (``python -m agents.report DIR/models/*.zip`` tables them against the baseline);
+* ``tune/``: Ray Tune's experiment (each trial's reported metrics and its run folder as a Tune
+  checkpoint); ``--resume`` restores it after an interruption and runs only the unfinished trials.
+
+Score (lower is better): the RMSE in mm on the trials kept plus 100 mm per lost-trial fraction of
+one (a lost trial weighs more than any realistic RMSE difference); all lost scores 200.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import math
+import os
+import shutil
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+from ray import tune
+
+from agents.algorithms import ALGORITHMS
+from agents.train import ENV_IDS, ENV_SYSTEMS
+from eddy_gym.atomic_file import write_text_atomic
+
+__all__ = ["SweepSettings", "load_search_space", "sweep", "score_of", "RESULT_FIELDS", "EXPERIMENT"]
+
+EXPERIMENT = "tune"
+"""The Tune experiment's folder name inside the sweep folder."""
+RESULT_FIELDS = (
+    "trial", "status", "seed", "steps", "wall_s", "rmse_mm", "rmse_std_mm", "lost", "trials", "score", "error",
+)  # fmt: skip
+LOST_PENALTY_MM = 100.0
+ALL_LOST_SCORE = 200.0
+DISTRIBUTIONS = ("uniform", "loguniform", "randint", "choice", "grid")
+REUSE_ACTORS = True
+"""Run trials one after another in the same Ray worker: imports (torch, SB3, the compiled kernels)
+happen once per worker, not once per trial (4 short trials: 42 s against 63 s, docs/benchmarks.md)."""
+SELECT = ("final", "best")
+"""Which model a trial keeps and reports: the last one, or the best periodic evaluation (``--eval-every``)."""
+MODEL_FILES = ("model.zip", "model.json", "vecnormalize.pkl", "evaluations.csv", "config.yml", "curve.png")
+
+
+def score_of(rmse_mm: float | None, lost: int, trials: int) -> float:
+    """The sweep's scalar metric (mm, lower is better): RMSE kept + 100 mm x the lost fraction."""
+    if rmse_mm is None or lost >= trials:
+        return ALL_LOST_SCORE
+    return float(rmse_mm) + LOST_PENALTY_MM * lost / trials
+
+
+@dataclass
+class SweepSettings:
+    """What every trial of a sweep shares (paths absolute: Tune runs trials in their own folders)."""
+
+    algo: str
+    action: str | None
+    env_id: str = "EddySphere-5coil-v0"
+    timesteps: int | None = None
+    config: str | None = None
+    overrides: list[str] = field(default_factory=list)
+    eval_trials: int = 5
+    eval_every: int = 0
+    threads: int = 1
+    select: str = "final"
+
+    def check(self) -> None:
+        if self.select not in SELECT:
+            raise ValueError(f"unknown model selection {self.select!r}; choose one of {list(SELECT)}")
+        if self.algo not in ALGORITHMS:
+            raise ValueError(f"unknown algorithm {self.algo!r}; choose one of {list(ALGORITHMS)}")
+        if self.env_id not in ENV_IDS:
+            raise ValueError(f"unknown env id {self.env_id!r}; choose one of {list(ENV_IDS)}")
+        if self.config is not None:
+            path = Path(self.config)
+            if not path.is_file():
+                raise ValueError(f"config file {self.config!r} does not exist")
+            self.config = str(path.resolve())
+
+
+def load_search_space(path: str | Path) -> dict[str, dict[str, Any]]:
+    """A search space from YAML: ``KEY: {DISTRIBUTION: ARGS}`` with the training config's keys.
+
+    Keys are the config's, dotted for nested entries (``env_kwargs.randomize``,
+    ``policy_kwargs.log_std_init``). Distributions: ``uniform: [lo, hi]``, ``loguniform: [lo, hi]``,
+    ``randint: [lo, hi]`` (hi excluded), ``choice: [a, b, ...]``, ``grid: [a, b, ...]`` (every value,
+    crossed with the seeds; a space with a grid is not searched by Optuna). A plain value fixes the key.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"search file {str(path)!r} does not exist")
+    try:
+        doc = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise ValueError(f"search file {str(path)!r} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(doc, dict) or not doc:
+        raise ValueError(f"search file {str(path)!r} must be a non-empty mapping of config keys to distributions")
+    space: dict[str, dict[str, Any]] = {}
+    for key, spec in doc.items():
+        if not isinstance(key, str) or not key or any(not part for part in key.split(".")):
+            raise ValueError(f"search file {str(path)!r}: bad key {key!r}")
+        if key == "seed":
+            raise ValueError(f"search file {str(path)!r}: 'seed' is set by --seeds, not searched")
+        if not isinstance(spec, dict):
+            space[key] = {"fixed": spec}
+            continue
+        if len(spec) != 1 or next(iter(spec)) not in DISTRIBUTIONS:
+            raise ValueError(
+                f"search file {str(path)!r}: {key}: expected one of {list(DISTRIBUTIONS)} "
+                f"(e.g. {{loguniform: [1e-5, 1e-3]}}), got {spec!r}"
+            )
+        kind, args = next(iter(spec.items()))
+        if not isinstance(args, list) or not args:
+            raise ValueError(f"search file {str(path)!r}: {key}: {kind} takes a non-empty list, got {args!r}")
+        if kind in ("uniform", "loguniform", "randint"):
+            ok = len(args) == 2 and all(isinstance(a, (int, float)) and math.isfinite(a) for a in args)
+            if not ok or not args[0] < args[1] or (kind == "loguniform" and args[0] <= 0):
+                raise ValueError(
+                    f"search file {str(path)!r}: {key}: {kind} takes [lo, hi] with lo < hi"
+                    f"{' and lo > 0' if kind == 'loguniform' else ''}, got {args!r}"
+                )
+        space[key] = {kind: args}
+    return space
+
+
+def _tune_space(space: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, spec in space.items():
+        kind, args = next(iter(spec.items()))
+        out[key] = {
+            "fixed": lambda a: a,
+            "uniform": lambda a: tune.uniform(float(a[0]), float(a[1])),
+            "loguniform": lambda a: tune.loguniform(float(a[0]), float(a[1])),
+            "randint": lambda a: tune.randint(int(a[0]), int(a[1])),
+            "choice": lambda a: tune.choice(a),
+            "grid": lambda a: tune.grid_search(a),
+        }[kind](args)
+    return out
+
+
+def _overrides_of(config: dict[str, Any], keys: Iterable[str]) -> list[str]:
+    """``--set`` strings for the searched keys of a Tune trial's config."""
+    return [f"{key}={json.dumps(config[key])}" for key in keys if key in config]
+
+
+def run_trial(config: dict[str, Any], settings: dict[str, Any], searched: Sequence[str], seed_start: int) -> None:
+    """One Tune trial: train one seed of one configuration, report its cube evaluation and model."""
+    from agents.train import train
+
+    seed = seed_start + int(config["__trial_index__"] if "__trial_index__" in config else config["seed"])
+    s = SweepSettings(**settings)
+    run = Path.cwd() / "run"
+    if run.exists():
+        shutil.rmtree(run)
+    t0 = time.perf_counter()
+    meta = train(
+        s.algo, s.env_id, s.action, s.timesteps, seed, run, s.config, [*s.overrides, *_overrides_of(config, searched)],
+        eval_every=s.eval_every, eval_trials=s.eval_trials, checkpoint_every=0, progress=False, threads=s.threads,
+        command=_train_command(s, seed, config, searched), log=lambda _msg: None,
+    )  # fmt: skip
+    wall = time.perf_counter() - t0
+    keep = run / "keep"
+    keep.mkdir()
+    for name in MODEL_FILES:
+        if (run / name).is_file():
+            shutil.copy2(run / name, keep / name)
+    if s.select == "best" and (run / "best.zip").is_file():
+        meta = _best_of_run(run, meta)
+        shutil.copy2(run / "best.zip", keep / "model.zip")
+        write_text_atomic(keep / "model.json", json.dumps(meta, indent=2, default=str))
+    v = meta["validation"]
+    rmse = v["rmse_mm"]["mean"]
+    metrics = {
+        "seed": seed,
+        "steps": meta["training"]["steps"],
+        "wall_s": round(wall, 1),
+        "train_wall_s": meta["training"]["wall_s"],
+        "rmse_mm": rmse,
+        "rmse_std_mm": v["rmse_mm"]["std"],
+        "lost": v["lost_trials"],
+        "trials": s.eval_trials,
+        "score": score_of(rmse, v["lost_trials"], s.eval_trials),
+    }
+    tune.report({k: (float("nan") if val is None else val) for k, val in metrics.items()},
+                checkpoint=tune.Checkpoint.from_directory(str(keep)))  # fmt: skip
+
+
+def _best_of_run(run: Path, final: dict[str, Any]) -> dict[str, Any]:
+    """The metadata of a run's best periodic evaluation: its selection, the run's training record."""
+    best = json.loads((run / "best.json").read_text())
+    sel = best["selected_at"]
+    with (run / "evaluations.csv").open() as fh:
+        row = next(r for r in csv.DictReader(fh) if int(r["steps"]) == int(sel["steps"]))
+    std = float(row["rmse_std_mm"]) if row["rmse_std_mm"] not in ("", "None") else None
+    validation = {**final["validation"], "rmse_mm": {"mean": sel["rmse_mm"], "std": std}, "lost_trials": sel["lost"]}
+    return {**final, **best, "training": final["training"], "validation": validation}
+
+
+def _train_command(s: SweepSettings, seed: int, config: dict[str, Any], searched: Sequence[str]) -> list[str]:
+    """The ``eddy-gym train`` command that reproduces one trial (its model's recorded command).
+
+    Ray sets ``OMP_NUM_THREADS`` to the trial's CPUs; the command carries it, because the BLAS thread
+    count changes the last bits of the simulation, and a marginal trial can end otherwise.
+    """
+    threads = os.environ.get("OMP_NUM_THREADS")
+    cmd = [*(["env", f"OMP_NUM_THREADS={threads}"] if threads else []), "eddy-gym", "train", "--algo", s.algo, "--env", s.env_id, "--seed", str(seed), "--eval-every", str(s.eval_every),
+           "--eval-trials", str(s.eval_trials), "--threads", str(s.threads)]  # fmt: skip
+    if s.action:
+        cmd += ["--action", s.action]
+    if s.timesteps is not None:
+        cmd += ["--timesteps", str(s.timesteps)]
+    if s.config:
+        cmd += ["--config", s.config]
+    for item in [*s.overrides, *_overrides_of(config, searched)]:
+        cmd += ["--set", item]
+    return [*cmd, "--out", "DIR"]
+
+
+def sweep(
+    settings: SweepSettings,
+    seeds: int,
+    out: str | Path,
+    search: str | Path | None = None,
+    samples: int = 1,
+    seed_start: int = 0,
+    address: str | None = None,
+    cpus_per_trial: float = 1.0,
+    max_concurrent: int | None = None,
+    resume: bool = False,
+    verbose: int = 1,
+) -> list[dict[str, Any]]:
+    """Run a sweep (or resume one); returns the rows written to ``DIR/results.csv``.
+
+    :param seeds: training seeds per configuration (``seed_start`` ... ``seed_start + seeds - 1``)
+    :param search: a search-space YAML (:func:`load_search_space`); Optuna suggests ``samples``
+        configurations (each trained over every seed; Optuna sees their mean score), unless the
+        space has a ``grid``, which is crossed with the seeds instead
+    :param address: a Ray cluster (``ray://HOST:10001`` or ``auto``); None starts Ray on this machine
+    :param cpus_per_trial: Ray CPUs each trial reserves (torch threads: ``settings.threads``)
+    :param max_concurrent: at most this many trials at once (default: as many as the CPUs allow)
+    """
+    import ray
+
+    settings.check()
+    if seeds < 1 or samples < 1:
+        raise ValueError(f"--seeds and --samples must be >= 1, got {seeds} and {samples}")
+    if cpus_per_trial <= 0:
+        raise ValueError(f"--cpus-per-trial must be > 0, got {cpus_per_trial}")
+    root = Path(out).resolve()
+    experiment = root / EXPERIMENT
+    if resume and not (experiment / "sweep.json").is_file():
+        raise ValueError(f"--resume: no sweep to resume in {str(out)!r} (no {EXPERIMENT}/sweep.json)")
+    if not resume and root.exists() and any(root.iterdir()):
+        raise ValueError(
+            f"--out {str(out)!r} exists and is not empty: pick another folder, or --resume the sweep in it"
+        )
+    root.mkdir(parents=True, exist_ok=True)
+    if resume:
+        saved = json.loads((experiment / "sweep.json").read_text())
+        settings = SweepSettings(**saved["settings"])
+        space, seeds, samples, seed_start = saved["space"], saved["seeds"], saved["samples"], saved["seed_start"]
+    else:
+        space = load_search_space(search) if search is not None else {}
+    searched = sorted(space)
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=verbose > 1, configure_logging=False)
+    trainable = tune.with_resources(
+        tune.with_parameters(run_trial, settings=asdict(settings), searched=searched, seed_start=seed_start),
+        {"cpu": cpus_per_trial},
+    )
+    if resume:
+        tuner = tune.Tuner.restore(str(experiment), trainable, resume_unfinished=True, resume_errored=False)
+    else:
+        tuner = _new_tuner(trainable, space, seeds, samples, seed_start, root, max_concurrent, verbose)
+        experiment.mkdir(parents=True, exist_ok=True)
+        doc = {
+            "settings": asdict(settings),
+            "space": space,
+            "seeds": seeds,
+            "samples": samples,
+            "seed_start": seed_start,
+        }
+        write_text_atomic(experiment / "sweep.json", json.dumps(doc, indent=2))
+    grid = tuner.fit()
+    rows = _rows(grid, searched, seed_start)
+    _write_results(root / "results.csv", rows, searched)
+    _export_models(rows, root, settings, searched)
+    _keep_best(rows, root, settings, searched)
+    return rows
+
+
+def _new_tuner(trainable: Any, space: dict, seeds: int, samples: int, seed_start: int, root: Path,
+               max_concurrent: int | None, verbose: int) -> Any:  # fmt: skip
+    param_space = _tune_space(space)
+    has_grid = any("grid" in spec for spec in space.values())
+    distributions = [k for k, spec in space.items() if next(iter(spec)) not in ("fixed", "grid")]
+    if distributions and not has_grid:
+        from ray.tune.search import ConcurrencyLimiter, Repeater
+        from ray.tune.search.optuna import OptunaSearch
+
+        # Repeater runs each suggested configuration once per seed and tells Optuna their mean score
+        search_alg: Any = Repeater(OptunaSearch(seed=0), repeat=seeds, set_index=True)
+        if max_concurrent:
+            search_alg = ConcurrencyLimiter(search_alg, max_concurrent=max_concurrent)
+        tune_config = tune.TuneConfig(metric="score", mode="min", search_alg=search_alg, num_samples=samples * seeds,
+                                    reuse_actors=REUSE_ACTORS)  # fmt: skip
+    else:
+        param_space["seed"] = tune.grid_search(list(range(seeds)))
+        tune_config = tune.TuneConfig(
+            metric="score",
+            mode="min",
+            num_samples=samples,
+            max_concurrent_trials=max_concurrent or 0,
+            reuse_actors=REUSE_ACTORS,
+        )
+    run_config = tune.RunConfig(
+        name=EXPERIMENT, storage_path=str(root), verbose=verbose,
+        failure_config=tune.FailureConfig(max_failures=0, fail_fast=False),
+        callbacks=[ResultsWriter(root / "results.csv", sorted(space), seed_start)],
+    )  # fmt: skip
+    return tune.Tuner(trainable, param_space=param_space, tune_config=tune_config, run_config=run_config)
+
+
+def _row(
+    trial_id: str,
+    status: str,
+    metrics: dict[str, Any],
+    config: dict[str, Any],
+    error: str | None,
+    checkpoint: str | None,
+    searched: Sequence[str],
+    seed_start: int,
+) -> dict[str, Any]:
+    row: dict[str, Any] = {"trial": trial_id, "status": status}
+    idx = config.get("__trial_index__", config.get("seed"))
+    row["seed"] = None if idx is None else seed_start + int(idx)
+    for key in ("steps", "wall_s", "rmse_mm", "rmse_std_mm", "lost", "trials", "score"):
+        val = metrics.get(key)
+        row[key] = None if val is None or (isinstance(val, float) and math.isnan(val)) else val
+    row["error"] = error
+    for key in searched:
+        row[f"config.{key}"] = config.get(key)
+    row["_checkpoint"] = checkpoint
+    return row
+
+
+def _rows(grid: Any, searched: Sequence[str], seed_start: int) -> list[dict[str, Any]]:
+    """The rows of a finished (or interrupted) Tune run, sorted by trial id."""
+    rows = []
+    for result in grid:
+        m = result.metrics or {}
+        error = None if result.error is None else _one_line(result.error)
+        status = "ERROR" if error else ("TERMINATED" if "score" in m else "UNFINISHED")
+        checkpoint = None if result.checkpoint is None else result.checkpoint.path
+        trial_id = m.get("trial_id") or Path(result.path).name
+        rows.append(_row(trial_id, status, m, result.config or {}, error, checkpoint, searched, seed_start))
+    return sorted(rows, key=lambda r: str(r["trial"]))
+
+
+class ResultsWriter(tune.Callback):
+    """A Tune callback that rewrites ``results.csv`` each time a trial finishes or fails (watch it fill)."""
+
+    def __init__(self, path: Path, searched: Sequence[str], seed_start: int) -> None:
+        self.path, self.searched, self.seed_start = path, list(searched), seed_start
+
+    def _write(self, trials: Sequence[Any], done: Any, done_status: str) -> None:
+        rows = []
+        for t in trials:
+            m = t.last_result or {}
+            # the callback runs before Tune sets the finishing trial's own status
+            tstatus = done_status if t is done else t.status
+            error = _one_line(t.get_error()) if tstatus == "ERROR" and t.get_error() is not None else None
+            status = tstatus if tstatus in ("TERMINATED", "ERROR") else "UNFINISHED"
+            if status == "TERMINATED" and "score" not in m:
+                status = "UNFINISHED"
+            ckpt = t.checkpoint.path if t.checkpoint is not None else None
+            rows.append(_row(t.trial_id, status, m, t.config or {}, error, ckpt, self.searched, self.seed_start))
+        _write_results(self.path, sorted(rows, key=lambda r: str(r["trial"])), self.searched)
+
+    def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self._write(trials, trial, "TERMINATED")
+
+    def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self._write(trials, trial, "ERROR")
+
+
+def _one_line(error: BaseException) -> str:
+    cause: BaseException = error
+    while getattr(cause, "cause", None) is not None:  # RayTaskError wraps the trial's own exception
+        cause = cause.cause
+    text = str(cause).strip().splitlines()
+    return f"{type(cause).__name__}: {text[-1] if text else ''}"
+
+
+def _write_results(path: Path, rows: list[dict[str, Any]], searched: Sequence[str]) -> None:
+    fields = [*RESULT_FIELDS, *(f"config.{k}" for k in searched)]
+    tmp = path.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
+        w.writeheader()
+        for row in rows:
+            w.writerow({k: "" if row.get(k) is None else row[k] for k in fields})
+    tmp.replace(path)
+
+
+def best_row(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The finished trial with the fewest lost cube trials, then the lowest RMSE (None if none)."""
+    done = [r for r in rows if r["status"] == "TERMINATED" and r.get("_checkpoint")]
+    if not done:
+        return None
+    return min(done, key=lambda r: (r["lost"], math.inf if r["rmse_mm"] is None else r["rmse_mm"]))
+
+
+def model_name(settings: SweepSettings, row: dict[str, Any], searched: Sequence[str]) -> str:
+    """``<algo>-<action>-<system>[-c<hash of the searched values>]-s<seed>``: one group per configuration."""
+    base = f"{settings.algo}-{settings.action or 'model'}-{ENV_SYSTEMS[settings.env_id]}"
+    if searched:
+        values = json.dumps({k: row.get(f"config.{k}") for k in searched}, sort_keys=True, default=str)
+        base += f"-c{hashlib.sha1(values.encode()).hexdigest()[:6]}"
+    return f"{base}-s{row['seed']}"
+
+
+def _export_models(rows: list[dict[str, Any]], root: Path, settings: SweepSettings, searched: Sequence[str]) -> None:
+    """Every finished trial's model as ``DIR/models/<name>.zip`` with its metadata, for ``agents.report``."""
+    folder = root / "models"
+    for row in rows:
+        if row["status"] != "TERMINATED" or not row.get("_checkpoint"):
+            continue
+        folder.mkdir(exist_ok=True)
+        src = Path(row["_checkpoint"])
+        name = model_name(settings, row, searched)
+        meta = json.loads((src / "model.json").read_text())
+        meta["sweep"] = _sweep_entry(row, searched, settings.select)
+        shutil.copy2(src / "model.zip", folder / f"{name}.zip")
+        write_text_atomic(folder / f"{name}.json", json.dumps(meta, indent=2, default=str))
+
+
+def _sweep_entry(row: dict[str, Any], searched: Sequence[str], select: str) -> dict[str, Any]:
+    return {
+        "trial": row["trial"],
+        "select": select,
+        "seed": row["seed"],
+        "config": {k: row.get(f"config.{k}") for k in searched},
+        "rmse_mm": row["rmse_mm"],
+        "lost": row["lost"],
+        "score": row["score"],
+        "results": "results.csv",
+    }
+
+
+def _keep_best(rows: list[dict[str, Any]], root: Path, settings: SweepSettings, searched: Sequence[str]) -> None:
+    best = best_row(rows)
+    if best is None:
+        return
+    src = Path(best["_checkpoint"])
+    name = f"{settings.algo}-{settings.action or 'model'}-{ENV_SYSTEMS[settings.env_id]}-best"
+    meta = json.loads((src / "model.json").read_text())
+    meta["sweep"] = _sweep_entry(best, searched, settings.select)
+    shutil.copy2(src / "model.zip", root / f"{name}.zip")
+    write_text_atomic(root / f"{name}.json", json.dumps(meta, indent=2, default=str))

@@ -1,0 +1,184 @@
+"""``eddy-gym sweep`` on local Ray Tune: seeds, interruption and resume, a failed trial, an Optuna search."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("ray.tune", reason="sweeps need the 'distributed' extra")
+
+from agents.sweep import load_search_space, score_of  # noqa: E402
+
+SMALL = ["--set", "n_envs=8", "--set", "batch_size=256", "--timesteps", "2048", "--eval-trials", "1", "--quiet"]
+TIMEOUT_S = 300
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "eddy_cli", "sweep", "--action", "residual", *args]
+
+
+def _rows(out: Path) -> list[dict[str, str]]:
+    with (out / "results.csv").open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def _finished(out: Path) -> int:
+    try:
+        return sum(r["status"] == "TERMINATED" for r in _rows(out))
+    except (OSError, KeyError):
+        return 0
+
+
+def _run(cmd: list[str], **env: str) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT_S, env={**os.environ, **env})
+
+
+def test_two_seed_sweep_interrupted_and_resumed(tmp_path):
+    out = tmp_path / "sweep"
+    # 3 validation trials make a trial last ~15 s: longer than Tune's 5 s grace for running trials at a stop
+    slow = [*SMALL]
+    slow[slow.index("--eval-trials") + 1] = "3"
+    proc = subprocess.Popen(
+        _cli("--seeds", "2", "--max-concurrent", "1", "--out", str(out), *slow),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + TIMEOUT_S
+        # results.csv fills as trials finish: interrupt once the first is in (one trial at a time)
+        while not _finished(out) and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.stdout.read()
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        text, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, text
+    assert "eddy-gym sweep --resume" in text
+    first = {r["seed"]: r for r in _rows(out)}
+    assert set(first) == {"0", "1"}
+    assert first["0"]["status"] == "TERMINATED" and first["1"]["status"] == "UNFINISHED"
+
+    done = _run([sys.executable, "-m", "eddy_cli", "sweep", "--out", str(out), "--resume", "--quiet"])
+    assert done.returncode == 0, done.stdout + done.stderr
+    rows = {r["seed"]: r for r in _rows(out)}
+    assert set(rows) == {"0", "1"} and {r["status"] for r in rows.values()} == {"TERMINATED"}
+    assert rows["0"] == first["0"]  # the finished trial was kept, not run again
+    for r in rows.values():
+        assert int(r["steps"]) == 2048 and float(r["wall_s"]) > 0 and int(r["trials"]) == 3
+        rmse = float(r["rmse_mm"]) if r["rmse_mm"] else None
+        assert float(r["score"]) == pytest.approx(score_of(rmse, int(r["lost"]), 3))
+
+    best = min(rows.values(), key=lambda r: (int(r["lost"]), float(r["rmse_mm"] or "inf")))
+    meta = json.loads((out / "ppo-residual-5coil-best.json").read_text())
+    assert meta["sweep"]["seed"] == int(best["seed"]) and meta["sweep"]["trial"] == best["trial"]
+    assert meta["action_level"] == "residual" and meta["training"]["steps"] == 2048
+    assert meta["training"]["seed"] == int(best["seed"])
+    checkpoint = next((out / "tune").glob(f"run_trial_{best['trial']}_*/checkpoint_*/model.zip"))
+    assert (out / "ppo-residual-5coil-best.zip").read_bytes() == checkpoint.read_bytes()
+    for seed, row in rows.items():  # every trial's model, named for agents.report
+        kept = json.loads((out / "models" / f"ppo-residual-5coil-s{seed}.json").read_text())
+        assert kept["sweep"]["trial"] == row["trial"] and kept["training"]["seed"] == int(seed)
+        assert (out / "models" / f"ppo-residual-5coil-s{seed}.zip").is_file()
+
+    # the kept model is the one evaluated: the trial's thread setting reproduces its validation trial
+    ev = _run([sys.executable, "-m", "eddy_cli", "evaluate", "--policy", str(out / "ppo-residual-5coil-best.zip"),
+               "--trials", "3", "--seed", "5000", "--randomize", "wide", "--out", str(tmp_path / "eval"), "--no-progress"], OMP_NUM_THREADS="1")  # fmt: skip
+    assert ev.returncode in (0, 1), ev.stderr
+    summary = json.loads((tmp_path / "eval" / "summary.json").read_text())
+    assert summary["lost_trials"] == int(best["lost"])
+    if best["rmse_mm"]:
+        assert summary["rmse_mm"]["mean"] == pytest.approx(float(best["rmse_mm"]), rel=0.05)
+
+
+def test_failed_trial_does_not_fail_the_sweep(tmp_path):
+    search = tmp_path / "space.yml"
+    search.write_text("learning_rate: {grid: [3.0e-4, lin_abc]}\n")
+    out = tmp_path / "sweep"
+    res = _run(_cli("--seeds", "1", "--search", str(search), "--out", str(out), "--select", "best",
+                    "--eval-every", "1024", *SMALL))  # fmt: skip
+    assert res.returncode == 0, res.stdout + res.stderr
+    rows = {r["config.learning_rate"]: r for r in _rows(out)}
+    assert rows["lin_abc"]["status"] == "ERROR"
+    assert "could not convert string to float" in rows["lin_abc"]["error"]
+    assert rows["0.0003"]["status"] == "TERMINATED" and int(rows["0.0003"]["steps"]) == 2048
+    meta = json.loads((out / "ppo-residual-5coil-best.json").read_text())
+    assert meta["sweep"]["config"] == {"learning_rate": 3.0e-4}
+    assert "1 failed" in res.stdout and "could not convert" in res.stdout
+    # --select best: the trial reports (and keeps) its best periodic evaluation, at 1024 or 2048 steps
+    with next((out / "tune").glob("run_trial_*/checkpoint_*/evaluations.csv")).open() as fh:
+        evals = list(csv.DictReader(fh))
+    assert [int(e["steps"]) for e in evals] == [1024, 2048]
+    top = min(evals, key=lambda e: (int(e["lost"]), float(e["rmse_mm"] or "inf")))
+    good = rows["0.0003"]
+    assert good["lost"] == top["lost"] and good["rmse_mm"] == top["rmse_mm"]
+    assert meta["selected_at"]["steps"] == int(top["steps"]) and meta["sweep"]["select"] == "best"
+    assert meta["validation"]["lost_trials"] == int(top["lost"])
+
+
+def test_optuna_search_samples_the_space(tmp_path):
+    search = tmp_path / "space.yml"
+    search.write_text("learning_rate: {loguniform: [1.0e-4, 1.0e-3]}\nn_epochs: 2\n")
+    out = tmp_path / "sweep"
+    small = [*SMALL]
+    small[small.index("2048")] = "1024"
+    res = _run(_cli("--seeds", "1", "--samples", "2", "--search", str(search), "--out", str(out), *small))
+    assert res.returncode == 0, res.stdout + res.stderr
+    rows = _rows(out)
+    assert len(rows) == 2 and {r["status"] for r in rows} == {"TERMINATED"}
+    rates = [float(r["config.learning_rate"]) for r in rows]
+    assert all(1e-4 <= lr <= 1e-3 for lr in rates) and rates[0] != rates[1]
+    assert {r["config.n_epochs"] for r in rows} == {"2"}
+    meta = json.loads((out / "ppo-residual-5coil-best.json").read_text())
+    # the searched value reached the trainer: the model's merged config has it
+    assert meta["training"]["config"]["hyperparams"]["learning_rate"] == pytest.approx(
+        meta["sweep"]["config"]["learning_rate"]
+    )
+    names = sorted(p.name for p in (out / "models").glob("*.zip"))
+    assert len(names) == 2 and all(n.startswith("ppo-residual-5coil-c") and n.endswith("-s0.zip") for n in names)
+    assert names[0] != names[1]  # one group per configuration
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("learning_rate: {normal: [0, 1]}\n", r"learning_rate: expected one of \['uniform'"),
+        ("learning_rate: {loguniform: [0, 1.0e-3]}\n", r"loguniform takes \[lo, hi\] with lo < hi and lo > 0"),
+        ("gamma: {uniform: [0.99, 0.9]}\n", r"gamma: uniform takes \[lo, hi\] with lo < hi, got \[0.99, 0.9\]"),
+        ("seed: {choice: [1, 2]}\n", r"'seed' is set by --seeds"),
+        ("n_steps: {choice: []}\n", r"n_steps: choice takes a non-empty list"),
+        ("- 1\n- 2\n", r"must be a non-empty mapping"),
+        ("a: [\n", r"is not valid YAML"),
+    ],
+)
+def test_bad_search_space_is_one_line_error(tmp_path, text, match):
+    path = tmp_path / "space.yml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=match):
+        load_search_space(path)
+
+
+def test_sweep_cli_refuses_bad_folders(tmp_path):
+    out = tmp_path / "full"
+    out.mkdir()
+    (out / "x").write_text("x")
+    env = {**os.environ, "RAY_ADDRESS": ""}
+    res = subprocess.run(_cli("--seeds", "1", "--out", str(out)), capture_output=True, text=True, env=env, timeout=120)
+    assert res.returncode == 2 and "exists and is not empty" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    res = subprocess.run(_cli("--seeds", "1", "--out", str(tmp_path / "none"), "--resume"), capture_output=True,
+                         text=True, env=env, timeout=120)  # fmt: skip
+    assert res.returncode == 2 and "no sweep to resume" in res.stderr
+    res = subprocess.run(_cli("--seeds", "1", "--out", str(tmp_path / "o"), "--search", str(tmp_path / "missing.yml")),
+                         capture_output=True, text=True, env=env, timeout=120)  # fmt: skip
+    assert res.returncode == 2 and "does not exist" in res.stderr
+    res = subprocess.run([sys.executable, "-m", "eddy_cli", "sweep", "--out", str(tmp_path / "p")], capture_output=True,
+                         text=True, env=env, timeout=120)  # fmt: skip
+    assert res.returncode == 2 and "--action and --seeds are required" in res.stderr
