@@ -25,6 +25,7 @@ import json
 import math
 import os
 import shutil
+import tempfile
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -43,7 +44,8 @@ __all__ = ["SweepSettings", "load_search_space", "sweep", "score_of", "RESULT_FI
 EXPERIMENT = "tune"
 """The Tune experiment's folder name inside the sweep folder."""
 RESULT_FIELDS = (
-    "trial", "status", "seed", "steps", "wall_s", "rmse_mm", "rmse_std_mm", "lost", "trials", "score", "error",
+    "trial", "status", "seed", "steps", "selected_steps", "wall_s", "rmse_mm", "rmse_std_mm", "lost", "trials",
+    "score", "error",
 )  # fmt: skip
 LOST_PENALTY_MM = 100.0
 ALL_LOST_SCORE = 200.0
@@ -121,20 +123,41 @@ def load_search_space(path: str | Path) -> dict[str, dict[str, Any]]:
         if len(spec) != 1 or next(iter(spec)) not in DISTRIBUTIONS:
             raise ValueError(
                 f"search file {str(path)!r}: {key}: expected one of {list(DISTRIBUTIONS)} "
-                f"(e.g. {{loguniform: [1e-5, 1e-3]}}), got {spec!r}"
+                f"(e.g. {{loguniform: [1.0e-5, 1.0e-3]}}; nested entries as dotted keys, "
+                f"policy_kwargs.log_std_init), got {spec!r}"
             )
         kind, args = next(iter(spec.items()))
         if not isinstance(args, list) or not args:
             raise ValueError(f"search file {str(path)!r}: {key}: {kind} takes a non-empty list, got {args!r}")
         if kind in ("uniform", "loguniform", "randint"):
-            ok = len(args) == 2 and all(isinstance(a, (int, float)) and math.isfinite(a) for a in args)
+            args = [_number(a) for a in args]  # YAML reads 1e-5 (no decimal point) as a string
+            kinds = int if kind == "randint" else (int, float)
+            ok = len(args) == 2 and all(
+                isinstance(a, kinds) and not isinstance(a, bool) and math.isfinite(a) for a in args
+            )
             if not ok or not args[0] < args[1] or (kind == "loguniform" and args[0] <= 0):
                 raise ValueError(
-                    f"search file {str(path)!r}: {key}: {kind} takes [lo, hi] with lo < hi"
+                    f"search file {str(path)!r}: {key}: {kind} takes [lo, hi]"
+                    f"{' (integers)' if kind == 'randint' else ''} with lo < hi"
                     f"{' and lo > 0' if kind == 'loguniform' else ''}, got {args!r}"
                 )
         space[key] = {kind: args}
+    kinds = {next(iter(spec)) for spec in space.values()}
+    if "grid" in kinds and kinds & {"uniform", "loguniform", "randint", "choice"}:
+        raise ValueError(
+            f"search file {str(path)!r}: a grid cannot be mixed with distributions (each seed would draw "
+            "its own values); use grid for every searched key, or none"
+        )
     return space
+
+
+def _number(value: Any) -> Any:
+    if isinstance(value, str):
+        try:
+            return int(value) if value.strip().lstrip("+-").isdigit() else float(value)
+        except ValueError:
+            return value
+    return value
 
 
 def _tune_space(space: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -154,31 +177,55 @@ def _tune_space(space: dict[str, dict[str, Any]]) -> dict[str, Any]:
 
 def _overrides_of(config: dict[str, Any], keys: Iterable[str]) -> list[str]:
     """``--set`` strings for the searched keys of a Tune trial's config."""
-    return [f"{key}={json.dumps(config[key])}" for key in keys if key in config]
+    return [f"{key}={_yaml_value(config[key])}" for key in keys if key in config]
+
+
+def _yaml_value(value: Any) -> str:
+    """``value`` as YAML that reads back as the same value (``1e-05`` would read back as a string)."""
+    return yaml.safe_dump(value, default_flow_style=True, width=10**6).strip().removesuffix("...").strip()
 
 
 def run_trial(config: dict[str, Any], settings: dict[str, Any], searched: Sequence[str], seed_start: int) -> None:
-    """One Tune trial: train one seed of one configuration, report its cube evaluation and model."""
+    """One Tune trial: train one seed of one configuration, report its cube evaluation and model.
+
+    A trial restored with a checkpoint (it reported, but the sweep stopped before Tune recorded it
+    as finished) reports that checkpoint again instead of training a second time.
+    """
     from agents.train import train
 
+    done = tune.get_checkpoint()
+    if done is not None:
+        with done.as_directory() as folder:
+            metrics = json.loads((Path(folder) / "metrics.json").read_text())
+        tune.report(metrics, checkpoint=done)
+        return
     seed = seed_start + int(config["__trial_index__"] if "__trial_index__" in config else config["seed"])
     s = SweepSettings(**settings)
-    run = Path.cwd() / "run"
-    if run.exists():
-        shutil.rmtree(run)
-    t0 = time.perf_counter()
-    meta = train(
-        s.algo, s.env_id, s.action, s.timesteps, seed, run, s.config, [*s.overrides, *_overrides_of(config, searched)],
-        eval_every=s.eval_every, eval_trials=s.eval_trials, checkpoint_every=0, progress=False, threads=s.threads,
-        command=_train_command(s, seed, config, searched), log=lambda _msg: None,
-    )  # fmt: skip
-    wall = time.perf_counter() - t0
-    keep = run / "keep"
+    run = Path(tempfile.mkdtemp(prefix=f"eddy-sweep-s{seed}-"))
+    try:
+        t0 = time.perf_counter()
+        meta = train(
+            s.algo, s.env_id, s.action, s.timesteps, seed, run / "run", s.config,
+            [*s.overrides, *_overrides_of(config, searched)], eval_every=s.eval_every, eval_trials=s.eval_trials,
+            checkpoint_every=0, progress=False, threads=s.threads, command=_train_command(s, seed, config, searched),
+            log=lambda _msg: None,
+        )  # fmt: skip
+        wall = time.perf_counter() - t0
+        metrics = _keep(run / "run", run / "keep", meta, s, seed, wall)
+        tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(str(run / "keep")))
+    finally:
+        shutil.rmtree(run, ignore_errors=True)
+
+
+def _keep(run: Path, keep: Path, meta: dict[str, Any], s: SweepSettings, seed: int, wall: float) -> dict[str, Any]:
+    """Fill ``keep`` with the trial's model (final or best), its files and ``metrics.json``; the metrics."""
     keep.mkdir()
+    selected = s.select == "best" and (run / "best.zip").is_file()
     for name in MODEL_FILES:
-        if (run / name).is_file():
+        # the best model has no statistics file of its own: its metadata carries the normalisation
+        if (run / name).is_file() and not (selected and name == "vecnormalize.pkl"):
             shutil.copy2(run / name, keep / name)
-    if s.select == "best" and (run / "best.zip").is_file():
+    if selected:
         meta = _best_of_run(run, meta)
         shutil.copy2(run / "best.zip", keep / "model.zip")
         write_text_atomic(keep / "model.json", json.dumps(meta, indent=2, default=str))
@@ -187,6 +234,7 @@ def run_trial(config: dict[str, Any], settings: dict[str, Any], searched: Sequen
     metrics = {
         "seed": seed,
         "steps": meta["training"]["steps"],
+        "selected_steps": meta["selected_at"]["steps"] if selected else meta["training"]["steps"],
         "wall_s": round(wall, 1),
         "train_wall_s": meta["training"]["wall_s"],
         "rmse_mm": rmse,
@@ -195,8 +243,9 @@ def run_trial(config: dict[str, Any], settings: dict[str, Any], searched: Sequen
         "trials": s.eval_trials,
         "score": score_of(rmse, v["lost_trials"], s.eval_trials),
     }
-    tune.report({k: (float("nan") if val is None else val) for k, val in metrics.items()},
-                checkpoint=tune.Checkpoint.from_directory(str(keep)))  # fmt: skip
+    metrics = {k: (float("nan") if val is None else val) for k, val in metrics.items()}
+    write_text_atomic(keep / "metrics.json", json.dumps(metrics))
+    return metrics
 
 
 def _best_of_run(run: Path, final: dict[str, Any]) -> dict[str, Any]:
@@ -230,6 +279,55 @@ def _train_command(s: SweepSettings, seed: int, config: dict[str, Any], searched
     return [*cmd, "--out", "DIR"]
 
 
+def check_sweep(settings: SweepSettings, space: dict[str, dict[str, Any]], seeds: int, samples: int,
+                seed_start: int) -> None:  # fmt: skip
+    """Everything a trial would refuse, checked once before Ray starts (``ValueError``, one line)."""
+    import inspect
+
+    from agents.algorithms import algorithm_class, default_policy
+    from agents.config import TrainConfig, apply_overrides, default_config, load_config
+
+    settings.check()
+    if seeds < 1 or samples < 1:
+        raise ValueError(f"--seeds and --samples must be >= 1, got {seeds} and {samples}")
+    if seed_start + seeds > 10**5:
+        raise ValueError(f"training seeds must be < 100000: --first-seed {seed_start} with --seeds {seeds}")
+    searched = [k for k, spec in space.items() if next(iter(spec)) not in ("fixed", "grid")]
+    if samples > 1 and not searched:
+        raise ValueError(
+            f"--samples {samples} needs a search space with distributions to sample; without one each sample "
+            "would repeat the same trials"
+        )
+    path = Path(settings.config) if settings.config else default_config(settings.algo, settings.action or "residual")
+    if not path.is_file():
+        raise ValueError(f"no shipped config for {settings.algo} at the {settings.action!r} level; give --config FILE")
+    entry = apply_overrides(load_config(path, settings.env_id), settings.overrides)
+    for probe in _probes(space):
+        cfg = TrainConfig.parse(
+            apply_overrides(entry, _overrides_of(probe, probe)), settings.env_id, settings.algo, settings.action,
+            default_policy(settings.algo),
+        )  # fmt: skip
+        accepted = inspect.signature(algorithm_class(settings.algo).__init__).parameters
+        unknown = sorted(set(cfg.hyperparams) - set(accepted))
+        if unknown:
+            raise ValueError(f"{settings.algo} does not take the hyperparameter(s) {unknown}")
+
+
+def _probes(space: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """Configurations that touch every value a grid or choice can take (bounds for the ranges)."""
+    listed: dict[str, list[Any]] = {}
+    for key, spec in space.items():
+        kind, args = next(iter(spec.items()))
+        listed[key] = [args] if kind == "fixed" else list(args) if kind in ("grid", "choice") else [args[0]]
+    width = max((len(v) for v in listed.values()), default=1)
+    return [{k: v[min(i, len(v) - 1)] for k, v in listed.items()} for i in range(width)]
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
 def sweep(
     settings: SweepSettings,
     seeds: int,
@@ -242,8 +340,8 @@ def sweep(
     max_concurrent: int | None = None,
     resume: bool = False,
     verbose: int = 1,
-) -> list[dict[str, Any]]:
-    """Run a sweep (or resume one); returns the rows written to ``DIR/results.csv``.
+) -> SweepOutcome:
+    """Run a sweep (or resume one); returns the rows written to ``DIR/results.csv`` and the trial count.
 
     :param seeds: training seeds per configuration (``seed_start`` ... ``seed_start + seeds - 1``)
     :param search: a search-space YAML (:func:`load_search_space`); Optuna suggests ``samples``
@@ -255,53 +353,92 @@ def sweep(
     """
     import ray
 
-    settings.check()
-    if seeds < 1 or samples < 1:
-        raise ValueError(f"--seeds and --samples must be >= 1, got {seeds} and {samples}")
-    if cpus_per_trial <= 0:
-        raise ValueError(f"--cpus-per-trial must be > 0, got {cpus_per_trial}")
     root = Path(out).resolve()
     experiment = root / EXPERIMENT
-    if resume and not (experiment / "sweep.json").is_file():
-        raise ValueError(f"--resume: no sweep to resume in {str(out)!r} (no {EXPERIMENT}/sweep.json)")
-    if not resume and root.exists() and any(root.iterdir()):
-        raise ValueError(
-            f"--out {str(out)!r} exists and is not empty: pick another folder, or --resume the sweep in it"
-        )
-    root.mkdir(parents=True, exist_ok=True)
     if resume:
+        if not (experiment / "sweep.json").is_file():
+            raise ValueError(f"--resume: no sweep to resume in {str(out)!r} (no {EXPERIMENT}/sweep.json)")
+        if not tune.Tuner.can_restore(str(experiment)):
+            raise ValueError(f"--resume: {str(experiment)!r} holds no Tune experiment state to restore")
         saved = json.loads((experiment / "sweep.json").read_text())
         settings = SweepSettings(**saved["settings"])
         space, seeds, samples, seed_start = saved["space"], saved["seeds"], saved["samples"], saved["seed_start"]
+        cpus_per_trial = saved.get("cpus_per_trial", cpus_per_trial)
     else:
+        if root.exists() and any(root.iterdir()):
+            raise ValueError(
+                f"--out {str(out)!r} exists and is not empty: pick another folder, or --resume the sweep in it"
+            )
         space = load_search_space(search) if search is not None else {}
+        check_sweep(settings, space, seeds, samples, seed_start)
+    if cpus_per_trial <= 0:
+        raise ValueError(f"--cpus-per-trial must be > 0, got {cpus_per_trial}")
+    root.mkdir(parents=True, exist_ok=True)
     searched = sorted(space)
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
-    if not ray.is_initialized():
-        ray.init(address=address, include_dashboard=False, log_to_driver=verbose > 1, configure_logging=False)
-    trainable = tune.with_resources(
-        tune.with_parameters(run_trial, settings=asdict(settings), searched=searched, seed_start=seed_start),
-        {"cpu": cpus_per_trial},
-    )
-    if resume:
-        tuner = tune.Tuner.restore(str(experiment), trainable, resume_unfinished=True, resume_errored=False)
-    else:
-        tuner = _new_tuner(trainable, space, seeds, samples, seed_start, root, max_concurrent, verbose)
-        experiment.mkdir(parents=True, exist_ok=True)
-        doc = {
-            "settings": asdict(settings),
-            "space": space,
-            "seeds": seeds,
-            "samples": samples,
-            "seed_start": seed_start,
-        }
-        write_text_atomic(experiment / "sweep.json", json.dumps(doc, indent=2))
-    grid = tuner.fit()
+    started = not ray.is_initialized()
+    if started:
+        try:
+            ray.init(address=address, include_dashboard=False, log_to_driver=verbose > 1, configure_logging=False)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise ValueError(
+                f"cannot start or reach Ray at {address or 'this machine'!r}: {_first_line(exc)}"
+            ) from None
+    try:
+        trainable = tune.with_resources(
+            tune.with_parameters(run_trial, settings=asdict(settings), searched=searched, seed_start=seed_start),
+            {"cpu": cpus_per_trial},
+        )
+        if resume:
+            tuner = tune.Tuner.restore(str(experiment), trainable, resume_unfinished=True, resume_errored=False)
+        else:
+            tuner = _new_tuner(trainable, space, seeds, samples, seed_start, root, max_concurrent, verbose)
+            experiment.mkdir(parents=True, exist_ok=True)
+            doc = {
+                "settings": asdict(settings),
+                "space": space,
+                "seeds": seeds,
+                "samples": samples,
+                "seed_start": seed_start,
+                "cpus_per_trial": cpus_per_trial,
+            }
+            write_text_atomic(experiment / "sweep.json", json.dumps(doc, indent=2))
+        grid = tuner.fit()
+    finally:
+        if started:
+            ray.shutdown()
     rows = _rows(grid, searched, seed_start)
     _write_results(root / "results.csv", rows, searched)
     _export_models(rows, root, settings, searched)
     _keep_best(rows, root, settings, searched)
-    return rows
+    return SweepOutcome(rows, expected_trials(space, seeds, samples))
+
+
+@dataclass
+class SweepOutcome:
+    """A sweep's rows (those of ``results.csv``) and how many trials the whole sweep has."""
+
+    rows: list[dict[str, Any]]
+    expected: int
+
+    @property
+    def missing(self) -> int:
+        """Trials not finished or failed: unfinished, or not yet created when the sweep stopped."""
+        return self.expected - sum(r["status"] in ("TERMINATED", "ERROR") for r in self.rows)
+
+
+def expected_trials(space: dict[str, dict[str, Any]], seeds: int, samples: int) -> int:
+    """The number of trials of a sweep: seeds x samples, times every grid combination."""
+    n = seeds * samples
+    for spec in space.values():
+        if next(iter(spec)) == "grid":
+            n *= len(spec["grid"])
+    return n
+
+
+def startup_trials(samples: int) -> int:
+    """Configurations Optuna draws at random before its TPE model guides it: half the samples, at most 10."""
+    return max(1, min(10, samples // 2))
 
 
 def _new_tuner(trainable: Any, space: dict, seeds: int, samples: int, seed_start: int, root: Path,
@@ -310,15 +447,18 @@ def _new_tuner(trainable: Any, space: dict, seeds: int, samples: int, seed_start
     has_grid = any("grid" in spec for spec in space.values())
     distributions = [k for k, spec in space.items() if next(iter(spec)) not in ("fixed", "grid")]
     if distributions and not has_grid:
-        from ray.tune.search import ConcurrencyLimiter, Repeater
+        from optuna.samplers import TPESampler
+        from ray.tune.search import Repeater
         from ray.tune.search.optuna import OptunaSearch
 
+        # TPE's default of 10 random configurations first would leave a small search all random
+        sampler = TPESampler(seed=0, n_startup_trials=startup_trials(samples))
         # Repeater runs each suggested configuration once per seed and tells Optuna their mean score
-        search_alg: Any = Repeater(OptunaSearch(seed=0), repeat=seeds, set_index=True)
-        if max_concurrent:
-            search_alg = ConcurrencyLimiter(search_alg, max_concurrent=max_concurrent)
-        tune_config = tune.TuneConfig(metric="score", mode="min", search_alg=search_alg, num_samples=samples * seeds,
-                                    reuse_actors=REUSE_ACTORS)  # fmt: skip
+        search_alg = Repeater(OptunaSearch(sampler=sampler), repeat=seeds, set_index=True)
+        tune_config = tune.TuneConfig(
+            metric="score", mode="min", search_alg=search_alg, num_samples=samples * seeds,
+            max_concurrent_trials=max_concurrent or 0, reuse_actors=REUSE_ACTORS,
+        )  # fmt: skip
     else:
         param_space["seed"] = tune.grid_search(list(range(seeds)))
         tune_config = tune.TuneConfig(
@@ -349,7 +489,7 @@ def _row(
     row: dict[str, Any] = {"trial": trial_id, "status": status}
     idx = config.get("__trial_index__", config.get("seed"))
     row["seed"] = None if idx is None else seed_start + int(idx)
-    for key in ("steps", "wall_s", "rmse_mm", "rmse_std_mm", "lost", "trials", "score"):
+    for key in ("steps", "selected_steps", "wall_s", "rmse_mm", "rmse_std_mm", "lost", "trials", "score"):
         val = metrics.get(key)
         row[key] = None if val is None or (isinstance(val, float) and math.isnan(val)) else val
     row["error"] = error
@@ -368,8 +508,17 @@ def _rows(grid: Any, searched: Sequence[str], seed_start: int) -> list[dict[str,
         status = "ERROR" if error else ("TERMINATED" if "score" in m else "UNFINISHED")
         checkpoint = None if result.checkpoint is None else result.checkpoint.path
         trial_id = m.get("trial_id") or Path(result.path).name
-        rows.append(_row(trial_id, status, m, result.config or {}, error, checkpoint, searched, seed_start))
+        config = result.config or _params_of(Path(result.path))
+        rows.append(_row(trial_id, status, m, config, error, checkpoint, searched, seed_start))
     return sorted(rows, key=lambda r: str(r["trial"]))
+
+
+def _params_of(trial_dir: Path) -> dict[str, Any]:
+    """A trial's configuration from its folder (Tune leaves ``result.config`` empty for some unfinished trials)."""
+    try:
+        return json.loads((trial_dir / "params.json").read_text())
+    except (OSError, ValueError):
+        return {}
 
 
 class ResultsWriter(tune.Callback):
@@ -419,11 +568,11 @@ def _write_results(path: Path, rows: list[dict[str, Any]], searched: Sequence[st
 
 
 def best_row(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
-    """The finished trial with the fewest lost cube trials, then the lowest RMSE (None if none)."""
+    """The finished trial with the lowest score, the metric Tune and Optuna minimise (None if none)."""
     done = [r for r in rows if r["status"] == "TERMINATED" and r.get("_checkpoint")]
     if not done:
         return None
-    return min(done, key=lambda r: (r["lost"], math.inf if r["rmse_mm"] is None else r["rmse_mm"]))
+    return min(done, key=lambda r: (r["score"], str(r["trial"])))
 
 
 def model_name(settings: SweepSettings, row: dict[str, Any], searched: Sequence[str]) -> str:
@@ -438,16 +587,30 @@ def model_name(settings: SweepSettings, row: dict[str, Any], searched: Sequence[
 def _export_models(rows: list[dict[str, Any]], root: Path, settings: SweepSettings, searched: Sequence[str]) -> None:
     """Every finished trial's model as ``DIR/models/<name>.zip`` with its metadata, for ``agents.report``."""
     folder = root / "models"
+    taken: set[str] = set()
     for row in rows:
         if row["status"] != "TERMINATED" or not row.get("_checkpoint"):
             continue
         folder.mkdir(exist_ok=True)
-        src = Path(row["_checkpoint"])
+        src = _visible(Path(row["_checkpoint"]))
         name = model_name(settings, row, searched)
+        if name in taken:  # Optuna suggested the same configuration twice: keep both
+            name = f"{name.rsplit('-s', 1)[0]}-{row['trial']}-s{row['seed']}"
+        taken.add(name)
         meta = json.loads((src / "model.json").read_text())
         meta["sweep"] = _sweep_entry(row, searched, settings.select)
         shutil.copy2(src / "model.zip", folder / f"{name}.zip")
         write_text_atomic(folder / f"{name}.json", json.dumps(meta, indent=2, default=str))
+
+
+def _visible(checkpoint: Path) -> Path:
+    """A trial checkpoint's folder, which must be readable here (one-line error otherwise)."""
+    if not (checkpoint / "model.zip").is_file():
+        raise ValueError(
+            f"trial checkpoint {str(checkpoint)!r} is not readable from this machine: on a cluster (and with "
+            "ray://), --out must be a folder every node and this machine see at the same path"
+        )
+    return checkpoint
 
 
 def _sweep_entry(row: dict[str, Any], searched: Sequence[str], select: str) -> dict[str, Any]:
@@ -467,7 +630,7 @@ def _keep_best(rows: list[dict[str, Any]], root: Path, settings: SweepSettings, 
     best = best_row(rows)
     if best is None:
         return
-    src = Path(best["_checkpoint"])
+    src = _visible(Path(best["_checkpoint"]))
     name = f"{settings.algo}-{settings.action or 'model'}-{ENV_SYSTEMS[settings.env_id]}-best"
     meta = json.loads((src / "model.json").read_text())
     meta["sweep"] = _sweep_entry(best, searched, settings.select)

@@ -75,8 +75,13 @@ def main() -> None:
         ]
         sweep2 = _timed(_sweep_cmd(work / "sweep-2", args.timesteps, args.eval_trials, 2))
         sweep1 = _timed(_sweep_cmd(work / "sweep-1", args.timesteps, args.eval_trials, 1))
-        with (work / "sweep-1" / "results.csv").open() as fh:
-            trial_walls = [float(r["wall_s"]) for r in csv.DictReader(fh)]
+        for name in ("sweep-1", "sweep-2"):
+            with (work / name / "results.csv").open() as fh:
+                rows = list(csv.DictReader(fh))
+            if len(rows) != SEEDS or any(r["status"] != "TERMINATED" for r in rows):
+                raise SystemExit(f"{name}: not every trial finished: {[(r['trial'], r['status']) for r in rows]}")
+            if name == "sweep-1":
+                trial_walls = [float(r["wall_s"]) for r in rows]
         ray_init = _ray_init_s()
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -84,7 +89,8 @@ def main() -> None:
           f"learn() alone {min(inner):.1f}-{max(inner):.1f} s)")  # fmt: skip
     print(f"sweep, 2 trials at a time:       {sweep2:7.1f} s  speed-up x{sequential / sweep2:.2f}")
     print(f"sweep, 1 trial at a time:        {sweep1:7.1f} s  (trials' own wall {sum(trial_walls):.1f} s)")
-    print(f"Ray overhead per trial:          {(sweep1 - sequential) / SEEDS:7.1f} s  "
+    print(f"Ray overhead per trial:          {(sweep1 - sequential) / SEEDS:7.1f} s  against sequential processes; "
+          f"{(sweep1 - sum(trial_walls)) / SEEDS:.1f} s beyond the trials' own wall "
           f"(ray.init + shutdown alone {ray_init:.1f} s, once per sweep)")  # fmt: skip
 
 

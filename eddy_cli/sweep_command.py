@@ -13,6 +13,16 @@ def _fmt(value: Any, digits: int = 3) -> str:
     return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
 
 
+SWEEP_FLAGS = (
+    ("--algo", "algo", "ppo"), ("--action", "action", None), ("--env", "env", "EddySphere-5coil-v0"),
+    ("--seeds", "seeds", None), ("--first-seed", "first_seed", 0), ("--search", "search", None),
+    ("--samples", "samples", 1), ("--timesteps", "timesteps", None), ("--config", "config", None),
+    ("--set", "set", None), ("--eval-trials", "eval_trials", 5), ("--eval-every", "eval_every", 0),
+    ("--select", "select", "final"), ("--cpus-per-trial", "cpus_per_trial", 1.0), ("--threads", "threads", 1),
+)  # fmt: skip
+"""(flag, argument, default) of the settings a sweep keeps: --resume takes none of them."""
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from eddy_cli.main import EXIT_INTERRUPTED, CliError
 
@@ -22,24 +32,34 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise CliError(f"sweeps need the 'distributed' extra (pip install 'eddy-gym[distributed]'): {exc}") from None
     if not args.resume and (args.action is None or args.seeds is None):
         raise CliError("--action and --seeds are required (unless --resume, which reads them from the sweep)")
+    if args.resume:
+        given = [flag for flag, dest, default in SWEEP_FLAGS if getattr(args, dest) != default]
+        if given:
+            raise CliError(
+                f"--resume runs the sweep with the settings it was started with (DIR/tune/sweep.json); drop {given[0]}"
+            )
     settings = SweepSettings(
         algo=args.algo, action=args.action, env_id=args.env, timesteps=args.timesteps, config=args.config,
         overrides=list(args.set or ()), eval_trials=args.eval_trials, eval_every=args.eval_every, threads=args.threads,
         select=args.select,
     )  # fmt: skip
     try:
-        rows = sweep(
+        outcome = sweep(
             settings, args.seeds or 1, args.out, search=args.search, samples=args.samples, seed_start=args.first_seed,
             address=args.address, cpus_per_trial=args.cpus_per_trial, max_concurrent=args.max_concurrent,
             resume=args.resume, verbose=0 if args.quiet else 1,
         )  # fmt: skip
     except ValueError as exc:
-        raise CliError(str(exc)) from exc
+        raise CliError(str(exc).splitlines()[0] if str(exc) else repr(exc)) from exc
+    rows = outcome.rows
     failed = [r for r in rows if r["status"] == "ERROR"]
-    unfinished = [r for r in rows if r["status"] == "UNFINISHED"]
-    print(f"{len(rows)} trials, {len(failed)} failed, {len(unfinished)} unfinished; results: {args.out}/results.csv")
+    unfinished = outcome.missing
+    print(
+        f"{outcome.expected} trials: {outcome.expected - len(failed) - unfinished} finished, {len(failed)} failed, "
+        f"{unfinished} not finished; results: {args.out}/results.csv"
+    )
     for r in failed:
-        print(f"  trial {r['trial']} (seed {r['seed']}) failed: {r['error']}")
+        print(f"  trial {r['trial']} (seed {'?' if r['seed'] is None else r['seed']}) failed: {r['error']}")
     best = best_row(rows)
     if best is None:
         print("no trial finished: no best model")

@@ -62,11 +62,14 @@ def test_two_seed_sweep_interrupted_and_resumed(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 130, text
-    assert "eddy-gym sweep --resume" in text
+    assert "2 trials: 1 finished, 0 failed, 1 not finished" in text and "eddy-gym sweep --resume" in text
     first = {r["seed"]: r for r in _rows(out)}
-    assert set(first) == {"0", "1"}
-    assert first["0"]["status"] == "TERMINATED" and first["1"]["status"] == "UNFINISHED"
+    assert first["0"]["status"] == "TERMINATED"
+    # the second trial is unfinished, or was not yet created when the sweep stopped
+    assert set(first) == {"0"} or first["1"]["status"] == "UNFINISHED"
 
+    again = _run([sys.executable, "-m", "eddy_cli", "sweep", "--out", str(out), "--resume", "--seeds", "3"])
+    assert again.returncode == 2 and "drop --seeds" in again.stderr
     done = _run([sys.executable, "-m", "eddy_cli", "sweep", "--out", str(out), "--resume", "--quiet"])
     assert done.returncode == 0, done.stdout + done.stderr
     rows = {r["seed"]: r for r in _rows(out)}
@@ -106,6 +109,7 @@ def test_failed_trial_does_not_fail_the_sweep(tmp_path):
     res = _run(_cli("--seeds", "1", "--search", str(search), "--out", str(out), "--select", "best",
                     "--eval-every", "1024", *SMALL))  # fmt: skip
     assert res.returncode == 0, res.stdout + res.stderr
+    assert "2 trials: 1 finished, 1 failed, 0 not finished" in res.stdout
     rows = {r["config.learning_rate"]: r for r in _rows(out)}
     assert rows["lin_abc"]["status"] == "ERROR"
     assert "could not convert string to float" in rows["lin_abc"]["error"]
@@ -124,27 +128,38 @@ def test_failed_trial_does_not_fail_the_sweep(tmp_path):
     assert meta["validation"]["lost_trials"] == int(top["lost"])
 
 
-def test_optuna_search_samples_the_space(tmp_path):
+def test_optuna_search_trains_each_configuration_over_every_seed(tmp_path):
     search = tmp_path / "space.yml"
-    search.write_text("learning_rate: {loguniform: [1.0e-4, 1.0e-3]}\nn_epochs: 2\n")
+    search.write_text("learning_rate: {loguniform: [1e-4, 1e-3]}\nn_epochs: 2\n")  # 1e-4: YAML's string form
     out = tmp_path / "sweep"
     small = [*SMALL]
     small[small.index("2048")] = "1024"
-    res = _run(_cli("--seeds", "1", "--samples", "2", "--search", str(search), "--out", str(out), *small))
+    res = _run(_cli("--seeds", "2", "--samples", "2", "--search", str(search), "--out", str(out), *small))
     assert res.returncode == 0, res.stdout + res.stderr
     rows = _rows(out)
-    assert len(rows) == 2 and {r["status"] for r in rows} == {"TERMINATED"}
-    rates = [float(r["config.learning_rate"]) for r in rows]
-    assert all(1e-4 <= lr <= 1e-3 for lr in rates) and rates[0] != rates[1]
+    assert len(rows) == 4 and {r["status"] for r in rows} == {"TERMINATED"}
+    by_rate: dict[str, set[str]] = {}
+    for r in rows:
+        by_rate.setdefault(r["config.learning_rate"], set()).add(r["seed"])
+    assert len(by_rate) == 2 and all(seeds == {"0", "1"} for seeds in by_rate.values())  # Repeater
+    assert all(1e-4 <= float(lr) <= 1e-3 for lr in by_rate)
     assert {r["config.n_epochs"] for r in rows} == {"2"}
     meta = json.loads((out / "ppo-residual-5coil-best.json").read_text())
-    # the searched value reached the trainer: the model's merged config has it
-    assert meta["training"]["config"]["hyperparams"]["learning_rate"] == pytest.approx(
-        meta["sweep"]["config"]["learning_rate"]
-    )
+    # the searched value reached the trainer as a number: the model's merged config has it
+    lr = meta["training"]["config"]["hyperparams"]["learning_rate"]
+    assert isinstance(lr, float) and lr == pytest.approx(meta["sweep"]["config"]["learning_rate"])
     names = sorted(p.name for p in (out / "models").glob("*.zip"))
-    assert len(names) == 2 and all(n.startswith("ppo-residual-5coil-c") and n.endswith("-s0.zip") for n in names)
-    assert names[0] != names[1]  # one group per configuration
+    assert len(names) == 4 and all(n.startswith("ppo-residual-5coil-c") for n in names)
+    assert len({n.rsplit("-s", 1)[0] for n in names}) == 2  # one group per configuration, two seeds each
+
+
+def test_searched_values_round_trip_as_yaml():
+    from agents.config import apply_overrides
+    from agents.sweep import _overrides_of
+
+    config = {"learning_rate": 1e-05, "gamma": 0.99, "net": [64, 64], "name": "lin_3e-4", "big": 1e20}
+    back = apply_overrides({}, _overrides_of(config, config))
+    assert back == config and isinstance(back["learning_rate"], float) and isinstance(back["big"], float)
 
 
 @pytest.mark.parametrize(
@@ -157,6 +172,9 @@ def test_optuna_search_samples_the_space(tmp_path):
         ("n_steps: {choice: []}\n", r"n_steps: choice takes a non-empty list"),
         ("- 1\n- 2\n", r"must be a non-empty mapping"),
         ("a: [\n", r"is not valid YAML"),
+        ("n_steps: {randint: [64.5, 256]}\n", r"randint takes \[lo, hi\] \(integers\)"),
+        ("policy_kwargs: {net_arch: [64, 64]}\n", r"nested entries as dotted keys"),
+        ("gamma: {grid: [0.9, 0.99]}\nlearning_rate: {uniform: [1.0e-4, 1.0e-3]}\n", r"a grid cannot be mixed"),
     ],
 )
 def test_bad_search_space_is_one_line_error(tmp_path, text, match):
@@ -166,6 +184,33 @@ def test_bad_search_space_is_one_line_error(tmp_path, text, match):
         load_search_space(path)
 
 
+def test_loguniform_bounds_in_yaml_exponent_form_are_numbers(tmp_path):
+    path = tmp_path / "space.yml"
+    path.write_text("learning_rate: {loguniform: [1e-5, 1e-3]}\n")
+    assert load_search_space(path) == {"learning_rate": {"loguniform": [1e-5, 1e-3]}}
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["--seeds", "1", "--set", "n_epochz=3"], r"ppo does not take the hyperparameter\(s\) \['n_epochz'\]"),
+        (["--seeds", "2", "--first-seed", "99999"], r"training seeds must be < 100000"),
+        (["--seeds", "1", "--samples", "3"], r"--samples 3 needs a search space with distributions"),
+        (["--seeds", "1", "--set", "n_epochs"], r"--set expects KEY=VALUE"),
+    ],
+)
+def test_bad_settings_are_refused_before_ray_starts(tmp_path, args, match):
+    from agents.config import apply_overrides  # noqa: F401  (the same parser as the trials)
+    from agents.sweep import SweepSettings, check_sweep
+
+    seeds = int(args[args.index("--seeds") + 1])
+    first = int(args[args.index("--first-seed") + 1]) if "--first-seed" in args else 0
+    samples = int(args[args.index("--samples") + 1]) if "--samples" in args else 1
+    overrides = [args[i + 1] for i, a in enumerate(args) if a == "--set"]
+    with pytest.raises(ValueError, match=match):
+        check_sweep(SweepSettings("ppo", "residual", overrides=overrides), {}, seeds, samples, first)
+
+
 def test_sweep_cli_refuses_bad_folders(tmp_path):
     out = tmp_path / "full"
     out.mkdir()
@@ -173,7 +218,7 @@ def test_sweep_cli_refuses_bad_folders(tmp_path):
     env = {**os.environ, "RAY_ADDRESS": ""}
     res = subprocess.run(_cli("--seeds", "1", "--out", str(out)), capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 2 and "exists and is not empty" in res.stderr and len(res.stderr.strip().splitlines()) == 1
-    res = subprocess.run(_cli("--seeds", "1", "--out", str(tmp_path / "none"), "--resume"), capture_output=True,
+    res = subprocess.run([sys.executable, "-m", "eddy_cli", "sweep", "--out", str(tmp_path / "none"), "--resume"], capture_output=True,
                          text=True, env=env, timeout=120)  # fmt: skip
     assert res.returncode == 2 and "no sweep to resume" in res.stderr
     res = subprocess.run(_cli("--seeds", "1", "--out", str(tmp_path / "o"), "--search", str(tmp_path / "missing.yml")),
@@ -182,3 +227,16 @@ def test_sweep_cli_refuses_bad_folders(tmp_path):
     res = subprocess.run([sys.executable, "-m", "eddy_cli", "sweep", "--out", str(tmp_path / "p")], capture_output=True,
                          text=True, env=env, timeout=120)  # fmt: skip
     assert res.returncode == 2 and "--action and --seeds are required" in res.stderr
+    res = subprocess.run(_cli("--seeds", "1", "--set", "n_epochz=3", "--out", str(tmp_path / "q")), capture_output=True,
+                         text=True, env=env, timeout=120)  # fmt: skip
+    assert res.returncode == 2 and res.stderr.strip().endswith("['n_epochz']") and not (tmp_path / "q").exists()
+
+
+def test_check_sweep_probes_fixed_choice_and_range_values():
+    from agents.sweep import SweepSettings, check_sweep
+
+    settings = SweepSettings("ppo", "residual")
+    ok = {"n_epochs": {"fixed": 2}, "gamma": {"choice": [0.9, 0.99]}, "learning_rate": {"loguniform": [1e-4, 1e-3]}}
+    check_sweep(settings, ok, 2, 4, 0)  # nothing to refuse
+    with pytest.raises(ValueError, match=r"\['clip_rangee'\]"):
+        check_sweep(settings, {"gamma": {"choice": [0.9]}, "clip_rangee": {"choice": [0.1, 0.2]}}, 1, 1, 0)
