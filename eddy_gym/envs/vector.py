@@ -165,6 +165,7 @@ class EddySphereVectorEnv(VectorEnv):
         return self._renderer.draw(0)
 
     def close_extras(self, **kwargs: Any) -> None:
-        if self._renderer is not None:
+        # an env whose __init__ raised (bad arguments) is still closed by gymnasium's __del__
+        if getattr(self, "_renderer", None) is not None:
             self._renderer.close()
             self._renderer = None
