@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from eddy_gym.compute_environment import compute_environment
 from eddy_gym.metrics import count_switches, mean_power, rmse_mm
 from eddy_gym.policy import EnvSpec, EstimatingPolicy, Policy, check_spec
 
@@ -122,6 +123,7 @@ def summarize(ev: Evaluation) -> dict[str, Any]:
         "mean_power_A2": _stats([t.mean_power_A2 for t in kept]),
         "lost_trials": len(ev.trials) - len(kept),
         "config": ev.config,
+        "environment": compute_environment(),
     }
 
 

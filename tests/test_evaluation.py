@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import threading
 from pathlib import Path
 
@@ -94,6 +95,7 @@ def test_metrics_include_the_estimate_and_actual_current_switches() -> None:
     s = ev.summary()
     assert set(s) >= {"rmse_mm", "rmse_est_mm", "switches", "switches_actual", "mean_power_A2", "complete"}
     assert s["complete"] is True and s["rmse_est_mm"]["mean"] == pytest.approx(t.rmse_est_mm)
+    assert s["environment"]["blas"] and s["environment"]["cpu_count"] == os.cpu_count()
 
 
 def test_stop_keeps_the_finished_trials() -> None:
@@ -175,3 +177,16 @@ def test_bad_trials_and_seeds_are_refused() -> None:
             evaluate(policy, "5coil", "hold", trials, 0, progress=False)
     with pytest.raises(ValueError, match=r"seed must be an integer in \[0, "):
         evaluate(policy, "5coil", "hold", 1, -3, progress=False)
+
+
+def test_summary_records_the_blas_threads_it_ran_with():
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from eddy_gym.compute_environment import compute_environment
+
+    env = compute_environment()
+    blas = [i for i in threadpool_info() if i["user_api"] == "blas"]
+    assert [b["threads"] for b in env["blas"]] == [i["num_threads"] for i in blas] and env["blas"]
+    with threadpool_limits(limits=1, user_api="blas"):
+        assert [b["threads"] for b in compute_environment()["blas"]] == [1] * len(blas)
+    assert env["cpu_count"] == os.cpu_count() and env["numpy"] == np.__version__
