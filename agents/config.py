@@ -42,15 +42,21 @@ def default_config(algo: str, action: str) -> Path:
     return CONFIG_DIR / f"{algo}-{action}.yml"
 
 
+def read_yaml(path: str | Path, what: str) -> Any:
+    """A YAML file's content; ``ValueError`` naming ``what`` (``"config file"``) if missing or invalid."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"{what} {str(p)!r} does not exist")
+    try:
+        return yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{what} {str(p)!r} is not valid YAML: {str(exc).splitlines()[0]}") from None
+
+
 def load_config(path: str | Path, env_id: str) -> dict[str, Any]:
     """The hyperparameters for ``env_id`` in a zoo-format YAML file (``ValueError`` if absent)."""
     p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"config file {str(p)!r} does not exist")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        raise ValueError(f"config file {str(p)!r} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    data = read_yaml(p, "config file")
     if not isinstance(data, dict):
         raise ValueError(f"config file {str(p)!r} must map env ids to hyperparameters")
     if env_id not in data:

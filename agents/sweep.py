@@ -36,6 +36,7 @@ import yaml
 from ray import tune
 
 from agents.algorithms import ALGORITHMS
+from agents.config import read_yaml
 from agents.train import ENV_IDS, ENV_SYSTEMS
 from eddy_gym.atomic_file import write_text_atomic
 
@@ -102,13 +103,7 @@ def load_search_space(path: str | Path) -> dict[str, dict[str, Any]]:
     ``randint: [lo, hi]`` (hi excluded), ``choice: [a, b, ...]``, ``grid: [a, b, ...]`` (every value,
     crossed with the seeds; a space with a grid is not searched by Optuna). A plain value fixes the key.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"search file {str(path)!r} does not exist")
-    try:
-        doc = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        raise ValueError(f"search file {str(path)!r} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    doc = read_yaml(path, "search file")
     if not isinstance(doc, dict) or not doc:
         raise ValueError(f"search file {str(path)!r} must be a non-empty mapping of config keys to distributions")
     space: dict[str, dict[str, Any]] = {}
