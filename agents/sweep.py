@@ -297,12 +297,12 @@ def check_sweep(settings: SweepSettings, space: dict[str, dict[str, Any]], seeds
     if not path.is_file():
         raise ValueError(f"no shipped config for {settings.algo} at the {settings.action!r} level; give --config FILE")
     entry = apply_overrides(load_config(path, settings.env_id), settings.overrides)
+    accepted = inspect.signature(algorithm_class(settings.algo).__init__).parameters
     for probe in _probes(space):
         cfg = TrainConfig.parse(
             apply_overrides(entry, _overrides_of(probe, probe)), settings.env_id, settings.algo, settings.action,
             default_policy(settings.algo),
         )  # fmt: skip
-        accepted = inspect.signature(algorithm_class(settings.algo).__init__).parameters
         unknown = sorted(set(cfg.hyperparams) - set(accepted))
         if unknown:
             raise ValueError(f"{settings.algo} does not take the hyperparameter(s) {unknown}")
@@ -439,9 +439,8 @@ def startup_trials(samples: int) -> int:
 def _new_tuner(trainable: Any, space: dict, seeds: int, samples: int, seed_start: int, root: Path,
                max_concurrent: int | None, verbose: int) -> Any:  # fmt: skip
     param_space = _tune_space(space)
-    has_grid = any("grid" in spec for spec in space.values())
-    distributions = [k for k, spec in space.items() if next(iter(spec)) not in ("fixed", "grid")]
-    if distributions and not has_grid:
+    # load_search_space refuses a grid mixed with distributions: any distribution means a search
+    if any(next(iter(spec)) not in ("fixed", "grid") for spec in space.values()):
         from optuna.samplers import TPESampler
         from ray.tune.search import Repeater
         from ray.tune.search.optuna import OptunaSearch
