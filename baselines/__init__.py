@@ -10,7 +10,8 @@ from baselines.islands import Island, stable_islands
 from baselines.nominal import NominalModel
 from baselines.pid import PID, design_gains
 from baselines.planner import CurrentPlan, plan_open_loop
-from baselines.policies import STRATEGIES, OpenLoopPolicy, PidSqpPolicy
+from baselines.policies import OBSERVERS, STRATEGIES, OpenLoopPolicy, PidSqpPolicy
+from baselines.scale_ekf import ScaleEKF
 
 __all__ = [
     "AllocationResult",
@@ -19,10 +20,12 @@ __all__ = [
     "ForceAllocator",
     "Island",
     "NominalModel",
+    "OBSERVERS",
     "OpenLoopPolicy",
     "PID",
     "PidSqpPolicy",
     "STRATEGIES",
+    "ScaleEKF",
     "design_gains",
     "plan_open_loop",
     "stable_islands",

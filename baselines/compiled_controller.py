@@ -24,6 +24,7 @@ import numpy as np
 from numba import njit
 
 from baselines.ekf import _kalman_update, _predict
+from baselines.scale_ekf import SCALE_BOUNDS, predict_scaled
 from baselines.scaling import FORCE_SCALE
 from baselines.sqp_kernel import force_quadratics, least_squares_force, sqp_solve
 from eddy_gym.fastfield import actuation_at
@@ -33,6 +34,7 @@ __all__ = [
     "row_dtype",
     "settings_dtype",
     "STRATEGY_CODES",
+    "OBSERVER_CODES",
     "step_rows",
     "request_rows",
     "allocate_rows",
@@ -41,23 +43,24 @@ __all__ = [
 ]
 
 STRATEGY_CODES = {"min-delta": 0, "min-power": 1, "reference": 2}
+OBSERVER_CODES = {"paper": 0, "force-scale": 1}
 _NAMES = tuple(f.name for f in CORE_FIELDS)
 _MEAS_POS, _REF_POS, _REF_VEL = _NAMES.index("meas_pos"), _NAMES.index("ref_pos"), _NAMES.index("ref_vel")
 _CURRENTS, _MEAS_FRESH, _TIME = _NAMES.index("currents"), _NAMES.index("meas_fresh"), _NAMES.index("time")
 
 
-def row_dtype(n_coils: int, latency: int) -> np.dtype:
-    """One row's controller state: the EKF's delayed and present estimates and its command queue,
-    the PID integral, the last allocation."""
+def row_dtype(n_coils: int, latency: int, n_states: int = 6) -> np.dtype:
+    """One row's controller state: the EKF's delayed and present estimates (``n_states``: 6 for the
+    paper's filter, 7 with the force scale) and its command queue, the PID integral, the last allocation."""
     return np.dtype(
         [
-            ("x_d", "f8", (6,)),
-            ("p_d", "f8", (6, 6)),
+            ("x_d", "f8", (n_states,)),
+            ("p_d", "f8", (n_states, n_states)),
             ("i_d", "f8", (n_coils,)),
             ("queue", "f8", (latency + 1, n_coils)),
             ("queued", "i8"),
-            ("x", "f8", (6,)),
-            ("p", "f8", (6, 6)),
+            ("x", "f8", (n_states,)),
+            ("p", "f8", (n_states, n_states)),
             ("i_now", "f8", (n_coils,)),
             ("rejections", "i8"),
             ("n_rejected", "i8"),
@@ -99,9 +102,19 @@ def settings_dtype(n_coils: int, n_sources: int, n_fallback: int) -> np.dtype:
             ("limit", "f8"),
             ("centre", "f8", (3,)),
             ("obs_off", "i8", (len(CORE_FIELDS),)),
+            ("observer", "i8"),
+            ("scale_noise", "f8"),
         ],
         align=True,
     )
+
+
+@njit(cache=True)
+def _predict_row(x, p, i, cmd, s, model):  # pragma: no cover - compiled
+    """One period's prediction by the row's observer (the paper's 6-state filter or the force-scale one)."""
+    if s.observer == 1:
+        return predict_scaled(x, p, i, cmd, s.dt, s.src_pos, s.src_mom, s.src_coil, model, s.scale_noise)
+    return _predict(x, p, i, cmd, s.dt, s.src_pos, s.src_mom, s.src_coil, model)
 
 
 @njit(cache=True)
@@ -109,7 +122,7 @@ def forward_row(r, s, model):  # pragma: no cover - compiled
     """The present estimate of row record ``r``: the delayed one propagated over the queued commands."""
     x, p, i = r.x_d.copy(), r.p_d.copy(), r.i_d.copy()
     for k in range(r.queued):
-        x, p, i = _predict(x, p, i, r.queue[k].copy(), s.dt, s.src_pos, s.src_mom, s.src_coil, model)
+        x, p, i = _predict_row(x, p, i, r.queue[k].copy(), s, model)
     r.x[:] = x
     r.p[:, :] = p
     r.i_now[:] = i
@@ -126,19 +139,22 @@ def _ekf_step(r, s, model, command, z, fresh):  # pragma: no cover - compiled
         for k in range(r.queued - 1):
             r.queue[k] = r.queue[k + 1]
         r.queued -= 1
-        x, p, i = _predict(
-            r.x_d.copy(), r.p_d.copy(), r.i_d.copy(), oldest, s.dt, s.src_pos, s.src_mom, s.src_coil, model
-        )
+        x, p, i = _predict_row(r.x_d.copy(), r.p_d.copy(), r.i_d.copy(), oldest, s, model)
         r.x_d[:] = x
         r.p_d[:, :] = p
         r.i_d[:] = i
     if fresh:
-        gate = np.inf if s.gate <= 0 or r.rejections >= s.max_rejections else s.gate
-        if _kalman_update(r.x_d, r.p_d, z, s.r, gate):
+        reacquire = r.rejections >= s.max_rejections
+        gate = np.inf if s.gate <= 0 or reacquire else s.gate
+        # a re-acquisition jumps the position: it says nothing about the force scale
+        n_update = 6 if s.observer == 1 and reacquire else -1
+        if _kalman_update(r.x_d, r.p_d, z, s.r, gate, n_update):
             r.rejections = 0
         else:
             r.rejections += 1
             r.n_rejected += 1
+        if s.observer == 1:
+            r.x_d[6] = min(max(r.x_d[6], SCALE_BOUNDS[0]), SCALE_BOUNDS[1])
     forward_row(r, s, model)
 
 
@@ -257,8 +273,9 @@ def allocate_rows(obs, out, rows, settings, extra, plan_times, plan_currents):  
     fd = np.empty(3)
     for e in range(obs.shape[0]):
         r = rows[e]
+        gain = r.x[6] if s.observer == 1 else 1.0  # the model force the estimated gain turns into the request
         for j in range(3):
-            fd[j] = r.force_desired[j] + extra[e, j]
+            fd[j] = (r.force_desired[j] + extra[e, j]) / gain
         if s.strategy == 0:
             iref = r.currents.copy()
         elif s.strategy == 1:

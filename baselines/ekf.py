@@ -84,23 +84,29 @@ def _currents(i0, cmd, m, t):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def _deriv(x, i0, cmd, t, src_pos, src_mom, src_coil, model, out):  # pragma: no cover - compiled
+    """dx/dt of the 6-state model, or of the 7-state one whose ``x[6]`` scales the force (constant)."""
     m = model[0]
     cur = _currents(i0, cmd, m, t)
-    f = force_at(x[:3], src_pos, src_mom, src_coil, cur, m.scale)
+    scale = m.scale * x[6] if x.shape[0] > 6 else m.scale
+    f = force_at(x[:3], src_pos, src_mom, src_coil, cur, scale)
     for d in range(3):
         out[d] = x[3 + d]
         out[3 + d] = (f[d] - m.drag * x[3 + d]) / m.mass
     out[5] -= m.weight / m.mass
+    for d in range(6, x.shape[0]):
+        out[d] = 0.0
 
 
 @njit(cache=True)
 def dp5_step(x, i0, cmd, dt, src_pos, src_mom, src_coil, model):  # pragma: no cover - compiled
     """One Dormand-Prince 5 step of the nominal dynamics (``model``: a :data:`MODEL_DTYPE` record)
-    over dt (s) from state x (6,) with the coils at i0 commanded to cmd (A); returns the new state."""
-    k = np.zeros((6, 6))
-    xs = np.empty(6)
+    over dt (s) from state x (6,) (or (7,) with the force scale) with the coils at i0 commanded to
+    cmd (A); returns the new state."""
+    n = x.shape[0]
+    k = np.zeros((6, n))
+    xs = np.empty(n)
     for s in range(6):
-        for d in range(6):
+        for d in range(n):
             acc = x[d]
             for r in range(s):
                 acc += dt * _A[s, r] * k[r, d]
@@ -108,9 +114,34 @@ def dp5_step(x, i0, cmd, dt, src_pos, src_mom, src_coil, model):  # pragma: no c
         _deriv(xs, i0, cmd, _C[s] * dt, src_pos, src_mom, src_coil, model, k[s])
     out = x.copy()
     for s in range(6):
-        for d in range(6):
+        for d in range(n):
             out[d] += dt * _B[s] * k[s, d]
     return out
+
+
+@njit(cache=True)
+def transition_series(a, dt):  # pragma: no cover - compiled
+    """The 4th-order series of exp(a dt) for a square linearisation ``a``."""
+    n = a.shape[0]
+    ad = a * dt
+    phi = np.eye(n)
+    term = np.eye(n)
+    for order in range(1, 5):
+        term = term @ ad / order
+        phi = phi + term
+    return phi
+
+
+@njit(cache=True)
+def white_acceleration_noise(q, dt, n):  # pragma: no cover - compiled
+    """The (n, n) discrete process noise of white acceleration of density q on [p, v, ...]."""
+    qd = np.zeros((n, n))
+    for d in range(3):
+        qd[d, d] = q * dt**3 / 3.0
+        qd[d, 3 + d] = q * dt**2 / 2.0
+        qd[3 + d, d] = q * dt**2 / 2.0
+        qd[3 + d, 3 + d] = q * dt
+    return qd
 
 
 @njit(cache=True)
@@ -124,38 +155,33 @@ def _predict(x, p_cov, i0, cmd, dt, src_pos, src_mom, src_coil, model):  # pragm
         a[3 + d, 3 + d] = -m.drag / m.mass
         for e in range(3):
             a[3 + d, e] = kmat[d, e] / m.mass
-    ad = a * dt
-    phi = np.eye(6)
-    term = np.eye(6)
-    for order in range(1, 5):
-        term = term @ ad / order
-        phi = phi + term
-    q = m.q
-    qd = np.zeros((6, 6))
-    for d in range(3):
-        qd[d, d] = q * dt**3 / 3.0
-        qd[d, 3 + d] = q * dt**2 / 2.0
-        qd[3 + d, d] = q * dt**2 / 2.0
-        qd[3 + d, 3 + d] = q * dt
+    phi = transition_series(a, dt)
+    qd = white_acceleration_noise(m.q, dt, 6)
     x_new = dp5_step(x, i0, cmd, dt, src_pos, src_mom, src_coil, model)
     p_new = phi @ p_cov @ phi.T + qd
     return x_new, p_new, _currents(i0, cmd, m, dt)
 
 
 @njit(cache=True)
-def _kalman_update(x, p, z, r, gate):
-    """Position update in place (Joseph form) unless the innovation's Mahalanobis^2 exceeds ``gate``."""
+def _kalman_update(x, p, z, r, gate, n_update=-1):
+    """Position update in place (Joseph form) unless the innovation's Mahalanobis^2 exceeds ``gate``.
+
+    ``n_update`` >= 0 updates only the first ``n_update`` states (the gain's other rows are zero;
+    the Joseph form keeps the covariance right for any gain)."""
     y = z - x[:3]
     s = p[:3, :3] + r
     s_inv = np.linalg.inv(s)
     if y @ s_inv @ y > gate:
         return False
     k = np.ascontiguousarray(p[:, :3]) @ s_inv
-    h = np.zeros((3, 6))
+    if n_update >= 0:
+        k[n_update:, :] = 0.0
+    n = x.shape[0]
+    h = np.zeros((3, n))
     for d in range(3):
         h[d, d] = 1.0
     x += k @ y
-    ikh = np.eye(6) - k @ h
+    ikh = np.eye(n) - k @ h
     p[:, :] = ikh @ p @ ikh.T + k @ r @ k.T
     return True
 
@@ -169,6 +195,9 @@ class EKF:
     :param gate: reject innovations with Mahalanobis distance^2 above this (None disables gating)
     :param max_rejections: after this many consecutive rejections, accept the next measurement
     """
+
+    n_states = 6
+    """Length of the state vector (position, velocity)."""
 
     def __init__(
         self,
@@ -190,8 +219,8 @@ class EKF:
         self.latency = max(0, model.latency_frames)
         self.rejections = 0
         self.n_rejected = 0
-        self.x = np.zeros(6)
-        self.p = np.eye(6)
+        self.x = np.zeros(self.n_states)
+        self.p = np.eye(self.n_states)
 
     def reset(
         self,
@@ -205,13 +234,18 @@ class EKF:
         The delayed estimate sits ``L`` updates in the past (the sample is at rest there too), so the
         first delivered frame updates it rather than being counted twice.
         """
-        self.x_d = np.concatenate([np.asarray(position, dtype=float), np.zeros(3)])
-        self.p_d = np.diag([position_std**2] * 3 + [velocity_std**2] * 3)
+        self.x_d, self.p_d = self._initial(np.asarray(position, dtype=float), position_std, velocity_std)
         self.i_d = np.asarray(currents, dtype=float).copy()
         self.commands: deque[NDArray[np.float64]] = deque([self.i_d.copy()] * self.latency, maxlen=self.latency + 1)
         self.rejections = 0
         self.n_rejected = 0
         self._forward()
+
+    def _initial(
+        self, position: NDArray[np.float64], position_std: float, velocity_std: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The start state (at rest at ``position``) and its covariance."""
+        return np.concatenate([position, np.zeros(3)]), np.diag([position_std**2] * 3 + [velocity_std**2] * 3)
 
     def _predict(self, x, p, i0, cmd):
         return _predict(x, p, i0, cmd, self.dt, *self._src, self._model)
@@ -239,13 +273,18 @@ class EKF:
         return self.x
 
     def _update(self, z: NDArray[np.float64]) -> None:
-        gate = np.inf if self.gate is None or self.rejections >= self.max_rejections else self.gate
-        accepted = _kalman_update(self.x_d, self.p_d, z, self.r, gate)
+        reacquire = self.rejections >= self.max_rejections
+        gate = np.inf if self.gate is None or reacquire else self.gate
+        accepted = _kalman_update(self.x_d, self.p_d, z, self.r, gate, self._states_updated(reacquire))
         if accepted:
             self.rejections = 0
         else:
             self.rejections += 1
             self.n_rejected += 1
+
+    def _states_updated(self, reacquire: bool) -> int:
+        """How many leading states a measurement updates (-1: all)."""
+        return -1
 
     @property
     def position(self) -> NDArray[np.float64]:
@@ -253,4 +292,4 @@ class EKF:
 
     @property
     def velocity(self) -> NDArray[np.float64]:
-        return self.x[3:]
+        return self.x[3:6]

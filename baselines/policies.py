@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from baselines.allocation import ForceAllocator
 from baselines.compiled_controller import (
+    OBSERVER_CODES,
     STRATEGY_CODES,
     allocate_rows,
     request_rows,
@@ -34,15 +35,19 @@ from baselines.islands import stable_islands
 from baselines.nominal import NominalModel
 from baselines.pid import PID
 from baselines.planner import CurrentPlan, plan_open_loop
+from baselines.scale_ekf import DEFAULT_SCALE_NOISE, DEFAULT_SCALE_STD, ScaleEKF
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.observation import ObservationLayout
 from eddy_gym.policy import EnvSpec, currents_to_actions
 from eddy_gym.trajectories import TRAJECTORIES, Trajectory, make_trajectory
 
-__all__ = ["PidSqpPolicy", "PidSqpController", "OpenLoopPolicy", "STRATEGIES", "BatchedPolicy"]
+__all__ = ["PidSqpPolicy", "PidSqpController", "OpenLoopPolicy", "STRATEGIES", "OBSERVERS", "BatchedPolicy"]
 
 STRATEGIES = ("min-delta", "min-power", "reference")
+OBSERVERS = ("paper", "force-scale")
+MAX_REJECTIONS = {"paper": 5, "force-scale": 10}
+"""Consecutive gated-out frames after which each observer accepts the next one (re-acquisition)."""
 
 
 def _trajectory(system: CoilSystem, trajectory: str | Trajectory | None) -> Trajectory | None:
@@ -177,7 +182,18 @@ class PidSqpController:
     def __init__(self, policy: PidSqpPolicy) -> None:
         self.policy = policy
         m = policy.model
-        self.ekf = EKF(m, policy.dt, gate=policy.gate_chi2 if policy.gate else None)
+        gate = policy.gate_chi2 if policy.gate else None
+        if policy.observer == "paper":
+            self.ekf = EKF(m, policy.dt, gate=gate, max_rejections=policy.max_rejections)
+        else:
+            self.ekf = ScaleEKF(
+                m,
+                policy.dt,
+                gate=gate,
+                max_rejections=policy.max_rejections,
+                scale_noise=policy.scale_noise,
+                scale_std=policy.scale_std,
+            )
         self.pid = PID(m, policy.dt, policy.bandwidth_hz)
         self.currents = np.zeros(policy.system.n_coils)
         self.success = True
@@ -207,7 +223,7 @@ class PidSqpController:
         else:
             self.ekf.step(d["currents"], d["meas_pos"] if d["meas_fresh"] > 0.5 else None)
         x = self.ekf.x
-        self.force_desired = self.pid.force(x[:3], x[3:], d["ref_pos"], d["ref_vel"], integrate=self.success)
+        self.force_desired = self.pid.force(x[:3], x[3:6], d["ref_pos"], d["ref_vel"], integrate=self.success)
         return self.force_desired
 
     def allocate(self, d: dict[str, NDArray[np.float64]], force: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -220,6 +236,8 @@ class PidSqpController:
             ref = p.zeros
         else:
             ref = p.plan.at(float(d["time"]))
+        if p.observer == "force-scale":
+            force = force / x[6]  # the model's force that the estimated gain turns into the requested one
         self.result = p.allocator.solve(x[:3], force, reference=ref, initial=self.currents)
         self.success = self.result.success
         self.currents = self.result.currents
@@ -242,6 +260,14 @@ class PidSqpPolicy(BatchedPolicy):
     :param plan_margin: stability margin of the reference plan (N/m)
     :param compiled: run every row in one compiled loop (:mod:`baselines.compiled_controller`, the
         default) or one Python controller per row (the reference path, with per-row diagnostics)
+    :param observer: ``"paper"`` (the paper's 6-state EKF, the default) or ``"force-scale"`` (a
+        seventh state, the force gain s, estimated online; the allocator is asked for the requested
+        force divided by s: :mod:`baselines.scale_ekf`)
+    :param scale_noise: the force-scale observer's random-walk density q_s (1/s)
+    :param scale_std: its prior standard deviation of s (s starts at 1)
+    :param max_rejections: consecutive gated-out frames before the filter accepts the next one
+        (default: 5 for ``paper``, 10 for ``force-scale``, which rides out longer outlier bursts:
+        a re-acquisition is a step in the estimate that the loop turns into a force step)
     """
 
     def __init__(
@@ -256,12 +282,25 @@ class PidSqpPolicy(BatchedPolicy):
         control_hz: float = CONTROL_HZ,
         plan_margin: float = 5e-3,
         compiled: bool = True,
+        observer: str = "paper",
+        scale_noise: float = DEFAULT_SCALE_NOISE,
+        scale_std: float = DEFAULT_SCALE_STD,
+        max_rejections: int | None = None,
     ) -> None:
         system = load_system(system)
         super().__init__(system, control_hz)
         if strategy not in STRATEGIES:
             raise ValueError(f"unknown strategy {strategy!r}; choose one of {list(STRATEGIES)}")
+        if observer not in OBSERVERS:
+            raise ValueError(f"unknown observer {observer!r}; choose one of {list(OBSERVERS)}")
         self.strategy = strategy
+        self.observer = observer
+        self.scale_noise, self.scale_std = float(scale_noise), float(scale_std)
+        if max_rejections is None:
+            max_rejections = MAX_REJECTIONS[observer]
+        if isinstance(max_rejections, bool) or not isinstance(max_rejections, (int, np.integer)) or max_rejections < 1:
+            raise ValueError(f"max_rejections must be an integer >= 1, got {max_rejections!r}")
+        self.max_rejections = int(max_rejections)
         self.model = NominalModel.paper(system, force_convention)
         self.dt = 1.0 / control_hz
         self.bandwidth_hz = bandwidth_hz
@@ -310,6 +349,7 @@ class PidSqpPolicy(BatchedPolicy):
         st["w"], st["lb"], st["ub"], st["max_iter"] = alloc.w, alloc.lb, alloc.ub, alloc.max_iter
         st["fallback"], st["strategy"] = alloc.fallback_starts, STRATEGY_CODES[self.strategy]
         st["src_pos"], st["src_mom"], st["src_coil"] = src.positions, src.moments, src.coil
+        st["observer"], st["scale_noise"] = OBSERVER_CODES[self.observer], self.scale_noise
         st["limit"], st["centre"], st["obs_off"] = (
             self.system.current_limit,
             self.layout.centre,
@@ -321,7 +361,8 @@ class PidSqpPolicy(BatchedPolicy):
         if not self.compiled:
             super()._new_rows(n)
             return
-        self._rows = np.zeros(n, row_dtype(self.system.n_coils, self._template.ekf.latency))
+        ekf = self._template.ekf
+        self._rows = np.zeros(n, row_dtype(self.system.n_coils, ekf.latency, ekf.n_states))
 
     def _act(self, batch: NDArray[np.float64], restart: NDArray[np.bool_]) -> NDArray[np.float32]:
         if not self.compiled:
@@ -448,6 +489,16 @@ class PidSqpPolicy(BatchedPolicy):
             return np.array([c.force_desired for c in self._controllers])
         assert self._rows is not None
         return self._rows["force_desired"].copy()
+
+    def force_scale_estimate(self) -> NDArray[np.float64]:
+        """Each row's estimated force gain s (N,) after the last update (1 for the paper's observer,
+        which assumes the calibration's gain)."""
+        if self.observer == "paper":
+            return np.ones(self._n_rows)
+        if not self.compiled:
+            return np.array([c.ekf.scale for c in self._controllers])
+        assert self._rows is not None
+        return self._rows["x"][:, 6].copy()
 
     def rejected_measurements(self) -> NDArray[np.int64]:
         """Measurements each row's EKF has rejected as outliers since its episode started."""

@@ -97,8 +97,10 @@ def allocation(problems) -> None:
 def control_step() -> None:
     import gymnasium as gym
 
-    for strategy, compiled in [(s, c) for s in ("min-delta", "min-power", "reference") for c in (False, True)]:
-        policy = PidSqpPolicy("5coil", strategy, compiled=compiled)
+    cases = [(s, c, "paper") for s in ("min-delta", "min-power", "reference") for c in (False, True)]
+    cases += [("min-delta", c, "force-scale") for c in (False, True)]
+    for strategy, compiled, observer in cases:
+        policy = PidSqpPolicy("5coil", strategy, compiled=compiled, observer=observer)
         env = gym.make("EddySphere-5coil-v0")
         obs, _ = env.reset(seed=0)
         times = []
@@ -111,7 +113,8 @@ def control_step() -> None:
                 break
         t = np.array(times[30:]) * 1e3
         print(
-            f"control step (EKF + PID + allocation), {strategy:9s} {'compiled' if compiled else 'per-row '}: median {np.median(t):.3f} ms, p95 {np.percentile(t, 95):.3f} ms, max {t.max():.2f} ms (target median < 0.2 ms)"
+            f"control step (EKF + PID + allocation), {strategy:9s} {'compiled' if compiled else 'per-row '}"
+            f"{' force-scale' if observer != 'paper' else ''}: median {np.median(t):.3f} ms, p95 {np.percentile(t, 95):.3f} ms, max {t.max():.2f} ms (target median < 0.2 ms)"
         )
 
 
@@ -129,12 +132,13 @@ def islands() -> None:
 
 def cube_evaluation() -> None:
     runs = [
-        ("one at a time, per-row controller", False, 1),
-        ("batched env, per-row controller", False, 10),
-        ("batched env, compiled controller (default)", True, 10),
+        ("one at a time, per-row controller", False, 1, "paper"),
+        ("batched env, per-row controller", False, 10, "paper"),
+        ("batched env, compiled controller (default)", True, 10, "paper"),
+        ("batched env, compiled, force-scale observer", True, 10, "force-scale"),
     ]
-    for label, compiled, batch in runs:
-        policy = PidSqpPolicy("5coil", "min-delta", compiled=compiled)
+    for label, compiled, batch, observer in runs:
+        policy = PidSqpPolicy("5coil", "min-delta", compiled=compiled, observer=observer)
         evaluate(policy, "5coil", "hold", 2, 0, env_kwargs={"trajectory_kwargs": {"duration": 11.0}}, progress=False)
         t0 = time.perf_counter()
         s = evaluate(policy, "5coil", "cube", 5, 0, progress=False, batch_size=batch).summary()

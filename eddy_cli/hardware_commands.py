@@ -98,7 +98,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     rig = RigSystem.of(system)
     spec = EnvSpec.from_parts(system.name, rig.layout, args.control_hz)
     try:
-        policy = resolve_policy(args.policy, system, args.strategy, args.trajectory)
+        policy = resolve_policy(args.policy, system, args.strategy, args.trajectory, args.observer)
         check_spec(policy, spec, f"--policy {args.policy}")
         hold = start_currents(system, traj.start)
     except ValueError as exc:
@@ -110,6 +110,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         "system": args.system,
         "policy": args.policy,
         "strategy": args.strategy if args.policy == "pid-sqp" else None,
+        "observer": args.observer if args.policy == "pid-sqp" else None,
         "trajectory": args.trajectory,
         "driver": str(address),
         "cameras": [
@@ -281,6 +282,9 @@ def add_hardware_commands(sub: Any) -> None:
     p.add_argument("--system", default="5coil", help="bundled name or mpem YAML path (the rig's calibration)")
     p.add_argument("--policy", default="pid-sqp", help="pid-sqp, open-loop, or a trained model path (.zip, .onnx)")
     p.add_argument("--strategy", default="min-delta", choices=m.STRATEGY_CHOICES, help="current reference (pid-sqp)")
+    p.add_argument(
+        "--observer", default="paper", choices=m.OBSERVER_CHOICES, help="pid-sqp's observer (paper, force-scale)"
+    )
     p.add_argument("--trajectory", default="cube", choices=("cube", "hold"), help="reference trajectory")
     p.add_argument("--duration", type=pos, default=None, help="policy run time (s; default: the trajectory's)")
     p.add_argument("--driver", required=True, help="tcp://host:port or serial:///dev/ttyUSB0?baud=115200")

@@ -33,6 +33,7 @@ __all__ = ["main", "build_parser"]
 # Choices for the help text, written here so that `eddy-gym --help` does not load the controllers
 # or the compiled kernels; tests check they equal baselines.STRATEGIES and RANDOMIZATION_LEVELS.
 STRATEGY_CHOICES = ("min-delta", "min-power", "reference")
+OBSERVER_CHOICES = ("paper", "force-scale")
 RANDOMIZE_CHOICES = ("default", "wide")
 
 
@@ -284,7 +285,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     _compile_notice()
     try:
-        policy = resolve_policy(args.policy, system, args.strategy, args.trajectory)
+        policy = resolve_policy(args.policy, system, args.strategy, args.trajectory, args.observer)
         spec = EnvSpec.from_parts(system.name, ObservationLayout.of(system), CONTROL_HZ)
         check_spec(policy, spec, f"--policy {args.policy}")
     except ValueError as exc:
@@ -427,6 +428,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--system", default="5coil", help="bundled name (5coil, 4coil) or mpem YAML path")
     p.add_argument("--policy", default="pid-sqp", help="pid-sqp, open-loop, or a trained model path")
     p.add_argument("--strategy", default="min-delta", choices=STRATEGY_CHOICES, help="current reference (pid-sqp)")
+    p.add_argument(
+        "--observer",
+        default="paper",
+        choices=OBSERVER_CHOICES,
+        help="pid-sqp's observer: the paper's EKF, or force-scale (also estimates the force gain)",
+    )
     p.add_argument("--trajectory", default="cube", choices=sorted(TRAJECTORIES), help="reference trajectory")
     p.add_argument("--trials", type=int, default=5, help="number of trials (seeds SEED, SEED+1, ...)")
     p.add_argument("--seed", type=seed_type, default=0, help="seed of the first trial (>= 0)")

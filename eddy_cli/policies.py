@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from baselines import STRATEGIES, OpenLoopPolicy, PidSqpPolicy
+from baselines import OBSERVERS, STRATEGIES, OpenLoopPolicy, PidSqpPolicy
 from eddy_gym.trajectories import hold
 
 __all__ = ["resolve_policy", "start_currents", "POLICY_NAMES"]
@@ -17,15 +17,23 @@ __all__ = ["resolve_policy", "start_currents", "POLICY_NAMES"]
 POLICY_NAMES = ("pid-sqp", "open-loop")
 
 
-def resolve_policy(name: str, system: Any, strategy: str = "min-delta", trajectory: str = "cube") -> Any:
+def resolve_policy(
+    name: str, system: Any, strategy: str = "min-delta", trajectory: str = "cube", observer: str = "paper"
+) -> Any:
     """A policy with ``predict()`` for a name or a model file.
 
-    :raises ValueError: unknown name, unknown strategy, missing or unsupported model file
+    :param observer: the pid-sqp policy's observer (``paper`` or ``force-scale``)
+    :raises ValueError: unknown name, strategy or observer, an observer for another policy,
+        a missing or unsupported model file
     """
+    if observer not in OBSERVERS:
+        raise ValueError(f"unknown observer {observer!r}; choose one of {list(OBSERVERS)}")
     if name == "pid-sqp":
         if strategy not in STRATEGIES:
             raise ValueError(f"unknown strategy {strategy!r}; choose one of {list(STRATEGIES)}")
-        return PidSqpPolicy(system, strategy=strategy, trajectory=trajectory)
+        return PidSqpPolicy(system, strategy=strategy, trajectory=trajectory, observer=observer)
+    if observer != "paper":
+        raise ValueError(f"--observer {observer} applies to the pid-sqp policy only, not to {name!r}")
     if name == "open-loop":
         return OpenLoopPolicy(system, trajectory=trajectory)
     path = Path(name)

@@ -364,6 +364,8 @@ def evaluate(
         "batched": batched,
         "current_limit": float(load_system(system).current_limit),
     }
+    if isinstance(getattr(pol, "observer", None), str):
+        config["observer"] = pol.observer  # the pid-sqp policy's observer (paper or force-scale)
     return Evaluation(
         str(label), trajectory, policy_name, strategy, results, config, complete=len(results) == len(seeds)
     )

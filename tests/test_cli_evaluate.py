@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eddy_cli.main import RANDOMIZE_CHOICES, STRATEGY_CHOICES, main
+from eddy_cli.main import OBSERVER_CHOICES, RANDOMIZE_CHOICES, STRATEGY_CHOICES, main
 
 FAST = ["--trajectory", "hold", "--no-progress", "--no-figures"]
 
@@ -30,10 +30,11 @@ def _cli(*argv: str, cwd: Path | None = None) -> subprocess.Popen:
 
 
 def test_the_cli_choices_are_the_library_ones() -> None:
-    from baselines import STRATEGIES
+    from baselines import OBSERVERS, STRATEGIES
     from eddy_gym.randomization import RANDOMIZATION_LEVELS
 
     assert STRATEGY_CHOICES == STRATEGIES and RANDOMIZE_CHOICES == RANDOMIZATION_LEVELS
+    assert OBSERVER_CHOICES == OBSERVERS
 
 
 @pytest.mark.parametrize(("signum", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
@@ -184,3 +185,16 @@ def test_the_compiled_baseline_reports_diagnostics_not_objects() -> None:
     with pytest.raises(RuntimeError, match="compiled=False"):
         _ = policy.controller
     assert PidSqpPolicy("5coil", compiled=False).compiled is False
+
+
+def test_the_observer_option(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "fs"
+    args = ["evaluate", "--trials", "1", "--observer", "force-scale", "--out", str(out)]
+    assert main([*args, *FAST]) == 0
+    assert json.loads((out / "summary.json").read_text())["config"]["observer"] == "force-scale"
+    capsys.readouterr()
+    bad = ["evaluate", "--policy", "open-loop", "--observer", "force-scale", "--out", str(tmp_path / "x"), *FAST]
+    assert main(bad) == 2
+    err = capsys.readouterr().err
+    assert "--observer force-scale applies to the pid-sqp policy only" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x").exists()
