@@ -4,7 +4,8 @@ The per-row controller of :class:`baselines.policies.PidSqpPolicy` (EKF ->
 PID -> SQP allocation, in Python around compiled pieces) costs ~0.2 ms per row
 and update, most of it Python glue.  This module runs the same algorithm for
 every row of a batch inside one compiled loop, calling the same compiled
-pieces in the same order (:func:`baselines.ekf._predict`,
+pieces in the same order (:func:`baselines.ekf._predict` or
+:func:`baselines.scale_ekf.predict_scaled`,
 :func:`baselines.ekf._kalman_update`, :func:`baselines.sqp_kernel.sqp_solve`,
 :func:`baselines.sqp_kernel.least_squares_force`), so it is the same
 controller; ``tests/test_compiled_controller.py`` checks it against the per-row
@@ -23,8 +24,8 @@ import math
 import numpy as np
 from numba import njit
 
-from baselines.ekf import _kalman_update, _predict
-from baselines.scale_ekf import SCALE_BOUNDS, predict_scaled
+from baselines.ekf import _currents, _kalman_update, _predict, dp5_step
+from baselines.scale_ekf import clamp_scale, predict_scaled, propagate_scaled, states_updated
 from baselines.scaling import FORCE_SCALE
 from baselines.sqp_kernel import force_quadratics, least_squares_force, sqp_solve
 from eddy_gym.fastfield import actuation_at
@@ -50,8 +51,9 @@ _CURRENTS, _MEAS_FRESH, _TIME = _NAMES.index("currents"), _NAMES.index("meas_fre
 
 
 def row_dtype(n_coils: int, latency: int, n_states: int = 6) -> np.dtype:
-    """One row's controller state: the EKF's delayed and present estimates (``n_states``: 6 for the
-    paper's filter, 7 with the force scale) and its command queue, the PID integral, the last allocation."""
+    """One row's controller state: the EKF's delayed estimate and covariance, its present estimate
+    (``n_states``: 6 for the paper's filter, 7 with the force scale) and command queue, the PID
+    integral, the last allocation."""
     return np.dtype(
         [
             ("x_d", "f8", (n_states,)),
@@ -60,7 +62,6 @@ def row_dtype(n_coils: int, latency: int, n_states: int = 6) -> np.dtype:
             ("queue", "f8", (latency + 1, n_coils)),
             ("queued", "i8"),
             ("x", "f8", (n_states,)),
-            ("p", "f8", (n_states, n_states)),
             ("i_now", "f8", (n_coils,)),
             ("rejections", "i8"),
             ("n_rejected", "i8"),
@@ -118,13 +119,23 @@ def _predict_row(x, p, i, cmd, s, model):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _propagate_state(x, i, cmd, s, model):  # pragma: no cover - compiled
+    """:func:`_predict_row`'s state and currents alone (the same arithmetic), without the covariance."""
+    if s.observer == 1:
+        return propagate_scaled(x, i, cmd, s.dt, s.src_pos, s.src_mom, s.src_coil, model)
+    return dp5_step(x, i, cmd, s.dt, s.src_pos, s.src_mom, s.src_coil, model), _currents(i, cmd, model[0], s.dt)
+
+
+@njit(cache=True)
 def forward_row(r, s, model):  # pragma: no cover - compiled
-    """The present estimate of row record ``r``: the delayed one propagated over the queued commands."""
-    x, p, i = r.x_d.copy(), r.p_d.copy(), r.i_d.copy()
+    """The present estimate of row record ``r``: the delayed one propagated over the queued commands.
+
+    Only the state: the present covariance feeds nothing (the update works on the delayed one), so
+    the compiled path skips its linearisation, which costs about as much as the state itself."""
+    x, i = r.x_d.copy(), r.i_d.copy()
     for k in range(r.queued):
-        x, p, i = _predict_row(x, p, i, r.queue[k].copy(), s, model)
+        x, i = _propagate_state(x, i, r.queue[k].copy(), s, model)
     r.x[:] = x
-    r.p[:, :] = p
     r.i_now[:] = i
 
 
@@ -146,15 +157,14 @@ def _ekf_step(r, s, model, command, z, fresh):  # pragma: no cover - compiled
     if fresh:
         reacquire = r.rejections >= s.max_rejections
         gate = np.inf if s.gate <= 0 or reacquire else s.gate
-        # a re-acquisition jumps the position: it says nothing about the force scale
-        n_update = 6 if s.observer == 1 and reacquire else -1
+        n_update = states_updated(reacquire) if s.observer == 1 else -1
         if _kalman_update(r.x_d, r.p_d, z, s.r, gate, n_update):
             r.rejections = 0
         else:
             r.rejections += 1
             r.n_rejected += 1
         if s.observer == 1:
-            r.x_d[6] = min(max(r.x_d[6], SCALE_BOUNDS[0]), SCALE_BOUNDS[1])
+            clamp_scale(r.x_d)
     forward_row(r, s, model)
 
 

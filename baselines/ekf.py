@@ -29,7 +29,7 @@ from baselines.nominal import NominalModel
 from eddy_gym.actuators import current_at
 from eddy_gym.fastfield import force_and_stiffness_at, force_at
 
-__all__ = ["EKF", "dp5_step", "model_record", "MODEL_DTYPE", "GATE_CHI2"]
+__all__ = ["EKF", "dp5_step", "model_record", "check_max_rejections", "MODEL_DTYPE", "GATE_CHI2"]
 
 GATE_CHI2 = 16.27
 """Chi-square (3 dof) at 99.9%: innovations beyond it are rejected as outliers."""
@@ -186,6 +186,13 @@ def _kalman_update(x, p, z, r, gate, n_update=-1):
     return True
 
 
+def check_max_rejections(value: object) -> int:
+    """``value`` as a re-acquisition count (consecutive gated-out frames, >= 1), or a one-line error."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"max_rejections must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
 class EKF:
     """The observer.
 
@@ -211,7 +218,7 @@ class EKF:
         self.dt = float(dt)
         self.q = float(accel_noise)
         self.gate = gate
-        self.max_rejections = int(max_rejections)
+        self.max_rejections = check_max_rejections(max_rejections)
         self.r = np.eye(3) * model.measurement_std**2
         src = model.sources
         self._src = (src.positions, src.moments, src.coil)

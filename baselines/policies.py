@@ -30,12 +30,12 @@ from baselines.compiled_controller import (
     step_rows,
 )
 from baselines.compiled_controller import allocate_at as _allocate_at
-from baselines.ekf import EKF, GATE_CHI2
+from baselines.ekf import EKF, GATE_CHI2, check_max_rejections
 from baselines.islands import stable_islands
 from baselines.nominal import NominalModel
 from baselines.pid import PID
 from baselines.planner import CurrentPlan, plan_open_loop
-from baselines.scale_ekf import DEFAULT_SCALE_NOISE, DEFAULT_SCALE_STD, ScaleEKF
+from baselines.scale_ekf import DEFAULT_MAX_REJECTIONS, DEFAULT_SCALE_NOISE, DEFAULT_SCALE_STD, ScaleEKF
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.observation import ObservationLayout
@@ -46,7 +46,7 @@ __all__ = ["PidSqpPolicy", "PidSqpController", "OpenLoopPolicy", "STRATEGIES", "
 
 STRATEGIES = ("min-delta", "min-power", "reference")
 OBSERVERS = ("paper", "force-scale")
-MAX_REJECTIONS = {"paper": 5, "force-scale": 10}
+MAX_REJECTIONS = {"paper": 5, "force-scale": DEFAULT_MAX_REJECTIONS}
 """Consecutive gated-out frames after which each observer accepts the next one (re-acquisition)."""
 
 
@@ -295,12 +295,14 @@ class PidSqpPolicy(BatchedPolicy):
             raise ValueError(f"unknown observer {observer!r}; choose one of {list(OBSERVERS)}")
         self.strategy = strategy
         self.observer = observer
+        for name, value, low in (("scale_noise", scale_noise, ">= 0"), ("scale_std", scale_std, "> 0")):
+            ok = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
+            if not (ok and np.isfinite(value) and (value >= 0 if low == ">= 0" else value > 0)):
+                raise ValueError(f"{name} must be a finite number {low}, got {value!r}")
         self.scale_noise, self.scale_std = float(scale_noise), float(scale_std)
-        if max_rejections is None:
-            max_rejections = MAX_REJECTIONS[observer]
-        if isinstance(max_rejections, bool) or not isinstance(max_rejections, (int, np.integer)) or max_rejections < 1:
-            raise ValueError(f"max_rejections must be an integer >= 1, got {max_rejections!r}")
-        self.max_rejections = int(max_rejections)
+        self.max_rejections = check_max_rejections(
+            MAX_REJECTIONS[observer] if max_rejections is None else max_rejections
+        )
         self.model = NominalModel.paper(system, force_convention)
         self.dt = 1.0 / control_hz
         self.bandwidth_hz = bandwidth_hz
@@ -385,7 +387,7 @@ class PidSqpPolicy(BatchedPolicy):
                 r["x_d"], r["p_d"], r["i_d"] = ekf.x_d, ekf.p_d, ekf.i_d
                 r["queued"] = ekf.latency
                 r["queue"][0, : ekf.latency] = ekf.i_d
-                r["x"], r["p"], r["i_now"] = ekf.x, ekf.p, ekf.i_now
+                r["x"], r["i_now"] = ekf.x, ekf.i_now
                 r["rejections"], r["n_rejected"], r["integral"] = 0, 0, 0.0
                 r["success"], r["first"] = True, True
                 r["currents"] = self.initial_currents(decoded["ref_pos"][k])

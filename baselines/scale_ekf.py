@@ -26,7 +26,17 @@ from baselines.ekf import EKF, GATE_CHI2, _currents, dp5_step, transition_series
 from baselines.nominal import NominalModel
 from eddy_gym.fastfield import force_and_stiffness_at
 
-__all__ = ["ScaleEKF", "predict_scaled", "SCALE_BOUNDS", "DEFAULT_SCALE_NOISE", "DEFAULT_SCALE_STD"]
+__all__ = [
+    "ScaleEKF",
+    "predict_scaled",
+    "propagate_scaled",
+    "clamp_scale",
+    "states_updated",
+    "SCALE_BOUNDS",
+    "DEFAULT_SCALE_NOISE",
+    "DEFAULT_SCALE_STD",
+    "DEFAULT_MAX_REJECTIONS",
+]
 
 SCALE_BOUNDS = (0.1, 10.0)
 """The estimate of s is kept within these bounds (a guard against a diverging filter)."""
@@ -36,6 +46,24 @@ DEFAULT_SCALE_STD = 0.5
 
 DEFAULT_SCALE_NOISE = 1e-3
 """Spectral density q_s of the random walk of s (1/s): s may drift by ~0.03 in one second."""
+
+DEFAULT_MAX_REJECTIONS = 10
+"""Consecutive gated-out frames before this filter re-acquires (the paper's filter: 5).  A
+re-acquisition onto an outlier burst is a step in the estimate, which the loop turns into a
+force step; 10 frames (0.33 s at 30 Hz) rides out most bursts."""
+
+
+@njit(cache=True)
+def clamp_scale(x):  # pragma: no cover - compiled
+    """Keep the estimate of s, ``x[6]``, within :data:`SCALE_BOUNDS` (in place)."""
+    x[6] = min(max(x[6], SCALE_BOUNDS[0]), SCALE_BOUNDS[1])
+
+
+@njit(cache=True)
+def states_updated(reacquire):  # pragma: no cover - compiled
+    """How many leading states a measurement updates: a re-acquisition jumps the position, which
+    says nothing about s, so it updates position and velocity only (-1: all states)."""
+    return 6 if reacquire else -1
 
 
 @njit(cache=True)
@@ -55,10 +83,17 @@ def predict_scaled(x, p_cov, i0, cmd, dt, src_pos, src_mom, src_coil, model, q_s
     phi = transition_series(a, dt)
     qd = white_acceleration_noise(m.q, dt, 7)
     qd[6, 6] = q_scale * dt
-    x_new = dp5_step(x, i0, cmd, dt, src_pos, src_mom, src_coil, model)
-    x_new[6] = min(max(x_new[6], SCALE_BOUNDS[0]), SCALE_BOUNDS[1])
+    x_new, i_new = propagate_scaled(x, i0, cmd, dt, src_pos, src_mom, src_coil, model)
     p_new = phi @ p_cov @ phi.T + qd
-    return x_new, p_new, _currents(i0, cmd, m, dt)
+    return x_new, p_new, i_new
+
+
+@njit(cache=True)
+def propagate_scaled(x, i0, cmd, dt, src_pos, src_mom, src_coil, model):  # pragma: no cover - compiled
+    """:func:`predict_scaled`'s state and currents alone (the same arithmetic), without the covariance."""
+    x_new = dp5_step(x, i0, cmd, dt, src_pos, src_mom, src_coil, model)
+    clamp_scale(x_new)
+    return x_new, _currents(i0, cmd, model[0], dt)
 
 
 class ScaleEKF(EKF):
@@ -76,7 +111,7 @@ class ScaleEKF(EKF):
         dt: float,
         accel_noise: float = (2e-3) ** 2,
         gate: float | None = GATE_CHI2,
-        max_rejections: int = 5,
+        max_rejections: int = DEFAULT_MAX_REJECTIONS,
         scale_noise: float = DEFAULT_SCALE_NOISE,
         scale_std: float = DEFAULT_SCALE_STD,
     ) -> None:
@@ -102,11 +137,11 @@ class ScaleEKF(EKF):
         return predict_scaled(x, p, i0, cmd, self.dt, *self._src, self._model, self.scale_noise)
 
     def _states_updated(self, reacquire: bool) -> int:
-        return 6 if reacquire else -1  # a re-acquisition jumps the position: it says nothing about s
+        return states_updated(reacquire)
 
     def _update(self, z: NDArray[np.float64]) -> None:
         super()._update(z)
-        self.x_d[6] = min(max(self.x_d[6], SCALE_BOUNDS[0]), SCALE_BOUNDS[1])
+        clamp_scale(self.x_d)
 
     @property
     def scale(self) -> float:

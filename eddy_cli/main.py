@@ -296,6 +296,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise CliError(describe_os_error(exc)) from exc
     strategy = args.strategy if args.policy == "pid-sqp" else None
     config = {"seed": args.seed, "trials": args.trials, "env_kwargs": {k: repr(v) for k, v in env_kwargs.items()}}
+    if args.policy == "pid-sqp":
+        config["observer"] = args.observer  # as the finished summary records it (eddy_gym.evaluation)
     folder.start(Evaluation(args.system, args.trajectory, args.policy, strategy, [], config))
     try:
         with _stop_on_signals() as stop:

@@ -94,6 +94,7 @@ __all__ = [
     "identify_file",
     "load_rig_telemetry",
     "fit_lag",
+    "lag_targets",
     "write_parameters",
     "MIN_DURATION_S",
     "MIN_VALID_FRACTION",
@@ -117,6 +118,8 @@ OUTLIER_SIGMA = 6.0
 """Measurements and residuals further than this many robust standard deviations are dropped."""
 SMOOTH_S = 1.0
 """Savitzky-Golay window of the velocity used for drag (s)."""
+COUPLING_GAIN = 0.2
+"""Least fractional cut of the current fit's residual for which the coupled lag model is kept."""
 MIN_INSTRUMENT_R2 = 0.2
 """Least first-stage partial R^2 of the force column (a quarter of it for the drag column) on
 the reference instruments for the instrumental-variable estimate (else least squares)."""
@@ -286,15 +289,58 @@ def _clustered_cov(
 def fit_lag(
     t: NDArray[np.float64], i_cmd: NDArray[np.float64], i_meas: NDArray[np.float64], current_limit: float
 ) -> dict[str, Any]:
-    """Fit the coil lag ``tau`` (s) and slew limit (A/s) to the current channels.
+    """Fit the coil lag ``tau`` (s) and slew limit (A/s) to the current channels, with the drivers'
+    cross-coupling where the data show it.
+
+    Each coil's current follows ``clip(C i_cmd)`` through the lag, ``C`` the coupling matrix.
+    ``C`` is first the identity.  It is then fitted by least squares to the targets the lag
+    implies (``(i1 - a i0) / (1 - a)``, ``a = exp(-h / tau)``, over the rows off the current
+    and slew limits), ``tau`` is refitted through it, twice, and the coupled model is kept only if
+    it cuts the residual by :data:`COUPLING_GAIN` or more.
 
     Returns ``tau``, ``tau_std`` (s), ``slew`` (A/s), ``slew_fitted`` (False: no row was
-    slew-limited, the nominal value is kept), ``residual_rms_A``.
+    slew-limited, the nominal value is kept), ``residual_rms_A``, ``coupling`` (the fitted
+    (n, n) matrix, or None when the uncoupled model is kept).
     """
+    plain = _fit_lag_through(t, i_cmd, i_meas, current_limit, None)
+    best = plain
+    coupling = np.eye(i_cmd.shape[1])
+    h = np.diff(t)[:, None]
+    i0, i1, cmd = i_meas[:-1], i_meas[1:], i_cmd[1:]
+    for _ in range(2):
+        a = np.exp(-h / best["tau"])
+        implied = (i1 - a * i0) / np.maximum(1.0 - a, 1e-6)
+        target = np.clip(cmd @ coupling.T, -current_limit, current_limit)
+        linear = np.all(np.abs(target - i0) < 0.8 * best["slew"] * best["tau"], axis=1)
+        linear &= np.all(np.abs(cmd) < current_limit, axis=1) & np.all(np.abs(implied) < current_limit, axis=1)
+        if np.count_nonzero(linear) < 4 * cmd.shape[1]:
+            break
+        fitted, *_ = np.linalg.lstsq(cmd[linear], implied[linear], rcond=None)
+        coupling = fitted.T
+        best = _fit_lag_through(t, i_cmd, i_meas, current_limit, coupling)
+    if best["residual_rms_A"] <= (1.0 - COUPLING_GAIN) * plain["residual_rms_A"]:
+        return {**best, "coupling": coupling}
+    return {**plain, "coupling": None}
+
+
+def lag_targets(i_cmd: NDArray[np.float64], coupling: NDArray[np.float64] | None, current_limit: float) -> NDArray:
+    """The coils' targets (A): the commands through ``coupling`` (None: the identity), saturated."""
+    mixed = i_cmd if coupling is None else i_cmd @ np.asarray(coupling).T
+    return np.clip(mixed, -current_limit, current_limit)
+
+
+def _fit_lag_through(
+    t: NDArray[np.float64],
+    i_cmd: NDArray[np.float64],
+    i_meas: NDArray[np.float64],
+    current_limit: float,
+    coupling: NDArray[np.float64] | None,
+) -> dict[str, Any]:
+    """:func:`fit_lag` for a given coupling (None: the identity)."""
     nominal_slew = ActuatorParams().slew_rate
     h = np.diff(t)[:, None]
     i0, i1 = i_meas[:-1], i_meas[1:]
-    target = np.clip(i_cmd[1:], -current_limit, current_limit)
+    target = lag_targets(i_cmd[1:], coupling, current_limit)
     # a starting value from the linear band: (target - i1) = exp(-h / tau) (target - i0)
     e0, e1 = (target - i0).ravel(), (target - i1).ravel()
     a = float(np.clip(np.dot(e0, e1) / max(np.dot(e0, e0), 1e-300), 1e-3, 0.999))
@@ -455,7 +501,7 @@ def _solve(a: NDArray, b: NDArray, z: NDArray | None, n_windows: int, keep0: NDA
     windows = np.arange(len(b)) // (len(b) // n_windows)  # rows are grouped by window, in order
     cov = _clustered_cov(bread, ik, rk, windows)
     naive = bread @ (ik.T @ ik) @ bread.T * float(np.sum(rk**2)) / max(int(keep.sum()) - a.shape[1], 1)
-    vif = float(np.max(np.diag(cov) / np.maximum(np.diag(naive), 1e-300)))
+    vif = float(np.max(np.diag(cov)[:3] / np.maximum(np.diag(naive)[:3], 1e-300)))
     return _Fit(theta, cov, r, keep, estimator, r2, vif)
 
 
@@ -535,7 +581,7 @@ def identify(
     # lag
     lag = fit_lag(t, i_cmd, i_meas, sys_.current_limit)
     i_mid = currents_at(
-        i_meas[:-1], np.clip(i_cmd[1:], -sys_.current_limit, sys_.current_limit), lag["tau"], lag["slew"],
+        i_meas[:-1], lag_targets(i_cmd[1:], lag["coupling"], sys_.current_limit), lag["tau"], lag["slew"],
         np.diff(t)[:, None] / 2.0,
     )  # fmt: skip
 
@@ -549,6 +595,12 @@ def identify(
     ez = np.zeros((n, 3))
     ez[:, 2] = -1.0 / mass
     q_w, v_w = _double_integral(t, ez, ez[1:])
+    # constant lateral force errors of the calibration (N): nuisance columns, exogenous
+    bias_columns = []
+    for axis in (0, 1):
+        e = np.zeros((n, 3))
+        e[:, axis] = 1.0 / mass
+        bias_columns.append(_double_integral(t, e, e[1:]))
     ref = np.asarray(tel.get("ref", np.full((n, 3), np.nan)), dtype=float)
     have_ref = bool(np.asarray(tel.get("has_ref", True))) and np.isfinite(ref).all()
     if have_ref:
@@ -579,13 +631,15 @@ def identify(
         drag = -_drag_acceleration(v, sample.radius, mass, mu, rho)
         drag_mid = -_drag_acceleration(0.5 * (v[:-1] + v[1:]), sample.radius, mass, mu, rho)
         q_d, v_d = _double_integral(t, drag, drag_mid)
-        cols = [windows.window_of(q, vv, shift) for q, vv in ((q_f, v_f), (q_w, v_w), (q_d, v_d))]
-        a = np.stack([windows.project(c) for c in cols], axis=-1).reshape(-1, 3)
+        pairs = [(q_f, v_f), (q_w, v_w), (q_d, v_d), *bias_columns]
+        cols = [windows.window_of(q, vv, shift) for q, vv in pairs]
+        a = np.stack([windows.project(c) for c in cols], axis=-1).reshape(-1, len(cols))
         z = None
         if have_ref:
             zcols = [ref[windows.rows - shift], cols[1]]  # aligned with the regressors, like X_F
             zcols.append(windows.window_of(q_dref, v_dref, shift))
-            z = np.stack([windows.project(c) for c in zcols], axis=-1).reshape(-1, 3)
+            zcols += cols[3:]
+            z = np.stack([windows.project(c) for c in zcols], axis=-1).reshape(-1, len(zcols))
         fits[shift] = _solve(a, b, z, nw, keep0)
 
     # latency: the residual of each candidate over the rows every candidate keeps
@@ -629,6 +683,8 @@ def identify(
         "slew_A_per_s": lag["slew"],
         "slew_fitted": lag["slew_fitted"],
         "lag_residual_rms_A": lag["residual_rms_A"],
+        "coupling": None if lag["coupling"] is None else np.round(lag["coupling"], 5).tolist(),
+        "lateral_bias_N": {"x": float(fit.theta[3]), "y": float(fit.theta[4])},
         "correlation": _correlation(fit.cov),
         "sample": {"radius_m": sample.radius, "mass_kg": mass, "alpha_A_m2_per_T": alpha},
         "force_convention": "correct",

@@ -182,6 +182,41 @@ def test_fit_lag_recovers_a_slew_limited_lag() -> None:
     assert lag["tau"] == pytest.approx(tau, rel=1e-4)
     assert lag["slew_fitted"] and lag["slew"] == pytest.approx(slew, rel=1e-3)
     assert 0 < lag["tau_std"] < 1e-3
+    assert lag["coupling"] is None  # uncoupled drivers: the plain model is kept
+
+
+def test_fit_lag_recovers_the_drivers_coupling() -> None:
+    """Each coil follows clip(C i_cmd) through the lag (as the rig plant's drivers do)."""
+    rng = np.random.default_rng(4)
+    n, tau = 900, 0.15
+    coupling = np.eye(4) + rng.uniform(-0.08, 0.08, (4, 4)) * (1 - np.eye(4))
+    t = np.arange(n) * DT
+    cmd = np.repeat(rng.uniform(-70, 70, (n // 12, 4)), 12, axis=0)
+    target = np.clip(cmd @ coupling.T, -100, 100)
+    cur = np.zeros((n, 4))
+    for k in range(1, n):
+        cur[k] = [current_at(cur[k - 1, j], target[k, j], tau, 1e6, DT) for j in range(4)]
+    cur += rng.normal(0.0, 0.05, cur.shape)  # current sensor noise (A)
+    lag = fit_lag(t, cmd, cur, 100.0)
+    assert lag["coupling"] is not None
+    np.testing.assert_allclose(lag["coupling"], coupling, atol=5e-3)
+    assert lag["tau"] == pytest.approx(tau, rel=0.01)
+
+
+def test_identify_fits_the_lag_and_coupling_on_the_rig_plant() -> None:
+    """The rig plant's drivers mix the commands (2%, 3x for coil 5 pairs): without the coupling the
+    lag fit read 0.36 s for a true 0.18 s."""
+    import gymnasium as gym
+
+    env = gym.make("EddySphere-5coil-v0", plant="rig")
+    env.reset(seed=0)
+    truth = env.unwrapped.sim.episode_record(0)
+    ev = evaluate(PidSqpPolicy("5coil"), "5coil", "cube", trials=1, seed=0, env_kwargs={"plant": "rig"}, progress=False)
+    tel = {k: v for k, v in ev.trials[0].telemetry.items() if not k.startswith("true")}
+    ident = identify(tel, "5coil")
+    assert ident.lag_s.value == pytest.approx(truth["tau"], rel=0.05)
+    np.testing.assert_allclose(ident.fit["coupling"], truth["coupling"], atol=0.02)
+    assert np.abs(truth["coupling"] - np.eye(5)).max() > 0.05  # the coupling was there to be found
 
 
 # ---------------------------------------------------------------------------------- output
