@@ -131,7 +131,7 @@ def forward_row(r, s, model):  # pragma: no cover - compiled
     """The present estimate of row record ``r``: the delayed one propagated over the queued commands.
 
     Only the state: the present covariance feeds nothing (the update works on the delayed one), so
-    the compiled path skips its linearisation, which costs about as much as the state itself."""
+    the compiled path skips its linearisation and propagation."""
     x, i = r.x_d.copy(), r.i_d.copy()
     for k in range(r.queued):
         x, i = _propagate_state(x, i, r.queue[k].copy(), s, model)

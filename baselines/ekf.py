@@ -29,7 +29,18 @@ from baselines.nominal import NominalModel
 from eddy_gym.actuators import current_at
 from eddy_gym.fastfield import force_and_stiffness_at, force_at
 
-__all__ = ["EKF", "dp5_step", "model_record", "check_max_rejections", "MODEL_DTYPE", "GATE_CHI2"]
+__all__ = [
+    "EKF",
+    "dp5_step",
+    "model_record",
+    "check_max_rejections",
+    "MODEL_DTYPE",
+    "GATE_CHI2",
+    "DEFAULT_MAX_REJECTIONS",
+]
+
+DEFAULT_MAX_REJECTIONS = 5
+"""Consecutive gated-out frames after which the filter accepts the next one (re-acquisition)."""
 
 GATE_CHI2 = 16.27
 """Chi-square (3 dof) at 99.9%: innovations beyond it are rejected as outliers."""
@@ -212,7 +223,7 @@ class EKF:
         dt: float,
         accel_noise: float = (2e-3) ** 2,
         gate: float | None = GATE_CHI2,
-        max_rejections: int = 5,
+        max_rejections: int = DEFAULT_MAX_REJECTIONS,
     ) -> None:
         self.model = model
         self.dt = float(dt)

@@ -30,12 +30,14 @@ from baselines.compiled_controller import (
     step_rows,
 )
 from baselines.compiled_controller import allocate_at as _allocate_at
+from baselines.ekf import DEFAULT_MAX_REJECTIONS as PAPER_MAX_REJECTIONS
 from baselines.ekf import EKF, GATE_CHI2, check_max_rejections
 from baselines.islands import stable_islands
 from baselines.nominal import NominalModel
 from baselines.pid import PID
 from baselines.planner import CurrentPlan, plan_open_loop
-from baselines.scale_ekf import DEFAULT_MAX_REJECTIONS, DEFAULT_SCALE_NOISE, DEFAULT_SCALE_STD, ScaleEKF
+from baselines.scale_ekf import DEFAULT_MAX_REJECTIONS as SCALE_MAX_REJECTIONS
+from baselines.scale_ekf import DEFAULT_SCALE_NOISE, DEFAULT_SCALE_STD, ScaleEKF
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.observation import ObservationLayout
@@ -46,7 +48,7 @@ __all__ = ["PidSqpPolicy", "PidSqpController", "OpenLoopPolicy", "STRATEGIES", "
 
 STRATEGIES = ("min-delta", "min-power", "reference")
 OBSERVERS = ("paper", "force-scale")
-MAX_REJECTIONS = {"paper": 5, "force-scale": DEFAULT_MAX_REJECTIONS}
+MAX_REJECTIONS = {"paper": PAPER_MAX_REJECTIONS, "force-scale": SCALE_MAX_REJECTIONS}
 """Consecutive gated-out frames after which each observer accepts the next one (re-acquisition)."""
 
 
