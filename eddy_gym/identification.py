@@ -310,7 +310,7 @@ def fit_lag(
     for _ in range(2):
         a = np.exp(-h / best["tau"])
         implied = (i1 - a * i0) / np.maximum(1.0 - a, 1e-6)
-        target = np.clip(cmd @ coupling.T, -current_limit, current_limit)
+        target = lag_targets(cmd, coupling, current_limit)
         linear = np.all(np.abs(target - i0) < 0.8 * best["slew"] * best["tau"], axis=1)
         linear &= np.all(np.abs(cmd) < current_limit, axis=1) & np.all(np.abs(implied) < current_limit, axis=1)
         if np.count_nonzero(linear) < 4 * cmd.shape[1]:
@@ -505,6 +505,14 @@ def _solve(a: NDArray, b: NDArray, z: NDArray | None, n_windows: int, keep0: NDA
     return _Fit(theta, cov, r, keep, estimator, r2, vif)
 
 
+def _constant_force(t: NDArray[np.float64], axis: int, per_newton: float) -> tuple[NDArray, NDArray]:
+    """The double integral (q, v at the rows) of a constant acceleration ``per_newton`` (1/kg) along
+    ``axis``: the regressor of a constant force (the weight, a calibration's force bias)."""
+    e = np.zeros((len(t), 3))
+    e[:, axis] = per_newton
+    return _double_integral(t, e, e[1:])
+
+
 def _drag_acceleration(v: NDArray[np.float64], radius: float, mass: float, mu: float, rho: float) -> NDArray:
     """Schiller-Naumann drag per unit drag scale, as an acceleration (m/s^2), for velocities (..., 3)."""
     speed = np.linalg.norm(v, axis=-1, keepdims=True)
@@ -592,15 +600,9 @@ def identify(
     v_all = savgol_filter(p_all, win, 2, deriv=1, delta=dt, axis=0, mode="interp")
 
     # the weight column and the instruments do not depend on the latency
-    ez = np.zeros((n, 3))
-    ez[:, 2] = -1.0 / mass
-    q_w, v_w = _double_integral(t, ez, ez[1:])
+    q_w, v_w = _constant_force(t, 2, -1.0 / mass)
     # constant lateral force errors of the calibration (N): nuisance columns, exogenous
-    bias_columns = []
-    for axis in (0, 1):
-        e = np.zeros((n, 3))
-        e[:, axis] = 1.0 / mass
-        bias_columns.append(_double_integral(t, e, e[1:]))
+    bias_columns = [_constant_force(t, axis, 1.0 / mass) for axis in (0, 1)]
     ref = np.asarray(tel.get("ref", np.full((n, 3), np.nan)), dtype=float)
     have_ref = bool(np.asarray(tel.get("has_ref", True))) and np.isfinite(ref).all()
     if have_ref:
