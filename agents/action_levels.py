@@ -12,16 +12,20 @@ Levels (:data:`ACTION_LEVELS`):
 * ``currents``: the agent's action is the env's (n normalised coil currents).
 * ``force``: the agent asks for a force ``hover + force_scale * a`` (N, ``a`` in [-1, 1]^3,
   ``hover`` the nominal weight straight up); the paper's SQP allocator turns it into currents at
-  the measured position, closest to the last currents.
+  the baseline EKF's position estimate (as the paper's controller allocates), closest to the
+  last currents.
 * ``residual``: the paper's EKF + PID computes its force request from each observation; the
   agent adds a bounded correction ``residual_scale * a`` (N) and the allocator turns the sum
   into currents by the baseline's strategy. The observation carries the request as the extra
   field ``force_request`` (scale :data:`FORCE_FIELD_SCALE`), so the agent sees what it corrects.
-  A zero action is exactly the baseline controller (tested).
+  A zero action is exactly the baseline controller (tested). ``observer="force-scale"`` runs
+  the baseline with the EKF that also estimates the force gain s; the sum is then divided by s
+  before allocation, as that controller does with its own request.
 
 Observation options (:class:`ObservationOptions`), for partial observability: ``ekf_estimate``
 adds the baseline EKF's position error to the reference and velocity estimate as extra fields
-(``est_error``, ``est_vel``); ``frame_stack`` > 1 stacks the last k agent observations, oldest
+(``est_error``, ``est_vel``); ``error_integral`` adds the integral of ``est_error``
+(``est_error_integral``, the PID's own integral state); ``frame_stack`` > 1 stacks the last k agent observations, oldest
 first (the first observation of an episode fills the stack).
 """
 
@@ -36,13 +40,14 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from baselines.nominal import NominalModel
-from baselines.policies import PidSqpPolicy
+from baselines.policies import OBSERVERS, PidSqpPolicy
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.observation import ERROR_SCALE, VELOCITY_SCALE, ObservationLayout
 
 __all__ = [
     "ACTION_LEVELS",
     "FORCE_FIELD_SCALE",
+    "INTEGRAL_FIELD_SCALE",
     "ObservationOptions",
     "ActionLevel",
     "make_level",
@@ -55,6 +60,8 @@ __all__ = [
 ACTION_LEVELS = ("currents", "force", "residual")
 FORCE_FIELD_SCALE = 1e-4
 """Scale of the ``force_request`` observation field (N): 100 uN reads as 1."""
+INTEGRAL_FIELD_SCALE = 0.05
+"""Scale of the ``est_error_integral`` field (m s), about the PID's clamp on its integral."""
 MAX_FRAME_STACK = 64
 
 
@@ -68,16 +75,23 @@ class ObservationOptions:
     :param include_time: keep the ``time`` field (time since the episode start); by default it
         reads 0, so a controller trained on short episodes does not meet unseen times on a long
         one (the 109 s cube after 30 s training paths)
+    :param error_integral: add ``est_error_integral``, the integral over the episode of
+        ``est_error`` (m s, scale :data:`INTEGRAL_FIELD_SCALE`), clamped as the baseline PID
+        clamps its own: the memory that lets a memoryless policy cancel a constant force error
+        (a sample heavier or lighter than nominal). Needs ``ekf_estimate``.
     """
 
     ekf_estimate: bool = False
     frame_stack: int = 1
     include_time: bool = False
+    error_integral: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("ekf_estimate", "include_time"):
+        for name in ("ekf_estimate", "include_time", "error_integral"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if self.error_integral and not self.ekf_estimate:
+            raise ValueError("error_integral integrates the EKF's est_error: it needs ekf_estimate=True")
         k = self.frame_stack
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= MAX_FRAME_STACK:
             raise ValueError(f"frame_stack must be an integer in [1, {MAX_FRAME_STACK}], got {k!r}")
@@ -107,6 +121,8 @@ class ActionLevel:
     :param residual_scale: ``residual``: the correction (N) that action 1.0 adds per axis
     :param strategy: ``residual``: the baseline's current reference
     :param trajectory: ``residual`` with ``strategy="reference"``: the trajectory to plan for
+    :param observer: ``residual``: the baseline's observer (``"paper"`` or ``"force-scale"``, see
+        :class:`~baselines.policies.PidSqpPolicy`)
     """
 
     def __init__(
@@ -119,6 +135,7 @@ class ActionLevel:
         residual_scale: float = 2e-5,
         strategy: str = "min-delta",
         trajectory: Any = "random",
+        observer: str = "paper",
     ) -> None:
         if level not in ACTION_LEVELS:
             raise ValueError(f"unknown action level {level!r}; choose one of {list(ACTION_LEVELS)}")
@@ -130,11 +147,18 @@ class ActionLevel:
         self.force_scale = _check_scale("force_scale", force_scale)
         self.residual_scale = _check_scale("residual_scale", residual_scale)
         self.strategy = strategy
+        if observer not in OBSERVERS:
+            raise ValueError(f"unknown observer {observer!r}; choose one of {list(OBSERVERS)}")
+        if observer != "paper" and level != "residual":
+            raise ValueError(f"observer={observer!r} is a residual-level setting; the {level} level takes 'paper'")
+        self.observer = observer
         extras: list[tuple[str, int, float]] = []
         if level == "residual":
             extras.append(("force_request", 3, FORCE_FIELD_SCALE))
         if self.options.ekf_estimate:
             extras += [("est_error", 3, ERROR_SCALE), ("est_vel", 3, VELOCITY_SCALE)]
+        if self.options.error_integral:
+            extras.append(("est_error_integral", 3, INTEGRAL_FIELD_SCALE))
         self.layout = self.env_layout.with_extras(extras)
         """The layout of one frame of the agent's observation."""
         self.baseline: PidSqpPolicy | None = None
@@ -145,6 +169,7 @@ class ActionLevel:
                 strategy if level == "residual" else "min-delta",
                 trajectory=trajectory if level == "residual" else None,
                 control_hz=self.control_hz,
+                observer=observer,
             )
         self.hover = NominalModel.paper(self.system).hover_force
         n = self.system.n_coils
@@ -154,6 +179,7 @@ class ActionLevel:
         self._frames = np.zeros((0, self.options.frame_stack, self.layout.size), np.float32)
         self._positions = np.zeros((0, 3))
         self._currents = np.zeros((0, n))
+        self._teacher: NDArray[np.float32] | None = None
 
     @property
     def kwargs(self) -> dict[str, Any]:
@@ -164,6 +190,8 @@ class ActionLevel:
         if self.level == "residual":
             out["residual_scale"] = self.residual_scale
             out["strategy"] = self.strategy
+            if self.observer != "paper":  # older models, which lack the key, ran the paper's observer
+                out["observer"] = self.observer
         return out
 
     def observation_space(self) -> spaces.Box:
@@ -181,7 +209,9 @@ class ActionLevel:
             self.baseline.reset()
 
     # ------------------------------------------------------------------ observations
-    def _frame(self, obs: NDArray[np.float32], request: NDArray[np.float64] | None, estimate: Any) -> NDArray:
+    def _frame(
+        self, obs: NDArray[np.float32], request: NDArray[np.float64] | None, estimate: Any, integral: Any
+    ) -> NDArray:
         out = np.zeros((len(obs), self.layout.size), dtype=np.float32)
         out[:, : obs.shape[1]] = obs
         if not self.options.include_time:
@@ -193,10 +223,18 @@ class ActionLevel:
             ref = self.env_layout.decode(obs)["ref_pos"]
             extras["est_error"] = ref - estimate[:, :3]
             extras["est_vel"] = estimate[:, 3:6]
+        if integral is not None:
+            extras["est_error_integral"] = -integral  # the PID integrates estimate - reference
         return self.layout.fill_extras(out, extras) if extras else out
 
-    def _baseline_outputs(self, request: NDArray[np.float64], state: NDArray[np.float64]) -> tuple[Any, Any]:
-        return (request if self.level == "residual" else None), (state if self.options.ekf_estimate else None)
+    def _baseline_outputs(
+        self, request: NDArray[np.float64], state: NDArray[np.float64], integral: NDArray[np.float64]
+    ) -> tuple[Any, Any, Any]:
+        return (
+            request if self.level == "residual" else None,
+            state if self.options.ekf_estimate else None,
+            integral if self.options.error_integral else None,
+        )
 
     def observe(self, obs: NDArray[np.floating], starts: NDArray[np.bool_]) -> NDArray[np.float32]:
         """The agents' observations (N, observation_size) for env observations ``obs`` (N, D).
@@ -213,15 +251,18 @@ class ActionLevel:
             self._frames = np.zeros((n, self.options.frame_stack, self.layout.size), np.float32)
             self._currents = np.zeros((n, self.system.n_coils))
             starts = np.ones(n, bool)
-        request = state = None
+        outputs: tuple[Any, Any, Any] = (None, None, None)
+        self._teacher = None
         if self.baseline is not None:
             request = self.baseline.request(obs, episode_start=starts)
-            state = self.baseline.state_estimate()
-        frame = self._frame(obs, *self._baseline_outputs(request, state))
+            outputs = self._baseline_outputs(request, self.baseline.state_estimate(), self.baseline.error_integral())
+        frame = self._frame(obs, *outputs)
         self._push(self._frames, frame, starts)
         if self.level == "force":
             decoded = self.env_layout.decode(obs)
-            self._positions = decoded["meas_pos"]
+            assert self.baseline is not None
+            # the estimate, not the measurement: it is a frame younger and filtered (measured: 1.5x the RMSE)
+            self._positions = self.baseline.state_estimate()[:, :3]
             self._currents[starts] = decoded["currents"][starts]
         return self._frames.reshape(n, -1).copy()
 
@@ -239,13 +280,37 @@ class ActionLevel:
         For the last observation of a finished episode (SB3's ``terminal_observation``).
         """
         obs = np.asarray(obs, dtype=np.float32).reshape(len(rows), -1)
-        request = state = None
+        outputs: tuple[Any, Any, Any] = (None, None, None)
         if self.baseline is not None:
-            request, state = self.baseline.peek_request(obs, rows)
-        frame = self._frame(obs, *self._baseline_outputs(request, state))
+            outputs = self._baseline_outputs(*self.baseline.peek_request(obs, rows))
+        frame = self._frame(obs, *outputs)
         frames = self._frames[rows].copy()
         self._push(frames, frame, np.zeros(len(rows), bool))
         return frames.reshape(len(rows), -1)
+
+    def teacher_actions(self) -> NDArray[np.float32]:
+        """The baseline's own choice as this level's action (N, action_size), after :meth:`observe`.
+
+        ``force``: the PID's force request as ``(request - hover) / force_scale``, clipped to
+        [-1, 1]; ``residual``: the zero correction; ``currents`` (with ``ekf_estimate``, which runs
+        the baseline): the currents its allocator finds for the request, normalised. The first call
+        after an observation computes them (at the currents level that advances the baseline's
+        allocation state, as its own step would); later calls return the same.
+        """
+        if self._teacher is not None:
+            return self._teacher
+        if self.baseline is None:
+            raise ValueError("the currents level's teacher is the baseline controller: it needs ekf_estimate=True")
+        n = len(self._frames)
+        if self.level == "residual":
+            teacher = np.zeros((n, 3), np.float32)
+        elif self.level == "currents":
+            teacher = self.baseline.allocate(np.zeros((n, 3)))
+        else:
+            a = (self.baseline.desired_force() - self.hover) / self.force_scale
+            teacher = np.clip(a, -1.0, 1.0).astype(np.float32)
+        self._teacher = teacher
+        return teacher
 
     # ------------------------------------------------------------------ actions
     def actions(self, action: NDArray[np.floating]) -> NDArray[np.float32]:
@@ -289,8 +354,9 @@ class LevelWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     :param env: an eddy-gym single env (possibly wrapped)
     :param level: ``currents``, ``force`` or ``residual``
-    :param ekf_estimate, frame_stack, include_time: :class:`ObservationOptions`
-    :param level_kwargs: the level's settings (``force_scale``, ``residual_scale``, ``strategy``, ``trajectory``)
+    :param ekf_estimate, frame_stack, include_time, error_integral: :class:`ObservationOptions`
+    :param level_kwargs: the level's settings (``force_scale``, ``residual_scale``, ``strategy``, ``trajectory``,
+        ``observer``)
     """
 
     def __init__(
@@ -300,15 +366,16 @@ class LevelWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         ekf_estimate: bool = False,
         frame_stack: int = 1,
         include_time: bool = False,
+        error_integral: bool = False,
         **level_kwargs: Any,
     ) -> None:
         if not hasattr(self, "_saved_kwargs"):  # the subclasses record their own arguments
             gym.utils.RecordConstructorArgs.__init__(
                 self, level=level, ekf_estimate=ekf_estimate, frame_stack=frame_stack, include_time=include_time,
-                **level_kwargs,
+                error_integral=error_integral, **level_kwargs,
             )  # fmt: skip
         gym.Wrapper.__init__(self, env)
-        options = ObservationOptions(ekf_estimate, frame_stack, include_time)
+        options = ObservationOptions(ekf_estimate, frame_stack, include_time, error_integral)
         self.level = make_level(level, env, options, **level_kwargs)
         self.layout = self.level.layout
         self.observation_space = self.level.observation_space()
@@ -344,12 +411,18 @@ class CurrentsAction(LevelWrapper):
     """The ``currents`` level (the env's own action), for its observation options."""
 
     def __init__(
-        self, env: gym.Env, ekf_estimate: bool = False, frame_stack: int = 1, include_time: bool = False
+        self,
+        env: gym.Env,
+        ekf_estimate: bool = False,
+        frame_stack: int = 1,
+        include_time: bool = False,
+        error_integral: bool = False,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
-            self, ekf_estimate=ekf_estimate, frame_stack=frame_stack, include_time=include_time
-        )
-        super().__init__(env, "currents", ekf_estimate, frame_stack, include_time)
+            self, ekf_estimate=ekf_estimate, frame_stack=frame_stack, include_time=include_time,
+            error_integral=error_integral,
+        )  # fmt: skip
+        super().__init__(env, "currents", ekf_estimate, frame_stack, include_time, error_integral)
 
 
 class ForceAction(LevelWrapper):
@@ -365,12 +438,13 @@ class ForceAction(LevelWrapper):
         ekf_estimate: bool = False,
         frame_stack: int = 1,
         include_time: bool = False,
+        error_integral: bool = False,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self, force_scale=force_scale, ekf_estimate=ekf_estimate, frame_stack=frame_stack,
-            include_time=include_time,
+            include_time=include_time, error_integral=error_integral,
         )  # fmt: skip
-        super().__init__(env, "force", ekf_estimate, frame_stack, include_time, force_scale=force_scale)
+        super().__init__(env, "force", ekf_estimate, frame_stack, include_time, error_integral, force_scale=force_scale)
 
 
 class ResidualAction(LevelWrapper):
@@ -379,6 +453,8 @@ class ResidualAction(LevelWrapper):
     :param residual_scale: the correction (N) that action 1.0 adds, per axis
     :param strategy: the baseline's current reference (``min-delta``, ``min-power``, ``reference``)
     :param trajectory: the trajectory the baseline plans for (``reference`` needs one)
+    :param observer: the baseline's observer: ``"paper"`` (its 6-state EKF) or ``"force-scale"``
+        (the EKF that also estimates the force gain)
     """
 
     def __init__(
@@ -387,15 +463,18 @@ class ResidualAction(LevelWrapper):
         residual_scale: float = 2e-5,
         strategy: str = "min-delta",
         trajectory: Any = "random",
+        observer: str = "paper",
         ekf_estimate: bool = False,
         frame_stack: int = 1,
         include_time: bool = False,
+        error_integral: bool = False,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
-            self, residual_scale=residual_scale, strategy=strategy, trajectory=trajectory,
+            self, residual_scale=residual_scale, strategy=strategy, trajectory=trajectory, observer=observer,
             ekf_estimate=ekf_estimate, frame_stack=frame_stack, include_time=include_time,
+            error_integral=error_integral,
         )  # fmt: skip
         super().__init__(
-            env, "residual", ekf_estimate, frame_stack, include_time, residual_scale=residual_scale,
-            strategy=strategy, trajectory=trajectory,
+            env, "residual", ekf_estimate, frame_stack, include_time, error_integral, residual_scale=residual_scale,
+            strategy=strategy, trajectory=trajectory, observer=observer,
         )  # fmt: skip

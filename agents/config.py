@@ -24,6 +24,8 @@ from agents.action_levels import ACTION_LEVELS, ObservationOptions
 __all__ = ["CONFIG_DIR", "default_config", "load_config", "apply_overrides", "TrainConfig", "WRAPPERS"]
 
 CONFIG_DIR = Path(__file__).resolve().parent / "hyperparams"
+OPTION_KEYS = tuple(ObservationOptions.__dataclass_fields__)
+"""The ``env_wrapper`` keys that are observation options, not the level's settings."""
 WRAPPERS = {
     "agents.action_levels.CurrentsAction": "currents",
     "agents.action_levels.ForceAction": "force",
@@ -150,7 +152,7 @@ class TrainConfig:
         if ours:
             name, kwargs = ours[0]
             level = WRAPPERS[name] or kwargs.pop("level", "currents")
-            options = {k: kwargs.pop(k) for k in ("ekf_estimate", "frame_stack", "include_time") if k in kwargs}
+            options = {k: kwargs.pop(k) for k in OPTION_KEYS if k in kwargs}
             level_kwargs = kwargs
         if action is not None and action != level:
             if ours:

@@ -41,6 +41,8 @@ from eddy_gym.policy import EnvSpec
 __all__ = ["train", "TRAIN_SEED_BASE", "VALIDATION_SEED", "TEST_SEED", "build_env", "model_metadata"]
 
 TRAIN_SEED_BASE = 10**9
+IMITATION_TRIAL_OFFSET = 5000
+"""The imitation warm start's trials of run seed s start at ``train_seed(s) + IMITATION_TRIAL_OFFSET``."""
 VALIDATION_SEED = 5000
 TEST_SEED = 1000
 ENV_SYSTEMS = REGISTERED_IDS
@@ -140,6 +142,7 @@ def train(
     checkpoint_every: int = 100_000,
     progress: bool = True,
     threads: int = 1,
+    imitation_steps: int = 0,
     command: list[str] | None = None,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
@@ -152,6 +155,8 @@ def train(
     :param eval_every: env steps between cube evaluations (0: only at the end)
     :param eval_randomize: randomization of the evaluations (default: the training env's)
     :param threads: torch threads (1: the fastest for these small networks on a CPU)
+    :param imitation_steps: env steps of the imitation warm start from the baseline before training (0: none;
+        :mod:`agents.imitation`); the warm-started model is evaluated (at step 0) and can be selected
     """
     if algo not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algo!r}; choose one of {list(ALGORITHMS)}")
@@ -171,6 +176,12 @@ def train(
         raise ValueError(f"timesteps must be >= 1, got {cfg.n_timesteps}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 10**5:
         raise ValueError(f"seed must be an integer in [0, 100000), got {seed!r}")
+    if isinstance(imitation_steps, bool) or not isinstance(imitation_steps, (int, np.integer)) or imitation_steps < 0:
+        raise ValueError(f"imitation steps must be an integer >= 0, got {imitation_steps!r}")
+    if imitation_steps and algo != "ppo":
+        raise ValueError(f"the imitation warm start fits a PPO actor-critic: use --algo ppo, got {algo}")
+    if imitation_steps and cfg.level == "currents" and not cfg.options.ekf_estimate:
+        raise ValueError("the currents level's teacher is the baseline controller: imitation needs ekf_estimate: true")
     algo_cls = algorithm_class(algo)  # before any work: a missing package is a one-line error
     import torch
 
@@ -189,6 +200,7 @@ def train(
         "config_file": str(path),
         "overrides": list(overrides),
         "eval": {"every": eval_every, "trials": eval_trials, "randomize": randomize, "seed": VALIDATION_SEED},
+        "imitation_steps": int(imitation_steps),
         **cfg.to_dict(),
     }
     (run / "config.yml").write_text(yaml.safe_dump(merged, sort_keys=False))
@@ -212,11 +224,24 @@ def train(
     # learn() resets once more; this seeded reset stays so the shipped models' recorded commands
     # reproduce them (dropping it shifts every training episode by one draw)
     env.reset()
+    t0 = time.perf_counter()  # the wall time counts the imitation warm start too
+    warm_start: dict[str, Any] | None = None
+    if imitation_steps:
+        from agents.imitation import imitate
+
+        env.seed(train_seed(seed) + IMITATION_TRIAL_OFFSET)
+        result = imitate(model, env, level_env.level, int(imitation_steps), np.random.default_rng(seed))
+        warm_start = {**result.to_dict(), "wall_s": round(time.perf_counter() - t0, 1)}
+        log(
+            f"imitation warm start: {result.samples} samples, actor MSE {result.actor_mse_before:.4f} -> "
+            f"{result.actor_mse_after:.4f}, teacher lost {result.teacher_episodes_lost} episodes"
+        )
+        env.seed(train_seed(seed))
+        env.reset()
     rows: list[dict[str, Any]] = []
     history: list[tuple[int, float]] = []  # (env steps, training episode return)
     last_summary: list[dict[str, Any]] = []
     best: list[tuple[int, float]] = []  # (lost, RMSE) of the best validation so far
-    t0 = time.perf_counter()
 
     def run_eval(steps: int) -> dict[str, Any]:
         meta = model_metadata(cfg, spec, level_env.level, _normalizer(env))
@@ -259,6 +284,8 @@ def train(
                 self.logger.record("eval/lost_trials", summary["lost_trials"])
             return True
 
+    if warm_start is not None:
+        run_eval(0)
     callbacks = [_Periodic()]
     if checkpoint_every > 0:
         callbacks.append(
@@ -301,6 +328,7 @@ def train(
                 "wall_s": round(wall, 1),
                 "n_envs": cfg.n_envs,
                 "trial_seeds": _trial_seeds(env),
+                "imitation": warm_start,
                 "config": merged,
             },
             "validation": {
@@ -313,10 +341,41 @@ def train(
         }
     )
     _write_json(run / "model.json", meta)
+    _complete_best(run, meta, rows)
     _curve(run, rows, history)
     _write_episodes(run, history)
     env.close()
     return meta
+
+
+SELECTION_RULE = "the periodic validation evaluation with the fewest lost trials, then the lowest RMSE"
+
+
+def _complete_best(run: Path, final: dict[str, Any], rows: list[dict[str, Any]]) -> None:
+    """Give ``best.json`` the run's training record and a ``selection`` block (what was chosen, by which
+    rule, at which step), so the best model ships on its own like ``model.json``."""
+    path = run / "best.json"
+    if not path.is_file():
+        return
+    best = json.loads(path.read_text())
+    sel = best["selected_at"]
+    row = next(r for r in rows if r["steps"] == sel["steps"])
+    validation = {**final["validation"], "rmse_mm": {"mean": row["rmse_mm"], "std": row["rmse_std_mm"]},
+                  "lost_trials": row["lost"]}  # fmt: skip
+    best.update(
+        {
+            "training": final["training"],
+            "validation": validation,
+            "validation_final": final["validation"],
+            "selection": {
+                "rule": SELECTION_RULE,
+                "steps": sel["steps"],
+                "rmse_mm": sel["rmse_mm"],
+                "lost": sel["lost"],
+            },
+        }
+    )
+    _write_json(path, best)
 
 
 def _trial_seeds(env: Any) -> list[int]:

@@ -153,15 +153,16 @@ class LevelVecEnv(VecEnvWrapper):
 
     :param venv: the batched env
     :param level: ``currents``, ``force`` or ``residual``
-    :param ekf_estimate, frame_stack: :class:`~agents.action_levels.ObservationOptions`
-    :param level_kwargs: the level's settings (``force_scale``, ``residual_scale``, ``strategy``, ``trajectory``)
+    :param ekf_estimate, frame_stack, include_time, error_integral: :class:`~agents.action_levels.ObservationOptions`
+    :param level_kwargs: the level's settings (``force_scale``, ``residual_scale``, ``strategy``, ``trajectory``,
+        ``observer``)
     """
 
     def __init__(
         self, venv: EddyVecEnv, level: str = "currents", ekf_estimate: bool = False, frame_stack: int = 1,
-        include_time: bool = False, **level_kwargs: Any,
+        include_time: bool = False, error_integral: bool = False, **level_kwargs: Any,
     ) -> None:  # fmt: skip
-        options = ObservationOptions(ekf_estimate, frame_stack, include_time)
+        options = ObservationOptions(ekf_estimate, frame_stack, include_time, error_integral)
         try:
             self.level = ActionLevel(level, venv.system, venv.control_hz, options, **level_kwargs)
         except TypeError as exc:

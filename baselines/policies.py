@@ -458,17 +458,26 @@ class PidSqpPolicy(BatchedPolicy):
         assert self._rows is not None
         return self._rows["x"][:, :6].copy()
 
+    def error_integral(self) -> NDArray[np.float64]:
+        """Each row's PID integral of the position error, estimate - reference (N, 3) (m s), clamped
+        where its force reaches the PID's ``integral_limit``, after the last update."""
+        if not self.compiled:
+            return np.array([c.pid.integral for c in self._controllers])
+        assert self._rows is not None
+        return self._rows["integral"].copy()
+
     def peek_request(
         self, observation: NDArray[np.floating], rows: NDArray[np.int64]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """What :meth:`request` would give rows ``rows`` for ``observation`` (len(rows), D), changing
-        nothing: (force requests (M, 3) (N), EKF states (M, 6)). Compiled path only."""
+        nothing: (force requests (M, 3) (N), EKF states (M, 6), error integrals (M, 3) (m s)).
+        Compiled path only."""
         if not self.compiled or self._rows is None:
             raise RuntimeError("peek_request needs the compiled path and a request() first")
         batch = np.asarray(observation, dtype=np.float64).reshape(len(rows), -1)
         sub = self._rows[np.asarray(rows, dtype=np.int64)]  # a copy: the rows themselves are untouched
         request_rows(batch, sub, self._settings, self._model_rec)
-        return sub["force_desired"].copy(), sub["x"][:, :6].copy()
+        return sub["force_desired"].copy(), sub["x"][:, :6].copy(), sub["integral"].copy()
 
     def position_estimate(self) -> NDArray[np.float64] | None:
         """Each row's position estimate (N, 3) (m) after the last ``predict``."""

@@ -33,7 +33,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         meta = train(
             args.algo, args.env, args.action, args.timesteps, args.seed, out, args.config, args.set or (),
             eval_every=args.eval_every, eval_trials=args.eval_trials, checkpoint_every=args.checkpoint_every,
-            progress=not args.no_progress, threads=args.threads, command=command,
+            progress=not args.no_progress, threads=args.threads, imitation_steps=args.imitate, command=command,
         )  # fmt: skip
     except ValueError as exc:
         raise CliError(str(exc)) from exc
@@ -91,6 +91,11 @@ def add_agent_commands(sub: Any) -> None:
         "--checkpoint-every", type=seed_type, default=100_000, help="env steps between checkpoints (0: none)"
     )
     p.add_argument("--threads", type=starts_type, default=1, help="torch threads")
+    p.add_argument(
+        "--imitate", type=seed_type, default=0, metavar="STEPS",
+        help="env steps of an imitation warm start from the baseline controller before training (ppo; the "
+        "currents level needs ekf_estimate; 0: none)",
+    )  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=cmd_train)
 

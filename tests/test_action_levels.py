@@ -36,13 +36,17 @@ def test_the_wrappers_pass_both_env_checkers(wrap) -> None:
         sb3_checker.check_env(wrap(gym.make("EddySphere-5coil-v0").unwrapped), warn=True)
 
 
-@pytest.mark.parametrize("strategy", ["min-delta", "min-power"])
-def test_a_zero_residual_is_exactly_the_baseline(strategy: str) -> None:
+@pytest.mark.parametrize(
+    "strategy, observer", [("min-delta", "paper"), ("min-power", "paper"), ("min-delta", "force-scale")]
+)
+def test_a_zero_residual_is_exactly_the_baseline(strategy: str, observer: str) -> None:
     plain = gym.make("EddySphere-5coil-v0", **HOLD)
     wrapped = ResidualAction(
-        gym.make("EddySphere-5coil-v0", **HOLD), strategy=strategy, trajectory="hold", include_time=True
-    )
-    policy = PidSqpPolicy("5coil", strategy, trajectory="hold", compiled=False)  # the per-row reference path
+        gym.make("EddySphere-5coil-v0", **HOLD), strategy=strategy, trajectory="hold", observer=observer,
+        include_time=True,
+    )  # fmt: skip
+    # the per-row reference path
+    policy = PidSqpPolicy("5coil", strategy, trajectory="hold", compiled=False, observer=observer)
     obs, _ = plain.reset(seed=4)
     wobs, _ = wrapped.reset(seed=4)
     layout = wrapped.layout
@@ -70,6 +74,24 @@ def test_the_residual_moves_the_force_request_by_its_scale() -> None:
     assert EnvSpec.of(env).layout[-1] == ("force_request", 3, FORCE_FIELD_SCALE)
 
 
+def test_under_the_force_scale_observer_the_corrected_request_is_divided_by_the_gain() -> None:
+    env = ResidualAction(
+        gym.make("EddySphere-5coil-v0", **HOLD), residual_scale=2e-5, trajectory="hold", observer="force-scale"
+    )
+    env.reset(seed=1)
+    baseline = env.level.baseline
+    for _ in range(60):  # 2 s: the gain estimate moves off its prior of 1
+        env.step(np.zeros(3, np.float32))
+    request, gain = env.force_request, baseline.force_scale_estimate()[0]
+    assert abs(gain - 1.0) > 1e-4
+    at = baseline.position_estimate()[0]
+    _, _, _, _, info = env.step(np.array([1.0, 0.0, -1.0], np.float32))
+    force = baseline.allocator.force(at, info["currents_commanded"])
+    np.testing.assert_allclose(force, (request + 2e-5 * np.array([1.0, 0.0, -1.0])) / gain, atol=1e-10)
+    assert env.level.kwargs["observer"] == "force-scale"
+    assert "observer" not in ResidualAction(gym.make("EddySphere-5coil-v0")).level.kwargs  # older models' form
+
+
 def test_a_force_level_pd_controller_holds_the_sample() -> None:
     env = ForceAction(gym.make("EddySphere-5coil-v0", **HOLD), force_scale=1e-4)
     obs, info = env.reset(seed=2)
@@ -89,7 +111,8 @@ def test_the_force_level_commands_the_asked_force() -> None:
     env = ForceAction(gym.make("EddySphere-5coil-v0", **HOLD), force_scale=1e-4)
     obs, _ = env.reset(seed=3)
     for a in ([0.0, 0.0, 0.0], [0.2, -0.1, 0.3]):
-        at = env.layout.decode(obs)["meas_pos"]
+        at = env.level.baseline.position_estimate()[0]  # where the level allocates: the EKF's estimate
+        assert np.linalg.norm(at - env.layout.decode(obs)["meas_pos"]) < 1e-3
         obs, _, _, _, info = env.step(np.array(a, np.float32))
         force = env.level.baseline.allocator.force(at, info["currents_commanded"])
         np.testing.assert_allclose(force, env.level.hover + 1e-4 * np.array(a), atol=1e-10)
@@ -124,6 +147,10 @@ def test_bad_actions_scales_and_options_are_refused() -> None:
         env.step(np.array([np.nan, 0, 0], np.float32))
     with pytest.raises(ValueError, match="residual_scale must be finite and > 0"):
         ResidualAction(gym.make("EddySphere-5coil-v0"), residual_scale=0.0)
+    with pytest.raises(ValueError, match="unknown observer 'kalman'; choose one of"):
+        ResidualAction(gym.make("EddySphere-5coil-v0"), observer="kalman")
+    with pytest.raises(ValueError, match="residual-level setting; the force level takes 'paper'"):
+        LevelWrapper(gym.make("EddySphere-5coil-v0"), level="force", observer="force-scale")
     with pytest.raises(ValueError, match="unknown action level 'torque'"):
         LevelWrapper(gym.make("EddySphere-5coil-v0"), level="torque")
     with pytest.raises(ValueError, match="frame_stack must be an integer"):
@@ -136,6 +163,7 @@ def test_bad_actions_scales_and_options_are_refused() -> None:
     "level, kwargs",
     [
         ("residual", {"ekf_estimate": True, "frame_stack": 2}),
+        ("residual", {"observer": "force-scale"}),
         ("force", {}),
         ("currents", {"frame_stack": 2}),
     ],

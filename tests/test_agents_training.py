@@ -54,6 +54,9 @@ def test_a_short_run_writes_a_model_that_loads_and_evaluates(trained: dict[str, 
     assert meta["training"]["steps"] == 512 and meta["training"]["seed"] == 1
     assert meta["training"]["trial_seeds"] == [10**9 + 10**4, 10**9 + 10**4 + 3]  # not SB3's 1, 2, ...
     assert (run / "best.zip").is_file() and load_policy(run / "best.zip").metadata["action_level"] == level
+    best = json.loads((run / "best.json").read_text())  # ships on its own: what was chosen, and how it was trained
+    assert best["selection"]["steps"] in (256, 512) and best["training"] == meta["training"]
+    assert best["validation"]["lost_trials"] == best["selection"]["lost"]
     rows = (run / "evaluations.csv").read_text().splitlines()
     assert len(rows) == 1 + 2  # the periodic evaluation at 256 steps and the final one
     policy = load_policy(run / "model.zip", trajectory="hold")
