@@ -21,20 +21,25 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-__all__ = ["ImitationResult", "imitate"]
+__all__ = ["ImitationResult", "imitate", "return_targets"]
 
 RETURN_TAIL = 200
-"""Steps at the end of each env's rollout left out of the critic's targets (their returns are cut short)."""
+"""Steps before the end of a rollout or a time-limit truncation left out of the critic's targets: their
+rewards-to-go are cut short (PPO bootstraps a truncation; here it would be scored as an end)."""
 
 
 @dataclass(frozen=True)
 class ImitationResult:
-    """What the warm start did: samples, and the actor's mean squared error to the labels."""
+    """What the warm start did: samples, the actor's mean squared error to the labels (action units) and
+    the critic's to its trusted targets (normalised return units), before and after the fit."""
 
     samples: int
     actor_mse_before: float
     actor_mse_after: float
+    critic_mse_before: float
+    critic_mse_after: float
     teacher_episodes_lost: int
 
     def to_dict(self) -> dict[str, Any]:
@@ -42,8 +47,34 @@ class ImitationResult:
             "samples": self.samples,
             "actor_mse_before": self.actor_mse_before,
             "actor_mse_after": self.actor_mse_after,
+            "critic_mse_before": self.critic_mse_before,
+            "critic_mse_after": self.critic_mse_after,
             "teacher_episodes_lost": self.teacher_episodes_lost,
         }
+
+
+def return_targets(
+    rewards: NDArray[np.floating],
+    dones: NDArray[np.bool_],
+    truncated: NDArray[np.bool_],
+    gamma: float,
+    tail: int = RETURN_TAIL,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Discounted rewards-to-go of (T, N) time-major rollouts, restarting after each episode end, and
+    which of them to trust: not those within ``tail`` steps before the rollout's end or a truncation."""
+    r = np.asarray(rewards, dtype=np.float64)
+    d = np.asarray(dones, dtype=bool)
+    cut = d & np.asarray(truncated, dtype=bool)
+    g = np.zeros_like(r)
+    run = np.zeros(r.shape[1])
+    dist = np.zeros(r.shape[1])  # steps from t to the next cut in its episode (inf: it terminates first)
+    keep = np.zeros(r.shape, bool)
+    for t in range(len(r) - 1, -1, -1):
+        run = r[t] + gamma * run * (1.0 - d[t])
+        g[t] = run
+        dist = np.where(cut[t], 1.0, np.where(d[t], np.inf, dist + 1.0))
+        keep[t] = dist > tail
+    return g, keep
 
 
 def imitate(
@@ -56,7 +87,6 @@ def imitate(
     epochs: int = 60,
     batch_size: int = 1024,
     learning_rate: float = 1e-3,
-    gamma: float = 0.99,
 ) -> ImitationResult:
     """Collect ``steps`` env steps (over all envs) under the noisy teacher and fit ``model``'s policy.
 
@@ -64,6 +94,8 @@ def imitate(
     :param env: its training env (a ``VecEnv``, possibly ``VecNormalize``-wrapped)
     :param level: the env's :class:`~agents.action_levels.ActionLevel`
     :param noise: std of the Gaussian noise on the teacher's action (action units)
+
+    The critic's targets are discounted with the model's own ``gamma``.
     """
     import torch
     from stable_baselines3.common.policies import ActorCriticPolicy
@@ -73,10 +105,11 @@ def imitate(
         raise ValueError("the imitation warm start fits a feed-forward actor-critic policy: use --algo ppo")
     if steps < 1:
         raise ValueError(f"imitation steps must be >= 1, got {steps}")
+    gamma = float(model.gamma)
     norm = env if isinstance(env, VecNormalize) else None
     n = env.num_envs
     obs = env.reset()
-    raw_obs, labels, rewards, dones = [], [], [], []
+    raw_obs, labels, rewards, dones, truncations = [], [], [], [], []
     lost = 0
     for _ in range(max(steps // n, 1)):
         teacher = level.teacher_actions()
@@ -86,7 +119,9 @@ def imitate(
         obs, reward, done, infos = env.step(act)
         rewards.append(norm.get_original_reward() if norm is not None else reward)
         dones.append(done)
-        lost += sum(1 for d, info in zip(done, infos) if d and not info.get("TimeLimit.truncated", False))
+        cut = np.array([bool(info.get("TimeLimit.truncated", False)) for info in infos])
+        truncations.append(cut)
+        lost += int(np.sum(done & ~cut))
     x = np.concatenate(raw_obs)
     if norm is not None:
         x = norm.normalize_obs(x)
@@ -94,13 +129,7 @@ def imitate(
     r = np.stack(rewards)
     if norm is not None:
         r = norm.normalize_reward(r)
-    g = np.zeros_like(r)
-    run = np.zeros(n)
-    for t in range(len(r) - 1, -1, -1):  # rewards-to-go, restarting at each episode end
-        run = r[t] + gamma * run * (1.0 - dones[t])
-        g[t] = run
-    keep = np.zeros(r.shape, bool)
-    keep[: max(len(r) - RETURN_TAIL, 1)] = True
+    g, keep = return_targets(r, np.stack(dones), np.stack(truncations), gamma)
     policy = model.policy
     xt = torch.as_tensor(x, dtype=torch.float32)
     yt = torch.as_tensor(y, dtype=torch.float32)
@@ -115,8 +144,12 @@ def imitate(
         latent = policy.mlp_extractor.forward_critic(policy.extract_features(batch, policy.vf_features_extractor))
         return policy.value_net(latent).reshape(-1)
 
-    with torch.no_grad():
-        before = float(torch.mean((actor_mean(xt) - yt) ** 2))
+    def errors() -> tuple[float, float]:
+        with torch.no_grad():
+            critic = float(torch.mean((value(xt[kt]) - gt[kt]) ** 2)) if kt.any() else float("nan")
+            return float(torch.mean((actor_mean(xt) - yt) ** 2)), critic
+
+    before, critic_before = errors()
     params = [p for name, p in policy.named_parameters() if name != "log_std"]
     optimizer = torch.optim.Adam(params, lr=learning_rate)
     gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
@@ -128,6 +161,5 @@ def imitate(
             optimizer.zero_grad()
             (loss_pi + 0.5 * loss_v).backward()
             optimizer.step()
-    with torch.no_grad():
-        after = float(torch.mean((actor_mean(xt) - yt) ** 2))
-    return ImitationResult(len(x), before, after, lost)
+    after, critic_after = errors()
+    return ImitationResult(len(x), before, after, critic_before, critic_after, lost)

@@ -9,7 +9,9 @@ and writes ``DIR/results.json`` and a markdown table (``DIR/results.md``, also p
 * RMSE (mm) on the trials that both the agent and the baseline finish: mean and std over the
   training seeds, the baseline's on the same trials, and a paired t-test (scipy) across trials
   (each trial's agent RMSE averaged over the training seeds that finish it);
-* training steps and wall time from the models' metadata.
+* training steps and wall time from the models' metadata;
+* for residual agents, the same against the controller they correct, run alone (its strategy
+  and observer, zero residual) on the same trials: what the learning adds.
 
 Each model's per-trial results are also written into ``DIR/<model>.json`` so they can be
 recorded in the shipped metadata (``results``).
@@ -72,42 +74,49 @@ def compare(
             "steps": meta.get("selection", {}).get("steps", meta.get("training", {}).get("steps")),
             "trained_steps": meta.get("training", {}).get("steps"),
             "wall_s": meta.get("training", {}).get("wall_s"),
+            "action_level": meta["action_level"],
+            "level_kwargs": meta["level_kwargs"],
         }
         groups[group_name(path)].append(path.stem)
+    for name, members in groups.items():
+        settings = {
+            json.dumps([per_model[m]["action_level"], per_model[m]["level_kwargs"]], sort_keys=True) for m in members
+        }
+        if len(settings) > 1:
+            raise ValueError(f"{name}: its training seeds differ in action level or settings; compare them apart")
+    inner_runs: dict[tuple[str, str], list[float | None]] = {}
+    inner_lost: dict[tuple[str, str], int] = {}
     rows = []
     for name, members in groups.items():
-        lost, means, base_means = [], [], []
-        per_trial: dict[int, list[float]] = defaultdict(list)  # trial -> the agents' RMSE over training seeds
-        for m in members:
-            r = per_model[m]["rmse_per_trial"]
-            lost.append(per_model[m]["summary"]["lost_trials"])
-            both = [k for k in range(trials) if r[k] is not None and base_rmse[k] is not None]
-            if both:
-                means.append(float(np.mean([r[k] for k in both])))
-                base_means.append(float(np.mean([base_rmse[k] for k in both])))
-            for k in both:
-                per_trial[k].append(r[k])
-        # one pair per evaluation trial (the agents' mean over training seeds against the baseline's):
-        # reusing a baseline trial once per training seed would overstate the evidence
-        pairs_a = [float(np.mean(v)) for _, v in sorted(per_trial.items())]
-        pairs_b = [base_rmse[k] for k in sorted(per_trial)]
-        p = float(stats.ttest_rel(pairs_a, pairs_b).pvalue) if len(pairs_a) >= 2 else None
-        rows.append(
-            {
-                "agent": name,
-                "training_seeds": len(members),
-                "lost": lost,
-                "baseline_lost": base["lost_trials"],
-                "rmse_both_mm": {"mean": _mean(means), "std": _std(means)},
-                "baseline_rmse_both_mm": _mean(base_means),
-                "ratio": None if not means else _mean(means) / _mean(base_means),
-                "paired_t_p": p,
-                "pairs": len(pairs_a),
-                "steps": [per_model[m]["steps"] for m in members],
-                "trained_steps": [per_model[m]["trained_steps"] for m in members],
-                "wall_s": [per_model[m]["wall_s"] for m in members],
+        row = {
+            "agent": name,
+            "training_seeds": len(members),
+            **_against(members, per_model, base_rmse, trials),
+            "baseline_lost": base["lost_trials"],
+            "steps": [per_model[m]["steps"] for m in members],
+            "trained_steps": [per_model[m]["trained_steps"] for m in members],
+            "wall_s": [per_model[m]["wall_s"] for m in members],
+        }
+        kwargs = per_model[members[0]]["level_kwargs"]
+        if per_model[members[0]]["action_level"] == "residual":
+            # what the learning adds: the same agents against the controller they correct, alone
+            key = (kwargs.get("strategy", "min-delta"), kwargs.get("observer", "paper"))
+            if key not in inner_runs:
+                inner = evaluate(
+                    PidSqpPolicy(system, strategy=key[0], trajectory=trajectory, observer=key[1]), system=system,
+                    trajectory=trajectory,
+                    trials=trials, seed=seed, env_kwargs=env_kwargs, policy_name="pid-sqp", strategy=key[0],
+                    progress=progress, keep_telemetry=False,
+                ).summary()  # fmt: skip
+                inner_runs[key], inner_lost[key] = _per_trial(inner), inner["lost_trials"]
+            row["underneath"] = {
+                "strategy": key[0],
+                "observer": key[1],
+                "controller_lost": inner_lost[key],
+                "rmse_per_trial": inner_runs[key],
+                **_against(members, per_model, inner_runs[key], trials),
             }
-        )
+        rows.append(row)
     return {
         "trajectory": trajectory,
         "randomize": randomize,
@@ -115,6 +124,41 @@ def compare(
         "baseline": {"rmse_mm": base["rmse_mm"], "lost_trials": base["lost_trials"], "rmse_per_trial": base_rmse},
         "rows": rows,
         "models": per_model,
+    }
+
+
+def _against(
+    members: list[str], per_model: dict[str, dict[str, Any]], reference: list[float | None], trials: int
+) -> dict[str, Any]:
+    """One agent group against a reference controller's per-trial RMSE on the same trials.
+
+    Lost trials per training seed; each seed's mean RMSE over the trials it and the reference both
+    finish (mean and std over seeds) with the reference's over the same trials; a paired t-test
+    with one pair per evaluation trial (the agents' mean over the seeds that finish it): reusing a
+    reference trial once per training seed would overstate the evidence.
+    """
+    lost, means, ref_means = [], [], []
+    per_trial: dict[int, list[float]] = defaultdict(list)
+    for m in members:
+        r = per_model[m]["rmse_per_trial"]
+        lost.append(per_model[m]["summary"]["lost_trials"])
+        both = [k for k in range(trials) if r[k] is not None and reference[k] is not None]
+        if both:
+            means.append(float(np.mean([r[k] for k in both])))
+            ref_means.append(float(np.mean([reference[k] for k in both])))
+        for k in both:
+            per_trial[k].append(r[k])
+    pairs_a = [float(np.mean(v)) for _, v in sorted(per_trial.items())]
+    pairs_b = [reference[k] for k in sorted(per_trial)]
+    p = float(stats.ttest_rel(pairs_a, pairs_b).pvalue) if len(pairs_a) >= 2 else None
+    return {
+        "lost": lost,
+        "rmse_both_mm": {"mean": _mean(means), "std": _std(means)},
+        "baseline_rmse_both_mm": _mean(ref_means),
+        "ratio": None if not means else _mean(means) / _mean(ref_means),
+        "paired_t_p": p,
+        "pairs": len(pairs_a),
+        "better_in": int(sum(a < b for a, b in zip(pairs_a, pairs_b))),
     }
 
 
@@ -154,26 +198,47 @@ def _fmt(v: float | None, digits: int = 3) -> str:
     return "n/a" if v is None else f"{v:.{digits}f}"
 
 
+def _steps(values: list[int | None]) -> str:
+    return ", ".join("?" if v is None else f"{v // 1000}k" for v in values)
+
+
 def markdown(result: dict[str, Any]) -> str:
-    """The comparison as a markdown table."""
+    """The comparison as markdown: every agent against the baseline; residual agents also against
+    the controller they correct, alone."""
     r = result["randomize"] or "nominal"
     head = (
         f"Cube, randomize={r}, seeds {result['seeds'][0]}-{result['seeds'][1]}; baseline pid-sqp min-delta: "
         f"RMSE {_fmt(result['baseline']['rmse_mm']['mean'])} mm, lost {result['baseline']['lost_trials']}\n\n"
         "| agent | training seeds | lost per seed (baseline) | RMSE on trials both finish, mm (baseline) | ratio | "
-        "paired t-test p (pairs) | steps of the model (trained) | training wall time per seed (s) |\n|---|---|---|---|---|---|---|---|\n"
+        "paired t-test p (pairs, agent better in) | steps of the model (trained) | training wall time per seed (s) |\n"
+        "|---|---|---|---|---|---|---|---|\n"
     )
-    lines = []
+    lines, under = [], []
     for row in result["rows"]:
         rm = row["rmse_both_mm"]
         lines.append(
             f"| {row['agent']} | {row['training_seeds']} | {', '.join(map(str, row['lost']))} ({row['baseline_lost']}) | "
             f"{_fmt(rm['mean'])} +- {_fmt(rm['std'])} ({_fmt(row['baseline_rmse_both_mm'])}) | {_fmt(row['ratio'], 2)} | "
-            f"{_fmt(row['paired_t_p'], 4)} ({row['pairs']}) | {', '.join(f'{a // 1000}k' for a in row['steps'])} "
-            f"({', '.join(f'{b // 1000}k' for b in row['trained_steps'])}) | "
-            f"{', '.join(_fmt(w, 0) for w in row['wall_s'])} |"
+            f"{_fmt(row['paired_t_p'], 4)} ({row['pairs']}, {row['better_in']}) | {_steps(row['steps'])} "
+            f"({_steps(row['trained_steps'])}) | {', '.join(_fmt(w, 0) for w in row['wall_s'])} |"
         )
-    return head + "\n".join(lines) + "\n"
+        u = row.get("underneath")
+        if u:
+            um = u["rmse_both_mm"]
+            under.append(
+                f"| {row['agent']} | pid-sqp {u['strategy']}, {u['observer']} observer | "
+                f"{', '.join(map(str, u['lost']))} ({u['controller_lost']}) | {_fmt(um['mean'])} +- {_fmt(um['std'])} "
+                f"({_fmt(u['baseline_rmse_both_mm'])}) | {_fmt(u['ratio'], 2)} | {_fmt(u['paired_t_p'], 4)} "
+                f"({u['pairs']}, {u['better_in']}) |"
+            )
+    text = head + "\n".join(lines) + "\n"
+    if under:
+        text += (
+            "\nResidual agents against the controller they correct, alone (zero residual), on the same trials:\n\n"
+            "| agent | underneath | lost per seed (underneath) | RMSE on trials both finish, mm (underneath) | ratio | "
+            "paired t-test p (pairs, agent better in) |\n|---|---|---|---|---|---|\n" + "\n".join(under) + "\n"
+        )
+    return text
 
 
 def main(argv: list[str] | None = None) -> int:

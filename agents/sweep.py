@@ -80,6 +80,8 @@ class SweepSettings:
     eval_every: int = 0
     threads: int = 1
     select: str = "final"
+    imitation_steps: int = 0
+    eval_also: list[str] = field(default_factory=list)
 
     def check(self) -> None:
         if self.select not in SELECT:
@@ -202,8 +204,8 @@ def run_trial(config: dict[str, Any], settings: dict[str, Any], searched: Sequen
         meta = train(
             s.algo, s.env_id, s.action, s.timesteps, seed, run / "run", s.config,
             [*s.overrides, *_overrides_of(config, searched)], eval_every=s.eval_every, eval_trials=s.eval_trials,
-            checkpoint_every=0, progress=False, threads=s.threads, command=_train_command(s, seed, config, searched),
-            log=lambda _msg: None,
+            checkpoint_every=0, progress=False, threads=s.threads, imitation_steps=s.imitation_steps,
+            eval_also=s.eval_also, command=_train_command(s, seed, config, searched), log=lambda _msg: None,
         )  # fmt: skip
         wall = time.perf_counter() - t0
         metrics = _keep(run / "run", run / "keep", meta, s, seed, wall)
@@ -246,6 +248,8 @@ def _keep(run: Path, keep: Path, meta: dict[str, Any], s: SweepSettings, seed: i
 def _best_of_run(run: Path, final: dict[str, Any]) -> dict[str, Any]:
     """The metadata of a run's best periodic evaluation: its selection, the run's training record."""
     best = json.loads((run / "best.json").read_text())
+    if "selection" in best:  # train() completed it: the chosen evaluation's validation, every condition
+        return {**final, **best, "training": final["training"]}
     sel = best["selected_at"]
     with (run / "evaluations.csv").open() as fh:
         row = next(r for r in csv.DictReader(fh) if int(r["steps"]) == int(sel["steps"]))
@@ -267,6 +271,10 @@ def _train_command(s: SweepSettings, seed: int, config: dict[str, Any], searched
         cmd += ["--action", s.action]
     if s.timesteps is not None:
         cmd += ["--timesteps", str(s.timesteps)]
+    if s.imitation_steps:
+        cmd += ["--imitate", str(s.imitation_steps)]
+    for level in s.eval_also:
+        cmd += ["--eval-also", level]
     if s.config:
         cmd += ["--config", s.config]
     for item in [*s.overrides, *_overrides_of(config, searched)]:
@@ -281,6 +289,7 @@ def check_sweep(settings: SweepSettings, space: dict[str, dict[str, Any]], seeds
 
     from agents.algorithms import algorithm_class, default_policy
     from agents.config import TrainConfig, apply_overrides, default_config, load_config
+    from agents.train import check_training_options
 
     settings.check()
     if seeds < 1 or samples < 1:
@@ -306,6 +315,8 @@ def check_sweep(settings: SweepSettings, space: dict[str, dict[str, Any]], seeds
         unknown = sorted(set(cfg.hyperparams) - set(accepted))
         if unknown:
             raise ValueError(f"{settings.algo} does not take the hyperparameter(s) {unknown}")
+        randomize = cfg.env_kwargs.get("randomize", False)
+        check_training_options(settings.algo, cfg, settings.imitation_steps, settings.eval_also, randomize)
 
 
 def _probes(space: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:

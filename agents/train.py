@@ -24,7 +24,7 @@ import json
 import shlex
 import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +37,7 @@ from agents.config import TrainConfig, apply_overrides, default_config, load_con
 from agents.trained_policy import METADATA_FORMAT, ObservationNormalizer, TrainedPolicy
 from eddy_gym.envs.registration import ENV_IDS as REGISTERED_IDS
 from eddy_gym.policy import EnvSpec
+from eddy_gym.randomization import RANDOMIZATION_LEVELS
 
 __all__ = ["train", "TRAIN_SEED_BASE", "VALIDATION_SEED", "TEST_SEED", "build_env", "model_metadata"]
 
@@ -112,6 +113,29 @@ def model_metadata(cfg: TrainConfig, spec: EnvSpec, level: ActionLevel, normaliz
     }
 
 
+def check_training_options(
+    algo: str, cfg: TrainConfig, imitation_steps: Any, eval_also: Sequence[Any], randomize: Any
+) -> list[Any]:
+    """Check the warm start and the extra validation conditions against the config (``ValueError``,
+    one line); returns the extra conditions (None: the nominal plant)."""
+    if isinstance(imitation_steps, bool) or not isinstance(imitation_steps, (int, np.integer)) or imitation_steps < 0:
+        raise ValueError(f"imitation steps must be an integer >= 0, got {imitation_steps!r}")
+    if imitation_steps and algo != "ppo":
+        raise ValueError(f"the imitation warm start fits a PPO actor-critic: use --algo ppo, got {algo}")
+    if imitation_steps and cfg.level == "currents" and not cfg.options.ekf_estimate:
+        raise ValueError("the currents level's teacher is the baseline controller: imitation needs ekf_estimate: true")
+    also = [None if v in (None, False, "none") else v for v in eval_also]
+    bad = [v for v in also if v is not None and v not in RANDOMIZATION_LEVELS]
+    if bad:
+        raise ValueError(f"eval_also {bad[0]!r}: choose among {['none', *RANDOMIZATION_LEVELS]}")
+    names = [_level_name(v) for v in also]
+    if _level_name(randomize) in names or len(set(names)) < len(names):
+        raise ValueError(
+            f"eval_also {names} repeats a validation condition (the evaluations already run {_level_name(randomize)!r})"
+        )
+    return also
+
+
 def evaluate_model(
     model: Any, meta: dict, trials: int, seed: int, randomize: Any, trajectory: str = "cube"
 ) -> dict[str, Any]:
@@ -139,6 +163,7 @@ def train(
     eval_every: int = 50_000,
     eval_trials: int = 5,
     eval_randomize: Any = None,
+    eval_also: Sequence[Any] = (),
     checkpoint_every: int = 100_000,
     progress: bool = True,
     threads: int = 1,
@@ -154,6 +179,10 @@ def train(
     :param timesteps: total env steps (default: the config's ``n_timesteps``)
     :param eval_every: env steps between cube evaluations (0: only at the end)
     :param eval_randomize: randomization of the evaluations (default: the training env's)
+    :param eval_also: more randomization levels to validate on at each evaluation (``"none"`` or
+        None: the nominal plant). With any, the paper's controller is evaluated once on every
+        condition's validation trials, and the model selection ranks by lost trials over all
+        conditions, then by the mean over conditions of RMSE / the controller's RMSE there
     :param threads: torch threads (1: the fastest for these small networks on a CPU)
     :param imitation_steps: env steps of the imitation warm start from the baseline before training (0: none;
         :mod:`agents.imitation`); the warm-started model is evaluated (at step 0) and can be selected
@@ -176,12 +205,8 @@ def train(
         raise ValueError(f"timesteps must be >= 1, got {cfg.n_timesteps}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 10**5:
         raise ValueError(f"seed must be an integer in [0, 100000), got {seed!r}")
-    if isinstance(imitation_steps, bool) or not isinstance(imitation_steps, (int, np.integer)) or imitation_steps < 0:
-        raise ValueError(f"imitation steps must be an integer >= 0, got {imitation_steps!r}")
-    if imitation_steps and algo != "ppo":
-        raise ValueError(f"the imitation warm start fits a PPO actor-critic: use --algo ppo, got {algo}")
-    if imitation_steps and cfg.level == "currents" and not cfg.options.ekf_estimate:
-        raise ValueError("the currents level's teacher is the baseline controller: imitation needs ekf_estimate: true")
+    randomize = cfg.env_kwargs.get("randomize", False) if eval_randomize is None else eval_randomize
+    also = check_training_options(algo, cfg, imitation_steps, eval_also, randomize)
     algo_cls = algorithm_class(algo)  # before any work: a missing package is a one-line error
     import torch
 
@@ -193,7 +218,6 @@ def train(
     env = build_env(cfg, seed)
     level_env = _find_level_env(env)
     spec = EnvSpec.from_parts(level_env.system.name, level_env.level.env_layout, level_env.control_hz)
-    randomize = cfg.env_kwargs.get("randomize", False) if eval_randomize is None else eval_randomize
     merged = {
         "command": command or [sys.executable, "-m", "eddy_cli", "train", "--algo", algo, "--seed", str(seed)],
         "seed": int(seed),
@@ -203,6 +227,11 @@ def train(
         "imitation_steps": int(imitation_steps),
         **cfg.to_dict(),
     }
+    reference: dict[str, float | None] = {}
+    if also:
+        reference = _reference_rmse(ENV_SYSTEMS[env_id], [randomize, *also], eval_trials)
+        merged["eval"]["also"] = [_level_name(v) for v in also]
+        merged["eval"]["reference_rmse_mm"] = reference
     (run / "config.yml").write_text(yaml.safe_dump(merged, sort_keys=False))
     hyper = {k: _schedule(v) for k, v in cfg.hyperparams.items()}
     if isinstance(hyper.get("action_noise"), dict):
@@ -241,7 +270,7 @@ def train(
     rows: list[dict[str, Any]] = []
     history: list[tuple[int, float]] = []  # (env steps, training episode return)
     last_summary: list[dict[str, Any]] = []
-    best: list[tuple[int, float]] = []  # (lost, RMSE) of the best validation so far
+    best: list[tuple[int, float]] = []  # (lost, score) of the best validation so far
 
     def run_eval(steps: int) -> dict[str, Any]:
         meta = model_metadata(cfg, spec, level_env.level, _normalizer(env))
@@ -254,16 +283,29 @@ def train(
             "lost": summary["lost_trials"],
             "trials": eval_trials,
         }
+        lost, ratios = row["lost"], [_ratio(row["rmse_mm"], reference.get(_level_name(randomize)))]
+        for level in also:
+            extra = evaluate_model(model, meta, eval_trials, VALIDATION_SEED, level)
+            name = _level_name(level)
+            row[f"rmse_mm_{name}"], row[f"lost_{name}"] = extra["rmse_mm"]["mean"], extra["lost_trials"]
+            lost += extra["lost_trials"]
+            ratios.append(_ratio(extra["rmse_mm"]["mean"], reference[name]))
+        if also:
+            row["score"] = float(np.mean(ratios))
         rows.append(row)
         last_summary[:] = [summary]
-        score = (row["lost"], float("inf") if row["rmse_mm"] is None else row["rmse_mm"])
+        score = (lost, row["score"] if also else (float("inf") if row["rmse_mm"] is None else row["rmse_mm"]))
         if not best or score < best[0]:
             best[:] = [score]
             model.save(run / "best.zip")
             best_meta = {**meta, "selected_at": {"steps": steps, "rmse_mm": row["rmse_mm"], "lost": row["lost"]}}
             _write_json(run / "best.json", best_meta)
         _write_rows(run / "evaluations.csv", rows)
-        log(f"steps {steps}: cube RMSE {_mm(row['rmse_mm'])} mm, lost {row['lost']}/{eval_trials}")
+        more = "".join(
+            f"; {_level_name(v)}: {_mm(row[f'rmse_mm_{_level_name(v)}'])} mm, lost {row[f'lost_{_level_name(v)}']}"
+            for v in also
+        )
+        log(f"steps {steps}: cube RMSE {_mm(row['rmse_mm'])} mm, lost {row['lost']}/{eval_trials}{more}")
         return summary
 
     class _Periodic(BaseCallback):
@@ -337,6 +379,20 @@ def train(
                 "seeds": [VALIDATION_SEED, VALIDATION_SEED + eval_trials - 1],
                 "rmse_mm": final["rmse_mm"],
                 "lost_trials": final["lost_trials"],
+                **(
+                    {
+                        "also": {
+                            _level_name(v): {
+                                "rmse_mm": rows[-1][f"rmse_mm_{_level_name(v)}"],
+                                "lost_trials": rows[-1][f"lost_{_level_name(v)}"],
+                            }
+                            for v in also
+                        },
+                        "reference_rmse_mm": reference,
+                    }
+                    if also
+                    else {}
+                ),
             },
         }
     )
@@ -349,6 +405,40 @@ def train(
 
 
 SELECTION_RULE = "the periodic validation evaluation with the fewest lost trials, then the lowest RMSE"
+SELECTION_RULE_ALSO = (
+    "the periodic validation evaluation with the fewest lost trials over all validation conditions, then the "
+    "lowest mean over conditions of RMSE / the paper's controller's mean RMSE on the same validation seeds"
+)
+
+
+def _level_name(level: Any) -> str:
+    """A randomization level's name in columns and logs (``none``: the nominal plant)."""
+    return "none" if level in (None, False) else "default" if level is True else str(level)
+
+
+def _ratio(rmse: float | None, reference: float | None) -> float:
+    """RMSE relative to the reference (mm / mm); against 1 mm where the reference has none."""
+    return float("inf") if rmse is None else rmse / (reference or 1.0)
+
+
+def _reference_rmse(system: str, levels: list[Any], trials: int) -> dict[str, float | None]:
+    """The paper's controller (``pid-sqp min-delta``) on each condition's validation trials: mean RMSE (mm)
+    over the trials it finishes (where it finishes none, over its RMSE until each loss)."""
+    from baselines import PidSqpPolicy
+    from eddy_gym.evaluation import evaluate
+
+    out: dict[str, float | None] = {}
+    for level in levels:
+        summary = evaluate(
+            PidSqpPolicy(system), system=system, trajectory="cube", trials=trials, seed=VALIDATION_SEED,
+            env_kwargs={"randomize": level}, policy_name="pid-sqp", progress=False, keep_telemetry=False,
+        ).summary()  # fmt: skip
+        # over the trials it finishes; only where it finishes none, by its RMSE until each loss
+        finished = [t["rmse_mm"] for t in summary["trials"] if t["rmse_mm"] is not None]
+        until = [t["rmse_until_lost_mm"] for t in summary["trials"] if t.get("rmse_until_lost_mm") is not None]
+        known = finished or until
+        out[_level_name(level)] = float(np.mean(known)) if known else None
+    return out
 
 
 def _complete_best(run: Path, final: dict[str, Any], rows: list[dict[str, Any]]) -> None:
@@ -360,18 +450,27 @@ def _complete_best(run: Path, final: dict[str, Any], rows: list[dict[str, Any]])
     best = json.loads(path.read_text())
     sel = best["selected_at"]
     row = next(r for r in rows if r["steps"] == sel["steps"])
-    validation = {**final["validation"], "rmse_mm": {"mean": row["rmse_mm"], "std": row["rmse_std_mm"]},
-                  "lost_trials": row["lost"]}  # fmt: skip
+    validation = {
+        **final["validation"],
+        "rmse_mm": {"mean": row["rmse_mm"], "std": row["rmse_std_mm"]},
+        "lost_trials": row["lost"],
+    }
+    if "also" in final["validation"]:  # the chosen evaluation's, not the final model's
+        validation["also"] = {
+            name: {"rmse_mm": row[f"rmse_mm_{name}"], "lost_trials": row[f"lost_{name}"]}
+            for name in final["validation"]["also"]
+        }
     best.update(
         {
             "training": final["training"],
             "validation": validation,
             "validation_final": final["validation"],
             "selection": {
-                "rule": SELECTION_RULE,
+                "rule": SELECTION_RULE_ALSO if "score" in row else SELECTION_RULE,
                 "steps": sel["steps"],
                 "rmse_mm": sel["rmse_mm"],
                 "lost": sel["lost"],
+                **({"validation_row": row} if "score" in row else {}),
             },
         }
     )
@@ -438,6 +537,11 @@ def _curve(run: Path, rows: list[dict[str, Any]], history: list[tuple[int, float
     ax1.set_ylabel("training return")
     steps = [r["steps"] for r in rows]
     ax2.plot(steps, [np.nan if r["rmse_mm"] is None else r["rmse_mm"] for r in rows], "o-", label="RMSE (mm)")
+    for key in [k for k in rows[0] if k.startswith("rmse_mm_")] if rows else []:
+        values = [np.nan if r[key] is None else r[key] for r in rows]
+        ax2.plot(steps, values, "s--", label=f"RMSE, {key[len('rmse_mm_') :]} (mm)")
+    if rows and len(rows[0]) > 6:
+        ax2.legend(loc="upper right")
     ax2.set_ylabel("cube RMSE (mm)")
     ax3 = ax2.twinx()
     ax3.step(steps, [r["lost"] for r in rows], "r--", where="post", label="lost")

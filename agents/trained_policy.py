@@ -190,8 +190,16 @@ class TrainedPolicy(BatchedPolicy):
 
     def _act(self, batch: NDArray[np.float64], restart: NDArray[np.bool_]) -> NDArray[np.float32]:
         agent_obs = self.normalizer(self.level.observe(batch, restart))
-        action = np.asarray(self.actor(agent_obs, restart), dtype=np.float32).reshape(len(batch), -1)
-        return self.level.actions(action)
+        if getattr(self.actor, "recurrent", False):
+            action = np.asarray(self.actor(agent_obs, restart), dtype=np.float32)
+        else:
+            # one row at a time: a network's output must not depend on which other trials share the
+            # batch (BLAS picks its kernels by batch size; 1e-8 in an action can move a trial's RMSE)
+            action = np.concatenate(
+                [np.asarray(self.actor(agent_obs[k : k + 1], restart[k : k + 1]), dtype=np.float32).reshape(1, -1)
+                 for k in range(len(batch))]
+            )  # fmt: skip
+        return self.level.actions(action.reshape(len(batch), -1))
 
     def position_estimate(self) -> NDArray[np.float64] | None:
         """The baseline EKF's position estimate (N, 3) (m), where the level runs one."""

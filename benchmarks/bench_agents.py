@@ -4,7 +4,9 @@
    (random actions in [-0.5, 0.5]; episodes end and auto-reset, as early in training).
 2. PPO training steps/s per action level, on the batched level env (32 trials, one compiled
    call per update for the residual level's baseline) and on a DummyVecEnv of 8 wrapped single
-   envs; the residual level's wall time against the currents level's for the same steps.
+   envs; the residual level's wall time against the currents level's for the same steps, with the
+   level's defaults (the paper's filter, min-delta) and as the shipped config runs it (the
+   force-scale observer, min-power).
 3. The baseline controller inside the residual env: batched compiled rows against the per-row
    Python controller (one update of 256 rows).
 
@@ -28,6 +30,13 @@ from baselines import PidSqpPolicy
 from benchmarks.common import machine
 
 ENV = {"trajectory": "random", "trajectory_kwargs": {"duration": 30.0}, "randomize": "wide"}
+LEVELS = (
+    ("currents", "currents", {}),
+    ("force", "force", {}),
+    ("residual", "residual", {}),  # the paper's filter, min-delta (the level's defaults)
+    ("residual, shipped", "residual", {"observer": "force-scale", "strategy": "min-power", "residual_scale": 3e-5}),
+)
+"""(name, level, settings): the levels' defaults, and the residual level as its shipped config runs it."""
 
 
 def rate(venv, steps: int) -> float:
@@ -65,15 +74,18 @@ def main() -> None:
 
     print("\nPPO training, env steps/s (random 30 s paths, wide randomization):")
     batched: dict[str, float] = {}
-    for level in ("currents", "force", "residual"):
-        venv = LevelVecEnv(EddyVecEnv("EddySphere-5coil-v0", num_envs=32, **ENV), level)
-        batched[level] = ppo_rate(venv, 40_960)
-        single = DummyVecEnv([lambda: LevelWrapper(gym.make("EddySphere-5coil-v0", **ENV), level) for _ in range(8)])
+    for name, level, kwargs in LEVELS:
+        venv = LevelVecEnv(EddyVecEnv("EddySphere-5coil-v0", num_envs=32, **ENV), level, **kwargs)
+        batched[name] = ppo_rate(venv, 40_960)
+        single = DummyVecEnv(
+            [lambda: LevelWrapper(gym.make("EddySphere-5coil-v0", **ENV), level, **kwargs) for _ in range(8)]
+        )
         per_env = ppo_rate(single, 16_384)
-        print(f"  {level:9s} batched x32: {batched[level]:,.0f}   DummyVecEnv x8 of wrappers: {per_env:,.0f}"
-              f"   ({batched[level] / per_env:.1f}x)")  # fmt: skip
-    print(f"  residual wall time / currents wall time, same steps: {batched['currents'] / batched['residual']:.2f}"
-          " (aim: < 2)")  # fmt: skip
+        print(f"  {name:17s} batched x32: {batched[name]:,.0f}   DummyVecEnv x8 of wrappers: {per_env:,.0f}"
+              f"   ({batched[name] / per_env:.1f}x)")  # fmt: skip
+    for name in ("residual", "residual, shipped"):
+        print(f"  {name} wall time / currents wall time, same steps: {batched['currents'] / batched[name]:.2f}"
+              " (aim: < 2)")  # fmt: skip
 
     vec = gym.make_vec("EddySphere-5coil-v0", num_envs=256, vectorization_mode="vector_entry_point", trajectory="hold")
     obs, _ = vec.reset(seed=0)

@@ -78,9 +78,13 @@ def bench_camera_path(n: int = 300) -> None:
         if used.sum() >= 2:
             errors.append(np.linalg.norm(point - p))
     total = np.add(detect, locate).tolist()
-    print(f"three 640x480 frames: detection {_ms(detect)}; triangulation with rejection {_ms(locate)}; both {_ms(total)}")
+    print(
+        f"three 640x480 frames: detection {_ms(detect)}; triangulation with rejection {_ms(locate)}; both {_ms(total)}"
+    )
     print(f"  emulator render + JPEG encode of the three: {_ms(render)}")
-    print(f"  position error of the camera path alone: RMS {np.sqrt(np.mean(np.square(errors))) * 1e3:.4f} mm over {len(errors)} fixes")
+    print(
+        f"  position error of the camera path alone: RMS {np.sqrt(np.mean(np.square(errors))) * 1e3:.4f} mm over {len(errors)} fixes"
+    )
 
 
 class _Recorder:
@@ -118,7 +122,9 @@ def rollout_through_emulator(trajectory: str, duration: float | None, seed: int,
         rec = _Recorder(policy, emu)
         rec.truth.clear()
         log = out / f"{trajectory}-seed{seed}.csv"
-        result, _ = run_rollout(rec, SPEC, RIG, traj, emu.driver_url, cams, log, RolloutConfig(duration=duration, hold_currents=hold))
+        result, _ = run_rollout(
+            rec, SPEC, RIG, traj, emu.driver_url, cams, log, RolloutConfig(duration=duration, hold_currents=hold)
+        )
         dropped = emu.device.counters.dropped_plant_steps
         render = emu.camera_server.render_s
     tel = read_telemetry(log)
@@ -158,7 +164,9 @@ def main() -> None:
                 f"late p99 {st['late_s']['p99'] * 1e3:.2f} ms; missed updates {st['missed_updates']}; "
                 f"measurement age at the command median {np.median(r['latency_s']) * 1e3:.1f} ms"
             )
-            print(f"  RMSE true {r['rmse_true_mm']:.3f} mm, measured {r['rmse_meas_mm']:.3f} mm; emulator plant steps dropped {r['dropped_plant_steps']}")
+            print(
+                f"  RMSE true {r['rmse_true_mm']:.3f} mm, measured {r['rmse_meas_mm']:.3f} mm; emulator plant steps dropped {r['dropped_plant_steps']}"
+            )
         if args.cube:
             rows = []
             for seed in range(args.seeds):

@@ -11,6 +11,7 @@ __all__ = ["add_agent_commands"]
 ALGO_CHOICES = ("ppo", "sac", "td3", "tqc", "recurrent-ppo")
 ACTION_CHOICES = ("currents", "force", "residual")
 ENV_CHOICES = ("EddySphere-5coil-v0", "EddySphere-4coil-v0")
+EVAL_ALSO_CHOICES = ("none", "default", "wide")
 
 
 def _cli_error() -> type[Exception]:
@@ -32,7 +33,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     try:
         meta = train(
             args.algo, args.env, args.action, args.timesteps, args.seed, out, args.config, args.set or (),
-            eval_every=args.eval_every, eval_trials=args.eval_trials, checkpoint_every=args.checkpoint_every,
+            eval_every=args.eval_every, eval_trials=args.eval_trials, eval_also=args.eval_also or (),
+            checkpoint_every=args.checkpoint_every,
             progress=not args.no_progress, threads=args.threads, imitation_steps=args.imitate, command=command,
         )  # fmt: skip
     except ValueError as exc:
@@ -87,6 +89,11 @@ def add_agent_commands(sub: Any) -> None:
         "--eval-every", type=seed_type, default=50_000, help="env steps between cube evaluations (0: end only)"
     )
     p.add_argument("--eval-trials", type=starts_type, default=5, help="cube trials per evaluation")
+    p.add_argument(
+        "--eval-also", action="append", choices=EVAL_ALSO_CHOICES, metavar="LEVEL",
+        help="also validate under this randomization (none: the nominal plant; repeatable); the model selection "
+        "then weighs every condition against the paper's controller",
+    )  # fmt: skip
     p.add_argument(
         "--checkpoint-every", type=seed_type, default=100_000, help="env steps between checkpoints (0: none)"
     )

@@ -19,6 +19,7 @@ SWEEP_FLAGS = (
     ("--samples", "samples", 1), ("--timesteps", "timesteps", None), ("--config", "config", None),
     ("--set", "set", None), ("--eval-trials", "eval_trials", 5), ("--eval-every", "eval_every", 0),
     ("--select", "select", "final"), ("--cpus-per-trial", "cpus_per_trial", 1.0), ("--threads", "threads", 1),
+    ("--imitate", "imitate", 0), ("--eval-also", "eval_also", None),
 )  # fmt: skip
 """(flag, argument, default) of the settings a sweep keeps: --resume takes none of them."""
 
@@ -41,7 +42,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     settings = SweepSettings(
         algo=args.algo, action=args.action, env_id=args.env, timesteps=args.timesteps, config=args.config,
         overrides=list(args.set or ()), eval_trials=args.eval_trials, eval_every=args.eval_every, threads=args.threads,
-        select=args.select,
+        select=args.select, imitation_steps=args.imitate, eval_also=list(args.eval_also or ()),
     )  # fmt: skip
     try:
         outcome = sweep(
@@ -76,7 +77,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def add_sweep_command(sub: Any) -> None:
     """Add ``sweep`` to the ``eddy-gym`` subcommands."""
-    from eddy_cli.agents_commands import ACTION_CHOICES, ALGO_CHOICES, ENV_CHOICES
+    from eddy_cli.agents_commands import ACTION_CHOICES, ALGO_CHOICES, ENV_CHOICES, EVAL_ALSO_CHOICES
     from eddy_cli.main import positive_float, seed_type, starts_type
 
     p = sub.add_parser("sweep", help="train many seeds (and search hyperparameters) on Ray Tune")
@@ -105,6 +106,14 @@ def add_sweep_command(sub: Any) -> None:
     p.add_argument("--address", default=None, help="Ray cluster (ray://HOST:10001 or auto; default: local Ray)")
     p.add_argument("--cpus-per-trial", type=positive_float, default=1.0, help="Ray CPUs per trial")
     p.add_argument("--threads", type=starts_type, default=1, help="torch threads per trial")
+    p.add_argument(
+        "--imitate", type=seed_type, default=0, metavar="STEPS",
+        help="each trial's imitation warm start (env steps, as eddy-gym train --imitate; 0: none)",
+    )  # fmt: skip
+    p.add_argument(
+        "--eval-also", action="append", choices=EVAL_ALSO_CHOICES, metavar="LEVEL",
+        help="each trial also validates under this randomization (as eddy-gym train --eval-also; repeatable)",
+    )  # fmt: skip
     p.add_argument("--max-concurrent", type=starts_type, default=None, help="trials at once (default: CPUs allow)")
     p.add_argument("--quiet", action="store_true", help="no Tune progress table")
     p.set_defaults(run=cmd_sweep)

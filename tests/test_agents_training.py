@@ -93,6 +93,18 @@ def test_the_loaded_policy_acts_as_the_model_does(trained: dict[str, Path]) -> N
         np.testing.assert_allclose(info["position"], winfo["position"], rtol=0, atol=1e-9)
 
 
+def test_a_models_trials_do_not_depend_on_which_trials_share_the_batch(trained: dict[str, Path]) -> None:
+    kwargs = {"trajectory": "hold", "seed": 7, "progress": False, "keep_telemetry": False}
+    env_kwargs = {"trajectory_kwargs": HOLD["trajectory_kwargs"], "randomize": "wide"}
+    for level in ("force", "residual"):
+        one = evaluate(load_policy(trained[level] / "model.zip", trajectory="hold"), trials=1, env_kwargs=env_kwargs,
+                       **kwargs)  # fmt: skip
+        five = evaluate(load_policy(trained[level] / "model.zip", trajectory="hold"), trials=5, env_kwargs=env_kwargs,
+                        **kwargs)  # fmt: skip
+        a, b = one.trials[0], five.trials[0]
+        assert (a.lost, a.rmse_mm, a.rmse_until_lost_mm) == (b.lost, b.rmse_mm, b.rmse_until_lost_mm), level
+
+
 def test_onnx_export_matches_the_zip_and_runs_without_torch(trained: dict[str, Path], tmp_path: Path) -> None:
     pytest.importorskip("onnxruntime")
     from agents.onnx_export import export_policy
@@ -268,9 +280,11 @@ def test_the_cli_choices_are_the_library_lists() -> None:
     from agents.action_levels import ACTION_LEVELS
     from agents.algorithms import ALGORITHMS
     from agents.train import ENV_IDS
-    from eddy_cli.agents_commands import ACTION_CHOICES, ALGO_CHOICES, ENV_CHOICES
+    from eddy_cli.agents_commands import ACTION_CHOICES, ALGO_CHOICES, ENV_CHOICES, EVAL_ALSO_CHOICES
+    from eddy_gym.randomization import RANDOMIZATION_LEVELS
 
     assert ALGO_CHOICES == tuple(ALGORITHMS) and ACTION_CHOICES == ACTION_LEVELS and ENV_CHOICES == ENV_IDS
+    assert EVAL_ALSO_CHOICES == ("none", *RANDOMIZATION_LEVELS)
 
 
 def test_bad_hyperparameters_and_wrapper_arguments_are_value_errors(tmp_path: Path) -> None:
@@ -280,3 +294,27 @@ def test_bad_hyperparameters_and_wrapper_arguments_are_value_errors(tmp_path: Pa
     with pytest.raises(ValueError, match="the residual level does not take"):
         train("ppo", action="residual", timesteps=64, out=tmp_path / "b", progress=False, log=lambda _: None,
               overrides=[*TINY, "env_wrapper=[{agents.action_levels.ResidualAction: {gain: 2}}]"])  # fmt: skip
+
+
+def test_validating_on_more_conditions_selects_on_all_of_them(tmp_path: Path) -> None:
+    import csv
+
+    import yaml
+
+    meta = train(
+        "ppo", action="residual", timesteps=512, seed=1, out=tmp_path, overrides=TINY, eval_every=256,
+        eval_trials=1, eval_also=["none"], progress=False, log=lambda _: None,
+    )  # fmt: skip
+    rows = list(csv.DictReader((tmp_path / "evaluations.csv").open()))
+    reference = yaml.safe_load((tmp_path / "config.yml").read_text())["eval"]["reference_rmse_mm"]
+    assert set(reference) == {"wide", "none"} and reference["none"] > 0  # the paper's controller, per condition
+    for row in rows:  # the score: the mean over conditions of RMSE against the controller's
+        ratios = [float(row["rmse_mm"]) / reference["wide"], float(row["rmse_mm_none"]) / reference["none"]]
+        assert float(row["score"]) == pytest.approx(np.mean(ratios))
+    best = json.loads((tmp_path / "best.json").read_text())
+    lost = [int(r["lost"]) + int(r["lost_none"]) for r in rows]
+    chosen = min((lo, float(r["score"]), int(r["steps"])) for lo, r in zip(lost, rows))
+    assert best["selection"]["steps"] == chosen[2] and "over all validation conditions" in best["selection"]["rule"]
+    assert meta["validation"]["also"]["none"]["lost_trials"] == int(rows[-1]["lost_none"])
+    with pytest.raises(ValueError, match="eval_also 'harsh': choose among"):
+        train("ppo", action="residual", timesteps=8, out=tmp_path / "bad", eval_also=["harsh"], progress=False)

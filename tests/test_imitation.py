@@ -64,6 +64,7 @@ def test_the_imitation_warm_start_gives_a_force_agent_that_tracks_like_its_teach
     )  # fmt: skip
     warm = meta["training"]["imitation"]
     assert warm["samples"] == 16000 and warm["actor_mse_after"] < 0.05 * warm["actor_mse_before"]
+    assert warm["critic_mse_after"] < 0.5 * warm["critic_mse_before"]  # the critic learned the returns too
     rows = (tmp_path / "evaluations.csv").read_text().splitlines()
     assert rows[1].startswith("0,")  # the warm-started model is evaluated before training
     assert "imitation_steps: 16000" in (tmp_path / "config.yml").read_text()
@@ -103,3 +104,18 @@ def test_the_currents_teacher_driving_the_level_is_exactly_the_baseline() -> Non
         np.testing.assert_allclose(teacher, action, rtol=0, atol=1e-6)
         obs, *_ = plain.step(action)
         wrapped.step(teacher)
+
+
+def test_the_critic_targets_restart_at_episode_ends_and_distrust_cut_returns() -> None:
+    from agents.imitation import return_targets
+
+    r = np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0], [4.0, 1.0], [5.0, 1.0]])
+    dones = np.array([[0, 0], [1, 0], [0, 1], [0, 0], [0, 0]], bool)  # env 0 ends at 1; env 1 is truncated at 2
+    truncated = np.array([[0, 0], [0, 0], [0, 1], [0, 0], [0, 0]], bool)
+    g, keep = return_targets(r, dones, truncated, gamma=0.5, tail=2)
+    np.testing.assert_allclose(g[:, 0], [1 + 0.5 * 2, 2, 3 + 0.5 * 4 + 0.25 * 5, 4 + 0.5 * 5, 5])
+    np.testing.assert_allclose(g[:, 1], [1 + 0.5 + 0.25, 1 + 0.5, 1, 1 + 0.5, 1])
+    # env 0: its first episode terminates (complete returns); its second runs into the rollout's end
+    np.testing.assert_array_equal(keep[:, 0], [True, True, True, False, False])
+    # env 1: steps 1 and 2 lie within 2 steps of its truncation, steps 3 and 4 of the rollout's end
+    np.testing.assert_array_equal(keep[:, 1], [True, False, False, False, False])

@@ -240,3 +240,22 @@ def test_check_sweep_probes_fixed_choice_and_range_values():
     check_sweep(settings, ok, 2, 4, 0)  # nothing to refuse
     with pytest.raises(ValueError, match=r"\['clip_rangee'\]"):
         check_sweep(settings, {"gamma": {"choice": [0.9]}, "clip_rangee": {"choice": [0.1, 0.2]}}, 1, 1, 0)
+
+
+def test_a_trials_recorded_command_carries_the_warm_start_and_the_extra_validation():
+    from agents.sweep import SweepSettings, _train_command
+    from eddy_cli.main import build_parser
+
+    s = SweepSettings("ppo", "force", timesteps=300000, imitation_steps=200000, eval_also=["none"])
+    cmd = _train_command(s, 4, {}, [])
+    args = build_parser().parse_args([a if a != "DIR" else "/tmp/x" for a in cmd[cmd.index("train") :]])
+    assert args.imitate == 200000 and args.eval_also == ["none"] and args.seed == 4 and args.action == "force"
+
+
+def test_check_sweep_refuses_a_warm_start_or_validation_that_every_trial_would_refuse():
+    from agents.sweep import SweepSettings, check_sweep
+
+    with pytest.raises(ValueError, match="imitation warm start fits a PPO actor-critic: use --algo ppo, got sac"):
+        check_sweep(SweepSettings("sac", "force", imitation_steps=1000), {}, 1, 1, 0)
+    with pytest.raises(ValueError, match="repeats a validation condition"):
+        check_sweep(SweepSettings("ppo", "residual", eval_also=["wide"]), {}, 1, 1, 0)
