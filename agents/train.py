@@ -537,10 +537,11 @@ def _curve(run: Path, rows: list[dict[str, Any]], history: list[tuple[int, float
     ax1.set_ylabel("training return")
     steps = [r["steps"] for r in rows]
     ax2.plot(steps, [np.nan if r["rmse_mm"] is None else r["rmse_mm"] for r in rows], "o-", label="RMSE (mm)")
-    for key in [k for k in rows[0] if k.startswith("rmse_mm_")] if rows else []:
+    extra = [k for k in rows[0] if k.startswith("rmse_mm_")] if rows else []
+    for key in extra:  # the --eval-also conditions
         values = [np.nan if r[key] is None else r[key] for r in rows]
         ax2.plot(steps, values, "s--", label=f"RMSE, {key[len('rmse_mm_') :]} (mm)")
-    if rows and len(rows[0]) > 6:
+    if extra:
         ax2.legend(loc="upper right")
     ax2.set_ylabel("cube RMSE (mm)")
     ax3 = ax2.twinx()
