@@ -17,7 +17,7 @@ trials from the run's training seeds (never from evaluation seeds).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -43,14 +43,7 @@ class ImitationResult:
     teacher_episodes_lost: int
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "samples": self.samples,
-            "actor_mse_before": self.actor_mse_before,
-            "actor_mse_after": self.actor_mse_after,
-            "critic_mse_before": self.critic_mse_before,
-            "critic_mse_after": self.critic_mse_after,
-            "teacher_episodes_lost": self.teacher_episodes_lost,
-        }
+        return asdict(self)
 
 
 def return_targets(
