@@ -256,14 +256,22 @@ def test_a_real_sigint_is_one_line_exit_130() -> None:
     assert err.strip().splitlines() == ["eddy-gym islands: interrupted"], err
 
 
-def big_calibration(tmp_path: Path, n_coils: int = 400) -> Path:
-    """A valid calibration whose ``info`` output (one line per source) is larger than a pipe buffer."""
+def big_calibration(tmp_path: Path, n_coils: int = 500, n_sources: int = 4) -> Path:
+    """A valid calibration whose ``info`` output (one line per source, ~250 kB) is several pipe buffers.
+
+    It must be: output that fits the pipe (64 KiB by default on Linux) can be written whole
+    before the reader goes away, and the command then rightly exits 0.
+    """
     from eddy_gym.calibration import Coil, CoilSystem, DipoleSource, save_calibration
 
     angles = np.linspace(0, 2 * np.pi, n_coils, endpoint=False)
     coils = tuple(
         Coil(
-            f"Coil_{k}", (DipoleSource("Src_0", np.array([0.2 * np.cos(a), 0.2 * np.sin(a), 0.0]), np.eye(3)[2], 1e-6),)
+            f"Coil_{k}",
+            tuple(
+                DipoleSource(f"Src_{j}", np.array([0.2 * np.cos(a), 0.2 * np.sin(a), 0.01 * j]), np.eye(3)[2], 1e-6)
+                for j in range(n_sources)
+            ),
         )
         for k, a in enumerate(angles)
     )
@@ -283,7 +291,7 @@ def test_broken_pipe_is_quiet(tmp_path: Path) -> None:
     proc.stdout.close()  # as `head -1` exits
     err = proc.stderr.read().decode()
     proc.wait(timeout=60)
-    assert first.startswith(b"big: 400 coils")
+    assert first.startswith(b"big: 500 coils")
     assert "Traceback" not in err and "Exception ignored" not in err and err == "", err
     assert proc.returncode == 141
 
