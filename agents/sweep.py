@@ -14,7 +14,11 @@ final cube evaluation (validation seeds) as the trial's metric. The sweep folder
   checkpoint); ``--resume`` restores it after an interruption and runs only the unfinished trials.
 
 Score (lower is better): the RMSE in mm on the trials kept plus 100 mm per lost-trial fraction of
-one (a lost trial weighs more than any realistic RMSE difference); all lost scores 200.
+one (a lost trial weighs more than any realistic RMSE difference); all lost scores 200. With
+``--eval-also`` the score weighs every validation condition, as each trial's checkpoint choice does:
+the mean over conditions of RMSE / the paper's controller's RMSE there (a ratio, no unit) plus 100
+per lost fraction over all conditions' trials; all lost in any condition scores 200. ``lost_total``
+then counts the lost trials over all conditions (``lost`` stays the main condition's).
 """
 
 from __future__ import annotations
@@ -32,21 +36,24 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 from ray import tune
 
 from agents.algorithms import ALGORITHMS
 from agents.config import read_yaml
-from agents.train import ENV_IDS, ENV_SYSTEMS
+from agents.train import ENV_IDS, ENV_SYSTEMS, level_name
 from eddy_gym.atomic_file import write_text_atomic
 
-__all__ = ["SweepSettings", "load_search_space", "sweep", "score_of", "RESULT_FIELDS", "EXPERIMENT"]
+__all__ = [
+    "SweepSettings", "load_search_space", "sweep", "score_of", "score_over_conditions", "RESULT_FIELDS", "EXPERIMENT",
+]  # fmt: skip
 
 EXPERIMENT = "tune"
 """The Tune experiment's folder name inside the sweep folder."""
 RESULT_FIELDS = (
     "trial", "status", "seed", "steps", "selected_steps", "wall_s", "rmse_mm", "rmse_std_mm", "lost", "trials",
-    "score", "error",
+    "lost_total", "score", "error",
 )  # fmt: skip
 LOST_PENALTY_MM = 100.0
 ALL_LOST_SCORE = 200.0
@@ -64,6 +71,20 @@ def score_of(rmse_mm: float | None, lost: int, trials: int) -> float:
     if rmse_mm is None or lost >= trials:
         return ALL_LOST_SCORE
     return float(rmse_mm) + LOST_PENALTY_MM * lost / trials
+
+
+def score_over_conditions(conditions: Sequence[tuple[float | None, int, float | None]], trials: int) -> float:
+    """The sweep's metric with ``--eval-also`` (no unit, lower is better), from each validation
+    condition's (RMSE mm, lost trials, the paper's controller's RMSE mm there): the mean RMSE ratio
+    plus 100 x the lost fraction over all conditions; 200 if any condition loses every trial.
+    Where the controller has no RMSE, the ratio is taken against 1 mm (as the checkpoint choice does)."""
+    if not conditions:
+        raise ValueError("score_over_conditions needs at least one validation condition")
+    if any(rmse is None or lost >= trials for rmse, lost, _ in conditions):
+        return ALL_LOST_SCORE
+    ratio = float(np.mean([rmse / (ref or 1.0) for rmse, _, ref in conditions]))
+    lost = sum(lost for _, lost, _ in conditions)
+    return ratio + LOST_PENALTY_MM * lost / (trials * len(conditions))
 
 
 @dataclass
@@ -228,6 +249,13 @@ def _keep(run: Path, keep: Path, meta: dict[str, Any], s: SweepSettings, seed: i
         write_text_atomic(keep / "model.json", json.dumps(meta, indent=2, default=str))
     v = meta["validation"]
     rmse = v["rmse_mm"]["mean"]
+    score, lost_total = score_of(rmse, v["lost_trials"], s.eval_trials), None
+    if "also" in v:  # --eval-also: the same weighing of conditions as the checkpoint choice
+        refs = v["reference_rmse_mm"]
+        conditions = [(rmse, v["lost_trials"], refs.get(level_name(v["randomize"])))]
+        conditions += [(c["rmse_mm"], c["lost_trials"], refs.get(name)) for name, c in v["also"].items()]
+        score = score_over_conditions(conditions, s.eval_trials)
+        lost_total = sum(lost for _, lost, _ in conditions)
     metrics = {
         "seed": seed,
         "steps": meta["training"]["steps"],
@@ -238,7 +266,8 @@ def _keep(run: Path, keep: Path, meta: dict[str, Any], s: SweepSettings, seed: i
         "rmse_std_mm": v["rmse_mm"]["std"],
         "lost": v["lost_trials"],
         "trials": s.eval_trials,
-        "score": score_of(rmse, v["lost_trials"], s.eval_trials),
+        "lost_total": lost_total,
+        "score": score,
     }
     metrics = {k: (float("nan") if val is None else val) for k, val in metrics.items()}
     write_text_atomic(keep / "metrics.json", json.dumps(metrics))
@@ -494,7 +523,7 @@ def _row(
     row: dict[str, Any] = {"trial": trial_id, "status": status}
     idx = config.get("__trial_index__", config.get("seed"))
     row["seed"] = None if idx is None else seed_start + int(idx)
-    for key in ("steps", "selected_steps", "wall_s", "rmse_mm", "rmse_std_mm", "lost", "trials", "score"):
+    for key in ("steps", "selected_steps", "wall_s", "rmse_mm", "rmse_std_mm", "lost", "trials", "lost_total", "score"):
         val = metrics.get(key)
         row[key] = None if val is None or (isinstance(val, float) and math.isnan(val)) else val
     row["error"] = error
@@ -626,6 +655,7 @@ def _sweep_entry(row: dict[str, Any], searched: Sequence[str], select: str) -> d
         "config": {k: row.get(f"config.{k}") for k in searched},
         "rmse_mm": row["rmse_mm"],
         "lost": row["lost"],
+        **({"lost_total": row["lost_total"]} if row.get("lost_total") is not None else {}),
         "score": row["score"],
         "results": "results.csv",
     }

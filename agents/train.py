@@ -39,7 +39,7 @@ from eddy_gym.envs.registration import ENV_IDS as REGISTERED_IDS
 from eddy_gym.policy import EnvSpec
 from eddy_gym.randomization import RANDOMIZATION_LEVELS
 
-__all__ = ["train", "TRAIN_SEED_BASE", "VALIDATION_SEED", "TEST_SEED", "build_env", "model_metadata"]
+__all__ = ["train", "TRAIN_SEED_BASE", "VALIDATION_SEED", "TEST_SEED", "build_env", "model_metadata", "level_name"]
 
 TRAIN_SEED_BASE = 10**9
 IMITATION_TRIAL_OFFSET = 5000
@@ -128,10 +128,10 @@ def check_training_options(
     bad = [v for v in also if v is not None and v not in RANDOMIZATION_LEVELS]
     if bad:
         raise ValueError(f"eval_also {bad[0]!r}: choose among {['none', *RANDOMIZATION_LEVELS]}")
-    names = [_level_name(v) for v in also]
-    if _level_name(randomize) in names or len(set(names)) < len(names):
+    names = [level_name(v) for v in also]
+    if level_name(randomize) in names or len(set(names)) < len(names):
         raise ValueError(
-            f"eval_also {names} repeats a validation condition (the evaluations already run {_level_name(randomize)!r})"
+            f"eval_also {names} repeats a validation condition (the evaluations already run {level_name(randomize)!r})"
         )
     return also
 
@@ -230,7 +230,7 @@ def train(
     reference: dict[str, float | None] = {}
     if also:
         reference = _reference_rmse(ENV_SYSTEMS[env_id], [randomize, *also], eval_trials)
-        merged["eval"]["also"] = [_level_name(v) for v in also]
+        merged["eval"]["also"] = [level_name(v) for v in also]
         merged["eval"]["reference_rmse_mm"] = reference
     (run / "config.yml").write_text(yaml.safe_dump(merged, sort_keys=False))
     hyper = {k: _schedule(v) for k, v in cfg.hyperparams.items()}
@@ -283,10 +283,10 @@ def train(
             "lost": summary["lost_trials"],
             "trials": eval_trials,
         }
-        lost, ratios = row["lost"], [_ratio(row["rmse_mm"], reference.get(_level_name(randomize)))]
+        lost, ratios = row["lost"], [_ratio(row["rmse_mm"], reference.get(level_name(randomize)))]
         for level in also:
             extra = evaluate_model(model, meta, eval_trials, VALIDATION_SEED, level)
-            name = _level_name(level)
+            name = level_name(level)
             row[f"rmse_mm_{name}"], row[f"lost_{name}"] = extra["rmse_mm"]["mean"], extra["lost_trials"]
             lost += extra["lost_trials"]
             ratios.append(_ratio(extra["rmse_mm"]["mean"], reference[name]))
@@ -302,7 +302,7 @@ def train(
             _write_json(run / "best.json", best_meta)
         _write_rows(run / "evaluations.csv", rows)
         more = "".join(
-            f"; {_level_name(v)}: {_mm(row[f'rmse_mm_{_level_name(v)}'])} mm, lost {row[f'lost_{_level_name(v)}']}"
+            f"; {level_name(v)}: {_mm(row[f'rmse_mm_{level_name(v)}'])} mm, lost {row[f'lost_{level_name(v)}']}"
             for v in also
         )
         log(f"steps {steps}: cube RMSE {_mm(row['rmse_mm'])} mm, lost {row['lost']}/{eval_trials}{more}")
@@ -382,9 +382,9 @@ def train(
                 **(
                     {
                         "also": {
-                            _level_name(v): {
-                                "rmse_mm": rows[-1][f"rmse_mm_{_level_name(v)}"],
-                                "lost_trials": rows[-1][f"lost_{_level_name(v)}"],
+                            level_name(v): {
+                                "rmse_mm": rows[-1][f"rmse_mm_{level_name(v)}"],
+                                "lost_trials": rows[-1][f"lost_{level_name(v)}"],
                             }
                             for v in also
                         },
@@ -411,7 +411,7 @@ SELECTION_RULE_ALSO = (
 )
 
 
-def _level_name(level: Any) -> str:
+def level_name(level: Any) -> str:
     """A randomization level's name in columns and logs (``none``: the nominal plant)."""
     return "none" if level in (None, False) else "default" if level is True else str(level)
 
@@ -437,7 +437,7 @@ def _reference_rmse(system: str, levels: list[Any], trials: int) -> dict[str, fl
         finished = [t["rmse_mm"] for t in summary["trials"] if t["rmse_mm"] is not None]
         until = [t["rmse_until_lost_mm"] for t in summary["trials"] if t.get("rmse_until_lost_mm") is not None]
         known = finished or until
-        out[_level_name(level)] = float(np.mean(known)) if known else None
+        out[level_name(level)] = float(np.mean(known)) if known else None
     return out
 
 

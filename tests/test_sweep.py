@@ -259,3 +259,61 @@ def test_check_sweep_refuses_a_warm_start_or_validation_that_every_trial_would_r
         check_sweep(SweepSettings("sac", "force", imitation_steps=1000), {}, 1, 1, 0)
     with pytest.raises(ValueError, match="repeats a validation condition"):
         check_sweep(SweepSettings("ppo", "residual", eval_also=["wide"]), {}, 1, 1, 0)
+
+
+def test_score_over_conditions_weighs_every_condition_as_the_checkpoint_choice_does():
+    from agents.sweep import ALL_LOST_SCORE, score_over_conditions
+
+    # ratios 0.5 and 1.5 (mean 1.0), 1 lost of 2 x 5 trials: + 100 x 0.1
+    assert score_over_conditions([(1.0, 0, 2.0), (0.3, 1, 0.2)], 5) == pytest.approx(1.0 + 10.0)
+    # a lost trial anywhere outweighs any realistic ratio difference
+    assert score_over_conditions([(9.0, 0, 1.0), (9.0, 0, 1.0)], 5) < score_over_conditions(
+        [(0.1, 0, 1.0), (0.1, 1, 1.0)], 5
+    )
+    assert score_over_conditions([(0.2, 0, 0.2), (None, 5, 1.0)], 5) == ALL_LOST_SCORE
+    assert score_over_conditions([(0.2, 0, None)], 5) == pytest.approx(0.2)  # no reference: against 1 mm
+    with pytest.raises(ValueError, match="at least one validation condition"):
+        score_over_conditions([], 5)
+
+
+def test_a_trial_with_extra_validation_reports_the_score_over_all_conditions(tmp_path):
+    from agents.sweep import SweepSettings, _keep, score_over_conditions
+
+    def meta(also: bool) -> dict:
+        v = {"randomize": "wide", "rmse_mm": {"mean": 0.8, "std": 0.1}, "lost_trials": 1}
+        if also:
+            v["also"] = {"none": {"rmse_mm": 0.25, "lost_trials": 0}}
+            v["reference_rmse_mm"] = {"wide": 1.6, "none": 0.2}
+        return {"validation": v, "training": {"steps": 2048, "wall_s": 1.0}}
+
+    s = SweepSettings("ppo", "residual", eval_trials=5, eval_also=["none"])
+    m = _keep(tmp_path / "run", tmp_path / "keep", meta(True), s, 3, 2.0)
+    assert m["score"] == pytest.approx(score_over_conditions([(0.8, 1, 1.6), (0.25, 0, 0.2)], 5))
+    assert m["score"] == pytest.approx((0.5 + 1.25) / 2 + 100 * 1 / 10)
+    assert m["lost"] == 1 and m["lost_total"] == 1
+    assert json.loads((tmp_path / "keep" / "metrics.json").read_text())["score"] == m["score"]
+    plain = _keep(tmp_path / "run", tmp_path / "keep2", meta(False), SweepSettings("ppo", "residual"), 3, 2.0)
+    assert plain["score"] == pytest.approx(score_of(0.8, 1, 5)) and plain["lost_total"] != plain["lost_total"]  # NaN
+
+
+def test_a_sweep_with_extra_validation_ranks_by_every_condition(tmp_path):
+    from agents.sweep import score_over_conditions
+
+    out = tmp_path / "sweep"
+    res = _run(_cli("--seeds", "1", "--out", str(out), "--select", "best", "--eval-every", "1024",
+                    "--eval-also", "none", *SMALL))  # fmt: skip
+    assert res.returncode == 0, res.stdout + res.stderr
+    (row,) = _rows(out)
+    meta = json.loads((out / "ppo-residual-5coil-best.json").read_text())
+    v = meta["validation"]
+    refs = v["reference_rmse_mm"]
+    assert set(refs) == {"wide", "none"} and set(v["also"]) == {"none"}
+    conditions = [(v["rmse_mm"]["mean"], v["lost_trials"], refs["wide"])]
+    conditions.append((v["also"]["none"]["rmse_mm"], v["also"]["none"]["lost_trials"], refs["none"]))
+    assert float(row["score"]) == pytest.approx(score_over_conditions(conditions, 1))
+    assert int(row["lost_total"]) == v["lost_trials"] + v["also"]["none"]["lost_trials"]
+    assert meta["sweep"]["score"] == pytest.approx(float(row["score"]))
+    assert meta["sweep"]["lost_total"] == int(row["lost_total"])
+    # the kept evaluation is the one train's rule over both conditions chose
+    assert meta["selection"]["steps"] == int(row["selected_steps"])
+    assert "over all validation conditions" in meta["selection"]["rule"]
