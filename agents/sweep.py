@@ -4,7 +4,8 @@ Each Tune trial runs :func:`agents.train.train` once (one configuration, one see
 final cube evaluation (validation seeds) as the trial's metric. The sweep folder ``DIR`` gets:
 
 * ``results.csv``: one row per trial: trial id, status, seed, the searched values, steps, wall time,
-  cube RMSE (mm), lost trials, the score and, for a failed trial, its error;
+  cube RMSE (mm), lost trials (with ``--eval-also`` also over all conditions), the score and, for a
+  failed trial, its error;
 * ``<algo>-<action>-<system>-best.zip`` with its ``.json`` (the metadata of every eddy-gym model,
   plus a ``sweep`` entry: trial, seed, configuration): the best trial's model, loadable with
   ``--policy``;
@@ -15,10 +16,11 @@ final cube evaluation (validation seeds) as the trial's metric. The sweep folder
 
 Score (lower is better): the RMSE in mm on the trials kept plus 100 mm per lost-trial fraction of
 one (a lost trial weighs more than any realistic RMSE difference); all lost scores 200. With
-``--eval-also`` the score weighs every validation condition, as each trial's checkpoint choice does:
-the mean over conditions of RMSE / the paper's controller's RMSE there (a ratio, no unit) plus 100
-per lost fraction over all conditions' trials; all lost in any condition scores 200. ``lost_total``
-then counts the lost trials over all conditions (``lost`` stays the main condition's).
+``--eval-also`` the score has no unit and orders trials exactly as a trial's checkpoint choice does:
+the lost trials over all conditions plus R / (1 + R), R the mean over conditions of RMSE / the
+paper's controller's RMSE on the same validation seeds (so fewer lost trials first, then the lower
+R). ``lost_total`` then counts the lost trials over all conditions (``lost`` and ``rmse_mm`` stay the
+main condition's).
 """
 
 from __future__ import annotations
@@ -73,18 +75,22 @@ def score_of(rmse_mm: float | None, lost: int, trials: int) -> float:
     return float(rmse_mm) + LOST_PENALTY_MM * lost / trials
 
 
-def score_over_conditions(conditions: Sequence[tuple[float | None, int, float | None]], trials: int) -> float:
+def score_over_conditions(conditions: Sequence[tuple[float | None, int, float | None]]) -> float:
     """The sweep's metric with ``--eval-also`` (no unit, lower is better), from each validation
-    condition's (RMSE mm, lost trials, the paper's controller's RMSE mm there): the mean RMSE ratio
-    plus 100 x the lost fraction over all conditions; 200 if any condition loses every trial.
-    Where the controller has no RMSE, the ratio is taken against 1 mm (as the checkpoint choice does)."""
+    condition's (RMSE mm, lost trials, the paper's controller's RMSE mm there): the lost trials over
+    all conditions plus R / (1 + R), R the mean over conditions of RMSE / the controller's RMSE.
+
+    The second term lies in [0, 1), so the order is exactly a trial's checkpoint choice: fewer lost
+    trials first, then the lower mean ratio. A condition without an RMSE (every trial lost) makes R
+    infinite (the term 1); where the controller has no RMSE, the ratio is taken against 1 mm.
+    """
     if not conditions:
         raise ValueError("score_over_conditions needs at least one validation condition")
-    if any(rmse is None or lost >= trials for rmse, lost, _ in conditions):
-        return ALL_LOST_SCORE
+    lost = sum(int(n) for _, n, _ in conditions)
+    if any(rmse is None or not math.isfinite(rmse) for rmse, _, _ in conditions):
+        return float(lost) + 1.0
     ratio = float(np.mean([rmse / (ref or 1.0) for rmse, _, ref in conditions]))
-    lost = sum(lost for _, lost, _ in conditions)
-    return ratio + LOST_PENALTY_MM * lost / (trials * len(conditions))
+    return float(lost) + ratio / (1.0 + ratio)
 
 
 @dataclass
@@ -254,7 +260,7 @@ def _keep(run: Path, keep: Path, meta: dict[str, Any], s: SweepSettings, seed: i
         refs = v["reference_rmse_mm"]
         conditions = [(rmse, v["lost_trials"], refs.get(level_name(v["randomize"])))]
         conditions += [(c["rmse_mm"], c["lost_trials"], refs.get(name)) for name, c in v["also"].items()]
-        score = score_over_conditions(conditions, s.eval_trials)
+        score = score_over_conditions(conditions)
         lost_total = sum(lost for _, lost, _ in conditions)
     metrics = {
         "seed": seed,
@@ -275,16 +281,12 @@ def _keep(run: Path, keep: Path, meta: dict[str, Any], s: SweepSettings, seed: i
 
 
 def _best_of_run(run: Path, final: dict[str, Any]) -> dict[str, Any]:
-    """The metadata of a run's best periodic evaluation: its selection, the run's training record."""
+    """The metadata of a run's best periodic evaluation: train() completed ``best.json`` with the chosen
+    evaluation's validation in every condition; the run's training record is the final one."""
     best = json.loads((run / "best.json").read_text())
-    if "selection" in best:  # train() completed it: the chosen evaluation's validation, every condition
-        return {**final, **best, "training": final["training"]}
-    sel = best["selected_at"]
-    with (run / "evaluations.csv").open() as fh:
-        row = next(r for r in csv.DictReader(fh) if int(r["steps"]) == int(sel["steps"]))
-    std = float(row["rmse_std_mm"]) if row["rmse_std_mm"] not in ("", "None") else None
-    validation = {**final["validation"], "rmse_mm": {"mean": sel["rmse_mm"], "std": std}, "lost_trials": sel["lost"]}
-    return {**final, **best, "training": final["training"], "validation": validation}
+    if "selection" not in best:
+        raise ValueError(f"{run / 'best.json'} has no selection block: train() did not complete it")
+    return {**final, **best, "training": final["training"]}
 
 
 def _train_command(s: SweepSettings, seed: int, config: dict[str, Any], searched: Sequence[str]) -> list[str]:

@@ -68,6 +68,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(
         f"best: trial {best['trial']} (seed {best['seed']}), cube RMSE {_fmt(best['rmse_mm'])} mm, "
         f"lost {best['lost']}/{best['trials']}"
+        + ("" if best.get("lost_total") is None else f" ({best['lost_total']} over all validation conditions)")
+        + f", score {best['score']:.4g}"
     )
     if unfinished:
         print(f"interrupted: finish the sweep with eddy-gym sweep --resume --out {args.out}")

@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("ray.tune", reason="sweeps need the 'distributed' extra")
@@ -261,42 +262,89 @@ def test_check_sweep_refuses_a_warm_start_or_validation_that_every_trial_would_r
         check_sweep(SweepSettings("ppo", "residual", eval_also=["wide"]), {}, 1, 1, 0)
 
 
-def test_score_over_conditions_weighs_every_condition_as_the_checkpoint_choice_does():
-    from agents.sweep import ALL_LOST_SCORE, score_over_conditions
+def test_score_over_conditions_orders_trials_as_the_checkpoint_choice_does():
+    from agents.sweep import score_over_conditions
 
-    # ratios 0.5 and 1.5 (mean 1.0), 1 lost of 2 x 5 trials: + 100 x 0.1
-    assert score_over_conditions([(1.0, 0, 2.0), (0.3, 1, 0.2)], 5) == pytest.approx(1.0 + 10.0)
-    # a lost trial anywhere outweighs any realistic ratio difference
-    assert score_over_conditions([(9.0, 0, 1.0), (9.0, 0, 1.0)], 5) < score_over_conditions(
-        [(0.1, 0, 1.0), (0.1, 1, 1.0)], 5
+    # lost trials plus R / (1 + R): ratios 0.5 and 1.5 (R = 1), 1 lost
+    assert score_over_conditions([(1.0, 0, 2.0), (0.3, 1, 0.2)]) == pytest.approx(1 + 0.5)
+    # fewer lost trials always rank first, whatever the RMSE: (lost total, R) in train's order
+    cases = [
+        [(0.9, 1, 1.6), (0.2, 0, 0.2)],  # 1 lost, R ~0.78
+        [(0.9, 0, 1.6), (2.2, 0, 0.2)],  # 0 lost, R ~5.8
+        [(0.8, 0, 1.6), (None, 5, 0.2)],  # a condition lost whole: 5 lost, R infinite
+        [(3.0, 3, 1.6), (0.3, 3, 0.2)],  # 6 lost, R 1.69
+        [(0.9, 0, 1.6), (0.25, 0, 0.2)],  # 0 lost, R ~0.91
+    ]
+    order = sorted(range(len(cases)), key=lambda k: score_over_conditions(cases[k]))
+    train_order = sorted(
+        range(len(cases)),
+        key=lambda k: (
+            sum(n for _, n, _ in cases[k]),
+            float("inf") if any(r is None for r, _, _ in cases[k]) else np.mean([r / f for r, _, f in cases[k]]),
+        ),
     )
-    assert score_over_conditions([(0.2, 0, 0.2), (None, 5, 1.0)], 5) == ALL_LOST_SCORE
-    assert score_over_conditions([(0.2, 0, None)], 5) == pytest.approx(0.2)  # no reference: against 1 mm
+    assert order == train_order == [4, 1, 0, 2, 3]
+    assert score_over_conditions([(0.2, 0, None)]) == pytest.approx(0.2 / 1.2)  # no reference: against 1 mm
     with pytest.raises(ValueError, match="at least one validation condition"):
-        score_over_conditions([], 5)
+        score_over_conditions([])
 
 
 def test_a_trial_with_extra_validation_reports_the_score_over_all_conditions(tmp_path):
     from agents.sweep import SweepSettings, _keep, score_over_conditions
 
-    def meta(also: bool) -> dict:
-        v = {"randomize": "wide", "rmse_mm": {"mean": 0.8, "std": 0.1}, "lost_trials": 1}
+    def meta(randomize, also: bool) -> dict:
+        v = {"randomize": randomize, "rmse_mm": {"mean": 0.8, "std": 0.1}, "lost_trials": 1}
         if also:
-            v["also"] = {"none": {"rmse_mm": 0.25, "lost_trials": 0}}
-            v["reference_rmse_mm"] = {"wide": 1.6, "none": 0.2}
+            v["also"] = {"wide": {"rmse_mm": 1.2, "lost_trials": 2}}
+            v["reference_rmse_mm"] = {"none": 0.2, "wide": 1.6}
         return {"validation": v, "training": {"steps": 2048, "wall_s": 1.0}}
 
-    s = SweepSettings("ppo", "residual", eval_trials=5, eval_also=["none"])
-    m = _keep(tmp_path / "run", tmp_path / "keep", meta(True), s, 3, 2.0)
-    assert m["score"] == pytest.approx(score_over_conditions([(0.8, 1, 1.6), (0.25, 0, 0.2)], 5))
-    assert m["score"] == pytest.approx((0.5 + 1.25) / 2 + 100 * 1 / 10)
-    assert m["lost"] == 1 and m["lost_total"] == 1
+    s = SweepSettings("ppo", "force", eval_trials=5, eval_also=["wide"])
+    m = _keep(tmp_path / "run", tmp_path / "keep", meta(None, True), s, 3, 2.0)  # main: the nominal plant
+    assert m["score"] == pytest.approx(score_over_conditions([(0.8, 1, 0.2), (1.2, 2, 1.6)]))
+    ratio = (0.8 / 0.2 + 1.2 / 1.6) / 2
+    assert m["score"] == pytest.approx(3 + ratio / (1 + ratio))
+    assert m["lost"] == 1 and m["lost_total"] == 3
     assert json.loads((tmp_path / "keep" / "metrics.json").read_text())["score"] == m["score"]
-    plain = _keep(tmp_path / "run", tmp_path / "keep2", meta(False), SweepSettings("ppo", "residual"), 3, 2.0)
+    plain = _keep(tmp_path / "run", tmp_path / "keep2", meta("wide", False), SweepSettings("ppo", "residual"), 3, 2.0)
     assert plain["score"] == pytest.approx(score_of(0.8, 1, 5)) and plain["lost_total"] != plain["lost_total"]  # NaN
 
 
-def test_a_sweep_with_extra_validation_ranks_by_every_condition(tmp_path):
+def test_select_best_scores_the_chosen_evaluation_in_every_condition(tmp_path):
+    """--select best with --eval-also: the extra conditions scored are the chosen checkpoint's, not the final one's."""
+    from agents.sweep import SweepSettings, _keep, score_over_conditions
+
+    run = tmp_path / "run"
+    run.mkdir()
+    refs = {"wide": 1.6, "none": 0.2}
+    final = {
+        "training": {"steps": 4096, "wall_s": 1.0},
+        "validation": {
+            "randomize": "wide", "rmse_mm": {"mean": 1.0, "std": 0.1}, "lost_trials": 2,
+            "also": {"none": {"rmse_mm": 0.5, "lost_trials": 1}}, "reference_rmse_mm": refs,
+        },
+    }  # fmt: skip
+    chosen = {
+        "rmse_mm": {"mean": 0.9, "std": 0.05},
+        "lost_trials": 0,
+        "also": {"none": {"rmse_mm": 0.21, "lost_trials": 0}},
+    }
+    best = {"selected_at": {"steps": 2048, "rmse_mm": 0.9, "lost": 0}, "selection": {"steps": 2048},
+            "validation": {**final["validation"], **chosen}}  # fmt: skip
+    (run / "best.json").write_text(json.dumps(best))
+    (run / "best.zip").write_bytes(b"model")
+    s = SweepSettings("ppo", "residual", eval_trials=5, eval_also=["none"], select="best")
+    m = _keep(run, tmp_path / "keep", final, s, 0, 2.0)
+    assert m["selected_steps"] == 2048 and m["lost_total"] == 0
+    assert m["score"] == pytest.approx(score_over_conditions([(0.9, 0, 1.6), (0.21, 0, 0.2)]))
+    assert json.loads((tmp_path / "keep" / "model.json").read_text())["validation"]["also"]["none"]["rmse_mm"] == 0.21
+    del best["selection"]
+    (run / "best.json").write_text(json.dumps(best))
+    with pytest.raises(ValueError, match="has no selection block"):
+        _keep(run, tmp_path / "keep3", final, s, 0, 2.0)
+
+
+def test_a_sweep_with_extra_validation_scores_every_condition(tmp_path):
     from agents.sweep import score_over_conditions
 
     out = tmp_path / "sweep"
@@ -310,10 +358,11 @@ def test_a_sweep_with_extra_validation_ranks_by_every_condition(tmp_path):
     assert set(refs) == {"wide", "none"} and set(v["also"]) == {"none"}
     conditions = [(v["rmse_mm"]["mean"], v["lost_trials"], refs["wide"])]
     conditions.append((v["also"]["none"]["rmse_mm"], v["also"]["none"]["lost_trials"], refs["none"]))
-    assert float(row["score"]) == pytest.approx(score_over_conditions(conditions, 1))
+    assert float(row["score"]) == pytest.approx(score_over_conditions(conditions))
     assert int(row["lost_total"]) == v["lost_trials"] + v["also"]["none"]["lost_trials"]
     assert meta["sweep"]["score"] == pytest.approx(float(row["score"]))
     assert meta["sweep"]["lost_total"] == int(row["lost_total"])
+    assert f"({row['lost_total']} over all validation conditions), score {float(row['score']):.4g}" in res.stdout
     # the kept evaluation is the one train's rule over both conditions chose
     assert meta["selection"]["steps"] == int(row["selected_steps"])
     assert "over all validation conditions" in meta["selection"]["rule"]
