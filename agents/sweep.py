@@ -44,7 +44,7 @@ from ray import tune
 
 from agents.algorithms import ALGORITHMS
 from agents.config import read_yaml
-from agents.train import ENV_IDS, ENV_SYSTEMS, level_name
+from agents.train import ENV_IDS, ENV_SYSTEMS, level_name, rmse_ratio
 from eddy_gym.atomic_file import write_text_atomic
 
 __all__ = [
@@ -87,10 +87,8 @@ def score_over_conditions(conditions: Sequence[tuple[float | None, int, float | 
     if not conditions:
         raise ValueError("score_over_conditions needs at least one validation condition")
     lost = sum(int(n) for _, n, _ in conditions)
-    if any(rmse is None or not math.isfinite(rmse) for rmse, _, _ in conditions):
-        return float(lost) + 1.0
-    ratio = float(np.mean([rmse / (ref or 1.0) for rmse, _, ref in conditions]))
-    return float(lost) + ratio / (1.0 + ratio)
+    ratio = float(np.mean([rmse_ratio(rmse, ref) for rmse, _, ref in conditions]))  # train's own ratio
+    return float(lost) + (ratio / (1.0 + ratio) if math.isfinite(ratio) else 1.0)
 
 
 @dataclass

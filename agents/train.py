@@ -39,7 +39,16 @@ from eddy_gym.envs.registration import ENV_IDS as REGISTERED_IDS
 from eddy_gym.policy import EnvSpec
 from eddy_gym.randomization import RANDOMIZATION_LEVELS
 
-__all__ = ["train", "TRAIN_SEED_BASE", "VALIDATION_SEED", "TEST_SEED", "build_env", "model_metadata", "level_name"]
+__all__ = [
+    "train",
+    "TRAIN_SEED_BASE",
+    "VALIDATION_SEED",
+    "TEST_SEED",
+    "build_env",
+    "model_metadata",
+    "level_name",
+    "rmse_ratio",
+]
 
 TRAIN_SEED_BASE = 10**9
 IMITATION_TRIAL_OFFSET = 5000
@@ -283,13 +292,13 @@ def train(
             "lost": summary["lost_trials"],
             "trials": eval_trials,
         }
-        lost, ratios = row["lost"], [_ratio(row["rmse_mm"], reference.get(level_name(randomize)))]
+        lost, ratios = row["lost"], [rmse_ratio(row["rmse_mm"], reference.get(level_name(randomize)))]
         for level in also:
             extra = evaluate_model(model, meta, eval_trials, VALIDATION_SEED, level)
             name = level_name(level)
             row[f"rmse_mm_{name}"], row[f"lost_{name}"] = extra["rmse_mm"]["mean"], extra["lost_trials"]
             lost += extra["lost_trials"]
-            ratios.append(_ratio(extra["rmse_mm"]["mean"], reference[name]))
+            ratios.append(rmse_ratio(extra["rmse_mm"]["mean"], reference[name]))
         if also:
             row["score"] = float(np.mean(ratios))
         rows.append(row)
@@ -416,7 +425,7 @@ def level_name(level: Any) -> str:
     return "none" if level in (None, False) else "default" if level is True else str(level)
 
 
-def _ratio(rmse: float | None, reference: float | None) -> float:
+def rmse_ratio(rmse: float | None, reference: float | None) -> float:
     """RMSE relative to the reference (mm / mm); against 1 mm where the reference has none."""
     return float("inf") if rmse is None else rmse / (reference or 1.0)
 
