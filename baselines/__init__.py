@@ -10,7 +10,7 @@ from baselines.islands import Island, stable_islands
 from baselines.nominal import NominalModel
 from baselines.pid import PID, design_gains
 from baselines.planner import CurrentPlan, plan_open_loop
-from baselines.policies import OBSERVERS, STRATEGIES, OpenLoopPolicy, PidSqpPolicy
+from baselines.policies import OBSERVERS, STARTS, STRATEGIES, OpenLoopPolicy, PidSqpPolicy
 from baselines.scale_ekf import ScaleEKF
 
 __all__ = [
@@ -24,6 +24,7 @@ __all__ = [
     "OpenLoopPolicy",
     "PID",
     "PidSqpPolicy",
+    "STARTS",
     "STRATEGIES",
     "ScaleEKF",
     "design_gains",

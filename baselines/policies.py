@@ -44,10 +44,14 @@ from eddy_gym.observation import ObservationLayout
 from eddy_gym.policy import EnvSpec, currents_to_actions
 from eddy_gym.trajectories import TRAJECTORIES, Trajectory, make_trajectory
 
-__all__ = ["PidSqpPolicy", "PidSqpController", "OpenLoopPolicy", "STRATEGIES", "OBSERVERS", "BatchedPolicy"]
+__all__ = ["PidSqpPolicy", "PidSqpController", "OpenLoopPolicy", "STRATEGIES", "OBSERVERS", "STARTS", "BatchedPolicy"]
 
 STRATEGIES = ("min-delta", "min-power", "reference")
 OBSERVERS = ("paper", "force-scale")
+STARTS = ("island", "zero")
+"""Where the allocation starts an episode (min-delta, min-power): the stiffest open-loop stable island
+at the start point (the paper's), or zero currents (min-delta then carries on from the solution
+closest to zero, a low-power island)."""
 MAX_REJECTIONS = {"paper": PAPER_MAX_REJECTIONS, "force-scale": SCALE_MAX_REJECTIONS}
 """Consecutive gated-out frames after which each observer accepts the next one (re-acquisition)."""
 
@@ -267,6 +271,11 @@ class PidSqpPolicy(BatchedPolicy):
         force divided by s: :mod:`baselines.scale_ekf`)
     :param scale_noise: the force-scale observer's random-walk density q_s (1/s)
     :param scale_std: its prior standard deviation of s (s starts at 1)
+    :param start: the currents an episode starts from (``min-delta`` and ``min-power``):
+        ``"island"`` (the stiffest open-loop stable island at the start point, the paper's choice and
+        the default) or ``"zero"`` (the first allocation then finds the currents closest to zero,
+        which min-delta keeps following; on the nominal 5-coil cube it tracks ~11% better at under half
+        the power: docs/baselines.md). The ``reference`` strategy starts from its plan.
     :param max_rejections: consecutive gated-out frames before the filter accepts the next one
         (default: 5 for ``paper``, 10 for ``force-scale``, which rides out longer outlier bursts:
         a re-acquisition is a step in the estimate that the loop turns into a force step)
@@ -288,6 +297,7 @@ class PidSqpPolicy(BatchedPolicy):
         scale_noise: float = DEFAULT_SCALE_NOISE,
         scale_std: float = DEFAULT_SCALE_STD,
         max_rejections: int | None = None,
+        start: str = "island",
     ) -> None:
         system = load_system(system)
         super().__init__(system, control_hz)
@@ -295,8 +305,15 @@ class PidSqpPolicy(BatchedPolicy):
             raise ValueError(f"unknown strategy {strategy!r}; choose one of {list(STRATEGIES)}")
         if observer not in OBSERVERS:
             raise ValueError(f"unknown observer {observer!r}; choose one of {list(OBSERVERS)}")
+        if start not in STARTS:
+            raise ValueError(f"unknown start {start!r}; choose one of {list(STARTS)}")
+        if start != "island" and strategy == "reference":
+            raise ValueError(
+                f"start={start!r} is for min-delta and min-power: the 'reference' strategy starts from its plan"
+            )
         self.strategy = strategy
         self.observer = observer
+        self.start = start
         for name, value, low in (("scale_noise", scale_noise, ">= 0"), ("scale_std", scale_std, "> 0")):
             ok = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
             if not (ok and np.isfinite(value) and (value >= 0 if low == ">= 0" else value > 0)):
@@ -323,7 +340,7 @@ class PidSqpPolicy(BatchedPolicy):
             self.plan = plan_open_loop(
                 system, self.trajectory, self.model.alpha, self.model.weight, plan_margin, convention=force_convention
             )
-        elif self.trajectory is not None:
+        elif self.trajectory is not None and start == "island":
             self.initial_currents(self.trajectory.start)
         self.compiled = bool(compiled)
         self._rows: NDArray[np.void] | None = None
@@ -521,9 +538,12 @@ class PidSqpPolicy(BatchedPolicy):
         return self._rows["n_rejected"].copy()
 
     def initial_currents(self, position: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Currents at the episode start: the plan's first (reference) or the stiffest island at ``position``."""
+        """Currents (A) at the episode start: the plan's first (reference), zero (``start="zero"``) or the
+        stiffest island at ``position`` (m)."""
         if self.plan is not None:
             return self.plan.at(0.0)
+        if self.start == "zero":
+            return self.zeros.copy()
         key = tuple(np.round(np.asarray(position) * 1e4).astype(int).tolist())  # 0.1 mm grid
         if key not in self._islands:
             islands = stable_islands(

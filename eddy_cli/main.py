@@ -34,6 +34,7 @@ __all__ = ["main", "build_parser"]
 # or the compiled kernels; tests check they equal baselines.STRATEGIES and RANDOMIZATION_LEVELS.
 STRATEGY_CHOICES = ("min-delta", "min-power", "reference")
 OBSERVER_CHOICES = ("paper", "force-scale")
+START_CHOICES = ("island", "zero")
 RANDOMIZE_CHOICES = ("default", "wide")
 
 
@@ -285,7 +286,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     _compile_notice()
     try:
-        policy = resolve_policy(args.policy, system, args.strategy, args.trajectory, args.observer)
+        policy = resolve_policy(args.policy, system, args.strategy, args.trajectory, args.observer, args.start)
         spec = EnvSpec.from_parts(system.name, ObservationLayout.of(system), CONTROL_HZ)
         check_spec(policy, spec, f"--policy {args.policy}")
     except ValueError as exc:
@@ -298,6 +299,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     config = {"seed": args.seed, "trials": args.trials, "env_kwargs": {k: repr(v) for k, v in env_kwargs.items()}}
     if args.policy == "pid-sqp":
         config["observer"] = args.observer  # as the finished summary records it (eddy_gym.evaluation)
+        config["start"] = args.start
     folder.start(Evaluation(args.system, args.trajectory, args.policy, strategy, [], config))
     try:
         with _stop_on_signals() as stop:
@@ -435,6 +437,13 @@ def build_parser() -> argparse.ArgumentParser:
         default="paper",
         choices=OBSERVER_CHOICES,
         help="pid-sqp's observer: the paper's EKF, or force-scale (also estimates the force gain)",
+    )
+    p.add_argument(
+        "--start",
+        default="island",
+        choices=START_CHOICES,
+        help="pid-sqp's currents at an episode start (min-delta, min-power): the stiffest stable island "
+        "(the paper's), or zero (the allocation closest to zero, a low-power island)",
     )
     p.add_argument("--trajectory", default="cube", choices=sorted(TRAJECTORIES), help="reference trajectory")
     p.add_argument("--trials", type=int, default=5, help="number of trials (seeds SEED, SEED+1, ...)")

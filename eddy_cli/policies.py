@@ -18,12 +18,18 @@ POLICY_NAMES = ("pid-sqp", "open-loop")
 
 
 def resolve_policy(
-    name: str, system: Any, strategy: str = "min-delta", trajectory: str = "cube", observer: str = "paper"
+    name: str,
+    system: Any,
+    strategy: str = "min-delta",
+    trajectory: str = "cube",
+    observer: str = "paper",
+    start: str = "island",
 ) -> Any:
     """A policy with ``predict()`` for a name or a model file.
 
     :param observer: the pid-sqp policy's observer (``paper`` or ``force-scale``)
-    :raises ValueError: unknown name, strategy or observer, an observer for another policy,
+    :param start: the pid-sqp policy's currents at an episode start (``island`` or ``zero``)
+    :raises ValueError: unknown name, strategy, observer or start, either for another policy,
         a missing or unsupported model file
     """
     if observer not in OBSERVERS:
@@ -31,9 +37,11 @@ def resolve_policy(
     if name == "pid-sqp":
         if strategy not in STRATEGIES:
             raise ValueError(f"unknown strategy {strategy!r}; choose one of {list(STRATEGIES)}")
-        return PidSqpPolicy(system, strategy=strategy, trajectory=trajectory, observer=observer)
+        return PidSqpPolicy(system, strategy=strategy, trajectory=trajectory, observer=observer, start=start)
     if observer != "paper":
         raise ValueError(f"--observer {observer} applies to the pid-sqp policy only, not to {name!r}")
+    if start != "island":
+        raise ValueError(f"--start {start} applies to the pid-sqp policy only, not to {name!r}")
     if name == "open-loop":
         return OpenLoopPolicy(system, trajectory=trajectory)
     path = Path(name)

@@ -366,6 +366,8 @@ def evaluate(
     }
     if isinstance(getattr(pol, "observer", None), str):
         config["observer"] = pol.observer  # the pid-sqp policy's observer (paper or force-scale)
+    if isinstance(getattr(pol, "start", None), str):
+        config["start"] = pol.start  # the pid-sqp policy's start currents (island or zero)
     return Evaluation(
         str(label), trajectory, policy_name, strategy, results, config, complete=len(results) == len(seeds)
     )

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eddy_cli.main import OBSERVER_CHOICES, RANDOMIZE_CHOICES, STRATEGY_CHOICES, main
+from eddy_cli.main import OBSERVER_CHOICES, RANDOMIZE_CHOICES, START_CHOICES, STRATEGY_CHOICES, main
 
 FAST = ["--trajectory", "hold", "--no-progress", "--no-figures"]
 
@@ -30,11 +30,11 @@ def _cli(*argv: str, cwd: Path | None = None) -> subprocess.Popen:
 
 
 def test_the_cli_choices_are_the_library_ones() -> None:
-    from baselines import OBSERVERS, STRATEGIES
+    from baselines import OBSERVERS, STARTS, STRATEGIES
     from eddy_gym.randomization import RANDOMIZATION_LEVELS
 
     assert STRATEGY_CHOICES == STRATEGIES and RANDOMIZE_CHOICES == RANDOMIZATION_LEVELS
-    assert OBSERVER_CHOICES == OBSERVERS
+    assert OBSERVER_CHOICES == OBSERVERS and START_CHOICES == STARTS
 
 
 @pytest.mark.parametrize(("signum", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
@@ -185,6 +185,25 @@ def test_the_compiled_baseline_reports_diagnostics_not_objects() -> None:
     with pytest.raises(RuntimeError, match="compiled=False"):
         _ = policy.controller
     assert PidSqpPolicy("5coil", compiled=False).compiled is False
+
+
+def test_the_start_option(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    runs = {}
+    for start in ("island", "zero"):
+        out = tmp_path / start
+        assert main(["evaluate", "--trials", "1", "--start", start, "--out", str(out), *FAST]) == 0
+        runs[start] = json.loads((out / "summary.json").read_text())
+        assert runs[start]["config"]["start"] == start
+    # the zero start runs other currents: a different trial, not the same one relabelled
+    assert runs["zero"]["trials"][0]["mean_power_A2"] < 0.5 * runs["island"]["trials"][0]["mean_power_A2"]
+    capsys.readouterr()
+    bad = ["evaluate", "--policy", "open-loop", "--start", "zero", "--out", str(tmp_path / "x"), *FAST]
+    assert main(bad) == 2
+    err = capsys.readouterr().err
+    assert "--start zero applies to the pid-sqp policy only" in err and len(err.strip().splitlines()) == 1
+    bad = ["evaluate", "--strategy", "reference", "--start", "zero", "--out", str(tmp_path / "y"), *FAST]
+    assert main(bad) == 2
+    assert "the 'reference' strategy starts from its plan" in capsys.readouterr().err
 
 
 def test_the_observer_option(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -10,15 +10,18 @@ from baselines import PidSqpPolicy
 from eddy_gym.sensors import CameraNoise
 
 
-@pytest.mark.parametrize("strategy", ["min-delta", "min-power", "reference"])
-def test_compiled_and_per_row_controllers_act_alike(strategy: str) -> None:
+@pytest.mark.parametrize(
+    ("strategy", "start"),
+    [("min-delta", "island"), ("min-power", "island"), ("reference", "island"), ("min-delta", "zero")],
+)
+def test_compiled_and_per_row_controllers_act_alike(strategy: str, start: str) -> None:
     n = 3
     vec = gym.make_vec(
         "EddySphere-5coil-v0", num_envs=n, vectorization_mode="vector_entry_point", trajectory="hold",
         trajectory_kwargs={"duration": 14.0}, randomize=True, camera_noise=CameraNoise(outlier=0.03, dropout=0.05),
     )  # fmt: skip
-    fast = PidSqpPolicy("5coil", strategy, trajectory="hold")
-    slow = PidSqpPolicy("5coil", strategy, trajectory="hold", compiled=False)
+    fast = PidSqpPolicy("5coil", strategy, trajectory="hold", start=start)
+    slow = PidSqpPolicy("5coil", strategy, trajectory="hold", compiled=False, start=start)
     assert fast.compiled and not slow.compiled
     obs, _ = vec.reset(seed=20)
     start = np.ones(n, bool)
@@ -98,3 +101,21 @@ def test_the_compiled_allocator_alone_matches_the_force_allocator() -> None:
         expected = allocator.solve(positions[k], forces[k], reference=start[k], initial=start[k])
         assert ok[k] == expected.success
         np.testing.assert_allclose(currents[k], expected.currents, rtol=1e-9, atol=1e-9)
+
+
+def test_the_start_currents_option() -> None:
+    here = np.array([0.0, 0.0, 0.025])
+    island = PidSqpPolicy("5coil", trajectory="hold").initial_currents(here)
+    zero = PidSqpPolicy("5coil", trajectory="hold", start="zero")
+    np.testing.assert_array_equal(zero.initial_currents(here), np.zeros(5))
+    assert np.sum(island**2) > 1e4  # the stiffest island sits near the current limits (A^2)
+    # from zero, the first allocation finds a hover solution of far less power
+    env = gym.make("EddySphere-5coil-v0", trajectory="hold")
+    obs, _ = env.reset(seed=3)
+    a, _ = zero.predict(obs, episode_start=True)
+    first = a.astype(float) * env.unwrapped.system.current_limit
+    assert 0 < np.sum(first**2) < 0.5 * np.sum(island**2)
+    with pytest.raises(ValueError, match=r"unknown start 'stiff'; choose one of \['island', 'zero'\]"):
+        PidSqpPolicy("5coil", start="stiff")
+    with pytest.raises(ValueError, match="the 'reference' strategy starts from its plan"):
+        PidSqpPolicy("5coil", "reference", start="zero")

@@ -106,6 +106,33 @@ def test_the_currents_teacher_driving_the_level_is_exactly_the_baseline() -> Non
         wrapped.step(teacher)
 
 
+def test_the_force_teacher_driving_the_level_is_the_baseline_started_at_zero_currents() -> None:
+    """Why the force level tracks better than the shipped baseline: it starts its min-delta
+    allocation from the env's zero currents, not from the stiffest island (docs/results.md)."""
+
+    class Recorder(gym.Wrapper):  # the currents the level sends to the env
+        def step(self, action):
+            self.sent = np.asarray(action).copy()
+            return self.env.step(action)
+
+    plain = gym.make("EddySphere-5coil-v0", **HOLD)
+    inner = Recorder(gym.make("EddySphere-5coil-v0", **HOLD))
+    wrapped = ForceAction(inner)
+    policy = PidSqpPolicy("5coil", trajectory="hold", start="zero")
+    island = PidSqpPolicy("5coil", trajectory="hold")
+    obs, _ = plain.reset(seed=6)
+    wrapped.reset(seed=6)
+    apart = 0.0
+    for k in range(120):
+        action, _ = policy.predict(obs, episode_start=k == 0)
+        other, _ = island.predict(obs, episode_start=k == 0)
+        apart = max(apart, float(np.max(np.abs(other - action))))
+        wrapped.step(wrapped.level.teacher_actions()[0])
+        np.testing.assert_allclose(inner.sent, action, rtol=0, atol=1e-6, err_msg=f"update {k}")
+        obs, *_ = plain.step(action)
+    assert apart > 0.1  # the island start runs other currents: the comparison has teeth
+
+
 def test_the_critic_targets_restart_at_episode_ends_and_distrust_cut_returns() -> None:
     from agents.imitation import return_targets
 
