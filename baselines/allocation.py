@@ -9,7 +9,8 @@ computed once per solve (compiled), the constraint quadratics ``Q_k`` from it,
 and the SQP runs in :mod:`baselines.sqp_kernel`.  Starts: ``initial`` (warm
 start), then ``reference``, then a fixed set of seeded starts; if none reaches
 the force, the best-effort least-squares force within the limits (from the
-warm start, to stay continuous) is returned with ``success=False``.  Never NaN.
+warm start, to stay continuous; from the best restart if the warm start is zero currents, where the
+force has no linearisation) is returned with ``success=False``.  Never NaN.
 
 ``solver="qpsolvers:<name>"`` solves each SQP subproblem with a qpsolvers
 backend instead (the generic fallback; ~100x slower, see docs/benchmarks.md).
@@ -142,8 +143,12 @@ class ForceAllocator:
                 return self._result(x, True, total_iter, res, iref)
             if res < best_res:
                 best_x, best_res = x, res
-        # best effort from the warm start: out of reach, stay continuous rather than jump to a random start
-        x, res = least_squares_force(q, fd, self.lb, self.ub, starts[0] if starts else best_x, 60)
+        # best effort from the warm start: out of reach, stay continuous rather than jump to a random start;
+        # zero currents have no linearisation (the force is quadratic), so from there take the best restart
+        warm = starts[0] if starts and np.any(starts[0] != 0) else best_x
+        if warm is None:
+            warm = np.zeros(n)
+        x, res = least_squares_force(q, fd, self.lb, self.ub, warm, 60)
         if not np.all(np.isfinite(x)):
             x, res = np.zeros(n), float(np.linalg.norm(fd))
         return self._result(x, res <= tol, total_iter, res, iref)

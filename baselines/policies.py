@@ -50,8 +50,8 @@ STRATEGIES = ("min-delta", "min-power", "reference")
 OBSERVERS = ("paper", "force-scale")
 STARTS = ("island", "zero")
 """Where the allocation starts an episode (min-delta, min-power): the stiffest open-loop stable island
-at the start point (the paper's), or zero currents (min-delta then carries on from the solution
-closest to zero, a low-power island)."""
+at the start point (the paper's), or zero currents (the first allocation then finds a low-power
+solution, not open-loop stable at first, which min-delta carries on from)."""
 MAX_REJECTIONS = {"paper": PAPER_MAX_REJECTIONS, "force-scale": SCALE_MAX_REJECTIONS}
 """Consecutive gated-out frames after which each observer accepts the next one (re-acquisition)."""
 
@@ -255,7 +255,7 @@ class PidSqpPolicy(BatchedPolicy):
 
     :param system: coil system (the controller's nominal calibration)
     :param strategy: ``"min-delta"`` (I_r = previous currents, starting from the stiffest
-        stable island at the start point), ``"min-power"`` (I_r = 0) or ``"reference"``
+        stable island at the start point, or see ``start``), ``"min-power"`` (I_r = 0) or ``"reference"``
         (I_r = the open-loop stable current plan, made at construction)
     :param trajectory: the trajectory the policy will be run on (name or Trajectory); needed by
         ``reference`` and used to precompute the start island
@@ -273,9 +273,10 @@ class PidSqpPolicy(BatchedPolicy):
     :param scale_std: its prior standard deviation of s (s starts at 1)
     :param start: the currents an episode starts from (``min-delta`` and ``min-power``):
         ``"island"`` (the stiffest open-loop stable island at the start point, the paper's choice and
-        the default) or ``"zero"`` (the first allocation then finds the currents closest to zero,
-        which min-delta keeps following; on the nominal 5-coil cube it tracks ~11% better at under half
-        the power: docs/baselines.md). The ``reference`` strategy starts from its plan.
+        the default) or ``"zero"`` (the first allocation then finds a low-power solution from its
+        seeded restarts, which min-delta keeps following; on the nominal 5-coil cube it tracks ~11%
+        better at under half the power: docs/baselines.md). The ``reference`` strategy starts from
+        its plan.
     :param max_rejections: consecutive gated-out frames before the filter accepts the next one
         (default: 5 for ``paper``, 10 for ``force-scale``, which rides out longer outlier bursts:
         a re-acquisition is a step in the estimate that the loop turns into a force step)
@@ -309,7 +310,8 @@ class PidSqpPolicy(BatchedPolicy):
             raise ValueError(f"unknown start {start!r}; choose one of {list(STARTS)}")
         if start != "island" and strategy == "reference":
             raise ValueError(
-                f"start={start!r} is for min-delta and min-power: the 'reference' strategy starts from its plan"
+                f"start={start!r} is for min-delta and min-power: the 'reference' strategy starts from its plan; "
+                "use start='island'"
             )
         self.strategy = strategy
         self.observer = observer

@@ -443,7 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="island",
         choices=START_CHOICES,
         help="pid-sqp's currents at an episode start (min-delta, min-power): the stiffest stable island "
-        "(the paper's), or zero (the allocation closest to zero, a low-power island)",
+        "(the paper's), or zero (the first allocation then finds a low-power solution)",
     )
     p.add_argument("--trajectory", default="cube", choices=sorted(TRAJECTORIES), help="reference trajectory")
     p.add_argument("--trials", type=int, default=5, help="number of trials (seeds SEED, SEED+1, ...)")

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from baselines import OBSERVERS, STRATEGIES, OpenLoopPolicy, PidSqpPolicy
+from baselines import OBSERVERS, STARTS, STRATEGIES, OpenLoopPolicy, PidSqpPolicy
 from eddy_gym.trajectories import hold
 
 __all__ = ["resolve_policy", "start_currents", "POLICY_NAMES"]
@@ -34,6 +34,8 @@ def resolve_policy(
     """
     if observer not in OBSERVERS:
         raise ValueError(f"unknown observer {observer!r}; choose one of {list(OBSERVERS)}")
+    if start not in STARTS:
+        raise ValueError(f"unknown start {start!r}; choose one of {list(STARTS)}")
     if name == "pid-sqp":
         if strategy not in STRATEGIES:
             raise ValueError(f"unknown strategy {strategy!r}; choose one of {list(STRATEGIES)}")

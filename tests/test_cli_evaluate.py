@@ -203,7 +203,11 @@ def test_the_start_option(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     assert "--start zero applies to the pid-sqp policy only" in err and len(err.strip().splitlines()) == 1
     bad = ["evaluate", "--strategy", "reference", "--start", "zero", "--out", str(tmp_path / "y"), *FAST]
     assert main(bad) == 2
-    assert "the 'reference' strategy starts from its plan" in capsys.readouterr().err
+    assert "the 'reference' strategy starts from its plan; use start='island'" in capsys.readouterr().err
+    from eddy_cli.policies import resolve_policy
+
+    with pytest.raises(ValueError, match=r"unknown start 'bogus'; choose one of \['island', 'zero'\]"):
+        resolve_policy("open-loop", "5coil", start="bogus")
 
 
 def test_the_observer_option(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

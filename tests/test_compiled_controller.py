@@ -24,16 +24,16 @@ def test_compiled_and_per_row_controllers_act_alike(strategy: str, start: str) -
     slow = PidSqpPolicy("5coil", strategy, trajectory="hold", compiled=False, start=start)
     assert fast.compiled and not slow.compiled
     obs, _ = vec.reset(seed=20)
-    start = np.ones(n, bool)
+    starts = np.ones(n, bool)
     for k in range(300):
         if k == 150:
             fast.reset(np.array([False, True, False]))  # a restart mid-run, one row only
             slow.reset(np.array([False, True, False]))
-        a, _ = fast.predict(obs, episode_start=start)
-        b, _ = slow.predict(obs, episode_start=start)
+        a, _ = fast.predict(obs, episode_start=starts)
+        b, _ = slow.predict(obs, episode_start=starts)
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=f"update {k}")
         np.testing.assert_allclose(fast.position_estimate(), slow.position_estimate(), rtol=0, atol=1e-15)
-        start[:] = False
+        starts[:] = False
         obs, _, terminated, truncated, _ = vec.step(a)
         assert not terminated.any()
     np.testing.assert_array_equal(fast.rejected_measurements(), slow.rejected_measurements())
@@ -101,6 +101,26 @@ def test_the_compiled_allocator_alone_matches_the_force_allocator() -> None:
         expected = allocator.solve(positions[k], forces[k], reference=start[k], initial=start[k])
         assert ok[k] == expected.success
         np.testing.assert_allclose(currents[k], expected.currents, rtol=1e-9, atol=1e-9)
+
+
+def test_out_of_reach_from_zero_currents_the_best_effort_starts_from_the_best_restart() -> None:
+    """Zero currents have no linearisation (the force is quadratic in I): a best effort from there
+    would stay at zero. Both allocators then start it from their best restart instead."""
+    from baselines import ForceAllocator
+    from baselines.nominal import NominalModel
+
+    policy = PidSqpPolicy("5coil", trajectory="hold", start="zero")
+    model = NominalModel.paper(policy.system)
+    allocator = ForceAllocator(policy.system, model.alpha)
+    here = np.array([0.0, 0.0, 0.025])
+    far = model.hover_force + np.array([5e-3, 0.0, 0.0])  # 5 mN sideways: far out of reach
+    res = allocator.solve(here, far, reference=np.zeros(5), initial=np.zeros(5))
+    assert not res.success and np.max(np.abs(res.currents)) > 1.0
+    assert res.residual < 0.99 * np.linalg.norm(far)  # closer than zero currents' |F_d|
+    currents = np.zeros((1, 5))
+    ok = policy.allocate_at(here[None], far[None], currents)
+    assert not ok[0]
+    np.testing.assert_allclose(currents[0], res.currents, rtol=1e-9, atol=1e-9)
 
 
 def test_the_start_currents_option() -> None:
