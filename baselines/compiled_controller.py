@@ -213,7 +213,7 @@ def _allocate(warm, s, position, force, iref):  # pragma: no cover - compiled
         n_starts = 2
     best_res = np.inf
     have_best = False
-    best_x = warm.copy()
+    best_x = warm.copy()  # a C-contiguous array like the solves' (warm may be a record field)
     total = n_starts + s.fallback.shape[0]
     for k in range(total):
         if k >= n_starts and have_best and best_res <= tol:
@@ -228,13 +228,9 @@ def _allocate(warm, s, position, force, iref):  # pragma: no cover - compiled
         if ok:
             return x, True
         if res < best_res:
-            best_res, have_best, best_x = res, True, x.copy()
+            best_res, have_best, best_x = res, True, x  # each solve returns a new array
     # best effort from the warm start (continuity), unless it has no linearisation (zero currents)
-    from_warm = False
-    for j in range(n):
-        if warm[j] != 0.0:
-            from_warm = True
-    x, res = least_squares_force(q, fd, s.lb, s.ub, warm.copy() if from_warm else best_x, 60)
+    x, res = least_squares_force(q, fd, s.lb, s.ub, warm.copy() if np.any(warm != 0.0) else best_x, 60)
     finite = True
     for j in range(n):
         if not math.isfinite(x[j]):
