@@ -33,7 +33,7 @@ from agents.trained_policy import load_policy
 from baselines import PidSqpPolicy
 from eddy_gym.evaluation import evaluate
 
-__all__ = ["compare", "group_name", "markdown", "record", "main"]
+__all__ = ["compare", "group_name", "markdown", "record", "record_entry", "main"]
 
 
 def group_name(path: Path) -> str:
@@ -164,24 +164,33 @@ def _against(
 
 def record(path: Path, result: dict[str, Any]) -> None:
     """Add (or replace) this condition's results in a model's metadata file: ``results``, a list."""
+    mine = result["models"][path.stem]
+    record_entry(
+        path,
+        {
+            "trajectory": result["trajectory"],
+            "randomize": result["randomize"],
+            "seed": result["seeds"][0],
+            "trials": result["seeds"][1] - result["seeds"][0] + 1,
+            "rmse_mm": mine["summary"]["rmse_mm"],
+            "lost_trials": mine["summary"]["lost_trials"],
+            "rmse_per_trial": mine["rmse_per_trial"],
+            "baseline_rmse_per_trial": result["baseline"]["rmse_per_trial"],
+        },
+    )
+
+
+def record_entry(path: Path, entry: dict[str, Any]) -> None:
+    """Add ``entry`` (one condition's results: ``trajectory``, ``randomize``, optional ``plant``,
+    ``seed``, ``trials``, ``rmse_per_trial``, ...) to a model's metadata ``results``, replacing the
+    entry of the same trajectory and plant condition."""
     meta_path = path.with_suffix(".json")
     meta = json.loads(meta_path.read_text())
-    mine = result["models"][path.stem]
-    entry = {
-        "trajectory": result["trajectory"],
-        "randomize": result["randomize"],
-        "seed": result["seeds"][0],
-        "trials": result["seeds"][1] - result["seeds"][0] + 1,
-        "rmse_mm": mine["summary"]["rmse_mm"],
-        "lost_trials": mine["summary"]["lost_trials"],
-        "rmse_per_trial": mine["rmse_per_trial"],
-        "baseline_rmse_per_trial": result["baseline"]["rmse_per_trial"],
-    }
-    kept = [
-        r
-        for r in meta.get("results", [])
-        if (r["trajectory"], r["randomize"]) != (entry["trajectory"], entry["randomize"])
-    ]
+
+    def key(r: dict[str, Any]) -> tuple[Any, ...]:
+        return (r["trajectory"], r["randomize"], r.get("plant"))
+
+    kept = [r for r in meta.get("results", []) if key(r) != key(entry)]
     meta["results"] = [*kept, entry]
     meta_path.write_text(json.dumps(meta, indent=1))
 

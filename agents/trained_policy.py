@@ -57,7 +57,11 @@ class ModelFileError(ValueError):
 
 
 class Actor(Protocol):
-    """The network: normalised agent observations (N, D) -> actions (N, k) in [-1, 1]."""
+    """The network: normalised agent observations (N, D) -> actions (N, k) in [-1, 1].
+
+    An actor whose ``row_invariant`` attribute is True computes each row from that row alone and
+    is given whole batches; any other (non-recurrent) actor is called one row at a time.
+    """
 
     def __call__(self, obs: NDArray[np.float32], starts: NDArray[np.bool_]) -> NDArray[np.float32]: ...
 
@@ -190,7 +194,7 @@ class TrainedPolicy(BatchedPolicy):
 
     def _act(self, batch: NDArray[np.float64], restart: NDArray[np.bool_]) -> NDArray[np.float32]:
         agent_obs = self.normalizer(self.level.observe(batch, restart))
-        if getattr(self.actor, "recurrent", False):
+        if getattr(self.actor, "recurrent", False) or getattr(self.actor, "row_invariant", False):
             action = np.asarray(self.actor(agent_obs, restart), dtype=np.float32)
         else:
             # one row at a time: a network's output must not depend on which other trials share the

@@ -18,6 +18,7 @@ backend instead (the generic fallback; ~100x slower, see docs/benchmarks.md).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +29,7 @@ from baselines.sqp_kernel import force_quadratics, forces_of, least_squares_forc
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.fastfield import actuation_at, source_arrays
 from eddy_gym.physics import convention_factor
+from eddy_gym.small_linalg import quad_form
 
 __all__ = ["ForceAllocator", "AllocationResult", "solve_with_slsqp"]
 
@@ -124,7 +126,7 @@ class ForceAllocator:
         if iref.shape != (n,) or not np.all(np.isfinite(iref)):
             raise ValueError(f"reference must be {n} finite currents (A), got {reference!r}")
         q = self.quadratics(p)
-        tol = max(1e-9 * FORCE_SCALE, 1e-6 * float(np.linalg.norm(fd)))
+        tol = max(1e-9 * FORCE_SCALE, 1e-6 * math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2]))  # as compiled
         starts = []
         if initial is not None:
             x0 = np.asarray(initial, dtype=float)
@@ -150,12 +152,12 @@ class ForceAllocator:
             warm = np.zeros(n)
         x, res = least_squares_force(q, fd, self.lb, self.ub, warm, 60)
         if not np.all(np.isfinite(x)):
-            x, res = np.zeros(n), float(np.linalg.norm(fd))
+            x, res = np.zeros(n), math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2])
         return self._result(x, res <= tol, total_iter, res, iref)
 
     def _result(self, x, ok, it, res, iref) -> AllocationResult:
         d = x - iref
-        return AllocationResult(x, bool(ok), int(it), float(res) / FORCE_SCALE, float(d @ self.w @ d))
+        return AllocationResult(x, bool(ok), int(it), float(res) / FORCE_SCALE, float(quad_form(d, self.w)))
 
     def _sqp(self, q, fd, iref, x0, tol):
         if self.solver == "kkt":

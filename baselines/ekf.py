@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from baselines.nominal import NominalModel
 from eddy_gym.actuators import current_at
 from eddy_gym.fastfield import force_and_stiffness_at, force_at
+from eddy_gym.small_linalg import inv, matmul, matvec, quad_form, sandwich
 
 __all__ = [
     "EKF",
@@ -138,7 +139,7 @@ def transition_series(a, dt):  # pragma: no cover - compiled
     phi = np.eye(n)
     term = np.eye(n)
     for order in range(1, 5):
-        term = term @ ad / order
+        term = matmul(term, ad) / order
         phi = phi + term
     return phi
 
@@ -169,7 +170,7 @@ def _predict(x, p_cov, i0, cmd, dt, src_pos, src_mom, src_coil, model):  # pragm
     phi = transition_series(a, dt)
     qd = white_acceleration_noise(m.q, dt, 6)
     x_new = dp5_step(x, i0, cmd, dt, src_pos, src_mom, src_coil, model)
-    p_new = phi @ p_cov @ phi.T + qd
+    p_new = sandwich(phi, p_cov) + qd
     return x_new, p_new, _currents(i0, cmd, m, dt)
 
 
@@ -181,19 +182,19 @@ def _kalman_update(x, p, z, r, gate, n_update=-1):
     the Joseph form keeps the covariance right for any gain)."""
     y = z - x[:3]
     s = p[:3, :3] + r
-    s_inv = np.linalg.inv(s)
-    if y @ s_inv @ y > gate:
+    s_inv = inv(s)
+    if quad_form(y, s_inv) > gate:
         return False
-    k = np.ascontiguousarray(p[:, :3]) @ s_inv
+    k = matmul(p[:, :3], s_inv)
     if n_update >= 0:
         k[n_update:, :] = 0.0
     n = x.shape[0]
     h = np.zeros((3, n))
     for d in range(3):
         h[d, d] = 1.0
-    x += k @ y
-    ikh = np.eye(n) - k @ h
-    p[:, :] = ikh @ p @ ikh.T + k @ r @ k.T
+    x += matvec(k, y)
+    ikh = np.eye(n) - matmul(k, h)
+    p[:, :] = sandwich(ikh, p) + sandwich(k, r)
     return True
 
 

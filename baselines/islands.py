@@ -9,6 +9,13 @@ with analytic Jacobians: ``F_k = I^T Q_k I`` and ``dF/dp = sum_cd I_c I_d M_cd``
 are quadratic in I (``M_cd`` from the per-coil field, gradient and Hessian),
 and ``d eig_j / dI = v_j^T (dK/dI) v_j``.  ``I`` and ``-I`` give the same force
 and stiffness and count as one island.
+
+The result is made a function of the inputs alone, not of the BLAS library's threads or
+kernels: the search runs on one BLAS thread (SLSQP's LAPACK calls split their sums by
+thread), each island's currents are rounded to :data:`CURRENT_DECIMALS` decimals of an ampere
+(SLSQP converges to ~1e-8 A, so its last bits vary with the kernels) and put back onto the
+force by fixed-order Newton steps, and islands of equal
+margin (the array's symmetries make several) are ordered by their currents.
 """
 
 from __future__ import annotations
@@ -18,14 +25,31 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize
+from threadpoolctl import threadpool_limits
 
 from baselines.scaling import FORCE_SCALE, STIFFNESS_SCALE
-from baselines.sqp_kernel import force_quadratics
+from baselines.sqp_kernel import force_quadratics, project_to_force
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.fastfield import actuation_at, field_gradient_hessian_at, source_arrays
 from eddy_gym.physics import convention_factor
 
-__all__ = ["Island", "stable_islands", "StabilityModel", "canonical_sign", "maximise_margin"]
+__all__ = [
+    "Island",
+    "stable_islands",
+    "StabilityModel",
+    "canonical_sign",
+    "maximise_margin",
+    "CURRENT_DECIMALS",
+    "MARGIN_DECIMALS",
+    "round_onto_force",
+]
+
+CURRENT_DECIMALS = 4
+"""Island (and open-loop plan) currents are rounded to 1e-4 A (far below any driver's resolution,
+far above SLSQP's run-to-run scatter of ~1e-8 A), then put back onto the force exactly."""
+
+MARGIN_DECIMALS = 9
+"""Margins equal to 1e-9 N/m rank as equal; such islands are ordered by their currents."""
 
 
 @dataclass(frozen=True)
@@ -51,6 +75,7 @@ class StabilityModel:
 
     def __init__(self, system: CoilSystem, position: ArrayLike, alpha: float, convention: str = "correct") -> None:
         src = source_arrays(system)
+        self.limit = float(system.current_limit)
         p = np.ascontiguousarray(position, dtype=float)
         scale = convention_factor(convention) * alpha
         a = actuation_at(p, src.positions, src.moments, src.coil, src.n_coils)
@@ -134,23 +159,43 @@ def stable_islands(
     limit = system.current_limit
     rng = np.random.default_rng(seed)
     found: list[Island] = []
-    for _ in range(int(n_starts)):
-        x0 = np.r_[rng.uniform(-limit, limit, system.n_coils), 0.0]
-        res = maximise_margin(model, fd, x0, limit)
-        i = res.x[: system.n_coils]
-        resid = float(np.linalg.norm(model.force(i) - fd)) / FORCE_SCALE
-        if not res.success or resid > max(1e-9, 1e-6 * np.linalg.norm(fd) / FORCE_SCALE):
-            continue
-        eig = np.linalg.eigvalsh(model.stiffness(i)) / STIFFNESS_SCALE
-        if eig.max() >= 0:
-            continue
-        i = canonical_sign(i)
-        island = Island(currents=i, stiffness=eig, margin=float(-eig.max()), residual=resid)
-        for k, other in enumerate(found):
-            if np.abs(other.currents - i).max() < distinct_tol:
-                if island.margin > other.margin:
-                    found[k] = island
-                break
-        else:
-            found.append(island)
-    return sorted(found, key=lambda isl: -isl.margin)
+    with threadpool_limits(limits=1):
+        for _ in range(int(n_starts)):
+            x0 = np.r_[rng.uniform(-limit, limit, system.n_coils), 0.0]
+            res = maximise_margin(model, fd, x0, limit)
+            if not res.success:
+                continue
+            island = _island(model, fd, res.x[: system.n_coils])
+            if island is None:
+                continue
+            for k, other in enumerate(found):
+                if np.abs(other.currents - island.currents).max() < distinct_tol:
+                    if island.margin > other.margin:
+                        found[k] = island
+                    break
+            else:
+                found.append(island)
+    return sorted(found, key=lambda isl: (-round(isl.margin, MARGIN_DECIMALS), tuple(isl.currents)))
+
+
+def round_onto_force(
+    model: StabilityModel, fd: NDArray[np.float64], currents: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``currents`` (A) rounded to :data:`CURRENT_DECIMALS`, then moved back onto ``F = fd`` (uN)
+    by fixed-order Newton steps: the force stays exact, and the result depends on the rounded
+    currents alone."""
+    limit = np.full(len(currents), model.limit)
+    rounded = np.round(np.asarray(currents, dtype=float), CURRENT_DECIMALS) + 0.0  # + 0.0: no negative zeros
+    return project_to_force(model.q, rounded, np.ascontiguousarray(fd, dtype=float), -limit, limit, 3)
+
+
+def _island(model: StabilityModel, fd: NDArray[np.float64], currents: NDArray[np.float64]) -> Island | None:
+    """The island at ``currents`` (A), sign-canonical and rounded, if it holds ``fd`` (uN) stably."""
+    i = round_onto_force(model, fd, canonical_sign(currents))
+    resid = float(np.linalg.norm(model.force(i) - fd)) / FORCE_SCALE
+    if resid > max(1e-9, 1e-6 * np.linalg.norm(fd) / FORCE_SCALE):
+        return None
+    eig = np.linalg.eigvalsh(model.stiffness(i)) / STIFFNESS_SCALE
+    if eig.max() >= 0:
+        return None
+    return Island(currents=i, stiffness=eig, margin=float(-eig.max()), residual=resid)

@@ -44,6 +44,8 @@ def design_gains(
     ad, bd, *_ = cont2discrete((a, b, np.eye(3), np.zeros((3, 1))), dt, method="zoh")
     poles = np.exp(-2.0 * np.pi * bandwidth_hz * np.array(POLE_PATTERN) * dt)
     k = place_poles(ad, bd, poles).gain_matrix[0]
+    # to 12 significant digits: LAPACK's last bits (they vary with the BLAS kernel) do not reach the loop
+    k = np.array([float(f"{g:.12g}") for g in k])
     return k, ad, bd, poles
 
 

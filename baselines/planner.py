@@ -30,8 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import minimize
+from threadpoolctl import threadpool_limits
 
-from baselines.islands import StabilityModel, maximise_margin, stable_islands
+from baselines.islands import StabilityModel, maximise_margin, round_onto_force, stable_islands
 from baselines.scaling import FORCE_SCALE, STIFFNESS_SCALE
 from eddy_gym.calibration import CoilSystem
 from eddy_gym.sample import SphereSample
@@ -148,17 +149,20 @@ def plan_open_loop(
         start = islands[0].currents
     prev = np.asarray(start, dtype=float)
     currents, margins = [], []
-    for p in points:
-        model = StabilityModel(system, p, alpha, convention)
-        res = _continue(model, fd, prev, margin, limit)
-        ok = res.success and np.linalg.norm(model.force(res.x) - fd) < 1e-3
-        i = res.x if ok else None
-        if i is None or np.linalg.eigvalsh(model.stiffness(i)).max() > -0.999 * margin * STIFFNESS_SCALE:
-            alt = maximise_margin(model, fd, np.r_[prev, 0.0], limit)
-            i = alt.x[: len(prev)]
-        currents.append(i)
-        margins.append(-np.linalg.eigvalsh(model.stiffness(i)).max() / STIFFNESS_SCALE)
-        prev = i
+    with threadpool_limits(limits=1):  # one BLAS thread and rounded currents: the plan of these inputs alone
+        for p in points:
+            model = StabilityModel(system, p, alpha, convention)
+            res = _continue(model, fd, prev, margin, limit)
+            # judged by its force, not SLSQP's status: at ftol 1e-12 its iteration limit is a knife edge
+            ok = bool(np.all(np.isfinite(res.x))) and np.linalg.norm(model.force(res.x) - fd) < 1e-3
+            i = res.x if ok else None
+            if i is None or np.linalg.eigvalsh(model.stiffness(i)).max() > -0.999 * margin * STIFFNESS_SCALE:
+                alt = maximise_margin(model, fd, np.r_[prev, 0.0], limit)
+                i = alt.x[: len(prev)]
+            i = round_onto_force(model, fd, i)
+            currents.append(i)
+            margins.append(-np.linalg.eigvalsh(model.stiffness(i)).max() / STIFFNESS_SCALE)
+            prev = i
     plan = CurrentPlan(times, np.array(currents), np.array(margins))
     if key is not None:
         _CACHE[key] = plan

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from baselines.ekf import EKF, GATE_CHI2, _currents, dp5_step, transition_series, white_acceleration_noise
 from baselines.nominal import NominalModel
 from eddy_gym.fastfield import force_and_stiffness_at
+from eddy_gym.small_linalg import sandwich
 
 __all__ = [
     "ScaleEKF",
@@ -84,7 +85,7 @@ def predict_scaled(x, p_cov, i0, cmd, dt, src_pos, src_mom, src_coil, model, q_s
     qd = white_acceleration_noise(m.q, dt, 7)
     qd[6, 6] = q_scale * dt
     x_new, i_new = propagate_scaled(x, i0, cmd, dt, src_pos, src_mom, src_coil, model)
-    p_new = phi @ p_cov @ phi.T + qd
+    p_new = sandwich(phi, p_cov) + qd
     return x_new, p_new, i_new
 
 

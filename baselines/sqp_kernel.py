@@ -19,7 +19,9 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["force_quadratics", "sqp_solve", "least_squares_force", "forces_of"]
+from eddy_gym.small_linalg import cholesky_ok, dot, matmul, matmul_bt, matvec, quad_form, solve, sym_eigh, vecmat
+
+__all__ = ["force_quadratics", "sqp_solve", "least_squares_force", "forces_of", "project_to_force"]
 
 
 @njit(cache=True)
@@ -48,7 +50,7 @@ def force_quadratics(a, scale):
 def forces_of(q, x):
     out = np.empty(3)
     for k in range(3):
-        out[k] = x @ (q[k] @ x)
+        out[k] = quad_form(x, q[k])
     return out
 
 
@@ -61,17 +63,17 @@ def _make_pd(h, jac, floor):
     convergence) whenever the reduced Hessian is positive definite; only if
     that fails are the eigenvalues floored.
     """
-    jtj = jac.T @ jac
+    jtj = matmul(jac.T, jac)
     base = max(np.trace(h), floor) / max(np.trace(jtj), 1e-300)
     for sigma in (0.0, 10.0 * base, 1000.0 * base):
         hs = h + sigma * jtj
-        if np.linalg.eigvalsh(hs)[0] > floor:
+        if cholesky_ok(hs, floor):  # smallest eigenvalue above the floor
             return hs
-    vals, vecs = np.linalg.eigh(h)
+    vals, vecs = sym_eigh(h)
     for i in range(vals.shape[0]):
         if vals[i] < floor:
             vals[i] = floor
-    return (vecs * vals) @ vecs.T
+    return matmul_bt(vecs * vals, vecs)
 
 
 @njit(cache=True)
@@ -93,8 +95,8 @@ def _qp_step(h, g, jac, c, lo, hi):
                 dfix[j] = hi[j]
         kkt = np.zeros((nf + m, nf + m))
         rhs = np.zeros(nf + m)
-        hd = h @ dfix
-        jd = jac @ dfix
+        hd = matvec(h, dfix)
+        jd = matvec(jac, dfix)
         for a in range(nf):
             for b in range(nf):
                 kkt[a, b] = h[free[a], free[b]]
@@ -105,7 +107,7 @@ def _qp_step(h, g, jac, c, lo, hi):
         for k in range(m):
             kkt[nf + k, nf + k] = -1e-10  # keeps the system solvable when fewer than m free variables
             rhs[nf + k] = -c[k] - jd[k]
-        sol = np.linalg.solve(kkt, rhs)
+        sol = solve(kkt, rhs)
         d = dfix.copy()
         for a in range(nf):
             d[free[a]] = sol[a]
@@ -123,7 +125,7 @@ def _qp_step(h, g, jac, c, lo, hi):
             state[which] = side
             continue
         # dual feasibility: release the bound whose multiplier has the wrong sign
-        r = h @ d + g + jac.T @ lam
+        r = matvec(h, d) + g + vecmat(lam, jac)
         worst, which = 1e-12, -1
         for j in range(n):
             if state[j] == -1 and r[j] < -worst:
@@ -154,25 +156,25 @@ def sqp_solve(q, fd, w, iref, lb, ub, x0, max_iter, tol):
         c = f - fd
         jac = np.empty((3, n))
         for k in range(3):
-            jac[k] = 2.0 * (q[k] @ x)
+            jac[k] = 2.0 * matvec(q[k], x)
         if np.sum(jac * jac) == 0.0:  # at I = 0 the force has no linearisation: a failed start, not NaN
-            return x, False, it, math.sqrt(c @ c)
+            return x, False, it, math.sqrt(dot(c, c))
         h = 2.0 * w
         for k in range(3):
             h = h + 2.0 * lam[k] * q[k]
         h = _make_pd(h, jac, 1e-3 * np.trace(w) / n)
-        g = 2.0 * (w @ (x - iref))
+        g = 2.0 * matvec(w, x - iref)
         d, lam_new = _qp_step(h, g, jac, c, lb - x, ub - x)
         rho = max(rho, 1.5 * np.max(np.abs(lam_new)) + 1e-3)
         diff = x - iref
-        merit0 = diff @ (w @ diff) + rho * np.sum(np.abs(c))
-        deriv = g @ d - rho * np.sum(np.abs(c))
+        merit0 = quad_form(diff, w) + rho * np.sum(np.abs(c))
+        deriv = dot(g, d) - rho * np.sum(np.abs(c))
         step = 1.0
         for _ in range(30):
             xn = x + step * d
             cn = forces_of(q, xn) - fd
             dn = xn - iref
-            merit = dn @ (w @ dn) + rho * np.sum(np.abs(cn))
+            merit = quad_form(dn, w) + rho * np.sum(np.abs(cn))
             if merit <= merit0 + 1e-4 * step * min(deriv, 0.0):
                 break
             step *= 0.5
@@ -181,7 +183,7 @@ def sqp_solve(q, fd, w, iref, lb, ub, x0, max_iter, tol):
             x[j] = min(max(x[j], lb[j]), ub[j])
         lam = lam_new
         res = np.sqrt(np.sum((forces_of(q, x) - fd) ** 2))
-        if res <= tol and step * np.sqrt(d @ d) <= 1e-4:  # 0.1 mA: the next Newton step would be ~1e-8 A
+        if res <= tol and step * math.sqrt(dot(d, d)) <= 1e-4:  # 0.1 mA: the next Newton step would be ~1e-8 A
             return x, True, it, res
     res = np.sqrt(np.sum((forces_of(q, x) - fd) ** 2))
     return x, res <= tol, it, res
@@ -195,23 +197,23 @@ def least_squares_force(q, fd, lb, ub, x0, max_iter):
     for j in range(n):
         x[j] = min(max(x0[j], lb[j]), ub[j])
     c = forces_of(q, x) - fd
-    cost = c @ c
+    cost = dot(c, c)
     mu = 1e-3
     for _ in range(max_iter):
         jac = np.empty((3, n))
         for k in range(3):
-            jac[k] = 2.0 * (q[k] @ x)
-        jtj = jac.T @ jac
+            jac[k] = 2.0 * matvec(q[k], x)
+        jtj = matmul(jac.T, jac)
         scale = np.trace(jtj) / n + 1e-30
         accepted = False
         for _ in range(12):
-            d = np.linalg.solve(jtj + mu * scale * np.eye(n), -(jac.T @ c))
+            d = solve(jtj + mu * scale * np.eye(n), -vecmat(c, jac))
             xn = np.empty(n)
             for j in range(n):
                 xn[j] = min(max(x[j] + d[j], lb[j]), ub[j])
             cn = forces_of(q, xn) - fd
-            if cn @ cn < cost:
-                x, c, cost = xn, cn, cn @ cn
+            if dot(cn, cn) < cost:
+                x, c, cost = xn, cn, dot(cn, cn)
                 mu = max(mu / 3.0, 1e-9)
                 accepted = True
                 break
@@ -219,3 +221,32 @@ def least_squares_force(q, fd, lb, ub, x0, max_iter):
         if not accepted or cost == 0.0:
             break
     return x, math.sqrt(cost)
+
+
+@njit(cache=True)
+def project_to_force(q, x, fd, lb, ub, iterations):
+    """``x`` moved onto ``F(x) = fd`` by minimum-norm (slightly damped) Gauss-Newton steps, coils at
+    a bound held there.
+
+    For currents rounded from an optimiser's answer: the result is a function of ``x`` alone
+    (fixed-order arithmetic), with the force exact to rounding.  Returns the new currents.
+    """
+    n = x.shape[0]
+    y = x.copy()
+    for _ in range(iterations):
+        r = fd - forces_of(q, y)
+        jac = np.empty((3, n))
+        for k in range(3):
+            jac[k] = 2.0 * matvec(q[k], y)
+        for j in range(n):
+            if y[j] <= lb[j] or y[j] >= ub[j]:
+                for k in range(3):
+                    jac[k, j] = 0.0
+        jjt = matmul_bt(jac, jac)
+        ridge = 1e-12 * (jjt[0, 0] + jjt[1, 1] + jjt[2, 2]) + 1e-300  # rank-deficient with 2 free coils
+        for k in range(3):
+            jjt[k, k] += ridge
+        step = vecmat(solve(jjt, r), jac)
+        for j in range(n):
+            y[j] = min(max(y[j] + step[j], lb[j]), ub[j])
+    return y

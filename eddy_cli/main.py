@@ -270,11 +270,8 @@ def _check_range(name: str, value: int, low: int, high: int) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from eddy_cli.policies import resolve_policy
-    from eddy_gym.envs.registration import CONTROL_HZ
-    from eddy_gym.evaluation import MAX_SEED, MAX_TRIALS, Evaluation, evaluate
-    from eddy_gym.observation import ObservationLayout
-    from eddy_gym.policy import EnvSpec, check_spec
+    from eddy_cli.evaluation_run import PolicyChoice, resolve_checked, run_condition
+    from eddy_gym.evaluation import MAX_SEED, MAX_TRIALS
     from eddy_gym.run_folder import RunFolder
 
     _check_range("--trials", args.trials, 1, MAX_TRIALS)
@@ -285,43 +282,33 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(str(exc)) from None
     _compile_notice()
+    choice = PolicyChoice(args.policy, args.strategy, args.observer, args.start)
     try:
-        policy = resolve_policy(args.policy, system, args.strategy, args.trajectory, args.observer, args.start)
-        spec = EnvSpec.from_parts(system.name, ObservationLayout.of(system), CONTROL_HZ)
-        check_spec(policy, spec, f"--policy {args.policy}")
+        policy = resolve_checked(choice, system, args.trajectory, f"--policy {args.policy}")
     except ValueError as exc:
         raise CliError(str(exc)) from exc
     try:
         folder = RunFolder(args.out, overwrite=args.overwrite)
     except OSError as exc:
         raise CliError(describe_os_error(exc)) from exc
-    strategy = args.strategy if args.policy == "pid-sqp" else None
-    config = {"seed": args.seed, "trials": args.trials, "env_kwargs": {k: repr(v) for k, v in env_kwargs.items()}}
-    if args.policy == "pid-sqp":
-        config["observer"] = args.observer  # as the finished summary records it (eddy_gym.evaluation)
-        config["start"] = args.start
-    folder.start(Evaluation(args.system, args.trajectory, args.policy, strategy, [], config))
     try:
         with _stop_on_signals() as stop:
-            ev = evaluate(
+            ev, summary = run_condition(
+                choice,
                 policy,
+                folder,
                 system,
+                args.system,
                 args.trajectory,
                 args.trials,
                 args.seed,
                 env_kwargs,
-                policy_name=args.policy,
-                strategy=strategy,
                 progress=not args.no_progress,
-                system_name=args.system,
-                on_trial=folder.add,
                 stop=stop,
-                keep_telemetry=False,
+                figures=not args.no_figures,
             )
     except ValueError as exc:  # the inputs cannot run together (a start outside this workspace, ...)
-        folder.discard_if_empty()
         raise CliError(str(exc)) from exc
-    summary = folder.finish(ev, figures=not args.no_figures)
     out = folder.path
     if summary["trials"]:
         rows = [
@@ -367,10 +354,16 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         raise CliError(f"--out {out} exists and is not empty: choose another folder or pass --overwrite")
     _compile_notice()
     try:
-        report = reproduce(out, trials=args.trials, seed=args.seed, progress=not args.no_progress, plant=args.plant)
+        with _stop_on_signals() as stop:
+            report = reproduce(
+                out, trials=args.trials, seed=args.seed, progress=not args.no_progress, plant=args.plant, stop=stop
+            )
     except ValueError as exc:
         raise CliError(str(exc)) from exc
     print(report)
+    if stop():
+        print(f"eddy-gym reproduce: interrupted: kept the finished conditions and trials in {out}", file=sys.stderr)
+        return stop.exit_status
     return 0
 
 
@@ -498,6 +491,9 @@ def build_parser() -> argparse.ArgumentParser:
     from eddy_cli.sweep_command import add_sweep_command
 
     add_sweep_command(sub)
+    from eddy_cli.benchmark import add_benchmark_command
+
+    add_benchmark_command(sub)
     return parser
 
 

@@ -10,6 +10,7 @@ figures), the cross-condition figures, ``summary.json`` of all conditions and
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -50,27 +51,53 @@ def _name(system: str, policy: str, strategy: str | None) -> str:
     return f"{system}/{strategy or policy}"
 
 
-def reproduce(out: Path, trials: int = 5, seed: int = 0, progress: bool = True, plant: str = "nominal") -> str:
+def reproduce(
+    out: Path,
+    trials: int = 5,
+    seed: int = 0,
+    progress: bool = True,
+    plant: str = "nominal",
+    stop: Callable[[], bool] | None = None,
+) -> str:
     """Run every condition on ``plant`` (``"nominal"`` or ``"rig"``); returns the report (Markdown)
-    and writes everything under ``out``."""
+    and writes everything under ``out``.
+
+    :param stop: polled between control updates (and between conditions); when it returns True the
+        current condition ends with its finished trials (its summary ``"complete": false``), no
+        later condition starts, and the figures, summary and report cover the conditions that
+        finished
+    """
     out.mkdir(parents=True, exist_ok=True)
     env_kwargs = {} if plant == "nominal" else {"plant": plant}
     results: dict[str, Evaluation] = {}
+    skipped: list[str] = []
     for system, policy, strategy in CONDITIONS:
-        pol = OpenLoopPolicy(system) if policy == "open-loop" else PidSqpPolicy(system, strategy=strategy)
         name = _name(system, policy, strategy)
+        if stop is not None and stop():
+            skipped.append(name)
+            continue
+        pol = OpenLoopPolicy(system) if policy == "open-loop" else PidSqpPolicy(system, strategy=strategy)
         folder = RunFolder(out / name.replace("/", "_"), overwrite=True)
         folder.start(Evaluation(system, "cube", policy, strategy, [], {"seed": seed, "plant": plant}))
         ev = evaluate(
             pol, system, "cube", trials, seed, env_kwargs, policy_name=policy, strategy=strategy, progress=progress,
-            on_trial=folder.add,
+            on_trial=folder.add, stop=stop, keep_telemetry=False,
         )  # fmt: skip
         folder.finish(ev)
-        results[name] = ev
-    comparison_figures(results, out)
+        if ev.complete:
+            results[name] = ev
+        else:
+            skipped.append(name)
+    if results:
+        comparison_figures(results, out)
     summary = {name: ev.summary() for name, ev in results.items()}
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2))
     report = report_markdown(results, plant)
+    if skipped:
+        report += (
+            f"\nInterrupted: not finished: {', '.join(skipped)} (an unfinished condition's folder keeps its "
+            "finished trials, its summary marked incomplete).\n"
+        )
     write_text_atomic(out / "report.md", report)
     return report
 

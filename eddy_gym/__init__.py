@@ -15,6 +15,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from eddy_gym import kernel_cache as _kernel_cache
 from eddy_gym.envs.registration import ENV_IDS, register_envs
 
 __version__ = "0.1.0"
@@ -37,6 +38,7 @@ _LAZY = {
 }
 
 register_envs()
+_kernel_cache.refresh()  # before any kernel loads from numba's cache: drop caches older than the sources
 
 
 def __getattr__(name: str) -> Any:

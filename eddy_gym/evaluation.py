@@ -82,6 +82,36 @@ class TrialResult:
             out["lost_at_s"] = round(self.duration_s, 3)
         return out
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrialResult:
+        """The trial that :meth:`as_dict` wrote (no telemetry; ``duration_s`` is NaN unless it was lost).
+
+        :raises ValueError: a key is missing or has the wrong type
+        """
+        try:
+            seed = d["seed"]
+            if isinstance(seed, bool) or not isinstance(seed, int):
+                raise TypeError(f"seed {seed!r} is not an integer")
+
+            def number(key: str) -> float | None:
+                v = d.get(key)
+                return None if v is None else float(v)
+
+            lost = bool(d["lost"])
+            return cls(
+                seed=seed,
+                rmse_mm=number("rmse_mm"),
+                rmse_until_lost_mm=number("rmse_until_lost_mm") if lost else None,
+                switches=int(d["switches"]),
+                mean_power_A2=float(d["mean_power_A2"]),
+                lost=lost,
+                duration_s=float(d["lost_at_s"]) if lost else math.nan,
+                rmse_est_mm=number("rmse_est_mm"),
+                switches_actual=int(d.get("switches_actual", 0)),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"not a trial record ({exc!r}): {d!r}") from None
+
 
 @dataclass
 class Evaluation:
@@ -275,6 +305,18 @@ def run_trials(vec_env: Any, policy: Policy, seeds: Sequence[int]) -> list[Trial
     return _run(_VectorBatch(vec_env), policy, seeds)
 
 
+def _subset(seeds: Sequence[int], seed: int, trials: int) -> list[int]:
+    """``seeds`` sorted, checked to be distinct integers in ``seed .. seed + trials - 1``."""
+    out: list[int] = []
+    for s in seeds:
+        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or not seed <= s < seed + trials:
+            raise ValueError(f"seeds must be integers in [{seed}, {seed + trials - 1}], got {s!r}")
+        out.append(int(s))
+    if len(set(out)) != len(out):
+        raise ValueError(f"seeds must be distinct, got {sorted(out)}")
+    return sorted(out)
+
+
 def evaluate(
     policy: Policy | Callable[[], Policy],
     system: Any = "5coil",
@@ -291,8 +333,9 @@ def evaluate(
     on_trial: Callable[[TrialResult], None] | None = None,
     stop: Callable[[], bool] | None = None,
     keep_telemetry: bool = True,
+    seeds: Sequence[int] | None = None,
 ) -> Evaluation:
-    """Run ``trials`` episodes (seeds ``seed .. seed + trials - 1``).
+    """Run ``trials`` episodes (seeds ``seed .. seed + trials - 1``), or only those of them in ``seeds``.
 
     :param policy: a policy, or a zero-argument factory called once
     :param system: coil system (name, path or :class:`~eddy_gym.CoilSystem`)
@@ -305,7 +348,11 @@ def evaluate(
     :param on_trial: called with each :class:`TrialResult` as its trial finishes
     :param stop: polled between control updates; True ends the run, keeping finished trials
     :param keep_telemetry: keep each trial's telemetry arrays in the result
-    :raises ValueError: bad ``trials`` or ``seed``, or a policy built for another env
+    :param seeds: run only these seeds, each in ``seed .. seed + trials - 1`` (to finish an
+        interrupted run; a trial's numbers do not depend on the batch it runs in), in increasing
+        order; an empty list runs nothing. ``config`` still records ``seed`` and ``trials``, and
+        ``complete`` says whether every seed given finished. None: every seed
+    :raises ValueError: bad ``trials``, ``seed`` or ``seeds``, or a policy built for another env
     """
     from eddy_gym.calibration import load_system
     from eddy_gym.envs.eddy_sphere import EddySphereEnv
@@ -318,14 +365,14 @@ def evaluate(
     label = system_name or (system if isinstance(system, str) else getattr(system, "name", str(system)))
     pol = policy() if callable(policy) and not hasattr(policy, "predict") else policy
     kwargs = dict(env_kwargs or {})
-    seeds = [int(seed) + k for k in range(int(trials))]
+    todo = [int(seed) + k for k in range(int(trials))] if seeds is None else _subset(seeds, int(seed), int(trials))
     batched = make_env is None and bool(getattr(pol, "supports_batch", False)) and (batch_size or 1) > 1
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(
-            total=len(seeds),
+            total=len(todo),
             desc=f"{policy_name}{'/' + strategy if strategy else ''} on {label} {trajectory}",
             unit="trial",
         )
@@ -340,17 +387,17 @@ def evaluate(
     try:
         if batched:
             size = int(batch_size or 1)
-            for k in range(0, len(seeds), size):
-                chunk = seeds[k : k + size]
+            for k in range(0, len(todo), size):
+                chunk = todo[k : k + size]
                 vec = EddySphereVectorEnv(
                     num_envs=len(chunk), system=system, trajectory=trajectory, autoreset_mode="Disabled", **kwargs
                 )
                 results += _run(_VectorBatch(vec), pol, chunk, None, finished, stop, keep_telemetry)
                 if stop is not None and stop():
                     break
-        else:
+        elif todo:
             env = make_env() if make_env is not None else EddySphereEnv(system, trajectory=trajectory, **kwargs)
-            for s in seeds:
+            for s in todo:
                 results += _run(_SingleAsBatch(env), pol, [s], None, finished, stop, keep_telemetry)
                 if stop is not None and stop():
                     break
@@ -369,5 +416,5 @@ def evaluate(
     if isinstance(getattr(pol, "start", None), str):
         config["start"] = pol.start  # the pid-sqp policy's start currents (island or zero)
     return Evaluation(
-        str(label), trajectory, policy_name, strategy, results, config, complete=len(results) == len(seeds)
+        str(label), trajectory, policy_name, strategy, results, config, complete=len(results) == len(todo)
     )

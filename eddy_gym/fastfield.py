@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit
 
 from eddy_gym.physics import MU0
+from eddy_gym.small_linalg import matvec
 
 __all__ = [
     "force_into",
@@ -171,7 +172,7 @@ def force_into(p, src_pos, src_mom, src_coil, currents, scale, out):
 def force_at(p, src_pos, src_mom, src_coil, currents, scale):
     """Force (3,) (N) at p for currents (n,) (A): ``scale * G B``."""
     a = actuation_at(p, src_pos, src_mom, src_coil, currents.shape[0])
-    bg = a @ currents
+    bg = matvec(a, currents)
     bx, by, bz = bg[0], bg[1], bg[2]
     gxx, gxy, gxz, gyy, gyz = bg[3], bg[4], bg[5], bg[6], bg[7]
     gzz = -(gxx + gyy)

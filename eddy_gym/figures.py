@@ -4,12 +4,13 @@ Per trial (:func:`trial_figures`, for the best and the worst trial of a conditio
 against the reference (the paper's tracking figure), the 3-D path, and the currents with
 the switching events marked.  Across conditions (:func:`comparison_figures`): RMSE per
 condition with std error bars, the p-value heat map of two-sample t-tests, and mean power
-per condition.
+per condition.  For a benchmark (:func:`benchmark_figure`): per condition, each policy's
+per-trial RMSE with its mean, the mean's interval and the lost count.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -20,7 +21,7 @@ from eddy_gym.metrics import switch_times
 if TYPE_CHECKING:
     from eddy_gym.evaluation import Evaluation, TrialResult
 
-__all__ = ["trial_figures", "comparison_figures", "pvalue_matrix", "new_figure"]
+__all__ = ["trial_figures", "comparison_figures", "pvalue_matrix", "new_figure", "benchmark_figure"]
 
 
 def new_figure(**kwargs):
@@ -152,3 +153,52 @@ def comparison_figures(conditions: dict[str, Evaluation], out: Path) -> list[Pat
         paths.append(out / "pvalues.png")
         fig.savefig(paths[-1], dpi=110)
     return paths
+
+
+def benchmark_figure(
+    rows: Sequence[Mapping[str, object]], rmse: Mapping[tuple[str, str], Sequence[float]], path: Path
+) -> Path:
+    """A panel per condition; in each, per policy, the RMSE (mm) of every kept trial (dots, spread
+    sideways by a seeded jitter), their mean with its confidence interval (a bar), and the lost count.
+
+    :param rows: ``benchmark.csv`` rows (``policy``, ``condition``, ``trials``, ``lost``,
+        ``rmse_mm_mean``, ``rmse_mm_ci_low``, ``rmse_mm_ci_high``), in table order
+    :param rmse: the kept trials' RMSE (mm) of each (policy, condition)
+    """
+    conditions = list(dict.fromkeys(str(r["condition"]) for r in rows))
+    policies = list(dict.fromkeys(str(r["policy"]) for r in rows))
+    by_cell = {(str(r["policy"]), str(r["condition"])): r for r in rows}
+    rng = np.random.default_rng(0)  # the jitter only places the dots; seeded so the figure is reproducible
+    fig = new_figure(figsize=(1.0 + max(2.5, 0.9 * len(policies)) * len(conditions), 4.2))
+    for k, cond in enumerate(conditions):
+        ax = fig.add_subplot(1, len(conditions), k + 1)
+        for i, pol in enumerate(policies):
+            row = by_cell.get((pol, cond))
+            values = np.asarray(rmse.get((pol, cond), ()), dtype=float)
+            if values.size:
+                ax.plot(i - 0.1 + rng.uniform(-0.12, 0.12, values.size), values, ".", color="C0", alpha=0.5, ms=4)
+            if row is None:
+                continue
+            mean = float(row["rmse_mm_mean"])  # type: ignore[arg-type]
+            low, high = float(row["rmse_mm_ci_low"]), float(row["rmse_mm_ci_high"])  # type: ignore[arg-type]
+            if np.isfinite(mean):
+                yerr = [[mean - low], [high - mean]] if np.isfinite(low) and np.isfinite(high) else None
+                ax.errorbar([i + 0.2], [mean], yerr=yerr, fmt="s", color="C3", ms=5, capsize=5, lw=1.5, zorder=3)
+            ax.annotate(
+                f"lost {row['lost']}/{row['trials']}",
+                (i, 1.0),
+                xycoords=("data", "axes fraction"),
+                xytext=(0, 3),
+                textcoords="offset points",
+                ha="center",
+                va="bottom",
+                fontsize=8,
+            )
+        ax.set_xticks(range(len(policies)), policies, rotation=20, ha="right", fontsize=8)
+        ax.set_xlim(-0.6, len(policies) - 0.4)
+        ax.set_title(cond, pad=16)
+        ax.set_ylabel("RMSE (mm), kept trials")
+    fig.suptitle("per-trial RMSE (dots); mean and its 95% bootstrap interval (squares, bars)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path

@@ -18,6 +18,7 @@ Pixels follow the OpenCV convention: u to the right, v down, origin at the top-l
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -89,18 +90,20 @@ class PinholeCamera:
         source: str | int = "",
     ) -> PinholeCamera:
         """A camera at ``position`` (m) looking at ``target`` (m), world z up, no distortion."""
+        # products written out (no BLAS call): the matrix is the same whatever BLAS kernel numpy uses
         c = np.asarray(position, dtype=float)
         forward = np.asarray(target, dtype=float) - c
-        forward /= np.linalg.norm(forward)
+        forward /= _norm3(forward)
         up = np.array([0.0, 0.0, 1.0])
         right = np.cross(forward, up)
-        if np.linalg.norm(right) < 1e-9:
+        if _norm3(right) < 1e-9:
             right = np.array([1.0, 0.0, 0.0])
-        right /= np.linalg.norm(right)
+        right /= _norm3(right)
         down = np.cross(forward, right)
         rot = np.stack([right, down, forward])  # rows: camera x (right), y (down), z (forward)
         k = np.array([[focal_px, 0.0, width / 2.0], [0.0, focal_px, height / 2.0], [0.0, 0.0, 1.0]])
-        p = k @ np.hstack([rot, (-rot @ c)[:, None]])
+        rt = np.hstack([rot, -(rot[:, 0:1] * c[0] + rot[:, 1:2] * c[1] + rot[:, 2:3] * c[2])])
+        p = k[:, 0:1] * rt[0] + k[:, 1:2] * rt[1] + k[:, 2:3] * rt[2]
         return cls(name=name, projection=p, width=width, height=height, source=source)
 
     @property
@@ -117,6 +120,11 @@ class PinholeCamera:
             (depth > 0) & (uv[..., 0] >= 0) & (uv[..., 0] < self.width) & (uv[..., 1] >= 0) & (uv[..., 1] < self.height)
         )
         return uv, inside
+
+
+def _norm3(v: NDArray[np.float64]) -> float:
+    """Length of a 3-vector, summed in order (``np.linalg.norm`` of a vector is a BLAS call)."""
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
 
 def project(projection: NDArray[np.float64], points: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -42,10 +42,11 @@ def test_an_interrupt_keeps_the_finished_trials(tmp_path: Path, signum: int, sta
     out = tmp_path / "run"
     proc = _cli("evaluate", "--trials", "40", "--out", str(out), *FAST)
     summary = out / "summary.json"
+    log = out / "trials.jsonl"
     deadline = time.monotonic() + 240
     try:
         while time.monotonic() < deadline:
-            if summary.exists() and json.loads(summary.read_text())["trials"]:
+            if log.exists() and log.read_text().endswith("\n"):  # a trial finished
                 break
             if proc.poll() is not None:
                 pytest.fail(f"evaluate ended early: {proc.communicate()}")
@@ -63,6 +64,8 @@ def test_an_interrupt_keeps_the_finished_trials(tmp_path: Path, signum: int, sta
     doc = json.loads(summary.read_text())
     kept = doc["trials"]
     assert doc["complete"] is False and 1 <= len(kept) < 40
+    lines = [json.loads(line) for line in log.read_text().splitlines()]
+    assert sorted(lines, key=lambda t: t["seed"]) == kept  # the trial log and the final summary agree
     csvs = sorted(out.glob("trial_*.csv"))
     assert len(csvs) == len(kept) and {f"trial_{t['seed']}.csv" for t in kept} == {p.name for p in csvs}
     assert not list(out.glob("*.part"))

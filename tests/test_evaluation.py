@@ -13,7 +13,7 @@ import pytest
 
 from baselines import PidSqpPolicy
 from eddy_gym.evaluation import evaluate
-from eddy_gym.run_folder import FIGURE_NAMES, RunFolder, default_run_dir
+from eddy_gym.run_folder import FIGURE_NAMES, RunFolder, default_run_dir, read_trials
 from eddy_gym.telemetry import read_telemetry, telemetry_columns
 
 HOLD = {"trajectory_kwargs": {"duration": 12.0}}
@@ -107,12 +107,14 @@ def test_stop_keeps_the_finished_trials() -> None:
 
 
 def test_results_stream_into_the_run_folder(tmp_path: Path) -> None:
-    folder = RunFolder(tmp_path / "run")
+    folder = RunFolder(tmp_path / "run", summary_interval_s=0.0)
     seen: list[dict] = []
+    logged: list[list[dict]] = []
 
     def on_trial(res) -> None:
         folder.add(res)
         seen.append(json.loads((folder.path / "summary.json").read_text()))
+        logged.append(read_trials(folder.path / "trials.jsonl"))
 
     from eddy_gym.evaluation import Evaluation
 
@@ -122,6 +124,7 @@ def test_results_stream_into_the_run_folder(tmp_path: Path) -> None:
         PidSqpPolicy("5coil", trajectory="hold"), trials=2, batch_size=1, on_trial=on_trial, keep_telemetry=False
     )
     assert [len(s["trials"]) for s in seen] == [1, 2] and all(s["complete"] is False for s in seen)
+    assert [[r["seed"] for r in lines] for lines in logged] == [[7], [7, 8]]
     assert all(not t.telemetry for t in ev.trials)  # memory stays flat: telemetry went to disk
     summary = folder.finish(ev)
     assert summary["complete"] is True and json.loads((folder.path / "summary.json").read_text())["complete"]
@@ -190,3 +193,19 @@ def test_summary_records_the_blas_threads_it_ran_with():
     with threadpool_limits(limits=1, user_api="blas"):
         assert [b["threads"] for b in compute_environment()["blas"]] == [1] * len(blas)
     assert env["cpu_count"] == os.cpu_count() and env["numpy"] == np.__version__
+
+
+def test_summary_records_the_cpu_and_libraries_results_may_differ_across():
+    import platform
+
+    import numba
+
+    from eddy_gym.compute_environment import compute_environment
+
+    env = compute_environment()
+    assert env["numba"] == numba.__version__
+    assert isinstance(env["cpu"], str) and env["cpu"]
+    if platform.system() == "Linux":
+        model = [ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")]
+        assert not model or env["cpu"] == model[0]
+        assert env["libc"].startswith(platform.libc_ver()[0])

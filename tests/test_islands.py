@@ -42,7 +42,12 @@ def test_at_least_eight_distinct_islands_at_the_five_coil_centre(five_islands) -
             assert np.abs(cur[a] - cur[b]).max() > 1.0
             assert np.abs(cur[a] + cur[b]).max() > 1.0  # I and -I are one island, never listed twice
     margins = [isl.margin for isl in islands]
-    assert margins == sorted(margins, reverse=True)
+    # by margin, largest first; margins equal to 1e-9 N/m (the array's symmetric islands) by their currents
+    for a, b in zip(islands, islands[1:]):
+        assert a.margin >= b.margin - 1e-9
+        if abs(a.margin - b.margin) < 1e-10:
+            assert tuple(a.currents) < tuple(b.currents)
+    assert sum(abs(m - margins[0]) < 1e-10 for m in margins) >= 2  # the symmetric ties the order resolves
 
 
 def test_each_island_is_verified_independently(five_islands, alpha) -> None:

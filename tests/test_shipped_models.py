@@ -37,7 +37,8 @@ def test_a_shipped_model_reproduces_its_recorded_results(path: Path) -> None:
         policy = load_policy(path, trajectory=rec["trajectory"])
         ev = evaluate(
             policy, system=meta["system"], trajectory=rec["trajectory"], trials=CHECKED_TRIALS, seed=rec["seed"],
-            env_kwargs={"randomize": rec["randomize"]}, progress=False, keep_telemetry=False,
+            env_kwargs={"randomize": rec["randomize"], **({"plant": rec["plant"]} if rec.get("plant") else {})},
+            progress=False, keep_telemetry=False,
         )  # fmt: skip
         for trial, expected in zip(ev.trials, rec["rmse_per_trial"][:CHECKED_TRIALS]):
             if expected is None:

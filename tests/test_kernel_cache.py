@@ -1,0 +1,71 @@
+"""numba's cached kernels are dropped when any kernel source changes (a cached caller links its
+callees' old code otherwise)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from eddy_gym import kernel_cache
+
+
+def _project(root: Path) -> tuple[Path, Path]:
+    core, ctrl = root / "eddy_gym", root / "baselines"
+    for pkg in (core, ctrl):
+        (pkg / "__pycache__").mkdir(parents=True)
+    (core / "kern.py").write_text("from numba import njit\n@njit(cache=True)\ndef f(x):\n    return x\n")
+    (core / "plain.py").write_text("def g():\n    return 1\n")
+    (ctrl / "user.py").write_text(
+        "from numba import njit\nfrom eddy_gym.kern import f\n@njit(cache=True)\ndef h(x):\n    return f(x)\n"
+    )
+    return core, ctrl
+
+
+def _cached(folder: Path, module: str) -> list[Path]:
+    files = [folder / f"{module}.h-3.py311.nbi", folder / f"{module}.h-3.py311.1.nbc"]
+    for f in files:
+        f.write_bytes(b"cached")
+    return files
+
+
+def test_a_changed_callee_drops_the_callers_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    core, ctrl = _project(tmp_path)
+    assert kernel_cache.kernel_sources(tmp_path) == [core / "kern.py", ctrl / "user.py"]
+    stale = _cached(ctrl / "__pycache__", "user")
+    other = ctrl / "__pycache__" / "user.cpython-311.pyc"
+    other.write_bytes(b"bytecode")
+    # no stamp yet: files of unknown provenance go, and the folders are stamped
+    assert sorted(kernel_cache.refresh(tmp_path)) == sorted(stale)
+    assert other.exists() and (ctrl / "__pycache__" / kernel_cache.STAMP_NAME).is_file()
+    fresh = _cached(ctrl / "__pycache__", "user")
+    assert kernel_cache.refresh(tmp_path) == []  # sources unchanged: the cache stays
+    assert all(f.exists() for f in fresh)
+    (tmp_path / "eddy_gym" / "plain.py").write_text("def g():\n    return 2\n")  # not a kernel module
+    assert kernel_cache.refresh(tmp_path) == []
+    (core / "kern.py").write_text("from numba import njit\n@njit(cache=True)\ndef f(x):\n    return x + 1\n")
+    assert sorted(kernel_cache.refresh(tmp_path)) == sorted(fresh)  # the callee changed: the caller's cache goes
+    assert not any(f.exists() for f in fresh) and other.exists()
+
+
+def test_numba_cache_dir_is_followed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from numba.core.caching import UserProvidedCacheLocator
+
+    _, ctrl = _project(tmp_path / "src")
+    cache_root = tmp_path / "cache"
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache_root))
+    folder = cache_root / UserProvidedCacheLocator.get_suitable_cache_subpath(str(ctrl / "user.py"))
+    folder.mkdir(parents=True)
+    stale = _cached(folder, "user")
+    assert sorted(kernel_cache.refresh(tmp_path / "src")) == sorted(stale)
+    assert (folder / kernel_cache.STAMP_NAME).is_file()
+
+
+def test_the_project_itself_is_stamped() -> None:
+    root = Path(kernel_cache.__file__).resolve().parent.parent
+    sources = kernel_cache.kernel_sources(root)
+    names = {p.relative_to(root).as_posix() for p in sources}
+    assert {"eddy_gym/small_linalg.py", "baselines/sqp_kernel.py", "agents/mlp_actor.py"} <= names
+    kernel_cache.refresh(root)
+    assert kernel_cache.refresh(root) == []  # a second refresh with the same sources deletes nothing
