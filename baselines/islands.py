@@ -20,6 +20,7 @@ margin (the array's symmetries make several) are ordered by their currents.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -192,8 +193,8 @@ def round_onto_force(
 def _island(model: StabilityModel, fd: NDArray[np.float64], currents: NDArray[np.float64]) -> Island | None:
     """The island at ``currents`` (A), sign-canonical and rounded, if it holds ``fd`` (uN) stably."""
     i = round_onto_force(model, fd, canonical_sign(currents))
-    resid = float(np.linalg.norm(model.force(i) - fd)) / FORCE_SCALE
-    if resid > max(1e-9, 1e-6 * np.linalg.norm(fd) / FORCE_SCALE):
+    resid = math.hypot(*(model.force(i) - fd)) / FORCE_SCALE
+    if resid > max(1e-9, 1e-6 * math.hypot(*fd) / FORCE_SCALE):
         return None
     eig = np.linalg.eigvalsh(model.stiffness(i)) / STIFFNESS_SCALE
     if eig.max() >= 0:

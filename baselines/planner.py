@@ -24,6 +24,7 @@ cannot change what a later call gets.
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -154,7 +155,7 @@ def plan_open_loop(
             model = StabilityModel(system, p, alpha, convention)
             res = _continue(model, fd, prev, margin, limit)
             # judged by its force, not SLSQP's status: at ftol 1e-12 its iteration limit is a knife edge
-            ok = bool(np.all(np.isfinite(res.x))) and np.linalg.norm(model.force(res.x) - fd) < 1e-3
+            ok = bool(np.all(np.isfinite(res.x))) and math.hypot(*(model.force(res.x) - fd)) < 1e-3
             i = res.x if ok else None
             if i is None or np.linalg.eigvalsh(model.stiffness(i)).max() > -0.999 * margin * STIFFNESS_SCALE:
                 alt = maximise_margin(model, fd, np.r_[prev, 0.0], limit)

@@ -5,7 +5,8 @@ function is pure and seeded where it resamples, so a table computed twice is the
 
 * :func:`wilson_interval`: the Wilson score interval of a proportion (lost trials out of trials);
 * :func:`bootstrap_mean_interval`: a bootstrap interval of a mean, BCa (bias-corrected and
-  accelerated), resampled with a seeded :class:`numpy.random.Generator`;
+  accelerated), resampled with a seeded :class:`numpy.random.Generator`; :func:`bootstrap_interval`
+  the same for the IQM or the median;
 * :func:`interquartile_mean`: the mean of the middle 50% (``scipy.stats.trim_mean(x, 0.25)``);
 * :func:`wilcoxon_p`: the two-sided Wilcoxon signed-rank p-value of paired differences;
 * :func:`mcnemar_exact_p`: the exact (binomial) McNemar p-value of discordant pairs.
@@ -28,6 +29,7 @@ __all__ = [
     "BOOTSTRAP_SEED",
     "wilson_interval",
     "bootstrap_mean_interval",
+    "bootstrap_interval",
     "interquartile_mean",
     "median",
     "mean",
@@ -101,6 +103,32 @@ def bootstrap_mean_interval(
 
     :returns: (low, high), in the unit of ``values``
     """
+    return bootstrap_interval(values, "mean", seed, confidence, n_resamples)
+
+
+def _iqm(x: NDArray[np.float64], axis: int = -1) -> NDArray[np.float64]:
+    from scipy.stats import trim_mean
+
+    return trim_mean(x, 0.25, axis=axis)
+
+
+def bootstrap_interval(
+    values: ArrayLike,
+    statistic: str = "mean",
+    seed: int = BOOTSTRAP_SEED,
+    confidence: float = CONFIDENCE,
+    n_resamples: int = BOOTSTRAP_RESAMPLES,
+) -> tuple[float, float]:
+    """A seeded BCa bootstrap confidence interval of a statistic of the finite ``values``:
+    ``"mean"``, ``"iqm"`` (:func:`interquartile_mean`) or ``"median"``; the edge cases as
+    :func:`bootstrap_mean_interval` says.
+
+    :returns: (low, high), in the unit of ``values``
+    :raises ValueError: an unknown statistic
+    """
+    functions = {"mean": np.mean, "iqm": _iqm, "median": np.median}
+    if statistic not in functions:
+        raise ValueError(f"unknown statistic {statistic!r}; choose one of {sorted(functions)}")
     x = _finite(values)
     if not x.size:
         return (math.nan, math.nan)
@@ -112,7 +140,12 @@ def bootstrap_mean_interval(
         rng = np.random.default_rng(seed)
         key = "rng" if "rng" in inspect.signature(bootstrap).parameters else "random_state"  # scipy >= 1.15: rng
         res = bootstrap(
-            (x,), np.mean, n_resamples=n_resamples, confidence_level=confidence, method=method, **{key: rng}
+            (x,),
+            functions[statistic],
+            n_resamples=n_resamples,
+            confidence_level=confidence,
+            method=method,
+            **{key: rng},
         )
         return (float(res.confidence_interval.low), float(res.confidence_interval.high))
 

@@ -40,8 +40,10 @@ BENCHMARK_COLUMNS = (
     "policy", "condition", "trials", "lost", "lost_rate", "lost_ci_low", "lost_ci_high",
     "rmse_mm_mean", "rmse_mm_ci_low", "rmse_mm_ci_high", "rmse_mm_iqm", "rmse_mm_median",
     "rmse_est_mm_mean", "switches_actual_mean", "mean_power_A2",
+    "rmse_mm_iqm_ci_low", "rmse_mm_iqm_ci_high", "rmse_mm_median_ci_low", "rmse_mm_median_ci_high",
 )  # fmt: skip
-"""Columns of ``benchmark.csv``, one row per policy and condition."""
+"""Columns of ``benchmark.csv``, one row per policy and condition (the IQM's and the median's
+bootstrap intervals last, after the fixed set of columns)."""
 PAIRED_COLUMNS = (
     "policy", "baseline", "condition", "common_kept", "rmse_diff_mm_mean", "rmse_diff_ci_low", "rmse_diff_ci_high",
     "better", "p_wilcoxon", "lost_only_policy", "lost_only_baseline", "p_mcnemar",
@@ -69,7 +71,7 @@ def kept_rmse(trials: Sequence[Trial]) -> list[float]:
 def cell_row(policy: str, condition: str, trials: Sequence[Trial]) -> dict[str, Any]:
     """The ``benchmark.csv`` row of one cell: trials and lost trials with the lost rate's Wilson
     95% interval; the kept trials' RMSE (mm): mean with its BCa bootstrap 95% interval, IQM and
-    median; the means over kept trials of the estimate RMSE (mm), the switching events on the
+    median, each with its bootstrap 95% interval; the means over kept trials of the estimate RMSE (mm), the switching events on the
     actual currents and the mean power (A^2), as ``summary.json`` averages them. NaN where a
     cell has no value (no trial, or no kept trial)."""
     n = len(trials)
@@ -94,7 +96,13 @@ def cell_row(policy: str, condition: str, trials: Sequence[Trial]) -> dict[str, 
         "rmse_est_mm_mean": st.mean(_values(kept, "rmse_est_mm")),
         "switches_actual_mean": st.mean(_values(kept, "switches_actual")),
         "mean_power_A2": st.mean(_values(kept, "mean_power_A2")),
+        **_interval_columns("rmse_mm_iqm", st.bootstrap_interval(rmse, "iqm")),
+        **_interval_columns("rmse_mm_median", st.bootstrap_interval(rmse, "median")),
     }
+
+
+def _interval_columns(name: str, interval: tuple[float, float]) -> dict[str, float]:
+    return {f"{name}_ci_low": interval[0], f"{name}_ci_high": interval[1]}
 
 
 def paired_row(

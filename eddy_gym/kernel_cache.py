@@ -3,10 +3,10 @@
 numba keys each cached function on its own source file alone, while a compiled caller carries the
 code of the kernels it calls from other files as they were when it compiled.  After an upgrade or
 an edit of one kernel, a caller loaded from the cache would silently run the old code of its
-callees: other numbers for the same seed.  :func:`refresh` stamps every cache folder of the
-project's kernel modules with one hash of all kernel sources (``eddy_gym``, ``baselines``,
-``agents``: every module that uses ``njit``) and deletes numba's files of those modules there when
-the hash has changed, so they compile afresh once.  ``import eddy_gym`` calls it.
+callees (or of the constants it froze in): other numbers for the same seed.  :func:`refresh` stamps
+every cache folder of the project's kernel modules (those that use ``njit``) with one hash of all
+the sources of ``eddy_gym``, ``baselines`` and ``agents``, and deletes numba's files of those
+modules there when the hash has changed, so they compile afresh once.  ``import eddy_gym`` calls it.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["refresh", "kernel_sources", "KERNEL_PACKAGES", "STAMP_NAME"]
+__all__ = ["refresh", "kernel_sources", "kernel_modules", "KERNEL_PACKAGES", "STAMP_NAME"]
 
 KERNEL_PACKAGES = ("eddy_gym", "baselines", "agents")
 """The packages (beside ``eddy_gym`` on disk) whose numba kernels call one another."""
@@ -26,20 +26,25 @@ STAMP_NAME = "eddy_gym_kernels.sha256"
 
 
 def kernel_sources(root: Path, packages: Sequence[str] = KERNEL_PACKAGES) -> list[Path]:
-    """The modules under ``root/<package>`` that compile numba kernels, sorted."""
+    """Every module under ``root/<package>``, sorted: the kernels' own code, and the constants
+    and modules they read, which numba freezes into the compiled code."""
     found = []
     for package in packages:
         base = root / package
-        if not base.is_dir():
+        if base.is_dir():
+            found += [p for p in sorted(base.rglob("*.py")) if "__pycache__" not in p.parts]
+    return found
+
+
+def kernel_modules(sources: Sequence[Path]) -> list[Path]:
+    """The modules among ``sources`` that compile numba kernels (whose cache files are managed)."""
+    found = []
+    for path in sources:
+        try:
+            if "njit" in path.read_text(encoding="utf-8", errors="replace"):
+                found.append(path)
+        except OSError:
             continue
-        for path in sorted(base.rglob("*.py")):
-            if "__pycache__" in path.parts:
-                continue
-            try:
-                if "njit" in path.read_text(encoding="utf-8", errors="replace"):
-                    found.append(path)
-            except OSError:
-                continue
     return found
 
 
@@ -76,7 +81,7 @@ def refresh(root: Path | None = None, packages: Sequence[str] = KERNEL_PACKAGES)
         return []
     digest = _digest(root, sources)
     by_dir: dict[Path, list[str]] = {}
-    for source in sources:
+    for source in kernel_modules(sources):
         by_dir.setdefault(_cache_dir(source), []).append(source.stem)
     deleted: list[Path] = []
     for folder, stems in by_dir.items():

@@ -14,6 +14,7 @@ random training paths).  Positions in m, times in s.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -164,7 +165,7 @@ def random_path(
     times, points = [0.0, settle], [ws.mean(axis=1)] * 2
     while times[-1] < duration:
         nxt = rng.uniform(lo, hi)
-        dist = float(np.linalg.norm(nxt - points[-1]))
+        dist = math.hypot(*(nxt - points[-1]))  # not np.linalg.norm: a vector's norm is a BLAS call
         leg = max(dist / rng.uniform(*speed), 1.0)
         remaining = duration - times[-1]
         if leg > remaining:  # the last leg ends exactly at `duration`, no faster than allowed

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import importlib
+import inspect
 import json
 import math
 import os
@@ -268,8 +269,15 @@ def test_mcnemar_is_the_exact_binomial_test() -> None:
 def test_the_bootstrap_is_scipys_bca_and_reproducible_for_its_seed() -> None:
     x = np.random.default_rng(7).lognormal(-1.0, 0.5, 40)
     ci = bs.bootstrap_mean_interval(x, seed=3)
-    ref = stats.bootstrap((x,), np.mean, method="BCa", n_resamples=9999, rng=np.random.default_rng(3))
+    key = "rng" if "rng" in inspect.signature(stats.bootstrap).parameters else "random_state"  # scipy >= 1.15
+    ref = stats.bootstrap((x,), np.mean, method="BCa", n_resamples=9999, **{key: np.random.default_rng(3)})
     assert ci == (ref.confidence_interval.low, ref.confidence_interval.high)
+    med = stats.bootstrap((x,), np.median, method="BCa", n_resamples=9999, **{key: np.random.default_rng(3)})
+    assert bs.bootstrap_interval(x, "median", seed=3) == (med.confidence_interval.low, med.confidence_interval.high)
+    iqm_low, iqm_high = bs.bootstrap_interval(x, "iqm", seed=3)
+    assert iqm_low < stats.trim_mean(x, 0.25) < iqm_high
+    with pytest.raises(ValueError, match="unknown statistic 'mode'"):
+        bs.bootstrap_interval(x, "mode")
     assert bs.bootstrap_mean_interval(x, seed=3) == ci and bs.bootstrap_mean_interval(x, seed=4) != ci
     assert ci[0] < np.mean(x) < ci[1]
     assert bs.bootstrap_mean_interval([0.4, 0.4, 0.4]) == (0.4, 0.4)

@@ -153,7 +153,8 @@ def test_one_and_two_threads_give_identical_trials(tmp_path: Path, policy_args: 
     assert one["trials"] == two["trials"]
     assert one["telemetry"] == two["telemetry"] and len(one["telemetry"]) == len(one["trials"])
     assert {lib["threads"] for lib in one["environment"]["blas"]} == {1}, one["environment"]
-    assert {lib["threads"] for lib in two["environment"]["blas"]} == {2}, two["environment"]
+    if (os.cpu_count() or 1) >= 2:  # OpenBLAS caps its threads at the cores: two really ran on two
+        assert {lib["threads"] for lib in two["environment"]["blas"]} == {2}, two["environment"]
 
 
 def _policy(kind: str):
@@ -175,3 +176,7 @@ def test_a_trial_alone_equals_the_same_trial_in_a_batch_of_ten(kind: str) -> Non
         assert alone.as_dict() == batch.trials[k].as_dict(), f"seed {1000 + k}"
         for name, values in alone.telemetry.items():
             np.testing.assert_array_equal(values, batch.trials[k].telemetry[name], err_msg=f"{name}, seed {1000 + k}")
+    # and through the single env (EddySphereEnv, not a batch of one), as a serial run takes it
+    serial = evaluate(_policy(kind), "5coil", "cube", 1, 1005, **{**kw, "batch_size": None})
+    assert not serial.config["batched"]
+    assert serial.trials[0].as_dict() == batch.trials[5].as_dict()

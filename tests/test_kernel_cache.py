@@ -32,7 +32,8 @@ def _cached(folder: Path, module: str) -> list[Path]:
 def test_a_changed_callee_drops_the_callers_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
     core, ctrl = _project(tmp_path)
-    assert kernel_cache.kernel_sources(tmp_path) == [core / "kern.py", ctrl / "user.py"]
+    assert kernel_cache.kernel_sources(tmp_path) == [core / "kern.py", core / "plain.py", ctrl / "user.py"]
+    assert kernel_cache.kernel_modules(kernel_cache.kernel_sources(tmp_path)) == [core / "kern.py", ctrl / "user.py"]
     stale = _cached(ctrl / "__pycache__", "user")
     other = ctrl / "__pycache__" / "user.cpython-311.pyc"
     other.write_bytes(b"bytecode")
@@ -42,8 +43,9 @@ def test_a_changed_callee_drops_the_callers_cache(tmp_path: Path, monkeypatch: p
     fresh = _cached(ctrl / "__pycache__", "user")
     assert kernel_cache.refresh(tmp_path) == []  # sources unchanged: the cache stays
     assert all(f.exists() for f in fresh)
-    (tmp_path / "eddy_gym" / "plain.py").write_text("def g():\n    return 2\n")  # not a kernel module
-    assert kernel_cache.refresh(tmp_path) == []
+    (tmp_path / "eddy_gym" / "plain.py").write_text("SCALE = 2.0\n")  # a constant a kernel may freeze in
+    assert sorted(kernel_cache.refresh(tmp_path)) == sorted(fresh)
+    fresh = _cached(ctrl / "__pycache__", "user")
     (core / "kern.py").write_text("from numba import njit\n@njit(cache=True)\ndef f(x):\n    return x + 1\n")
     assert sorted(kernel_cache.refresh(tmp_path)) == sorted(fresh)  # the callee changed: the caller's cache goes
     assert not any(f.exists() for f in fresh) and other.exists()
@@ -65,7 +67,8 @@ def test_numba_cache_dir_is_followed(tmp_path: Path, monkeypatch: pytest.MonkeyP
 def test_the_project_itself_is_stamped() -> None:
     root = Path(kernel_cache.__file__).resolve().parent.parent
     sources = kernel_cache.kernel_sources(root)
-    names = {p.relative_to(root).as_posix() for p in sources}
+    names = {p.relative_to(root).as_posix() for p in kernel_cache.kernel_modules(sources)}
     assert {"eddy_gym/small_linalg.py", "baselines/sqp_kernel.py", "agents/mlp_actor.py"} <= names
+    assert "baselines/scaling.py" in {p.relative_to(root).as_posix() for p in sources}  # FORCE_SCALE, frozen in
     kernel_cache.refresh(root)
     assert kernel_cache.refresh(root) == []  # a second refresh with the same sources deletes nothing

@@ -198,7 +198,7 @@ class _Reader:
             raise self.fail(key, f"norm overflows: {direction.tolist()}; give a unit vector (or components <= 1e150)")
         if squares < np.finfo(float).tiny:
             raise self.fail(key, f"norm underflows: {direction.tolist()}; give a unit vector (or components >= 1e-150)")
-        norm = float(np.linalg.norm(direction))
+        norm = math.hypot(*direction)  # not np.linalg.norm (a BLAS call, its last bit kernel-dependent)
         if abs(norm - 1.0) > 1e-12:  # already-unit vectors are kept bit for bit, so save/load round-trips exactly
             direction = direction / norm
         return direction

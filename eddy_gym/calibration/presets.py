@@ -15,6 +15,7 @@ x, y in [-25, 25] mm, z in [0, 50] mm.  4-coil: same x, y, z in [32, 82] mm.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -32,7 +33,7 @@ def _coil(name: str, position_mm: tuple[float, float, float], target_mm: tuple[f
     """A one-dipole coil at ``position_mm`` pointing at ``target_mm`` (both mm)."""
     p = np.asarray(position_mm, dtype=float) * 1e-3
     d = np.asarray(target_mm, dtype=float) * 1e-3 - p
-    d /= np.linalg.norm(d)
+    d /= math.hypot(*d)  # not np.linalg.norm: a vector's norm is a BLAS call, its last bit kernel-dependent
     b1 = MU0 * MOMENT_PER_AMPERE / (4.0 * np.pi)
     return Coil(name=name, sources=(DipoleSource(name="Src_0", position=p, direction=d, coefficient=b1),))
 
