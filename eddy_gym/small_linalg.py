@@ -61,15 +61,8 @@ def matvec(a, x):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def vecmat(x, a):  # pragma: no cover - compiled
-    """``x @ a`` for a vector (m,) and a matrix (m, n)."""
-    m, n = a.shape
-    out = np.empty(n)
-    for j in range(n):
-        acc = 0.0
-        for i in range(m):
-            acc += x[i] * a[i, j]
-        out[j] = acc
-    return out
+    """``x @ a`` for a vector (m,) and a matrix (m, n): :func:`matvec` of ``a.T``, the same sums."""
+    return matvec(a.T, x)
 
 
 @njit(cache=True)
