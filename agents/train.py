@@ -36,8 +36,8 @@ from agents.algorithms import ALGORITHMS, algorithm_class, default_policy
 from agents.config import TrainConfig, apply_overrides, default_config, load_config
 from agents.trained_policy import METADATA_FORMAT, ObservationNormalizer, TrainedPolicy
 from eddy_gym.envs.registration import ENV_IDS as REGISTERED_IDS
+from eddy_gym.plant.randomization import RANDOMIZATION_LEVELS
 from eddy_gym.policy import EnvSpec
-from eddy_gym.randomization import RANDOMIZATION_LEVELS
 
 __all__ = [
     "train",
@@ -531,7 +531,7 @@ def _write_rows(path: Path, rows: list[dict[str, Any]], fields: list[str] | None
 
 def _curve(run: Path, rows: list[dict[str, Any]], history: list[tuple[int, float]]) -> None:
     """``curve.png``: training episode return and the cube evaluations against env steps."""
-    from eddy_gym.figures import new_figure
+    from eddy_gym.evaluation.figures import new_figure
 
     monitor = history
     fig = new_figure(figsize=(7.0, 5.0))

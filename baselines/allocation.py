@@ -27,9 +27,9 @@ from numpy.typing import ArrayLike, NDArray
 from baselines.scaling import FORCE_SCALE
 from baselines.sqp_kernel import force_quadratics, forces_of, least_squares_force, sqp_solve
 from eddy_gym.calibration import CoilSystem, load_system
-from eddy_gym.fastfield import actuation_at, source_arrays
+from eddy_gym.kernels.fastfield import actuation_at, source_arrays
+from eddy_gym.kernels.small_linalg import quad_form
 from eddy_gym.physics import convention_factor
-from eddy_gym.small_linalg import quad_form
 
 __all__ = ["ForceAllocator", "AllocationResult", "solve_with_slsqp"]
 

@@ -28,7 +28,7 @@ from baselines.ekf import _currents, _kalman_update, _predict, dp5_step
 from baselines.scale_ekf import clamp_scale, predict_scaled, propagate_scaled, states_updated
 from baselines.scaling import FORCE_SCALE
 from baselines.sqp_kernel import force_quadratics, least_squares_force, sqp_solve
-from eddy_gym.fastfield import actuation_at
+from eddy_gym.kernels.fastfield import actuation_at
 from eddy_gym.observation import CORE_FIELDS, POSITION_SCALE, TIME_SCALE, VELOCITY_SCALE
 
 __all__ = [

@@ -26,9 +26,9 @@ from numba import njit
 from numpy.typing import NDArray
 
 from baselines.nominal import NominalModel
-from eddy_gym.actuators import current_at
-from eddy_gym.fastfield import force_and_stiffness_at, force_at
-from eddy_gym.small_linalg import inv, matmul, matvec, quad_form, sandwich
+from eddy_gym.kernels.fastfield import force_and_stiffness_at, force_at
+from eddy_gym.kernels.small_linalg import inv, matmul, matvec, quad_form, sandwich
+from eddy_gym.plant.actuators import current_at
 
 __all__ = [
     "EKF",

@@ -31,7 +31,7 @@ from threadpoolctl import threadpool_limits
 from baselines.scaling import FORCE_SCALE, STIFFNESS_SCALE
 from baselines.sqp_kernel import force_quadratics, project_to_force
 from eddy_gym.calibration import CoilSystem, load_system
-from eddy_gym.fastfield import actuation_at, field_gradient_hessian_at, source_arrays
+from eddy_gym.kernels.fastfield import actuation_at, field_gradient_hessian_at, source_arrays
 from eddy_gym.physics import convention_factor
 
 __all__ = [

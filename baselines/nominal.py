@@ -20,12 +20,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eddy_gym.actuators import ActuatorParams
 from eddy_gym.calibration import CoilSystem, load_system
-from eddy_gym.fastfield import SourceArrays, source_arrays
+from eddy_gym.kernels.fastfield import SourceArrays, source_arrays
 from eddy_gym.physics import convention_factor
-from eddy_gym.sample import SphereSample, stokes_drag_coefficient
-from eddy_gym.sensors import CameraNoise
+from eddy_gym.plant.actuators import ActuatorParams
+from eddy_gym.plant.sample import SphereSample, stokes_drag_coefficient
+from eddy_gym.sensing.cameras import CameraNoise
 
 __all__ = ["NominalModel"]
 
@@ -58,8 +58,8 @@ class NominalModel:
         """The paper's controller model for a coil system.
 
         The sphere, actuator and camera defaults are the plant's documented nominal
-        values (:class:`~eddy_gym.sample.SphereSample`, :class:`~eddy_gym.actuators.ActuatorParams`,
-        :class:`~eddy_gym.sensors.CameraNoise`), read from there, not copied.
+        values (:class:`~eddy_gym.plant.sample.SphereSample`, :class:`~eddy_gym.plant.actuators.ActuatorParams`,
+        :class:`~eddy_gym.sensing.cameras.CameraNoise`), read from there, not copied.
         """
         system = load_system(system)
         sample = sample or SphereSample()

@@ -36,8 +36,8 @@ from threadpoolctl import threadpool_limits
 from baselines.islands import StabilityModel, maximise_margin, round_onto_force, stable_islands
 from baselines.scaling import FORCE_SCALE, STIFFNESS_SCALE
 from eddy_gym.calibration import CoilSystem
-from eddy_gym.sample import SphereSample
-from eddy_gym.trajectories import Trajectory
+from eddy_gym.plant.sample import SphereSample
+from eddy_gym.tasks.trajectories import Trajectory
 
 __all__ = ["CurrentPlan", "plan_open_loop"]
 

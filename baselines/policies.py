@@ -42,7 +42,7 @@ from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.observation import ObservationLayout
 from eddy_gym.policy import EnvSpec, currents_to_actions
-from eddy_gym.trajectories import TRAJECTORIES, Trajectory, make_trajectory
+from eddy_gym.tasks.trajectories import TRAJECTORIES, Trajectory, make_trajectory
 
 __all__ = ["PidSqpPolicy", "PidSqpController", "OpenLoopPolicy", "STRATEGIES", "OBSERVERS", "STARTS", "BatchedPolicy"]
 

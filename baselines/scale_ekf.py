@@ -24,8 +24,8 @@ from numpy.typing import NDArray
 
 from baselines.ekf import EKF, GATE_CHI2, _currents, dp5_step, transition_series, white_acceleration_noise
 from baselines.nominal import NominalModel
-from eddy_gym.fastfield import force_and_stiffness_at
-from eddy_gym.small_linalg import sandwich
+from eddy_gym.kernels.fastfield import force_and_stiffness_at
+from eddy_gym.kernels.small_linalg import sandwich
 
 __all__ = [
     "ScaleEKF",

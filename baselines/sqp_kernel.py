@@ -19,7 +19,17 @@ import math
 import numpy as np
 from numba import njit
 
-from eddy_gym.small_linalg import cholesky_ok, dot, matmul, matmul_bt, matvec, quad_form, solve, sym_eigh, vecmat
+from eddy_gym.kernels.small_linalg import (
+    cholesky_ok,
+    dot,
+    matmul,
+    matmul_bt,
+    matvec,
+    quad_form,
+    solve,
+    sym_eigh,
+    vecmat,
+)
 
 __all__ = ["force_quadratics", "sqp_solve", "least_squares_force", "forces_of", "project_to_force"]
 

@@ -30,11 +30,11 @@ import eddy_gym
 from baselines import PidSqpPolicy
 from benchmarks.common import machine
 from eddy_cli.policies import start_currents
-from eddy_gym.metrics import rmse_mm
+from eddy_gym.evaluation.telemetry import read_telemetry
 from eddy_gym.policy import EnvSpec
-from eddy_gym.sensors import rig_cameras
-from eddy_gym.telemetry import read_telemetry
-from eddy_gym.trajectories import make_trajectory
+from eddy_gym.sensing.cameras import rig_cameras
+from eddy_gym.tasks.metrics import rmse_mm
+from eddy_gym.tasks.trajectories import make_trajectory
 from hardware_bridge.detection import BlobDetector
 from hardware_bridge.emulator import Emulator
 from hardware_bridge.localization import Localizer

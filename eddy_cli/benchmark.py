@@ -4,7 +4,7 @@ Each cell (one policy on one condition) is the run ``eddy-gym evaluate`` makes w
 flags and the condition's plant option on seeds ``seed .. seed + trials - 1``
 (:func:`eddy_cli.evaluation_run.run_condition`), written to ``OUT/runs/<policy slug>/<condition>/``.
 Then ``OUT/benchmark.csv``, ``OUT/paired.csv``, ``OUT/report.md`` and ``OUT/rmse.png`` are built
-from the cells' trial records (:mod:`eddy_gym.benchmark_tables`). ``OUT/benchmark.json`` records
+from the cells' trial records (:mod:`eddy_gym.evaluation.benchmark_tables`). ``OUT/benchmark.json`` records
 the settings at the start, so ``--resume`` can check that it finishes the same benchmark; it then
 runs only the seeds a cell has not finished.
 """
@@ -90,7 +90,7 @@ class BenchmarkSettings:
         """:raises ValueError: no policy, a policy or condition given twice, two policies sharing
         a folder name, an unknown condition or trajectory, trials or seed out of range"""
         from eddy_gym.evaluation import MAX_SEED, MAX_TRIALS
-        from eddy_gym.trajectories import TRAJECTORIES
+        from eddy_gym.tasks.trajectories import TRAJECTORIES
 
         if not self.policies:
             raise ValueError("give at least one --policy")
@@ -233,7 +233,7 @@ def run_benchmark(
     """
     from eddy_cli.evaluation_run import resolve_checked, run_condition
     from eddy_gym.calibration import load_system
-    from eddy_gym.run_folder import RunFolder, default_run_dir, finished_trials
+    from eddy_gym.evaluation.run_folder import RunFolder, default_run_dir, finished_trials
 
     if resume and overwrite:
         raise ValueError("--resume and --overwrite do not combine: --resume keeps the finished trials")
@@ -308,10 +308,10 @@ def _write_outputs(
     resumed: bool,
 ) -> BenchmarkOutcome:
     """The tables, the figure, the report and the final record, from every cell's trial records."""
-    from eddy_gym import benchmark_tables as tables
-    from eddy_gym.compute_environment import compute_environment
-    from eddy_gym.figures import benchmark_figure
-    from eddy_gym.run_folder import finished_trials, write_text_atomic
+    from eddy_gym.evaluation import benchmark_tables as tables
+    from eddy_gym.evaluation.compute_environment import compute_environment
+    from eddy_gym.evaluation.figures import benchmark_figure
+    from eddy_gym.evaluation.run_folder import finished_trials, write_text_atomic
 
     seeds = range(settings.seed, settings.seed + settings.trials)
     trials: dict[tuple[str, str], list[dict[str, Any]]] = {}
@@ -354,7 +354,7 @@ def record_model_results(out: Path, settings: BenchmarkSettings) -> list[Path]:
     the model's metadata (``results``: what ``tests/test_shipped_models.py`` re-runs), with the
     first policy's per-trial RMSE as the baseline; returns the models written."""
     from agents.report import record_entry
-    from eddy_gym.run_folder import finished_trials
+    from eddy_gym.evaluation.run_folder import finished_trials
 
     recorded = json.loads((out / SETTINGS).read_text(encoding="utf-8"))
     if not recorded.get("complete"):
@@ -466,7 +466,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
 def add_benchmark_command(sub: Any) -> None:
     """Register ``eddy-gym benchmark``."""
     m = _main()
-    from eddy_gym.trajectories import TRAJECTORIES
+    from eddy_gym.tasks.trajectories import TRAJECTORIES
 
     p = sub.add_parser(
         "benchmark",

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from eddy_gym.calibration import CoilSystem
     from eddy_gym.evaluation import Evaluation, TrialResult
-    from eddy_gym.run_folder import RunFolder
+    from eddy_gym.evaluation.run_folder import RunFolder
 
 __all__ = ["PolicyChoice", "resolve_checked", "start_config", "run_condition"]
 

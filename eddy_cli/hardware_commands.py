@@ -45,7 +45,7 @@ def _hardware_imports() -> None:
 
 
 def _trajectory(system: Any, name: str) -> Any:
-    from eddy_gym.trajectories import make_trajectory
+    from eddy_gym.tasks.trajectories import make_trajectory
 
     return make_trajectory(name, system.workspace)
 
@@ -56,7 +56,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     _hardware_imports()
     from eddy_cli.policies import resolve_policy, start_currents
     from eddy_gym.policy import EnvSpec, check_spec
-    from eddy_gym.sensors import load_cameras
+    from eddy_gym.sensing.cameras import load_cameras
     from hardware_bridge.runner import RigSystem, RolloutConfig
     from hardware_bridge.safety import SafetyLimits
     from hardware_bridge.session import StartError, run_rollout
@@ -246,7 +246,7 @@ def _read_points(path: Path) -> tuple[np.ndarray, np.ndarray]:
 def cmd_calibrate_camera(args: argparse.Namespace) -> int:
     m = _main()
     CliError = m.CliError
-    from eddy_gym.sensors import PinholeCamera, load_cameras, save_cameras
+    from eddy_gym.sensing.cameras import PinholeCamera, load_cameras, save_cameras
     from hardware_bridge.camera_calibration import fit_projection
 
     points, pixels = _read_points(Path(args.points))

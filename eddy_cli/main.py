@@ -24,8 +24,8 @@ import eddy_gym
 from eddy_cli.plant_options import add_plant_argument, add_plant_arguments, plant_kwargs
 from eddy_gym.calibration import save_calibration
 from eddy_gym.physics import sphere_alpha
-from eddy_gym.sample import SphereSample
-from eddy_gym.trajectories import TRAJECTORIES
+from eddy_gym.plant.sample import SphereSample
+from eddy_gym.tasks.trajectories import TRAJECTORIES
 
 __all__ = ["main", "build_parser"]
 
@@ -272,7 +272,7 @@ def _check_range(name: str, value: int, low: int, high: int) -> None:
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from eddy_cli.evaluation_run import PolicyChoice, resolve_checked, run_condition
     from eddy_gym.evaluation import MAX_SEED, MAX_TRIALS
-    from eddy_gym.run_folder import RunFolder
+    from eddy_gym.evaluation.run_folder import RunFolder
 
     _check_range("--trials", args.trials, 1, MAX_TRIALS)
     _check_range("--seed", args.seed, 0, MAX_SEED - args.trials)
@@ -343,7 +343,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from eddy_cli.reproduce import reproduce
     from eddy_gym.evaluation import MAX_SEED
-    from eddy_gym.run_folder import default_run_dir
+    from eddy_gym.evaluation.run_folder import default_run_dir
 
     _check_range("--trials", args.trials, 1, 1000)
     _check_range("--seed", args.seed, 0, MAX_SEED - args.trials)

@@ -8,7 +8,7 @@ from typing import Any
 
 __all__ = ["PLANT_CHOICES", "add_plant_argument", "add_plant_arguments", "plant_kwargs"]
 
-# written here so that `eddy-gym --help` does not import the simulation; a test checks it equals eddy_gym.rig_plant.PLANTS
+# written here so that `eddy-gym --help` does not import the simulation; a test checks it equals eddy_gym.plant.rig.PLANTS
 PLANT_CHOICES = ("nominal", "rig")
 
 
@@ -49,7 +49,7 @@ def plant_kwargs(args: argparse.Namespace) -> dict[str, Any]:
 
     :raises ValueError: a bad ``--plant-set`` item or plant file, or --randomize with --plant rig
     """
-    from eddy_gym.plant_settings import load_plant_file, parse_plant_set
+    from eddy_gym.plant.settings import load_plant_file, parse_plant_set
 
     kwargs: dict[str, Any] = {}
     if args.randomize:

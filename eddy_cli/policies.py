@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from baselines import OBSERVERS, STARTS, STRATEGIES, OpenLoopPolicy, PidSqpPolicy
-from eddy_gym.trajectories import hold
+from eddy_gym.tasks.trajectories import hold
 
 __all__ = ["resolve_policy", "start_currents", "POLICY_NAMES"]
 

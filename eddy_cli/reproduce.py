@@ -17,8 +17,8 @@ import numpy as np
 
 from baselines import OpenLoopPolicy, PidSqpPolicy
 from eddy_gym.evaluation import Evaluation, evaluate
-from eddy_gym.figures import comparison_figures, pvalue_matrix
-from eddy_gym.run_folder import RunFolder, write_text_atomic
+from eddy_gym.evaluation.figures import comparison_figures, pvalue_matrix
+from eddy_gym.evaluation.run_folder import RunFolder, write_text_atomic
 
 __all__ = ["CONDITIONS", "PAPER", "reproduce", "report_markdown"]
 

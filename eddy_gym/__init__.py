@@ -15,8 +15,9 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from eddy_gym import kernel_cache as _kernel_cache
+from eddy_gym._moved import install as _install_moved_paths
 from eddy_gym.envs.registration import ENV_IDS, register_envs
+from eddy_gym.kernels import cache as _kernel_cache
 
 __version__ = "0.1.0"
 
@@ -37,6 +38,7 @@ _LAZY = {
     "EddySphereVectorEnv": "eddy_gym.envs.vector",
 }
 
+_install_moved_paths()  # the old flat module paths, with a DeprecationWarning
 register_envs()
 _kernel_cache.refresh()  # before any kernel loads from numba's cache: drop caches older than the sources
 
@@ -44,7 +46,7 @@ _kernel_cache.refresh()  # before any kernel loads from numba's cache: drop cach
 def __getattr__(name: str) -> Any:
     if name in _LAZY:
         return getattr(importlib.import_module(_LAZY[name]), name)
-    # submodules used as attributes (eddy_gym.sensors.CameraNoise) after a plain `import eddy_gym`
+    # submodules used as attributes (eddy_gym.sensing.cameras.CameraNoise) after a plain `import eddy_gym`
     try:
         return importlib.import_module(f"{__name__}.{name}")
     except ModuleNotFoundError as exc:

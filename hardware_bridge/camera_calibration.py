@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
-from eddy_gym.sensors import project
+from eddy_gym.sensing.cameras import project
 
 __all__ = ["fit_projection", "ProjectionFit"]
 

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from eddy_gym.sensors import PinholeCamera
+from eddy_gym.sensing.cameras import PinholeCamera
 from hardware_bridge.rendering import SphereRenderer
 
 __all__ = ["CameraServer"]

@@ -18,7 +18,7 @@ from typing import Any
 
 import cv2
 
-from eddy_gym.sensors import PinholeCamera
+from eddy_gym.sensing.cameras import PinholeCamera
 from hardware_bridge.detection import BlobDetector, Detection, DetectorSettings, intrinsics_of, undistort_pixels
 
 __all__ = ["CameraStream", "FrameResult", "CameraError", "open_capture", "stop_streams"]

@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.envs.simulation import MAX_DURATION, EddySimulation
-from eddy_gym.trajectories import Trajectory, hold, make_trajectory
+from eddy_gym.tasks.trajectories import Trajectory, hold, make_trajectory
 from hardware_bridge.protocol import MAX_LINE_BYTES, ProtocolError, Request, encode, error_reply, parse_request
 
 __all__ = ["EmulatedDevice", "DeviceServer", "DEFAULT_WATCHDOG_S", "DEVICE_NAME"]

@@ -1,7 +1,7 @@
 """From per-camera detections to one position: DLT triangulation with outlier rejection.
 
 Each control update takes every camera's newest detection that arrived within ``max_age``
-(s), triangulates them with :func:`eddy_gym.sensors.triangulate` (the simulator's code) and
+(s), triangulates them with :func:`eddy_gym.sensing.cameras.triangulate` (the simulator's code) and
 checks the result: every view must reproject within ``max_reprojection_px`` of its
 detection and the point must lie inside the workspace (with a margin).  With three or more
 views, one inconsistent view (a reflection, a bubble) is dropped and the rest retried; a fix
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from eddy_gym.sensors import PinholeCamera, project, triangulate
+from eddy_gym.sensing.cameras import PinholeCamera, project, triangulate
 from hardware_bridge.cameras import FrameResult
 
 __all__ = ["Localizer", "Fix"]

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from eddy_gym.sensors import PinholeCamera, project
+from eddy_gym.sensing.cameras import PinholeCamera, project
 from hardware_bridge.detection import intrinsics_of
 
 __all__ = ["SphereRenderer"]

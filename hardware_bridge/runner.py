@@ -38,10 +38,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from eddy_gym.metrics import SWING_WINDOW, switch_flags
 from eddy_gym.observation import ObservationLayout, Observer
 from eddy_gym.policy import EnvSpec, actions_to_currents, check_spec
-from eddy_gym.trajectories import Trajectory
+from eddy_gym.tasks.metrics import SWING_WINDOW, switch_flags
+from eddy_gym.tasks.trajectories import Trajectory
 from hardware_bridge.cameras import CameraError, CameraStream
 from hardware_bridge.driver import CoilDriver, DriverError
 from hardware_bridge.localization import Fix, Localizer

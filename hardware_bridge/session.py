@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from eddy_gym.policy import EnvSpec
-from eddy_gym.sensors import PinholeCamera
-from eddy_gym.trajectories import Trajectory
+from eddy_gym.sensing.cameras import PinholeCamera
+from eddy_gym.tasks.trajectories import Trajectory
 from hardware_bridge.cameras import CameraError, CameraStream, stop_streams
 from hardware_bridge.driver import CoilDriver, DriverError
 from hardware_bridge.localization import Localizer

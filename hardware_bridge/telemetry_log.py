@@ -1,8 +1,8 @@
 """The rollout's telemetry: a CSV row per control update, flushed as it is written, and a JSON sidecar.
 
-The columns start with those of :func:`eddy_gym.telemetry.telemetry_columns` without the
+The columns start with those of :func:`eddy_gym.evaluation.telemetry.telemetry_columns` without the
 simulator's ``true_*`` truth (``t, ref_*, meas_*, est_*, i_cmd_*, i_meas_*, latency_s,
-switch``; SI units), so :func:`eddy_gym.telemetry.read_telemetry` and every tool that reads
+switch``; SI units), so :func:`eddy_gym.evaluation.telemetry.read_telemetry` and every tool that reads
 ``eddy-gym evaluate``'s trial CSVs read it too.  The bridge adds, after those:
 
 * ``policy_t``: s since the hand-over to the policy (empty while the start current holds the
@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from eddy_gym.atomic_file import write_text_atomic
-from eddy_gym.telemetry import telemetry_columns
+from eddy_gym.evaluation.telemetry import telemetry_columns
 
 __all__ = ["TelemetryWriter", "DetectionWriter", "bridge_columns", "DETECTION_COLUMNS"]
 

@@ -281,7 +281,7 @@ def test_the_cli_choices_are_the_library_lists() -> None:
     from agents.algorithms import ALGORITHMS
     from agents.train import ENV_IDS
     from eddy_cli.agents_commands import ACTION_CHOICES, ALGO_CHOICES, ENV_CHOICES, EVAL_ALSO_CHOICES
-    from eddy_gym.randomization import RANDOMIZATION_LEVELS
+    from eddy_gym.plant.randomization import RANDOMIZATION_LEVELS
 
     assert ALGO_CHOICES == tuple(ALGORITHMS) and ACTION_CHOICES == ACTION_LEVELS and ENV_CHOICES == ENV_IDS
     assert EVAL_ALSO_CHOICES == ("none", *RANDOMIZATION_LEVELS)

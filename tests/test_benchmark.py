@@ -19,9 +19,9 @@ from scipy import stats
 from eddy_cli.benchmark import BenchmarkSettings, run_benchmark
 from eddy_cli.main import main
 from eddy_cli.policy_spec import parse_policy_spec
-from eddy_gym import benchmark_stats as bs
-from eddy_gym.benchmark_tables import BENCHMARK_COLUMNS, PAIRED_COLUMNS, cell_row, paired_row, write_csv
-from eddy_gym.run_folder import read_trials
+from eddy_gym.evaluation import benchmark_stats as bs
+from eddy_gym.evaluation.benchmark_tables import BENCHMARK_COLUMNS, PAIRED_COLUMNS, cell_row, paired_row, write_csv
+from eddy_gym.evaluation.run_folder import read_trials
 
 POLICIES = ("pid-sqp:start=zero", "open-loop")
 CONDITIONS = ("nominal", "default")
@@ -166,7 +166,7 @@ def test_resume_finishes_an_interrupted_benchmark_with_the_same_numbers(
 def test_ctrl_c_keeps_the_finished_trials_and_exits_130(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    run_folder = importlib.import_module("eddy_gym.run_folder")
+    run_folder = importlib.import_module("eddy_gym.evaluation.run_folder")
 
     class SignalledAfterATrial(run_folder.RunFolder):
         def add(self, trial) -> None:

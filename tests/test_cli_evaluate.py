@@ -31,7 +31,7 @@ def _cli(*argv: str, cwd: Path | None = None) -> subprocess.Popen:
 
 def test_the_cli_choices_are_the_library_ones() -> None:
     from baselines import OBSERVERS, STARTS, STRATEGIES
-    from eddy_gym.randomization import RANDOMIZATION_LEVELS
+    from eddy_gym.plant.randomization import RANDOMIZATION_LEVELS
 
     assert STRATEGY_CHOICES == STRATEGIES and RANDOMIZE_CHOICES == RANDOMIZATION_LEVELS
     assert OBSERVER_CHOICES == OBSERVERS and START_CHOICES == STARTS

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from baselines import PidSqpPolicy
-from eddy_gym.sensors import CameraNoise
+from eddy_gym.sensing.cameras import CameraNoise
 
 
 @pytest.mark.parametrize(

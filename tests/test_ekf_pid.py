@@ -10,7 +10,7 @@ import eddy_gym
 from baselines import EKF, PID, NominalModel, PidSqpPolicy, design_gains
 from baselines.ekf import dp5_step, model_record
 from baselines.pid import POLE_PATTERN
-from eddy_gym.sensors import CameraNoise
+from eddy_gym.sensing.cameras import CameraNoise
 
 from .helpers import stable_currents
 

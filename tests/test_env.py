@@ -11,10 +11,10 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import eddy_gym
-from eddy_gym.actuators import ActuatorParams
-from eddy_gym.randomization import DomainRandomization, TrialVariation, reset_draws, sample_episodes
-from eddy_gym.sample import SphereSample
-from eddy_gym.sensors import CameraNoise
+from eddy_gym.plant.actuators import ActuatorParams
+from eddy_gym.plant.randomization import DomainRandomization, TrialVariation, reset_draws, sample_episodes
+from eddy_gym.plant.sample import SphereSample
+from eddy_gym.sensing.cameras import CameraNoise
 
 from .helpers import python_output
 

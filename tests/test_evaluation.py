@@ -13,8 +13,8 @@ import pytest
 
 from baselines import PidSqpPolicy
 from eddy_gym.evaluation import evaluate
-from eddy_gym.run_folder import FIGURE_NAMES, RunFolder, default_run_dir, read_trials
-from eddy_gym.telemetry import read_telemetry, telemetry_columns
+from eddy_gym.evaluation.run_folder import FIGURE_NAMES, RunFolder, default_run_dir, read_trials
+from eddy_gym.evaluation.telemetry import read_telemetry, telemetry_columns
 
 HOLD = {"trajectory_kwargs": {"duration": 12.0}}
 
@@ -185,7 +185,7 @@ def test_bad_trials_and_seeds_are_refused() -> None:
 def test_summary_records_the_blas_threads_it_ran_with():
     from threadpoolctl import threadpool_info, threadpool_limits
 
-    from eddy_gym.compute_environment import compute_environment
+    from eddy_gym.evaluation.compute_environment import compute_environment
 
     env = compute_environment()
     blas = [i for i in threadpool_info() if i["user_api"] == "blas"]
@@ -200,7 +200,7 @@ def test_summary_records_the_cpu_and_libraries_results_may_differ_across():
 
     import numba
 
-    from eddy_gym.compute_environment import compute_environment
+    from eddy_gym.evaluation.compute_environment import compute_environment
 
     env = compute_environment()
     assert env["numba"] == numba.__version__

@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 import eddy_gym
-from eddy_gym.fastfield import actuation_at, field_gradient_hessian_at, force_and_stiffness_at, force_at, source_arrays
+from eddy_gym.kernels.fastfield import (
+    actuation_at,
+    field_gradient_hessian_at,
+    force_and_stiffness_at,
+    force_at,
+    source_arrays,
+)
 
 from .conftest import REAL_CALIBRATIONS
 

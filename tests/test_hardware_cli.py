@@ -20,8 +20,8 @@ import yaml
 
 import eddy_gym
 from eddy_cli.main import main
-from eddy_gym.sensors import load_cameras, project, rig_cameras, save_cameras
-from eddy_gym.telemetry import read_telemetry
+from eddy_gym.evaluation.telemetry import read_telemetry
+from eddy_gym.sensing.cameras import load_cameras, project, rig_cameras, save_cameras
 from hardware_bridge.driver import CoilDriver
 from hardware_bridge.transport import open_transport
 

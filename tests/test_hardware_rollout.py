@@ -17,11 +17,11 @@ import pytest
 import eddy_gym
 from baselines import OpenLoopPolicy, PidSqpPolicy
 from eddy_cli.policies import resolve_policy, start_currents
-from eddy_gym.metrics import rmse_mm
+from eddy_gym.evaluation.telemetry import read_telemetry, telemetry_columns
 from eddy_gym.policy import EnvSpec
-from eddy_gym.sensors import load_cameras
-from eddy_gym.telemetry import read_telemetry, telemetry_columns
-from eddy_gym.trajectories import make_trajectory
+from eddy_gym.sensing.cameras import load_cameras
+from eddy_gym.tasks.metrics import rmse_mm
+from eddy_gym.tasks.trajectories import make_trajectory
 from hardware_bridge.emulator import Emulator
 from hardware_bridge.runner import RigSystem, RolloutConfig, RolloutResult
 from hardware_bridge.session import detection_log_path, run_rollout

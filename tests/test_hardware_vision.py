@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import eddy_gym
-from eddy_gym.sensors import PinholeCamera, load_cameras, project, rig_cameras, save_cameras
+from eddy_gym.sensing.cameras import PinholeCamera, load_cameras, project, rig_cameras, save_cameras
 from hardware_bridge.camera_calibration import fit_projection
 from hardware_bridge.cameras import FrameResult
 from hardware_bridge.detection import BlobDetector, Detection, intrinsics_of, undistort_pixels

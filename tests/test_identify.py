@@ -19,8 +19,8 @@ import pytest
 
 from baselines import PidSqpPolicy
 from eddy_cli.main import main
-from eddy_gym.actuators import current_at
 from eddy_gym.evaluation import evaluate
+from eddy_gym.evaluation.telemetry import write_telemetry
 from eddy_gym.identification import (
     PARAMETERS,
     fit_lag,
@@ -29,8 +29,8 @@ from eddy_gym.identification import (
     load_rig_telemetry,
     write_parameters,
 )
-from eddy_gym.randomization import DomainRandomization
-from eddy_gym.telemetry import write_telemetry
+from eddy_gym.plant.actuators import current_at
+from eddy_gym.plant.randomization import DomainRandomization
 
 DT = 1.0 / 30.0
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from eddy_gym import kernel_cache
+from eddy_gym.kernels import cache as kernel_cache
 
 
 def _project(root: Path) -> tuple[Path, Path]:
@@ -65,10 +65,10 @@ def test_numba_cache_dir_is_followed(tmp_path: Path, monkeypatch: pytest.MonkeyP
 
 
 def test_the_project_itself_is_stamped() -> None:
-    root = Path(kernel_cache.__file__).resolve().parent.parent
+    root = Path(kernel_cache.__file__).resolve().parents[2]
     sources = kernel_cache.kernel_sources(root)
     names = {p.relative_to(root).as_posix() for p in kernel_cache.kernel_modules(sources)}
-    assert {"eddy_gym/small_linalg.py", "baselines/sqp_kernel.py", "agents/mlp_actor.py"} <= names
+    assert {"eddy_gym/kernels/small_linalg.py", "baselines/sqp_kernel.py", "agents/mlp_actor.py"} <= names
     assert "baselines/scaling.py" in {p.relative_to(root).as_posix() for p in sources}  # FORCE_SCALE, frozen in
     kernel_cache.refresh(root)
     assert kernel_cache.refresh(root) == []  # a second refresh with the same sources deletes nothing

@@ -7,7 +7,7 @@ import pytest
 
 import eddy_gym
 from eddy_gym.calibration import CoilSystem
-from eddy_gym.metrics import count_switches, mean_power, rmse_mm, switch_flags, switch_times
+from eddy_gym.tasks.metrics import count_switches, mean_power, rmse_mm, switch_flags, switch_times
 
 DT = 1 / 30
 

@@ -9,8 +9,8 @@ import pytest
 import eddy_gym
 from baselines import PidSqpPolicy
 from eddy_gym.observation import MeasurementTracker, ObservationLayout, Observer
-from eddy_gym.randomization import DomainRandomization
-from eddy_gym.sensors import CameraNoise
+from eddy_gym.plant.randomization import DomainRandomization
+from eddy_gym.sensing.cameras import CameraNoise
 
 
 @pytest.fixture()

@@ -11,7 +11,7 @@ import eddy_gym
 from baselines import planner, stable_islands
 from baselines.planner import CurrentPlan, plan_open_loop
 from eddy_gym.calibration import Coil, CoilSystem
-from eddy_gym.trajectories import Trajectory, hold
+from eddy_gym.tasks.trajectories import Trajectory, hold
 
 W = 56e-6
 STEP = 5.0  # four plan points on an 11 s hold: each plan takes a fraction of a second

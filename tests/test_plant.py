@@ -8,13 +8,13 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
 import eddy_gym
-from eddy_gym.actuators import ActuatorParams, current_at, currents_at
 from eddy_gym.calibration import CoilSystem
-from eddy_gym.dynamics import magnetic_force
 from eddy_gym.envs import EddySimulation
-from eddy_gym.randomization import TrialVariation
-from eddy_gym.sample import SphereSample, drag_coefficient, stokes_drag_coefficient
-from eddy_gym.sensors import CameraNoise
+from eddy_gym.plant.actuators import ActuatorParams, current_at, currents_at
+from eddy_gym.plant.dynamics import magnetic_force
+from eddy_gym.plant.randomization import TrialVariation
+from eddy_gym.plant.sample import SphereSample, drag_coefficient, stokes_drag_coefficient
+from eddy_gym.sensing.cameras import CameraNoise
 
 from .helpers import stable_currents
 

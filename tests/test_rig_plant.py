@@ -12,8 +12,8 @@ import pytest
 from eddy_cli.main import main
 from eddy_cli.plant_options import PLANT_CHOICES
 from eddy_gym.envs.simulation import EddySimulation
-from eddy_gym.plant_settings import PLANT_PARAMETERS, load_plant_file, parse_plant_set
-from eddy_gym.rig_plant import PLANTS, RigPlant, calibration_r2
+from eddy_gym.plant.rig import PLANTS, RigPlant, calibration_r2
+from eddy_gym.plant.settings import PLANT_PARAMETERS, load_plant_file, parse_plant_set
 
 HOLD = {"trajectory": "hold", "trajectory_kwargs": {"duration": 20.0}}
 

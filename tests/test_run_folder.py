@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-import eddy_gym.run_folder as run_folder
+import eddy_gym.evaluation.run_folder as run_folder
 from baselines import PidSqpPolicy
 from eddy_gym.evaluation import Evaluation, TrialResult, evaluate
-from eddy_gym.run_folder import RunFolder, finished_trials, read_trials
+from eddy_gym.evaluation.run_folder import RunFolder, finished_trials, read_trials
 
 HOLD = {"trajectory_kwargs": {"duration": 12.0}}
 

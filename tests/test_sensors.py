@@ -10,7 +10,7 @@ import yaml
 
 import eddy_gym
 from eddy_gym.envs.stages import triangulate_one
-from eddy_gym.sensors import (
+from eddy_gym.sensing.cameras import (
     CameraArrays,
     PinholeCamera,
     load_cameras,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from eddy_gym import small_linalg as sl
+from eddy_gym.kernels import small_linalg as sl
 
 SIZES = [1, 2, 3, 5, 7, 8]
 

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 import eddy_gym
-from eddy_gym.actuators import coil_targets, cross_coupling
 from eddy_gym.envs import stages
 from eddy_gym.envs.simulation import EddySimulation, RewardWeights
-from eddy_gym.metrics import switch_flags
 from eddy_gym.observation import MeasurementTracker
-from eddy_gym.sensors import CameraNoise, simulate_detections, triangulate
+from eddy_gym.plant.actuators import coil_targets, cross_coupling
+from eddy_gym.sensing.cameras import CameraNoise, simulate_detections, triangulate
+from eddy_gym.tasks.metrics import switch_flags
 
 
 @pytest.fixture()

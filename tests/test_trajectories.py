@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import eddy_gym
-from eddy_gym.trajectories import CUBE_DURATION, cube, hold, make_trajectory, random_path
+from eddy_gym.tasks.trajectories import CUBE_DURATION, cube, hold, make_trajectory, random_path
 
 
 @pytest.mark.parametrize(("system", "levels"), [("5coil", (20.0, 30.0)), ("4coil", (52.0, 62.0))])

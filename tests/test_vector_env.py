@@ -123,7 +123,7 @@ def test_without_autoreset_a_finished_trial_is_held_as_it_ended() -> None:
 
 
 def test_hostile_trajectory_and_latency_arguments_are_refused() -> None:
-    from eddy_gym.sensors import CameraNoise
+    from eddy_gym.sensing.cameras import CameraNoise
 
     for kwargs, message in [
         ({"trajectory": "hold", "trajectory_kwargs": {"duration": float("nan")}}, "must be finite"),

@@ -88,7 +88,7 @@ class EddySphereEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ``trial``, ``cameras``, ``force_convention`` (``"correct"`` or ``"paper"``), ``reward``) plus
     ``render_mode`` (``"rgb_array"``, ``"human"`` or None). ``randomize`` turns on domain
     randomization: ``True`` or ``"default"`` (narrow ranges), ``"wide"``, or a
-    :class:`eddy_gym.randomization.DomainRandomization` with your own ranges. Bad values raise
+    :class:`eddy_gym.plant.randomization.DomainRandomization` with your own ranges. Bad values raise
     ``ValueError``.
 
     ## Version History

@@ -10,7 +10,7 @@ detector, lost check, reward, observation).
 
 Randomness: each trial has its own ``numpy.random.Generator`` (the env's
 ``np_random``); a reset draws one fixed-size block of uniforms per trial
-(:func:`eddy_gym.randomization.reset_draws`, plus one camera frame), a step
+(:func:`eddy_gym.plant.randomization.reset_draws`, plus one camera frame), a step
 draws a fixed block of numbers, so equal seeds give equal trials in either
 environment.
 """
@@ -24,17 +24,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from eddy_gym.actuators import ActuatorParams
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.envs import stages
 from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.envs.state import SimState
-from eddy_gym.metrics import SWING_FRACTION, SWING_WINDOW
 from eddy_gym.observation import CORE_FIELDS, ObservationLayout
 from eddy_gym.physics import convention_factor, sphere_alpha
-from eddy_gym.plant_settings import check_plant_set, latency_frames_of
-from eddy_gym.policy import actions_to_currents
-from eddy_gym.randomization import (
+from eddy_gym.plant.actuators import ActuatorParams
+from eddy_gym.plant.randomization import (
     DomainRandomization,
     EpisodeDraws,
     TrialVariation,
@@ -42,10 +39,13 @@ from eddy_gym.randomization import (
     reset_draws,
     sample_episodes,
 )
-from eddy_gym.rig_plant import PLANTS, RigPlant, n_reset_uniforms, sample_rig
-from eddy_gym.sample import SphereSample
-from eddy_gym.sensors import MAX_LATENCY_FRAMES, CameraArrays, CameraNoise, PinholeCamera, rig_cameras
-from eddy_gym.trajectories import TRAJECTORIES, Trajectory, make_trajectory
+from eddy_gym.plant.rig import PLANTS, RigPlant, n_reset_uniforms, sample_rig
+from eddy_gym.plant.sample import SphereSample
+from eddy_gym.plant.settings import check_plant_set, latency_frames_of
+from eddy_gym.policy import actions_to_currents
+from eddy_gym.sensing.cameras import MAX_LATENCY_FRAMES, CameraArrays, CameraNoise, PinholeCamera, rig_cameras
+from eddy_gym.tasks.metrics import SWING_FRACTION, SWING_WINDOW
+from eddy_gym.tasks.trajectories import TRAJECTORIES, Trajectory, make_trajectory
 
 __all__ = ["EddySimulation", "RewardWeights", "StepResult", "RANDOM_BLOCK", "INFO_KEYS", "RESET_OPTIONS"]
 
@@ -200,10 +200,10 @@ class EddySimulation:
     :param force_convention: the plant's force law, ``"correct"`` or ``"paper"``
     :param reward: :class:`RewardWeights`, or a dict of its fields (as in a YAML config)
     :param plant: ``"nominal"`` (the default), ``"rig"`` (the rig-realistic plant,
-        :mod:`eddy_gym.rig_plant`, with its documented error sources) or a :class:`RigPlant`;
+        :mod:`eddy_gym.plant.rig`, with its documented error sources) or a :class:`RigPlant`;
         the rig plant has its own per-trial ranges and does not combine with ``randomize``
     :param plant_set: parameters fixed exactly in every trial, their variation off
-        (:mod:`eddy_gym.plant_settings`: ``force_scale``, ``weight_N``, ``drag_scale``, ``lag_s``,
+        (:mod:`eddy_gym.plant.settings`: ``force_scale``, ``weight_N``, ``drag_scale``, ``lag_s``,
         ``latency_s``, ``slew_A_per_s``, ``pixel_std_px``)
     """
 

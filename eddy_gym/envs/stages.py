@@ -3,7 +3,7 @@
 One update of trial ``e`` (:func:`step`):
 
 1. :func:`mix_targets`: the commanded currents through the coil coupling, saturated;
-2. :func:`eddy_gym.dynamics.advance`: the plant over one control period (RK4, exact lag);
+2. :func:`eddy_gym.plant.dynamics.advance`: the plant over one control period (RK4, exact lag);
 3. :func:`drift_weight`: the true weight's slow drift (Ornstein-Uhlenbeck);
 4. :func:`detect`: the cameras see the new position (noise, outliers, dropouts) and
    the detections are triangulated (DLT);
@@ -15,15 +15,15 @@ One update of trial ``e`` (:func:`step`):
 
 Each stage is a small compiled function of the trial index and the named
 state groups of :mod:`eddy_gym.envs.state`; each has a numpy reference the
-tests compare it with (:func:`eddy_gym.sensors.simulate_detections` and
-:func:`~eddy_gym.sensors.triangulate`, :class:`eddy_gym.observation.MeasurementTracker`,
-:func:`eddy_gym.metrics.switch_flags`, :meth:`eddy_gym.envs.simulation.RewardWeights.reward`).
+tests compare it with (:func:`eddy_gym.sensing.cameras.simulate_detections` and
+:func:`~eddy_gym.sensing.cameras.triangulate`, :class:`eddy_gym.observation.MeasurementTracker`,
+:func:`eddy_gym.tasks.metrics.switch_flags`, :meth:`eddy_gym.envs.simulation.RewardWeights.reward`).
 docs/benchmarks.md shows why they are compiled: as numpy calls this
 bookkeeping cost ~300 us per update of a single env, 20x the whole of Pendulum-v1.
 
 Random numbers: per trial and update, ``4 C + 2`` uniforms (C cameras): per
 camera dropout, outlier and two Box-Muller uniforms for the pixel noise, then
-two for the weight drift.  The rig plant (:mod:`eddy_gym.rig_plant`) draws
+two for the weight drift.  The rig plant (:mod:`eddy_gym.plant.rig`) draws
 ``6 C + 4`` more after those (:func:`rig_errors`: pixel bias, outlier bursts,
 background flow), so the nominal plant's streams do not depend on it.
 """
@@ -35,8 +35,8 @@ import math
 import numpy as np
 from numba import njit
 
-from eddy_gym.dynamics import advance
 from eddy_gym.observation import fill_observation_row
+from eddy_gym.plant.dynamics import advance
 
 __all__ = [
     "n_uniforms",
@@ -134,7 +134,7 @@ def rig_errors(e, plant, episode, sensors, const, u):  # pragma: no cover - comp
 
 @njit(cache=True)
 def triangulate_one(projections, px, seen, out):  # pragma: no cover - compiled
-    """DLT triangulation of one point (the algebra of :func:`eddy_gym.sensors.triangulate`)."""
+    """DLT triangulation of one point (the algebra of :func:`eddy_gym.sensing.cameras.triangulate`)."""
     n_cam = projections.shape[0]
     ata = np.zeros((4, 4))
     n_ok = 0
@@ -266,7 +266,7 @@ def track(e, sensors, t):  # pragma: no cover - compiled
 @njit(cache=True)
 def detect_switch(e, book, cmd, threshold):  # pragma: no cover - compiled
     """Online coil-switch flag of trial ``e`` for commanded currents ``cmd`` (A), as
-    :func:`eddy_gym.metrics.switch_flags`: a sign change with a swing of at least ``threshold``
+    :func:`eddy_gym.tasks.metrics.switch_flags`: a sign change with a swing of at least ``threshold``
     against any command within the window."""
     b = book[e]
     hist = b.switch_hist

@@ -40,8 +40,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numpy.typing import NDArray
 
-from eddy_gym.fastfield import actuation_at
-from eddy_gym.randomization import DomainRandomization, standard_normals, uniform_between
+from eddy_gym.kernels.fastfield import actuation_at
+from eddy_gym.plant.randomization import DomainRandomization, standard_normals, uniform_between
 
 __all__ = [
     "RigPlant",

@@ -1,6 +1,6 @@
 """Plant identification: force scale, weight, drag scale, current lag and camera latency from one trial.
 
-The input is one trial's telemetry (:mod:`eddy_gym.telemetry`), and only what a rig
+The input is one trial's telemetry (:mod:`eddy_gym.evaluation.telemetry`), and only what a rig
 records: ``t``, ``meas_*`` (the last valid triangulated position, held), ``i_cmd_*`` and
 ``i_meas_*`` (commanded and measured currents), and where present ``ref_*`` and
 ``latency_s``.  The ``true_*`` columns of a simulated trial are dropped on reading, never used.  The output
@@ -8,14 +8,14 @@ records: ``t``, ``meas_*`` (the last valid triangulated position, held), ``i_cmd
 parameters, each ``{"value", "std"}`` in SI units, and a ``fit`` record of how they were
 obtained; ``--plant-file`` reads the values.
 
-Model (SI units: m, s, A, N, kg), the plant of :mod:`eddy_gym.dynamics`::
+Model (SI units: m, s, A, N, kg), the plant of :mod:`eddy_gym.plant.dynamics`::
 
     m dv/dt = s F_nom(p, I) - W e_z - d c(|v|) v,    c(|v|) = 6 pi mu a (1 + 0.15 Re^0.687)
     dI/dt   = clip((I_cmd - I) / tau, -S, S)           (each coil)
     meas[k] = p[k - L] + noise                         (L frames of camera latency)
 
 with ``F_nom`` the nominal calibration's force :meth:`CoilSystem.force` for the nominal
-sphere (:class:`~eddy_gym.sample.SphereSample`: 10 mm, its alpha at the system's
+sphere (:class:`~eddy_gym.plant.sample.SphereSample`: 10 mm, its alpha at the system's
 frequency, the "correct" force convention) and ``m`` its inertial mass (displaced
 water plus added mass).  Fitted: ``s`` (``force_scale``), ``W`` (``weight_N``, N), ``d``
 (``drag_scale``), ``tau`` (``lag_s``, s) and ``L dt`` (``latency_s``, s).
@@ -24,7 +24,7 @@ Method:
 
 1. **Lag.**  Row k's ``i_cmd`` is the command over the control period ending at row k,
    ``i_meas`` the current at row k, so ``i_meas[k] = current_at(i_meas[k-1], i_cmd[k],
-   tau, S, t[k] - t[k-1])`` (:func:`eddy_gym.actuators.currents_at`).
+   tau, S, t[k] - t[k-1])`` (:func:`eddy_gym.plant.actuators.currents_at`).
    ``tau`` and the slew limit ``S`` (A/s) are fitted over all coils and rows by
    ``scipy.optimize.least_squares`` (soft-L1 loss); ``S`` is kept only if it binds at ten
    or more coil-rows (else it cannot be seen, and the nominal 1000 A/s is used).
@@ -79,12 +79,12 @@ from scipy.ndimage import median_filter
 from scipy.optimize import least_squares
 from scipy.signal import savgol_filter
 
-from eddy_gym.actuators import ActuatorParams, currents_at
 from eddy_gym.atomic_file import write_text_atomic
 from eddy_gym.calibration import CoilSystem, load_system
-from eddy_gym.sample import SphereSample, drag_coefficient
-from eddy_gym.sensors import MAX_LATENCY_FRAMES
-from eddy_gym.telemetry import read_telemetry
+from eddy_gym.evaluation.telemetry import read_telemetry
+from eddy_gym.plant.actuators import ActuatorParams, currents_at
+from eddy_gym.plant.sample import SphereSample, drag_coefficient
+from eddy_gym.sensing.cameras import MAX_LATENCY_FRAMES
 
 __all__ = [
     "PARAMETERS",
@@ -166,7 +166,7 @@ def _one_line(text: object) -> str:
 def load_rig_telemetry(path: str | Path) -> dict[str, NDArray[np.float64]]:
     """Read a telemetry CSV keeping only what a rig records (no ``true_*`` columns).
 
-    Returns the arrays of :func:`eddy_gym.telemetry.read_telemetry` without ``pos`` and
+    Returns the arrays of :func:`eddy_gym.evaluation.telemetry.read_telemetry` without ``pos`` and
     ``weight``, plus ``has_ref`` and ``has_latency`` flags (0-d arrays).
     :raises ValueError: (one line) not a telemetry CSV, columns missing, cells that are not numbers
     :raises OSError: the file cannot be read

@@ -13,7 +13,7 @@ position, commanded and actual currents, switch flags) is kept in SI, one row
 per control update; a row's estimate is the one the policy made from that
 update's observation (the last row has none);
 ``on_trial`` is called as each trial finishes, so results can be written as
-they come (:class:`eddy_gym.run_folder.RunFolder`).  A ``stop`` callable ends
+they come (:class:`eddy_gym.evaluation.run_folder.RunFolder`).  A ``stop`` callable ends
 the run early between control updates, keeping the finished trials
 (``Evaluation.complete`` is then False).
 
@@ -38,9 +38,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from eddy_gym.compute_environment import compute_environment
-from eddy_gym.metrics import count_switches, mean_power, rmse_mm
+from eddy_gym.evaluation.compute_environment import compute_environment
 from eddy_gym.policy import EnvSpec, EstimatingPolicy, Policy, check_spec
+from eddy_gym.tasks.metrics import count_switches, mean_power, rmse_mm
 
 __all__ = ["TrialResult", "Evaluation", "run_trial", "run_trials", "evaluate", "summarize", "MAX_TRIALS", "MAX_SEED"]
 

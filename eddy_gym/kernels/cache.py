@@ -75,7 +75,7 @@ def refresh(root: Path | None = None, packages: Sequence[str] = KERNEL_PACKAGES)
 
     Folders that cannot be written are left as they are (numba then caches elsewhere or not at all).
     """
-    root = Path(__file__).resolve().parent.parent if root is None else Path(root)
+    root = Path(__file__).resolve().parents[2] if root is None else Path(root)
     sources = kernel_sources(root, packages)
     if not sources:
         return []

@@ -22,8 +22,8 @@ import math
 import numpy as np
 from numba import njit
 
+from eddy_gym.kernels.small_linalg import matvec
 from eddy_gym.physics import MU0
-from eddy_gym.small_linalg import matvec
 
 __all__ = [
     "force_into",

@@ -19,8 +19,8 @@ import math
 import numpy as np
 from numba import njit
 
-from eddy_gym.actuators import current_at
-from eddy_gym.fastfield import force_into as _force_one
+from eddy_gym.kernels.fastfield import force_into as _force_one
+from eddy_gym.plant.actuators import current_at
 
 __all__ = ["magnetic_force", "advance"]
 

@@ -16,10 +16,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from eddy_gym.metrics import switch_times
+from eddy_gym.tasks.metrics import switch_times
 
 if TYPE_CHECKING:
-    from eddy_gym.evaluation import Evaluation, TrialResult
+    from eddy_gym.evaluation.runner import Evaluation, TrialResult
 
 __all__ = ["trial_figures", "comparison_figures", "pvalue_matrix", "new_figure", "benchmark_figure"]
 
@@ -46,7 +46,7 @@ def trial_figures(
 ) -> list[Path]:
     """Tracking, 3-D path and currents of one trial, as ``<figure>_<tag>.png`` in ``out``.
 
-    :param tel: the trial's telemetry (:func:`eddy_gym.telemetry.read_telemetry`), SI
+    :param tel: the trial's telemetry (:func:`eddy_gym.evaluation.telemetry.read_telemetry`), SI
     """
     t = tel["t"]
     label = f"{ev.policy}{' ' + ev.strategy if ev.strategy else ''} on {ev.system} {ev.trajectory}"

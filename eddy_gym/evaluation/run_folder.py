@@ -4,7 +4,7 @@ Layout of a folder (telemetry at the top level)::
 
     OUT/trials.jsonl        one JSON line per finished trial, appended (and flushed) as it finishes
     OUT/summary.json        rewritten at most every few seconds and at the end; "complete": false until the last
-    OUT/trial_<seed>.csv    one per finished trial (eddy_gym.telemetry columns)
+    OUT/trial_<seed>.csv    one per finished trial (eddy_gym.evaluation.telemetry columns)
     OUT/*.png               figures of the best and the worst trial, at the end
 
 * A default folder ``runs/<YYYYmmdd-HHMMSS-ffffff>-<suffix>`` is created
@@ -32,8 +32,8 @@ from time import monotonic
 from typing import Any
 
 from eddy_gym.atomic_file import write_text_atomic
-from eddy_gym.evaluation import Evaluation, TrialResult, summarize
-from eddy_gym.telemetry import read_telemetry, write_telemetry
+from eddy_gym.evaluation.runner import Evaluation, TrialResult, summarize
+from eddy_gym.evaluation.telemetry import read_telemetry, write_telemetry
 
 __all__ = [
     "RunFolder",
@@ -221,7 +221,7 @@ class RunFolder:
         summary = self._write_summary(final)
         drawable = [t for t in trials if (self.path / f"trial_{t.seed}.csv").exists()]
         if figures and drawable:
-            from eddy_gym.figures import trial_figures
+            from eddy_gym.evaluation.figures import trial_figures
 
             for tag, trial in _best_and_worst(drawable).items():
                 tel = read_telemetry(self.path / f"trial_{trial.seed}.csv")

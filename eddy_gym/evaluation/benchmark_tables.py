@@ -4,7 +4,7 @@ A cell is one policy on one condition; its trials are the records ``summary.json
 (:meth:`eddy_gym.evaluation.TrialResult.as_dict`: ``seed``, ``rmse_mm``, ``rmse_est_mm``,
 ``switches_actual``, ``mean_power_A2``, ``lost``, ...). RMSE is in mm and power in A^2, as there.
 "Kept" trials are those not lost; every RMSE statistic is over them. The statistics are
-:mod:`eddy_gym.benchmark_stats`'.
+:mod:`eddy_gym.evaluation.benchmark_stats`'.
 
 * :func:`cell_row`: one row of ``benchmark.csv`` (:data:`BENCHMARK_COLUMNS`);
 * :func:`paired_row`: one row of ``paired.csv`` (:data:`PAIRED_COLUMNS`), a policy against a
@@ -21,8 +21,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from eddy_gym import benchmark_stats as st
 from eddy_gym.atomic_file import write_text_atomic
+from eddy_gym.evaluation import benchmark_stats as st
 
 __all__ = [
     "BENCHMARK_COLUMNS",

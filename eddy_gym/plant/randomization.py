@@ -31,10 +31,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import ndtri
 
-from eddy_gym.actuators import ActuatorParams, cross_coupling
 from eddy_gym.calibration import CoilSystem
-from eddy_gym.sample import SphereSample, inertial_mass
-from eddy_gym.sensors import MAX_LATENCY_FRAMES, CameraNoise
+from eddy_gym.plant.actuators import ActuatorParams, cross_coupling
+from eddy_gym.plant.sample import SphereSample, inertial_mass
+from eddy_gym.sensing.cameras import MAX_LATENCY_FRAMES, CameraNoise
 
 __all__ = [
     "TrialVariation",
