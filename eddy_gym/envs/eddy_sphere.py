@@ -85,7 +85,11 @@ class EddySphereEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ...)``; every keyword of :class:`eddy_gym.envs.simulation.EddySimulation` except ``n_envs`` is
     accepted (``system``, ``trajectory``, ``trajectory_kwargs``, ``randomize``, ``control_hz``
     (finite, in (0, 10000] Hz), ``substeps`` (1-1000), ``sample``, ``actuator``, ``camera_noise``,
-    ``trial``, ``cameras``, ``force_convention`` (``"correct"`` or ``"paper"``), ``reward``) plus
+    ``trial``, ``cameras``, ``force_convention`` (``"correct"`` or ``"paper"``), ``reward``,
+    ``plant`` (``"nominal"``, ``"rig"`` for the rig-realistic plant of :mod:`eddy_gym.plant.rig`,
+    or a :class:`eddy_gym.plant.rig.RigPlant`) and ``plant_set`` (a dict of plant parameters
+    fixed exactly in every trial: ``force_scale``, ``weight_N``, ``drag_scale``, ``lag_s``,
+    ``latency_s``, ``slew_A_per_s``, ``pixel_std_px``; :mod:`eddy_gym.plant.settings`)) plus
     ``render_mode`` (``"rgb_array"``, ``"human"`` or None). ``randomize`` turns on domain
     randomization: ``True`` or ``"default"`` (narrow ranges), ``"wide"``, or a
     :class:`eddy_gym.plant.randomization.DomainRandomization` with your own ranges. Bad values raise

@@ -1,22 +1,25 @@
-"""Plant identification from one trial's telemetry: force scale, weight, drag scale, current lag
-and camera latency (the model and the method: :mod:`eddy_gym.identification.identify`)."""
+"""Plant identification: force scale, weight, drag scale, current lag and camera latency fitted to
+one trial's telemetry (the model and the method: :mod:`eddy_gym.identification.identify`).
+
+- :mod:`~eddy_gym.identification.rig_telemetry`: the input, only what a rig records, checked.
+- :mod:`~eddy_gym.identification.lag`: the coil drivers' lag, slew limit and coupling.
+- :mod:`~eddy_gym.identification.regression`: the windowed prediction-error regression.
+- :mod:`~eddy_gym.identification.identify`: :func:`identify`, its result and the JSON output.
+"""
 
 from __future__ import annotations
 
 from eddy_gym.identification.identify import (
-    MIN_DURATION_S,
-    MIN_VALID_FRACTION,
     PARAMETERS,
     WINDOW_S,
     Estimate,
     Identification,
-    fit_lag,
     identify,
     identify_file,
-    lag_targets,
-    load_rig_telemetry,
     write_parameters,
 )
+from eddy_gym.identification.lag import fit_lag, lag_targets
+from eddy_gym.identification.rig_telemetry import MIN_DURATION_S, MIN_VALID_FRACTION, load_rig_telemetry
 
 __all__ = [
     "PARAMETERS",

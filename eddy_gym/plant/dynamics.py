@@ -1,6 +1,7 @@
 """Compiled inner loop of the plant: magnetic force on N spheres and one RK4 control period.
 
-The only hand-written compiled code in the core (numba, ``cache=True``).
+Compiled with numba (``cache=True``), like the field kernels of :mod:`eddy_gym.kernels`, the
+env's step stages (:mod:`eddy_gym.envs.stages`) and the controller's kernels in ``baselines``;
 docs/benchmarks.md shows why: the plant needs 4-8 force evaluations per
 control step, and numpy's per-call overhead made one evaluation of a single
 sphere cost ~20 us, which alone exceeds the single-env step budget.  Both the
