@@ -119,7 +119,7 @@ class CameraServer:
         while not self.stopping:
             t0 = time.perf_counter()
             images = self.render_once()
-            jpegs = [cv2.imencode(".jpg", img, params)[1].tobytes() for img in images]
+            jpegs: list[bytes | None] = [cv2.imencode(".jpg", img, params)[1].tobytes() for img in images]
             with self._cond:
                 self._frames = jpegs
                 self.index += 1

@@ -21,6 +21,7 @@ Frames are ``uint8`` grey or BGR arrays.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -90,7 +91,7 @@ class BlobDetector:
 
     def detect(self, frame: NDArray[np.uint8]) -> Detection:
         """The sphere in ``frame`` (and update the background)."""
-        gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+        gray = frame if frame.ndim == 2 else cast(NDArray[np.uint8], cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY))
         if self.background is None or self.background.shape != gray.shape:
             self._init_background(gray)
         assert self.background is not None
@@ -115,7 +116,7 @@ class BlobDetector:
         roi = gray[y0:y1, x0:x1].astype(np.float32)
         diff = cv2.absdiff(roi, self.background[y0:y1, x0:x1])
         mask = (diff > self.s.threshold).astype(np.uint8)
-        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self._kernel)
+        mask = cast(NDArray[np.uint8], cv2.morphologyEx(mask, cv2.MORPH_OPEN, self._kernel))
         n, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
         best, best_area = -1, 0.0
         for k in range(1, n):
@@ -163,4 +164,4 @@ def undistort_pixels(pixels: ArrayLike, camera_matrix: ArrayLike, distortion: Ar
     k = np.asarray(camera_matrix, dtype=float)
     pts = px.reshape(-1, 1, 2)
     out = cv2.undistortPoints(pts, k, np.asarray(distortion, dtype=float), P=k)
-    return out.reshape(px.shape)
+    return cast(NDArray[np.float64], out.reshape(px.shape))

@@ -92,6 +92,8 @@ class EmulatedDevice:
         if not (np.isfinite(watchdog_s) and 0.01 <= watchdog_s <= 10.0):
             raise ValueError(f"watchdog_s must be in [0.01, 10] s, got {watchdog_s!r}")
         ws = self.system.workspace
+        if ws is None:
+            raise ValueError(f"system {self.system.name!r} has no workspace; add Workspace_Dimensions to its file")
         traj = trajectory if isinstance(trajectory, Trajectory) else make_trajectory(trajectory, ws)
         self.start_point = traj.start
         self.sim = EddySimulation(

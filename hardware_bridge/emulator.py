@@ -49,6 +49,7 @@ class Emulator:
     ) -> None:
         self.device = EmulatedDevice(system, trajectory, seed, randomize, watchdog_s, plant=plant, plant_set=plant_set)
         ws = self.device.system.workspace
+        assert ws is not None  # EmulatedDevice refuses a system without one
         self.cameras = cameras if cameras is not None else rig_cameras(ws)
         self.server = DeviceServer(self.device, port)
         self.camera_server = CameraServer(self.cameras, self.device.snapshot, fps=fps, seed=seed + 1, port=camera_port)
