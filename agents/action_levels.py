@@ -31,8 +31,9 @@ first (the first observation of an episode fills the stack).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-from typing import Any
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -49,7 +50,12 @@ __all__ = [
     "FORCE_FIELD_SCALE",
     "INTEGRAL_FIELD_SCALE",
     "ObservationOptions",
+    "OPTION_KEYS",
     "ActionLevel",
+    "CurrentsLevel",
+    "ForceLevel",
+    "ResidualLevel",
+    "LEVEL_CLASSES",
     "make_level",
     "LevelWrapper",
     "CurrentsAction",
@@ -99,6 +105,16 @@ class ObservationOptions:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    @classmethod
+    def split(cls, kwargs: Mapping[str, Any]) -> tuple[ObservationOptions, dict[str, Any]]:
+        """The observation options among keyword arguments, and the other arguments (a level's settings)."""
+        options = {k: v for k, v in kwargs.items() if k in OPTION_KEYS}
+        return cls(**options), {k: v for k, v in kwargs.items() if k not in OPTION_KEYS}
+
+
+OPTION_KEYS = tuple(f.name for f in fields(ObservationOptions))
+"""The keyword arguments that are observation options (:class:`ObservationOptions`); the rest are a level's."""
+
 
 def _check_scale(name: str, value: float) -> float:
     try:
@@ -113,6 +129,11 @@ def _check_scale(name: str, value: float) -> float:
 class ActionLevel:
     """A batch of agents at one action level (rows are trials).
 
+    ``ActionLevel(level, ...)`` builds the level's own class (:data:`LEVEL_CLASSES`:
+    :class:`CurrentsLevel`, :class:`ForceLevel`, :class:`ResidualLevel`); this base class holds
+    what they share: the observation (frames, extra fields, the frame stack) and the baseline
+    controller that computes the extra fields.
+
     :param level: ``currents``, ``force`` or ``residual``
     :param system: the coil system (name, path or :class:`CoilSystem`)
     :param control_hz: the env's control rate (Hz)
@@ -124,6 +145,17 @@ class ActionLevel:
     :param observer: ``residual``: the baseline's observer (``"paper"`` or ``"force-scale"``, see
         :class:`~baselines.policies.PidSqpPolicy`)
     """
+
+    level: ClassVar[str]
+    """The level's name (:data:`ACTION_LEVELS`), as model metadata records it."""
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> ActionLevel:
+        if cls is ActionLevel:  # built by name: the level's own class
+            level = args[0] if args else kwargs.get("level")
+            if level not in LEVEL_CLASSES:
+                raise ValueError(f"unknown action level {level!r}; choose one of {list(ACTION_LEVELS)}")
+            cls = LEVEL_CLASSES[level]
+        return super().__new__(cls)
 
     def __init__(
         self,
@@ -137,9 +169,8 @@ class ActionLevel:
         trajectory: Any = "random",
         observer: str = "paper",
     ) -> None:
-        if level not in ACTION_LEVELS:
-            raise ValueError(f"unknown action level {level!r}; choose one of {list(ACTION_LEVELS)}")
-        self.level = level
+        if level != self.level:
+            raise ValueError(f"{type(self).__name__} is the {self.level!r} level, got level={level!r}")
         self.system = load_system(system)
         self.control_hz = float(control_hz)
         self.options = options or ObservationOptions()
@@ -149,12 +180,9 @@ class ActionLevel:
         self.strategy = strategy
         if observer not in OBSERVERS:
             raise ValueError(f"unknown observer {observer!r}; choose one of {list(OBSERVERS)}")
-        if observer != "paper" and level != "residual":
-            raise ValueError(f"observer={observer!r} is a residual-level setting; the {level} level takes 'paper'")
+        self._check_observer(observer)
         self.observer = observer
-        extras: list[tuple[str, int, float]] = []
-        if level == "residual":
-            extras.append(("force_request", 3, FORCE_FIELD_SCALE))
+        extras = self._request_fields()
         if self.options.ekf_estimate:
             extras += [("est_error", 3, ERROR_SCALE), ("est_vel", 3, VELOCITY_SCALE)]
         if self.options.error_integral:
@@ -162,38 +190,69 @@ class ActionLevel:
         self.layout = self.env_layout.with_extras(extras)
         """The layout of one frame of the agent's observation."""
         self.baseline: PidSqpPolicy | None = None
-        if level != "currents" or self.options.ekf_estimate:
-            # residual: its request and allocation; force: its allocator; ekf_estimate: its EKF
+        if self._needs_baseline():
+            baseline_strategy, baseline_trajectory = self._baseline_plan(strategy, trajectory)
             self.baseline = PidSqpPolicy(
                 self.system,
-                strategy if level == "residual" else "min-delta",
-                trajectory=trajectory if level == "residual" else None,
+                baseline_strategy,
+                trajectory=baseline_trajectory,
                 control_hz=self.control_hz,
                 observer=observer,
             )
         self.hover = NominalModel.paper(self.system).hover_force
-        n = self.system.n_coils
-        self.action_size = n if level == "currents" else 3
+        self.action_size = self._action_size()
         self.observation_size = self.layout.size * self.options.frame_stack
         self._limit = self.system.current_limit
         self._frames = np.zeros((0, self.options.frame_stack, self.layout.size), np.float32)
-        self._positions = np.zeros((0, 3))
-        self._currents = np.zeros((0, n))
+        self._resize(0)
         self._teacher: NDArray[np.float32] | None = None
+
+    # ------------------------------------------------------------------ what the levels set
+    def _check_observer(self, observer: str) -> None:
+        """Refuse an observer the level does not run (all but the residual level run the paper's)."""
+        if observer != "paper":
+            raise ValueError(f"observer={observer!r} is a residual-level setting; the {self.level} level takes 'paper'")
+
+    def _request_fields(self) -> list[tuple[str, int, float]]:
+        """The extra observation fields (name, size, scale) that come before the EKF's."""
+        return []
+
+    def _needs_baseline(self) -> bool:
+        """Whether the level runs the baseline controller (its allocator, request or EKF)."""
+        return True
+
+    def _baseline_plan(self, strategy: str, trajectory: Any) -> tuple[str, Any]:
+        """The baseline's current reference and the trajectory it plans for."""
+        return "min-delta", None
+
+    def _action_size(self) -> int:
+        """The number of entries of one agent's action."""
+        return 3
+
+    def _observed_request(self, request: NDArray[np.float64]) -> NDArray[np.float64] | None:
+        """The baseline's force request (N) as the observation shows it (None: not shown)."""
+        return None
+
+    def _resize(self, n: int) -> None:
+        """Start the level's own per-row state for a batch of ``n`` rows."""
+
+    def _after_observe(self, obs: NDArray[np.float32], starts: NDArray[np.bool_]) -> None:
+        """Update the level's own per-row state after an observation."""
+
+    def _teacher_actions(self, n: int) -> NDArray[np.float32]:
+        """The baseline's own choice as this level's action (n, action_size), computed afresh."""
+        raise NotImplementedError
+
+    def _env_actions(self, a: NDArray[np.float64]) -> NDArray[np.float32]:
+        """The env actions (N, n) for the agents' actions (N, action_size), finite and in [-1, 1]."""
+        raise NotImplementedError
 
     @property
     def kwargs(self) -> dict[str, Any]:
         """The level's settings (JSON-ready, for model metadata)."""
-        out: dict[str, Any] = {}
-        if self.level == "force":
-            out["force_scale"] = self.force_scale
-        if self.level == "residual":
-            out["residual_scale"] = self.residual_scale
-            out["strategy"] = self.strategy
-            if self.observer != "paper":  # older models, which lack the key, ran the paper's observer
-                out["observer"] = self.observer
-        return out
+        return {}
 
+    # ------------------------------------------------------------------ shared
     def observation_space(self) -> spaces.Box:
         one = self.layout.space()
         k = self.options.frame_stack
@@ -231,7 +290,7 @@ class ActionLevel:
         self, request: NDArray[np.float64], state: NDArray[np.float64], integral: NDArray[np.float64]
     ) -> tuple[Any, Any, Any]:
         return (
-            request if self.level == "residual" else None,
+            self._observed_request(request),
             state if self.options.ekf_estimate else None,
             integral if self.options.error_integral else None,
         )
@@ -249,7 +308,7 @@ class ActionLevel:
             if len(self._frames) and not starts.all():
                 raise ValueError(f"batch of {n} observations, but the action level holds {len(self._frames)} rows")
             self._frames = np.zeros((n, self.options.frame_stack, self.layout.size), np.float32)
-            self._currents = np.zeros((n, self.system.n_coils))
+            self._resize(n)
             starts = np.ones(n, bool)
         outputs: tuple[Any, Any, Any] = (None, None, None)
         self._teacher = None
@@ -258,12 +317,7 @@ class ActionLevel:
             outputs = self._baseline_outputs(request, self.baseline.state_estimate(), self.baseline.error_integral())
         frame = self._frame(obs, *outputs)
         self._push(self._frames, frame, starts)
-        if self.level == "force":
-            decoded = self.env_layout.decode(obs)
-            assert self.baseline is not None
-            # the estimate, not the measurement: it is a frame younger and filtered (measured: 1.5x the RMSE)
-            self._positions = self.baseline.state_estimate()[:, :3]
-            self._currents[starts] = decoded["currents"][starts]
+        self._after_observe(obs, starts)
         return self._frames.reshape(n, -1).copy()
 
     @staticmethod
@@ -301,16 +355,8 @@ class ActionLevel:
             return self._teacher
         if self.baseline is None:
             raise ValueError("the currents level's teacher is the baseline controller: it needs ekf_estimate=True")
-        n = len(self._frames)
-        if self.level == "residual":
-            teacher = np.zeros((n, 3), np.float32)
-        elif self.level == "currents":
-            teacher = self.baseline.allocate(np.zeros((n, 3)))
-        else:
-            a = (self.baseline.desired_force() - self.hover) / self.force_scale
-            teacher = np.clip(a, -1.0, 1.0).astype(np.float32)
-        self._teacher = teacher
-        return teacher
+        self._teacher = self._teacher_actions(len(self._frames))
+        return self._teacher
 
     # ------------------------------------------------------------------ actions
     def actions(self, action: NDArray[np.floating]) -> NDArray[np.float32]:
@@ -327,15 +373,95 @@ class ActionLevel:
             a = a.reshape(n, self.action_size)
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite, got {a.tolist()}; allowed: [-1, 1] (clipped)")
-        a = np.clip(a, -1.0, 1.0)
-        if self.level == "currents":
-            return a.astype(np.float32)
-        if self.level == "residual":
-            assert self.baseline is not None
-            return self.baseline.allocate(self.residual_scale * a)
+        return self._env_actions(np.clip(a, -1.0, 1.0))
+
+
+class CurrentsLevel(ActionLevel):
+    """The ``currents`` level: the agent's action is the env's (n normalised coil currents)."""
+
+    level = "currents"
+
+    def _needs_baseline(self) -> bool:
+        return self.options.ekf_estimate  # only its EKF, for the estimate fields
+
+    def _action_size(self) -> int:
+        return self.system.n_coils
+
+    def _teacher_actions(self, n: int) -> NDArray[np.float32]:
+        assert self.baseline is not None
+        return self.baseline.allocate(np.zeros((n, 3)))
+
+    def _env_actions(self, a: NDArray[np.float64]) -> NDArray[np.float32]:
+        return a.astype(np.float32)
+
+
+class ForceLevel(ActionLevel):
+    """The ``force`` level: the agent asks for ``hover + force_scale * a`` (N); the baseline's allocator
+    finds the currents at the baseline EKF's position estimate, closest to the last currents."""
+
+    level = "force"
+
+    @property
+    def kwargs(self) -> dict[str, Any]:
+        return {"force_scale": self.force_scale}
+
+    def _resize(self, n: int) -> None:
+        self._positions = np.zeros((n, 3))  # where the allocator works: the EKF's estimate (m)
+        self._currents = np.zeros((n, self.system.n_coils))  # the last currents (A), its warm start
+
+    def _after_observe(self, obs: NDArray[np.float32], starts: NDArray[np.bool_]) -> None:
+        decoded = self.env_layout.decode(obs)
+        assert self.baseline is not None
+        # the estimate, not the measurement: it is a frame younger and filtered (measured: 1.5x the RMSE)
+        self._positions = self.baseline.state_estimate()[:, :3]
+        self._currents[starts] = decoded["currents"][starts]
+
+    def _teacher_actions(self, n: int) -> NDArray[np.float32]:
+        assert self.baseline is not None
+        a = (self.baseline.desired_force() - self.hover) / self.force_scale
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+    def _env_actions(self, a: NDArray[np.float64]) -> NDArray[np.float32]:
         assert self.baseline is not None
         self.baseline.allocate_at(self._positions, self.hover + self.force_scale * a, self._currents)
         return np.clip(self._currents / self._limit, -1.0, 1.0).astype(np.float32)
+
+
+class ResidualLevel(ActionLevel):
+    """The ``residual`` level: the agent adds ``residual_scale * a`` (N) to the baseline's force request,
+    which its observation carries (``force_request``); the baseline allocates the sum."""
+
+    level = "residual"
+
+    @property
+    def kwargs(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"residual_scale": self.residual_scale, "strategy": self.strategy}
+        if self.observer != "paper":  # older models, which lack the key, ran the paper's observer
+            out["observer"] = self.observer
+        return out
+
+    def _check_observer(self, observer: str) -> None:
+        pass  # every observer of OBSERVERS
+
+    def _request_fields(self) -> list[tuple[str, int, float]]:
+        return [("force_request", 3, FORCE_FIELD_SCALE)]
+
+    def _baseline_plan(self, strategy: str, trajectory: Any) -> tuple[str, Any]:
+        return strategy, trajectory
+
+    def _observed_request(self, request: NDArray[np.float64]) -> NDArray[np.float64] | None:
+        return request
+
+    def _teacher_actions(self, n: int) -> NDArray[np.float32]:
+        return np.zeros((n, 3), np.float32)
+
+    def _env_actions(self, a: NDArray[np.float64]) -> NDArray[np.float32]:
+        assert self.baseline is not None
+        return self.baseline.allocate(self.residual_scale * a)
+
+
+LEVEL_CLASSES: dict[str, type[ActionLevel]] = {cls.level: cls for cls in (CurrentsLevel, ForceLevel, ResidualLevel)}
+"""Action level name -> its class."""
 
 
 def make_level(level: str, env: Any, options: ObservationOptions | dict[str, Any] | None = None, **kwargs: Any):
@@ -354,29 +480,18 @@ class LevelWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     :param env: an eddy-gym single env (possibly wrapped)
     :param level: ``currents``, ``force`` or ``residual``
-    :param ekf_estimate, frame_stack, include_time, error_integral: :class:`ObservationOptions`
-    :param level_kwargs: the level's settings (``force_scale``, ``residual_scale``, ``strategy``, ``trajectory``,
-        ``observer``)
+    :param kwargs: the observation options (:data:`OPTION_KEYS`, see :class:`ObservationOptions`) and the
+        level's settings (``force_scale``, ``residual_scale``, ``strategy``, ``trajectory``, ``observer``)
     """
 
-    def __init__(
-        self,
-        env: gym.Env,
-        level: str = "currents",
-        ekf_estimate: bool = False,
-        frame_stack: int = 1,
-        include_time: bool = False,
-        error_integral: bool = False,
-        **level_kwargs: Any,
-    ) -> None:
-        if not hasattr(self, "_saved_kwargs"):  # the subclasses record their own arguments
-            gym.utils.RecordConstructorArgs.__init__(
-                self, level=level, ekf_estimate=ekf_estimate, frame_stack=frame_stack, include_time=include_time,
-                error_integral=error_integral, **level_kwargs,
-            )  # fmt: skip
+    def __init__(self, env: gym.Env, level: str = "currents", **kwargs: Any) -> None:
+        options, settings = ObservationOptions.split(kwargs)
+        gym.utils.RecordConstructorArgs.__init__(self, level=level, **options.to_dict(), **settings)
+        self._wrap(env, level, options, settings)
+
+    def _wrap(self, env: gym.Env, level: str, options: ObservationOptions, settings: dict[str, Any]) -> None:
         gym.Wrapper.__init__(self, env)
-        options = ObservationOptions(ekf_estimate, frame_stack, include_time, error_integral)
-        self.level = make_level(level, env, options, **level_kwargs)
+        self.level = make_level(level, env, options, **settings)
         self.layout = self.level.layout
         self.observation_space = self.level.observation_space()
         self.action_space = self.level.action_space()
@@ -402,49 +517,34 @@ class LevelWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     @property
     def force_request(self) -> NDArray[np.float64]:
         """The baseline's force request (N) for the current observation (``residual`` level)."""
-        if self.level.baseline is None or self.level.level != "residual":
+        if self.level.baseline is None or not isinstance(self.level, ResidualLevel):
             raise AttributeError("only the residual level has a force request")
         return self.level.baseline.desired_force()[0]
 
 
 class CurrentsAction(LevelWrapper):
-    """The ``currents`` level (the env's own action), for its observation options."""
+    """The ``currents`` level (the env's own action), for its observation options.
 
-    def __init__(
-        self,
-        env: gym.Env,
-        ekf_estimate: bool = False,
-        frame_stack: int = 1,
-        include_time: bool = False,
-        error_integral: bool = False,
-    ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(
-            self, ekf_estimate=ekf_estimate, frame_stack=frame_stack, include_time=include_time,
-            error_integral=error_integral,
-        )  # fmt: skip
-        super().__init__(env, "currents", ekf_estimate, frame_stack, include_time, error_integral)
+    :param options: the observation options (:class:`ObservationOptions`)
+    """
+
+    def __init__(self, env: gym.Env, **options: Any) -> None:
+        opts = ObservationOptions(**options)
+        gym.utils.RecordConstructorArgs.__init__(self, **opts.to_dict())
+        self._wrap(env, "currents", opts, {})
 
 
 class ForceAction(LevelWrapper):
     """The ``force`` level: the agent commands a force; the allocator finds the currents.
 
     :param force_scale: the force (N) that action 1.0 adds to the hover force, per axis
+    :param options: the observation options (:class:`ObservationOptions`)
     """
 
-    def __init__(
-        self,
-        env: gym.Env,
-        force_scale: float = 1e-4,
-        ekf_estimate: bool = False,
-        frame_stack: int = 1,
-        include_time: bool = False,
-        error_integral: bool = False,
-    ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(
-            self, force_scale=force_scale, ekf_estimate=ekf_estimate, frame_stack=frame_stack,
-            include_time=include_time, error_integral=error_integral,
-        )  # fmt: skip
-        super().__init__(env, "force", ekf_estimate, frame_stack, include_time, error_integral, force_scale=force_scale)
+    def __init__(self, env: gym.Env, force_scale: float = 1e-4, **options: Any) -> None:
+        opts = ObservationOptions(**options)
+        gym.utils.RecordConstructorArgs.__init__(self, force_scale=force_scale, **opts.to_dict())
+        self._wrap(env, "force", opts, {"force_scale": force_scale})
 
 
 class ResidualAction(LevelWrapper):
@@ -455,6 +555,7 @@ class ResidualAction(LevelWrapper):
     :param trajectory: the trajectory the baseline plans for (``reference`` needs one)
     :param observer: the baseline's observer: ``"paper"`` (its 6-state EKF) or ``"force-scale"``
         (the EKF that also estimates the force gain)
+    :param options: the observation options (:class:`ObservationOptions`)
     """
 
     def __init__(
@@ -464,17 +565,14 @@ class ResidualAction(LevelWrapper):
         strategy: str = "min-delta",
         trajectory: Any = "random",
         observer: str = "paper",
-        ekf_estimate: bool = False,
-        frame_stack: int = 1,
-        include_time: bool = False,
-        error_integral: bool = False,
+        **options: Any,
     ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(
-            self, residual_scale=residual_scale, strategy=strategy, trajectory=trajectory, observer=observer,
-            ekf_estimate=ekf_estimate, frame_stack=frame_stack, include_time=include_time,
-            error_integral=error_integral,
-        )  # fmt: skip
-        super().__init__(
-            env, "residual", ekf_estimate, frame_stack, include_time, error_integral, residual_scale=residual_scale,
-            strategy=strategy, trajectory=trajectory, observer=observer,
-        )  # fmt: skip
+        opts = ObservationOptions(**options)
+        settings = {
+            "residual_scale": residual_scale,
+            "strategy": strategy,
+            "trajectory": trajectory,
+            "observer": observer,
+        }
+        gym.utils.RecordConstructorArgs.__init__(self, **settings, **opts.to_dict())
+        self._wrap(env, "residual", opts, settings)

@@ -19,13 +19,11 @@ from typing import Any
 
 import yaml
 
-from agents.action_levels import ACTION_LEVELS, ObservationOptions
+from agents.action_levels import ACTION_LEVELS, OPTION_KEYS, ObservationOptions
 
 __all__ = ["CONFIG_DIR", "default_config", "load_config", "apply_overrides", "TrainConfig", "WRAPPERS"]
 
 CONFIG_DIR = Path(__file__).resolve().parent / "hyperparams"
-OPTION_KEYS = tuple(ObservationOptions.__dataclass_fields__)
-"""The ``env_wrapper`` keys that are observation options, not the level's settings."""
 WRAPPERS = {
     "agents.action_levels.CurrentsAction": "currents",
     "agents.action_levels.ForceAction": "force",

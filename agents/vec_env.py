@@ -153,16 +153,13 @@ class LevelVecEnv(VecEnvWrapper):
 
     :param venv: the batched env
     :param level: ``currents``, ``force`` or ``residual``
-    :param ekf_estimate, frame_stack, include_time, error_integral: :class:`~agents.action_levels.ObservationOptions`
-    :param level_kwargs: the level's settings (``force_scale``, ``residual_scale``, ``strategy``, ``trajectory``,
-        ``observer``)
+    :param kwargs: the observation options (:data:`~agents.action_levels.OPTION_KEYS`, see
+        :class:`~agents.action_levels.ObservationOptions`) and the level's settings (``force_scale``,
+        ``residual_scale``, ``strategy``, ``trajectory``, ``observer``)
     """
 
-    def __init__(
-        self, venv: EddyVecEnv, level: str = "currents", ekf_estimate: bool = False, frame_stack: int = 1,
-        include_time: bool = False, error_integral: bool = False, **level_kwargs: Any,
-    ) -> None:  # fmt: skip
-        options = ObservationOptions(ekf_estimate, frame_stack, include_time, error_integral)
+    def __init__(self, venv: EddyVecEnv, level: str = "currents", **kwargs: Any) -> None:
+        options, level_kwargs = ObservationOptions.split(kwargs)
         try:
             self.level = ActionLevel(level, venv.system, venv.control_hz, options, **level_kwargs)
         except TypeError as exc:

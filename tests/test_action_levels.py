@@ -214,3 +214,41 @@ def test_the_time_field_reads_zero_unless_asked_for() -> None:
         others = [n for n, _, _ in wrapped.layout.fields if n != "time"]
         for name in others:
             np.testing.assert_array_equal(wrapped.layout.decode(wobs)[name], env.unwrapped.layout.decode(obs)[name])
+
+
+def test_a_level_by_name_is_its_own_class_and_the_wrappers_record_every_option() -> None:
+    import pickle
+
+    from agents.action_levels import LEVEL_CLASSES, OPTION_KEYS, ActionLevel, ForceLevel, ObservationOptions
+
+    for name, cls in LEVEL_CLASSES.items():
+        level = ActionLevel(name, "5coil", 100.0, ObservationOptions(ekf_estimate=True))
+        assert type(level) is cls and level.level == name
+        assert type(pickle.loads(pickle.dumps(level))) is cls
+    with pytest.raises(ValueError, match=r"unknown action level 'torque'; choose one of \['currents', 'force'"):
+        ActionLevel("torque", "5coil", 100.0)
+    with pytest.raises(ValueError, match="ForceLevel is the 'force' level, got level='residual'"):
+        ForceLevel("residual", "5coil", 100.0)
+    with pytest.raises(ValueError, match="observer='force-scale' is a residual-level setting; the force level takes"):
+        ActionLevel("force", "5coil", 100.0, observer="force-scale")
+    defaults = {k: getattr(ObservationOptions(), k) for k in OPTION_KEYS}
+    assert ForceAction(gym.make("EddySphere-5coil-v0"), frame_stack=2)._saved_kwargs == {
+        "force_scale": 1e-4,
+        **defaults,
+        "frame_stack": 2,
+    }
+    assert list(ResidualAction(gym.make("EddySphere-5coil-v0"))._saved_kwargs) == [
+        "residual_scale",
+        "strategy",
+        "trajectory",
+        "observer",
+        *OPTION_KEYS,
+    ]
+    assert CurrentsAction(gym.make("EddySphere-5coil-v0"))._saved_kwargs == defaults
+    assert LevelWrapper(gym.make("EddySphere-5coil-v0"), "force", force_scale=2e-4)._saved_kwargs == {
+        "level": "force",
+        **defaults,
+        "force_scale": 2e-4,
+    }
+    with pytest.raises(TypeError, match="gain"):
+        ForceAction(gym.make("EddySphere-5coil-v0"), gain=2)
