@@ -23,6 +23,8 @@ TINY = [
     "env_kwargs.trajectory_kwargs.duration=8.0", "policy_kwargs.net_arch=[16,16]",
 ]  # fmt: skip
 HOLD = {"trajectory": "hold", "trajectory_kwargs": {"duration": 11.0}}
+VALIDATION = {"trajectory": "hold", "trajectory_kwargs": {"duration": 4.0, "settle": 2.0}}
+"""The validation trials of these runs: a short hold, not the 109 s cube (the default)."""
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +39,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         )
         train(
             "ppo", action=level, timesteps=512, seed=1, out=root / level, overrides=overrides, eval_every=256,
-            eval_trials=1, progress=False, log=lambda _: None,
+            eval_trials=1, progress=False, log=lambda _: None, validation_trajectory=VALIDATION,
         )  # fmt: skip
         runs[level] = root / level
     return runs
@@ -59,6 +61,10 @@ def test_a_short_run_writes_a_model_that_loads_and_evaluates(trained: dict[str, 
     assert best["validation"]["lost_trials"] == best["selection"]["lost"]
     rows = (run / "evaluations.csv").read_text().splitlines()
     assert len(rows) == 1 + 2  # the periodic evaluation at 256 steps and the final one
+    assert rows[0] == "steps,wall_s,rmse_mm,rmse_std_mm,lost,trials"
+    assert meta["validation"]["trajectory"] == "hold"  # validated where it was told to
+    assert meta["validation"]["trajectory_kwargs"] == VALIDATION["trajectory_kwargs"]
+    assert meta["training"]["config"]["eval"]["trajectory_kwargs"] == VALIDATION["trajectory_kwargs"]
     policy = load_policy(run / "model.zip", trajectory="hold")
     ev = evaluate(policy, trajectory="hold", trials=2, seed=3, env_kwargs={"trajectory_kwargs": HOLD["trajectory_kwargs"]},
                   progress=False)  # fmt: skip
@@ -256,7 +262,8 @@ def test_every_shipped_algorithm_config_trains_briefly(algo: str, tmp_path: Path
     else:
         tiny += ["learning_starts=16", "buffer_size=1000", "batch_size=16", "gradient_steps=1"]
     meta = train(algo, action="residual", timesteps=64, seed=0, out=tmp_path, overrides=tiny, eval_every=0,
-                 eval_trials=1, checkpoint_every=0, progress=False, log=lambda _: None)  # fmt: skip
+                 eval_trials=1, checkpoint_every=0, progress=False, log=lambda _: None,
+                 validation_trajectory=VALIDATION)  # fmt: skip
     assert meta["algorithm"] == algo and meta["training"]["steps"] >= 64
     policy = load_policy(tmp_path / "model.zip", trajectory="hold")
     onnx = None
@@ -303,7 +310,7 @@ def test_validating_on_more_conditions_selects_on_all_of_them(tmp_path: Path) ->
 
     meta = train(
         "ppo", action="residual", timesteps=512, seed=1, out=tmp_path, overrides=TINY, eval_every=256,
-        eval_trials=1, eval_also=["none"], progress=False, log=lambda _: None,
+        eval_trials=1, eval_also=["none"], progress=False, log=lambda _: None, validation_trajectory=VALIDATION,
     )  # fmt: skip
     rows = list(csv.DictReader((tmp_path / "evaluations.csv").open()))
     reference = yaml.safe_load((tmp_path / "config.yml").read_text())["eval"]["reference_rmse_mm"]
@@ -318,3 +325,45 @@ def test_validating_on_more_conditions_selects_on_all_of_them(tmp_path: Path) ->
     assert meta["validation"]["also"]["none"]["lost_trials"] == int(rows[-1]["lost_none"])
     with pytest.raises(ValueError, match="eval_also 'harsh': choose among"):
         train("ppo", action="residual", timesteps=8, out=tmp_path / "bad", eval_also=["harsh"], progress=False)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"algo": "a2c"}, r"unknown algorithm 'a2c'; choose one of \['ppo'"),
+        ({"env_id": "CartPole-v1"}, r"unknown env id 'CartPole-v1'; choose one of"),
+        ({"seed": -1}, r"seed must be an integer in \[0, 100000\), got -1"),
+        ({"seed": 1.5}, r"seed must be an integer in \[0, 100000\), got 1.5"),
+        ({"eval_every": -5}, "eval_every must be an integer >= 0, got -5"),
+        ({"eval_trials": 0}, "eval_trials must be an integer >= 1, got 0"),
+        ({"checkpoint_every": 1.5}, "checkpoint_every must be an integer >= 0, got 1.5"),
+        ({"threads": 0}, "threads must be an integer >= 1, got 0"),
+        ({"progress": "yes"}, "progress must be true or false, got 'yes'"),
+        ({"timesteps": 0}, "timesteps must be >= 1, got 0"),
+        ({"validation_trajectory": "square"}, r"validation trajectory 'square': choose one of \['cube', 'hold'"),
+        ({"validation_trajectory": {"trajectory": "hold", "speed": 2}}, "validation trajectory 'speed': the keys are"),
+        ({"validation_trajectory": {"trajectory": "hold", "trajectory_kwargs": {"speed": 2}}},
+         r"validation trajectory 'hold' does not take \['speed'\]"),
+        ({"validation_trajectory": {"trajectory": "hold", "trajectory_kwargs": {"duration": 5.0}}},
+         "validation trajectory 'hold': duration must exceed the settle time"),
+    ],
+)  # fmt: skip
+def test_bad_run_settings_are_one_line_errors_before_any_training(kwargs: dict, message: str, tmp_path: Path) -> None:
+    args = {"algo": "ppo", "action": "residual", "out": tmp_path / "run", "progress": False, **kwargs}
+    with pytest.raises(ValueError, match=message) as caught:
+        train(**args)
+    assert len(str(caught.value).splitlines()) == 1
+    assert not (tmp_path / "run").exists()  # refused before the run folder is made
+
+
+def test_the_default_validation_is_the_cube_as_before() -> None:
+    from agents.validation import ValidationTrajectory
+
+    default = ValidationTrajectory.of("cube")
+    assert (
+        default.is_default and default == ValidationTrajectory() and default.env_kwargs("wide") == {"randomize": "wide"}
+    )
+    short = ValidationTrajectory.of(VALIDATION)
+    assert short.env_kwargs(None) == {"randomize": None, "trajectory_kwargs": VALIDATION["trajectory_kwargs"]}
+    assert short.to_dict() == VALIDATION and short.planned("5coil").duration == 4.0
+    assert default.planned("5coil") == "cube"

@@ -61,6 +61,7 @@ def test_the_imitation_warm_start_gives_a_force_agent_that_tracks_like_its_teach
     meta = train(
         "ppo", action="force", timesteps=512, seed=3, out=tmp_path, overrides=overrides, eval_every=0,
         eval_trials=1, progress=False, imitation_steps=16000, log=lambda _: None,
+        validation_trajectory={"trajectory": "hold", "trajectory_kwargs": {"duration": 4.0, "settle": 2.0}},
     )  # fmt: skip
     warm = meta["training"]["imitation"]
     assert warm["samples"] == 16000 and warm["actor_mse_after"] < 0.05 * warm["actor_mse_before"]
