@@ -8,9 +8,10 @@ from baselines.allocation import AllocationResult, ForceAllocator
 from baselines.ekf import EKF
 from baselines.islands import Island, stable_islands
 from baselines.nominal import NominalModel
+from baselines.open_loop_policy import OpenLoopPolicy
 from baselines.pid import PID, design_gains
+from baselines.pid_sqp_policy import OBSERVERS, STARTS, STRATEGIES, PidSqpPolicy
 from baselines.planner import CurrentPlan, plan_open_loop
-from baselines.policies import OBSERVERS, STARTS, STRATEGIES, OpenLoopPolicy, PidSqpPolicy
 from baselines.scale_ekf import ScaleEKF
 
 __all__ = [

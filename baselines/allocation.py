@@ -6,9 +6,9 @@ the force and the current limits).
 
 with ``F(I) = s alpha [B(I)]_f G(I)`` quadratic in I.  The actuation matrix is
 computed once per solve (compiled), the constraint quadratics ``Q_k`` from it,
-and the SQP runs in :mod:`baselines.sqp_kernel`.  Starts: ``initial`` (warm
-start), then ``reference``, then a fixed set of seeded starts; if none reaches
-the force, the best-effort least-squares force within the limits (from the
+and the allocation runs in :func:`baselines.sqp_kernel.allocate_multistart`, the
+kernel the compiled controller runs too.  Starts: ``initial`` (warm start), then
+``reference``, then a fixed set of seeded starts; if none reaches the force, the best-effort least-squares force within the limits (from the
 warm start, to stay continuous; from the best restart if the warm start is zero currents, where the
 force has no linearisation) is returned with ``success=False``.  Never NaN.
 
@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from baselines.scaling import FORCE_SCALE
-from baselines.sqp_kernel import force_quadratics, forces_of, least_squares_force, sqp_solve
+from baselines.sqp_kernel import allocate_multistart, force_quadratics, force_tolerance, forces_of, least_squares_force
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.kernels.fastfield import actuation_at, source_arrays
 from eddy_gym.kernels.small_linalg import quad_form
@@ -126,12 +126,37 @@ class ForceAllocator:
         if iref.shape != (n,) or not np.all(np.isfinite(iref)):
             raise ValueError(f"reference must be {n} finite currents (A), got {reference!r}")
         q = self.quadratics(p)
-        tol = max(1e-9 * FORCE_SCALE, 1e-6 * math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2]))  # as compiled
-        starts = []
-        if initial is not None:
-            x0 = np.asarray(initial, dtype=float)
-            if x0.shape == (n,) and np.all(np.isfinite(x0)):
-                starts.append(x0)
+        warm = None if initial is None else np.ascontiguousarray(initial, dtype=float)
+        if warm is not None and not (warm.shape == (n,) and np.all(np.isfinite(warm))):
+            warm = None  # not a usable warm start: start from the reference
+        if self.solver != "kkt":
+            return self._solve_with_qpsolvers(q, fd, iref, warm)
+        x, _, iterations, res = allocate_multistart(
+            q,
+            fd,
+            self.w,
+            iref,
+            self.lb,
+            self.ub,
+            np.zeros(n) if warm is None else warm,
+            warm is not None,
+            self.fallback_starts,
+            self.max_iter,
+        )
+        return self._result(x, res <= force_tolerance(fd), iterations, res, iref)
+
+    def _solve_with_qpsolvers(
+        self,
+        q: NDArray[np.float64],
+        fd: NDArray[np.float64],
+        iref: NDArray[np.float64],
+        warm: NDArray[np.float64] | None,
+    ) -> AllocationResult:
+        """:func:`baselines.sqp_kernel.allocate_multistart`'s starts and best effort, each SQP's
+        subproblems solved by the qpsolvers backend (forces in uN, currents in A)."""
+        backend = self.solver.split(":", 1)[1]
+        tol = force_tolerance(fd)
+        starts = [] if warm is None else [warm]
         if np.any(iref != 0):
             starts.append(iref)
         total_iter = 0
@@ -139,32 +164,23 @@ class ForceAllocator:
         for k, x0 in enumerate(starts + list(self.fallback_starts)):
             if k >= len(starts) and best_x is not None and best_res <= tol:
                 break
-            x, ok, it, res = self._sqp(q, fd, iref, np.ascontiguousarray(x0), tol)
+            x, ok, it, res = _sqp_qpsolvers(
+                q, fd, self.w, iref, self.lb, self.ub, np.ascontiguousarray(x0), self.max_iter, tol, backend
+            )
             total_iter += it
             if ok:
                 return self._result(x, True, total_iter, res, iref)
             if res < best_res:
                 best_x, best_res = x, res
-        # best effort from the warm start: out of reach, stay continuous rather than jump to a random start;
-        # zero currents have no linearisation (the force is quadratic), so from there take the best restart
-        warm = starts[0] if starts and np.any(starts[0] != 0) else best_x
-        if warm is None:
-            warm = np.zeros(n)
-        x, res = least_squares_force(q, fd, self.lb, self.ub, warm, 60)
+        start = starts[0] if starts and np.any(starts[0] != 0) else best_x
+        x, res = least_squares_force(q, fd, self.lb, self.ub, np.zeros(len(iref)) if start is None else start, 60)
         if not np.all(np.isfinite(x)):
-            x, res = np.zeros(n), math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2])
+            x, res = np.zeros(len(iref)), math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2])
         return self._result(x, res <= tol, total_iter, res, iref)
 
     def _result(self, x, ok, it, res, iref) -> AllocationResult:
         d = x - iref
         return AllocationResult(x, bool(ok), int(it), float(res) / FORCE_SCALE, float(quad_form(d, self.w)))
-
-    def _sqp(self, q, fd, iref, x0, tol):
-        if self.solver == "kkt":
-            return sqp_solve(q, fd, self.w, iref, self.lb, self.ub, x0, self.max_iter, tol)
-        return _sqp_qpsolvers(
-            q, fd, self.w, iref, self.lb, self.ub, x0, self.max_iter, tol, self.solver.split(":", 1)[1]
-        )
 
 
 def _sqp_qpsolvers(q, fd, w, iref, lb, ub, x0, max_iter, tol, backend):

@@ -1,16 +1,16 @@
 """The compiled, batched path of the PID + SQP controller: one kernel call per batch and update.
 
-The per-row controller of :class:`baselines.policies.PidSqpPolicy` (EKF ->
-PID -> SQP allocation, in Python around compiled pieces) costs ~0.2 ms per row
-and update, most of it Python glue.  This module runs the same algorithm for
-every row of a batch inside one compiled loop, calling the same compiled
-pieces in the same order (:func:`baselines.ekf._predict` or
-:func:`baselines.scale_ekf.predict_scaled`,
-:func:`baselines.ekf._kalman_update`, :func:`baselines.sqp_kernel.sqp_solve`,
-:func:`baselines.sqp_kernel.least_squares_force`), so it is the same
-controller; ``tests/test_compiled_controller.py`` checks it against the per-row
-path.  Restarts (the stable-island search at a new start point) stay in
-Python: they are rare.
+The controller of :class:`baselines.PidSqpPolicy` (EKF -> PID -> SQP
+allocation) for every row of a batch inside one compiled loop: the policy's
+only implementation of the control law.  Its per-row path
+(:class:`baselines.pid_sqp_controller.PidSqpController`) calls these kernels
+with a batch of one.  The pieces are those of the standalone components
+(:func:`baselines.ekf._predict` or :func:`baselines.scale_ekf.predict_scaled`,
+:func:`baselines.ekf._kalman_update`,
+:func:`baselines.sqp_kernel.allocate_multistart`, which
+:class:`baselines.ForceAllocator` runs too).  Restarts (the stable-island
+search at a new start point) stay in Python
+(:class:`baselines.controller_rows.ControllerRows`): they are rare.
 
 State per row is a record of :func:`row_dtype`; the fixed settings are one
 record of :func:`settings_dtype` (SI, forces scaled by
@@ -19,15 +19,13 @@ record of :func:`settings_dtype` (SI, forces scaled by
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
 from baselines.ekf import _currents, _kalman_update, _predict, dp5_step
 from baselines.scale_ekf import clamp_scale, predict_scaled, propagate_scaled, states_updated
 from baselines.scaling import FORCE_SCALE
-from baselines.sqp_kernel import force_quadratics, least_squares_force, sqp_solve
+from baselines.sqp_kernel import allocate_multistart, force_quadratics
 from eddy_gym.kernels.fastfield import actuation_at
 from eddy_gym.observation import CORE_FIELDS, POSITION_SCALE, TIME_SCALE, VELOCITY_SCALE
 
@@ -198,46 +196,12 @@ def _plan_at(times, currents, t):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def _allocate(warm, s, position, force, iref):  # pragma: no cover - compiled
-    """:meth:`baselines.allocation.ForceAllocator.solve` warm-started from the currents ``warm`` (A)."""
-    n = iref.shape[0]
-    a = actuation_at(position, s.src_pos, s.src_mom, s.src_coil, n)
+    """:meth:`baselines.allocation.ForceAllocator.solve` warm-started from the currents ``warm`` (A):
+    currents (A) for ``force`` (N) at ``position`` (m) closest to ``iref`` (A), and whether it is reached."""
+    a = actuation_at(position, s.src_pos, s.src_mom, s.src_coil, iref.shape[0])
     q = force_quadratics(a, s.alloc_scale * FORCE_SCALE)
-    fd = force * FORCE_SCALE
-    tol = max(1e-9 * FORCE_SCALE, 1e-6 * math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2]))
-    n_starts = 1
-    nonzero = False
-    for j in range(n):
-        if iref[j] != 0.0:
-            nonzero = True
-    if nonzero:
-        n_starts = 2
-    best_res = np.inf
-    have_best = False
-    best_x = warm.copy()  # a C-contiguous array like the solves' (warm may be a record field)
-    total = n_starts + s.fallback.shape[0]
-    for k in range(total):
-        if k >= n_starts and have_best and best_res <= tol:
-            break
-        if k == 0:
-            x0 = warm.copy()
-        elif k == 1 and nonzero:
-            x0 = iref.copy()
-        else:
-            x0 = s.fallback[k - n_starts].copy()
-        x, ok, _, res = sqp_solve(q, fd, s.w, iref, s.lb, s.ub, x0, s.max_iter, tol)
-        if ok:
-            return x, True
-        if res < best_res:
-            best_res, have_best, best_x = res, True, x  # each solve returns a new array
-    # best effort from the warm start (continuity), unless it has no linearisation (zero currents)
-    x, res = least_squares_force(q, fd, s.lb, s.ub, warm.copy() if np.any(warm != 0.0) else best_x, 60)
-    finite = True
-    for j in range(n):
-        if not math.isfinite(x[j]):
-            finite = False
-    if not finite:
-        return np.zeros(n), False
-    return x, res <= tol
+    x, ok, _, _ = allocate_multistart(q, force * FORCE_SCALE, s.w, iref, s.lb, s.ub, warm, True, s.fallback, s.max_iter)
+    return x, ok
 
 
 @njit(cache=True)

@@ -37,9 +37,9 @@ from baselines.islands import StabilityModel, maximise_margin, round_onto_force,
 from baselines.scaling import FORCE_SCALE, STIFFNESS_SCALE
 from eddy_gym.calibration import CoilSystem
 from eddy_gym.plant.sample import SphereSample
-from eddy_gym.tasks.trajectories import Trajectory
+from eddy_gym.tasks.trajectories import TRAJECTORIES, Trajectory, make_trajectory
 
-__all__ = ["CurrentPlan", "plan_open_loop"]
+__all__ = ["CurrentPlan", "plan_open_loop", "plannable_trajectory"]
 
 CACHE_SIZE = 32
 """Most default-start plans kept in the cache."""
@@ -74,6 +74,19 @@ class CurrentPlan:
     @property
     def min_margin(self) -> float:
         return float(self.margins.min())
+
+
+def plannable_trajectory(system: CoilSystem, trajectory: str | Trajectory | None) -> Trajectory | None:
+    """The trajectory a policy can plan ahead for: ``trajectory`` itself, the named one over the
+    system's workspace, or None for ``None`` and ``"random"`` (not known ahead: the policy follows
+    the observed reference)."""
+    if trajectory is None or isinstance(trajectory, Trajectory):
+        return trajectory
+    if trajectory not in TRAJECTORIES:
+        raise ValueError(f"unknown trajectory {trajectory!r}; choose one of {sorted(TRAJECTORIES)}")
+    if trajectory == "random":
+        return None
+    return make_trajectory(trajectory, system.workspace)
 
 
 def _array_key(arr: NDArray[np.generic]) -> tuple[object, ...]:

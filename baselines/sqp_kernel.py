@@ -9,7 +9,9 @@ Hessian ``2 W + 2 sum_k lambda_k Q_k`` (eigenvalues floored to stay positive
 definite), and solves the bound-constrained equality QP by a small primal
 active set on the KKT system; an l1 merit line search globalises it.
 :func:`least_squares_force` is the best-effort fallback when ``F_d`` is out
-of reach: bounded Levenberg-Marquardt on ``|F(I) - F_d|^2``.
+of reach: bounded Levenberg-Marquardt on ``|F(I) - F_d|^2``.  :func:`allocate_multistart`
+is the whole allocation (the starts, then the best effort) that
+:class:`baselines.allocation.ForceAllocator` and the compiled controller both run.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
+from baselines.scaling import FORCE_SCALE
 from eddy_gym.kernels.small_linalg import (
     cholesky_ok,
     dot,
@@ -31,7 +34,15 @@ from eddy_gym.kernels.small_linalg import (
     vecmat,
 )
 
-__all__ = ["force_quadratics", "sqp_solve", "least_squares_force", "forces_of", "project_to_force"]
+__all__ = [
+    "force_quadratics",
+    "sqp_solve",
+    "least_squares_force",
+    "forces_of",
+    "project_to_force",
+    "force_tolerance",
+    "allocate_multistart",
+]
 
 
 @njit(cache=True)
@@ -260,3 +271,65 @@ def project_to_force(q, x, fd, lb, ub, iterations):
         for j in range(n):
             y[j] = min(max(y[j] + step[j], lb[j]), ub[j])
     return y
+
+
+@njit(cache=True)
+def force_tolerance(fd):
+    """The force residual that counts as reached for a request ``fd`` (3,) in uN: 1e-9 N or 1e-6 of |fd|."""
+    return max(1e-9 * FORCE_SCALE, 1e-6 * math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2]))
+
+
+@njit(cache=True)
+def allocate_multistart(q, fd, w, iref, lb, ub, warm, has_warm, fallback, max_iter):
+    """The force allocation: SQP from each start until one reaches ``fd``, else the best effort.
+
+    Starts: the warm start ``warm`` (A; only if ``has_warm``), the reference ``iref`` (A; unless
+    zero), then the seeded ``fallback`` starts (S, n) (A) while no start has reached the force.  If
+    none converges, bounded least squares on the force from the warm start (continuity), or, where
+    that start is zero currents (no linearisation of the quadratic force) or missing, from the best
+    restart.  Never NaN: a non-finite best effort gives zero currents.
+
+    :param q: force quadratics (3, n, n) (uN/A^2); :param fd: requested force (3,) (uN)
+    :param w: weight W (n, n); :param lb, ub: current bounds (n,) (A)
+    :param max_iter: SQP iterations per start
+    :return: (currents (n,) (A), converged, SQP iterations over all starts, |F - F_d| (uN))
+    """
+    n = iref.shape[0]
+    tol = force_tolerance(fd)
+    nonzero = False
+    for j in range(n):
+        if iref[j] != 0.0:
+            nonzero = True
+    n_starts = (1 if has_warm else 0) + (1 if nonzero else 0)
+    best_res = np.inf
+    have_best = False
+    best_x = np.zeros(n)
+    iterations = 0
+    for k in range(n_starts + fallback.shape[0]):
+        if k >= n_starts and have_best and best_res <= tol:
+            break
+        if k == 0 and has_warm:
+            x0 = warm.copy()
+        elif k < n_starts:
+            x0 = iref.copy()
+        else:
+            x0 = fallback[k - n_starts].copy()
+        x, ok, it, res = sqp_solve(q, fd, w, iref, lb, ub, x0, max_iter, tol)
+        iterations += it
+        if ok:
+            return x, True, iterations, res
+        if res < best_res:
+            best_res, have_best, best_x = res, True, x  # each solve returns a new array
+    if has_warm and np.any(warm != 0.0):
+        start = warm.copy()
+    elif not has_warm and nonzero:
+        start = iref.copy()  # the first start when there is no warm one
+    elif have_best:
+        start = best_x
+    else:
+        start = np.zeros(n)
+    x, res = least_squares_force(q, fd, lb, ub, start, 60)
+    for j in range(n):
+        if not math.isfinite(x[j]):
+            return np.zeros(n), False, iterations, math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2])
+    return x, res <= tol, iterations, res
