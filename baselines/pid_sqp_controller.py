@@ -45,6 +45,10 @@ class PidSqpController:
         """This row's state record (a (1,) view of :func:`baselines.compiled_controller.row_dtype`)."""
         return self.rows.rows[self.index : self.index + 1]
 
+    def _value(self, name: str) -> NDArray[np.generic]:
+        """A copy of field ``name`` of this row's record."""
+        return np.array(self.record[name][0])
+
     def reset(self, observation: NDArray[np.floating]) -> None:
         """Start an episode from its first observation (D,), which seeds the filter."""
         self.rows.restart(self._batch(observation), np.ones(1, dtype=bool), self.index)
@@ -70,37 +74,37 @@ class PidSqpController:
     @property
     def estimate(self) -> NDArray[np.float64]:
         """The present state estimate: position (m), velocity (m/s) and, with the force-scale observer, s."""
-        return self.record["x"][0].copy()
+        return self._value("x")
 
     @property
     def force_desired(self) -> NDArray[np.float64]:
         """The PID's last force request (3,) (N)."""
-        return self.record["force_desired"][0].copy()
+        return self._value("force_desired")
 
     @property
     def currents(self) -> NDArray[np.float64]:
         """The last allocation's currents (n,) (A)."""
-        return self.record["currents"][0].copy()
+        return self._value("currents")
 
     @property
     def success(self) -> bool:
         """Whether the last allocation reached its force (the PID integrates only then)."""
-        return bool(self.record["success"][0])
+        return bool(self._value("success"))
 
     @property
     def integral(self) -> NDArray[np.float64]:
         """The PID's integral of the position error (3,) (m s)."""
-        return self.record["integral"][0].copy()
+        return self._value("integral")
 
     @property
     def rejections(self) -> int:
         """Consecutive measurements the filter has gated out (re-acquires at the policy's ``max_rejections``)."""
-        return int(self.record["rejections"][0])
+        return int(self._value("rejections"))
 
     @property
     def n_rejected(self) -> int:
         """Measurements the filter has rejected as outliers since the episode started."""
-        return int(self.record["n_rejected"][0])
+        return int(self._value("n_rejected"))
 
     @property
     def ekf(self) -> SimpleNamespace:
