@@ -5,7 +5,7 @@
    backends for the subproblem: time per solve, success rate, objective.  Target: >= 10x faster
    than SLSQP at equal quality, >= 99.5% success along the cube.
 2. A full control step (EKF + PID + allocation, one observation in, one action out): median,
-   for the per-row Python controller and the compiled path.  Target < 0.2 ms.
+   for the per-row path (the compiled kernels, a batch of one per row) and the batched compiled path.  Target < 0.2 ms.
 3. The island search at one point.  Target < 1 s.
 4. A 5-trial cube evaluation of pid-sqp/min-delta: trials one at a time with the per-row
    controller, together in the batched env with the per-row controller, and together with the
@@ -30,15 +30,23 @@ from eddy_gym.evaluation import evaluate, run_trial
 
 def record_cube_problems(strategy: str = "min-delta"):
     """(position, desired force, reference, warm start) of every allocation of one cube trial."""
-    policy = PidSqpPolicy("5coil", strategy, compiled=False)  # the per-row path calls the allocator
+    policy = PidSqpPolicy("5coil", strategy, compiled=False)  # a controller per row: its state by name
     problems = []
-    orig = policy.allocator.solve
 
-    def spy(position, force, reference=None, initial=None):
-        problems.append((np.array(position), np.array(force), np.array(reference), np.array(initial)))
-        return orig(position, force, reference=reference, initial=initial)
+    def recording(observation, state=None, episode_start=None, deterministic=True):
+        obs = np.asarray(observation, dtype=float).reshape(1, -1)
+        policy.request(obs, episode_start)
+        ctrl = policy.controller
+        warm = ctrl.currents  # the allocation's warm start: the last currents (or the start's)
+        if strategy == "reference":
+            reference = policy.plan.at(float(policy.layout.decode(obs)["time"][0]))
+        else:
+            reference = warm if strategy == "min-delta" else np.zeros_like(warm)
+        problems.append((ctrl.estimate[:3], ctrl.force_desired, reference, warm))
+        actions = policy.allocate(np.zeros((1, 3)))
+        return (actions[0] if np.ndim(observation) == 1 else actions), state
 
-    policy.allocator.solve = spy  # type: ignore[method-assign]
+    policy.predict = recording  # type: ignore[method-assign]
     run_trial(eddy_gym.EddySphereEnv("5coil"), policy, seed=0)
     return problems
 

@@ -1,4 +1,4 @@
-"""The compiled batched PID + SQP controller is the per-row controller: same actions, estimates, rejections."""
+"""The compiled batched PID + SQP controller and its per-row path (the same kernels, a batch of one) act alike to the bit."""
 
 from __future__ import annotations
 
@@ -31,8 +31,8 @@ def test_compiled_and_per_row_controllers_act_alike(strategy: str, start: str) -
             slow.reset(np.array([False, True, False]))
         a, _ = fast.predict(obs, episode_start=starts)
         b, _ = slow.predict(obs, episode_start=starts)
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=f"update {k}")
-        np.testing.assert_allclose(fast.position_estimate(), slow.position_estimate(), rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(a, b, err_msg=f"update {k}")  # the same kernels: the same bits
+        np.testing.assert_array_equal(fast.position_estimate(), slow.position_estimate())
         starts[:] = False
         obs, _, terminated, truncated, _ = vec.step(a)
         assert not terminated.any()

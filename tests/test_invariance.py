@@ -84,8 +84,6 @@ def test_per_step_kernels_call_no_blas_or_lapack() -> None:
         "baselines.compiled_controller.request_rows",
         "baselines.compiled_controller.allocate_rows",
         "baselines.compiled_controller.allocate_at",
-        "baselines.sqp_kernel.sqp_solve",
-        "baselines.ekf._kalman_update",
         "baselines.ekf._predict",
         "baselines.scale_ekf.predict_scaled",
         "eddy_gym.envs.stages.step",
@@ -96,7 +94,8 @@ def test_per_step_kernels_call_no_blas_or_lapack() -> None:
         assert "agents.mlp_actor._forward" in compiled
     step_rows = compiled["baselines.compiled_controller.step_rows"]
     linked = str(step_rows.overloads[step_rows.signatures[0]].library._get_module_for_linking())
-    for callee in ("sqp_solve", "least_squares_force", "_kalman_update", "sym_eigh", "solve"):
+    # both paths of the policy reach the SQP and the filter update only through the compiled rows' kernels
+    for callee in ("allocate_multistart", "sqp_solve", "least_squares_force", "_kalman_update", "sym_eigh", "solve"):
         assert re.search(rf"define [^\n]*{callee}", linked), f"{callee}'s body is not in step_rows' module"
     offenders = {}
     for name, d in compiled.items():

@@ -94,11 +94,11 @@ def test_compiled_and_per_row_force_scale_controllers_act_alike(max_rejections: 
     reacquisitions = 0
     for k in range(240):
         a, _ = fast.predict(obs, episode_start=k == 0)
-        waiting = k > 0 and slow.controller.ekf.rejections >= slow.max_rejections
+        waiting = k > 0 and slow.controller.rejections >= slow.max_rejections
         b, _ = slow.predict(obs, episode_start=k == 0)
-        reacquisitions += waiting and slow.controller.ekf.rejections == 0
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=f"update {k}")
-        np.testing.assert_allclose(fast.force_scale_estimate(), slow.force_scale_estimate(), rtol=1e-12)
+        reacquisitions += waiting and slow.controller.rejections == 0
+        np.testing.assert_array_equal(a, b, err_msg=f"update {k}")
+        np.testing.assert_array_equal(fast.force_scale_estimate(), slow.force_scale_estimate())
         obs, _, terminated, truncated, _ = env.step(a)
         assert not (terminated or truncated)
     assert reacquisitions > 0
