@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -113,7 +114,7 @@ class _Problem:
 
     def solve(self, flat_sources: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         d = self.design(flat_sources.reshape(-1, 3))
-        moments, *_ = np.linalg.lstsq(d, self.target, rcond=None)
+        moments = cast(NDArray[np.float64], np.linalg.lstsq(d, self.target, rcond=None)[0])
         return moments.reshape(-1, 3), d @ moments - self.target
 
     def residual(self, flat_sources: NDArray[np.float64]) -> NDArray[np.float64]:

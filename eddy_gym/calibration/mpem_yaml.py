@@ -323,8 +323,10 @@ def calibration_to_dict(system: CoilSystem) -> dict[str, Any]:
         "frequency": float(system.frequency),
         "current_convention": system.current_convention,
     }
-    if not np.array_equal(system.coupling, np.eye(system.n_coils)):
-        ours["coupling"] = system.coupling.tolist()
+    coupling = system.coupling
+    assert coupling is not None  # CoilSystem fills in the identity
+    if not np.array_equal(coupling, np.eye(system.n_coils)):
+        ours["coupling"] = coupling.tolist()
     doc["eddy_gym"] = ours
     return doc
 

@@ -64,7 +64,7 @@ class _Refusal(yaml.YAMLError):
 def make_guarded_loader(base: type) -> type:
     """A subclass of ``base`` (``yaml.CSafeLoader`` or ``yaml.SafeLoader``) with the checks above."""
 
-    class Guarded(base):  # type: ignore[misc, valid-type]
+    class Guarded(base):
         def get_single_node(self) -> Node | None:
             """Compose the document, then check its node graph before anything is constructed."""
             node = super().get_single_node()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -10,6 +10,9 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from eddy_gym.envs.simulation import EddySimulation
+
+if TYPE_CHECKING:
+    from eddy_gym.envs.rendering import Renderer
 
 __all__ = ["EddySphereEnv"]
 
@@ -129,8 +132,8 @@ class EddySphereEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.system = self.sim.system
         n = self.system.n_coils
         self.action_space = spaces.Box(-1.0, 1.0, (n,), np.float32)
-        self.observation_space = self.layout.space()
-        self._renderer = None
+        self.observation_space = cast(spaces.Space[NDArray[np.float32]], self.layout.space())
+        self._renderer: Renderer | None = None
         self._started = False
         self._terminated = False
 

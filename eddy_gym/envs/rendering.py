@@ -8,12 +8,14 @@ from an off-screen Agg canvas; ``human`` shows the same figure in a window.
 from __future__ import annotations
 
 from collections import deque
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
     from eddy_gym.envs.simulation import EddySimulation
 
 __all__ = ["Renderer"]
@@ -46,7 +48,7 @@ class Renderer:
             FigureCanvasAgg(self.fig)
         self.ax_side, self.ax_top = self.fig.subplots(1, 2)
         self.trail: deque[NDArray[np.float64]] = deque(maxlen=_TRAIL)
-        ws = sim.system.workspace * 1e3
+        ws: NDArray[np.float64] = sim.workspace * 1e3
         self.ws = ws
         self.coils = sim.system.source_positions * 1e3
         self._xs = np.linspace(ws[0, 0], ws[0, 1], _GRID)
@@ -108,7 +110,7 @@ class Renderer:
         self.ax_top.legend(loc="lower right", fontsize=7)
         self.fig.tight_layout()
         self.fig.canvas.draw()
-        frame = np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
+        frame = np.asarray(cast("FigureCanvasAgg", self.fig.canvas).buffer_rgba())[..., :3].copy()
         if self.human:
             self._plt.pause(0.001)
         return frame

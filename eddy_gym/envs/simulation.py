@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -227,10 +227,13 @@ class EddySimulation:
         plant_set: dict[str, float] | None = None,
     ) -> None:
         self.system = load_system(system)
-        if self.system.workspace is None:
+        workspace = self.system.workspace
+        if workspace is None:
             raise ValueError(f"system {self.system.name!r} has no workspace; add Workspace_Dimensions to its file")
+        self.workspace: NDArray[np.float64] = workspace
+        """The workspace box [[xmin, xmax], [ymin, ymax], [zmin, zmax]] (m)."""
         radius = (sample or SphereSample()).radius
-        span = self.system.workspace[:, 1] - self.system.workspace[:, 0]
+        span = self.workspace[:, 1] - self.workspace[:, 0]
         if np.any(span <= 2.0 * radius):
             raise ValueError(
                 f"system {self.system.name!r}: its workspace {np.round(span * 1e3, 2).tolist()} mm is too small for "
@@ -277,7 +280,7 @@ class EddySimulation:
         else:
             self.domain = domain_randomization(randomize)
         self.reward_weights = _reward_weights(reward)
-        self.cameras = cameras if cameras is not None else rig_cameras(self.system.workspace)
+        self.cameras = cameras if cameras is not None else rig_cameras(self.workspace)
         self.cam = CameraArrays.of(self.cameras)
         self.limit = self.system.current_limit
         self.layout = ObservationLayout.of(self.system)
@@ -314,7 +317,7 @@ class EddySimulation:
     def _fill_constants(self) -> None:
         c, w, s = self.const, self.reward_weights, self.sample
         c["dt"], c["n_sub"], c["mu"], c["rho"] = self.dt, self.substeps, s.viscosity, s.fluid_density
-        c["box_lo"], c["box_hi"] = self.system.workspace[:, 0], self.system.workspace[:, 1]
+        c["box_lo"], c["box_hi"] = self.workspace[:, 0], self.workspace[:, 1]
         c["drift_decay"] = self._drift_decay
         c["switch_threshold"] = SWING_FRACTION * self.limit
         c["w_track"], c["err_scale"], c["err_cap"] = w.tracking, w.error_scale, w.error_cap
@@ -380,7 +383,9 @@ class EddySimulation:
     def episode_record(self, i: int) -> dict[str, Any]:
         """Trial ``i``'s episode parameters by name (true values, SI; see :mod:`eddy_gym.envs.state`)."""
         rec = self.episode[i]
-        return {name: np.array(rec[name]) if rec[name].ndim else rec[name].item() for name in self.episode.dtype.names}
+        return {
+            name: np.array(rec[name]) if rec[name].ndim else rec[name].item() for name in self.episode.dtype.names or ()
+        }
 
     # ------------------------------------------------------------------ trajectories
     @property
@@ -396,7 +401,7 @@ class EddySimulation:
             if arr is not None and arr.dtype.kind in "fi" and not np.all(np.isfinite(arr)):
                 raise ValueError(f"trajectory_kwargs[{key!r}] must be finite, got {value!r}")
         try:
-            return make_trajectory(spec, self.system.workspace, rng=rng, **self.trajectory_kwargs)
+            return make_trajectory(spec, self.workspace, rng=rng, **self.trajectory_kwargs)
         except TypeError as exc:
             raise ValueError(
                 f"trajectory {spec!r} does not take trajectory_kwargs {self.trajectory_kwargs!r}: {exc}"
@@ -468,8 +473,10 @@ class EddySimulation:
                 raise ValueError(f"reset option 'start' must be a finite 3-vector (m), got {options['start']!r}")
             options["start"] = start
         if "weight" in options:
-            w = options["weight"]
-            if not (isinstance(w, (int, float, np.floating, np.integer)) and math.isfinite(w) and abs(w) <= 1.0):
+            w: Any = options["weight"]
+            if not (
+                isinstance(w, (int, float, np.floating, np.integer)) and math.isfinite(w) and abs(cast(float, w)) <= 1.0
+            ):
                 raise ValueError(f"reset option 'weight' must be a finite weight within +-1 N, got {w!r}")
             options["weight"] = float(w)
         if "currents" in options:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from gymnasium import spaces
@@ -12,6 +12,9 @@ from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
 from eddy_gym.envs.simulation import EddySimulation
+
+if TYPE_CHECKING:
+    from eddy_gym.envs.rendering import Renderer
 
 __all__ = ["EddySphereVectorEnv"]
 
@@ -76,7 +79,7 @@ class EddySphereVectorEnv(VectorEnv):
         self._steps = np.zeros(self.num_envs, dtype=np.int64)
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._ended = np.zeros(self.num_envs, dtype=bool)
-        self._renderer = None
+        self._renderer: Renderer | None = None
         self._started = False
 
     @property
@@ -155,7 +158,7 @@ class EddySphereVectorEnv(VectorEnv):
             out[f"_{key}"] = ones
         return out
 
-    def render(self) -> NDArray[np.uint8] | None:
+    def render(self) -> NDArray[np.uint8] | None:  # type: ignore[override]  # one frame: trial 0
         if self.render_mode is None:
             return None
         if self._renderer is None:
@@ -166,6 +169,7 @@ class EddySphereVectorEnv(VectorEnv):
 
     def close_extras(self, **kwargs: Any) -> None:
         # an env whose __init__ raised (bad arguments) is still closed by gymnasium's __del__
-        if getattr(self, "_renderer", None) is not None:
-            self._renderer.close()
+        renderer = getattr(self, "_renderer", None)
+        if renderer is not None:
+            renderer.close()
             self._renderer = None

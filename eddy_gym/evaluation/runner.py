@@ -284,7 +284,7 @@ def _run(
         finished = ~done & (np.asarray(terminated) | np.asarray(truncated))
         done |= finished
         for i in np.nonzero(finished)[0]:
-            res = _score(int(seeds[i]), rec.trial(int(i)), bool(terminated[i]), settle, dt, limit)
+            res = _score(int(seeds[int(i)]), rec.trial(int(i)), bool(terminated[i]), settle, dt, limit)
             if on_trial is not None:
                 on_trial(res)
             if not keep_telemetry:
@@ -363,7 +363,7 @@ def evaluate(
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= MAX_SEED - trials:
         raise ValueError(f"seed must be an integer in [0, {MAX_SEED - trials}] for {trials} trials, got {seed!r}")
     label = system_name or (system if isinstance(system, str) else getattr(system, "name", str(system)))
-    pol = policy() if callable(policy) and not hasattr(policy, "predict") else policy
+    pol: Any = policy() if callable(policy) and not hasattr(policy, "predict") else policy
     kwargs = dict(env_kwargs or {})
     todo = [int(seed) + k for k in range(int(trials))] if seeds is None else _subset(seeds, int(seed), int(trials))
     batched = make_env is None and bool(getattr(pol, "supports_batch", False)) and (batch_size or 1) > 1

@@ -4,7 +4,7 @@ currents (step 1 of identification)."""
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -109,7 +109,7 @@ def fit_lag_through(
             for e in np.eye(len(sol.x))
         ]
     )
-    cov = clustered_cov(np.linalg.pinv(jac.T @ jac), jac, residual(sol.x, fixed), groups)
+    cov = clustered_cov(cast(NDArray[np.float64], np.linalg.pinv(jac.T @ jac)), jac, residual(sol.x, fixed), groups)
     return {
         "tau": tau,
         "tau_std": tau * math.sqrt(max(float(cov[0, 0]), 0.0)),

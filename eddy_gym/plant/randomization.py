@@ -280,8 +280,9 @@ def sample_episodes(
     n, s = system.n_coils, len(system.source_positions)
     col = _Columns(n, s).slices
     ones = np.ones(m)
-    coupling = system.coupling if actuator.coupling is None else np.asarray(actuator.coupling, dtype=float)
-    coupling = np.broadcast_to(coupling, (m, n, n)).copy()
+    base = system.coupling if actuator.coupling is None else np.asarray(actuator.coupling, dtype=float)
+    assert base is not None  # CoilSystem fills in the identity
+    coupling = np.broadcast_to(base, (m, n, n)).copy()
     if domain is None:
         radius, weight, drag = sample.radius * ones, sample.weight * ones, ones.copy()
         force, lag = ones.copy(), actuator.lag * ones

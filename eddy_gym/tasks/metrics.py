@@ -20,6 +20,8 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -72,7 +74,7 @@ def switch_times(
     currents: ArrayLike, dt: float, limit: float, merge: float = MERGE_WINDOW, t0: float = 0.0
 ) -> NDArray[np.float64]:
     """Start times (s) of the coil-switching events, merged within ``merge`` s."""
-    flags = switch_flags(currents, dt, limit).any(axis=1)
+    flags = cast(NDArray[np.bool_], switch_flags(currents, dt, limit).any(axis=1))
     starts = np.nonzero(flags & ~np.concatenate([[False], flags[:-1]]))[0]
     times: list[float] = []
     last = -np.inf
