@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import inspect
 import json
 import math
 import os
@@ -42,6 +43,7 @@ import numpy as np
 import yaml
 from ray import tune
 
+from agents import train as _train
 from agents.algorithms import ALGORITHMS
 from agents.config import read_yaml
 from agents.train import ENV_IDS, ENV_SYSTEMS, level_name, rmse_ratio
@@ -65,6 +67,8 @@ REUSE_ACTORS = True
 happen once per worker, not once per trial (4 short trials: 42 s against 63 s, docs/benchmarks.md)."""
 SELECT = ("final", "best")
 """Which model a trial keeps and reports: the last one, or the best periodic evaluation (``--eval-every``)."""
+_TRAIN_DEFAULTS = {name: p.default for name, p in inspect.signature(_train.train).parameters.items()}
+""":func:`agents.train.train`'s defaults: a sweep's trials train as a plain run does unless told otherwise."""
 MODEL_FILES = ("model.zip", "model.json", "vecnormalize.pkl", "evaluations.csv", "config.yml", "curve.png")
 
 
@@ -97,15 +101,15 @@ class SweepSettings:
 
     algo: str
     action: str | None
-    env_id: str = "EddySphere-5coil-v0"
-    timesteps: int | None = None
-    config: str | None = None
+    env_id: str = _TRAIN_DEFAULTS["env_id"]
+    timesteps: int | None = _TRAIN_DEFAULTS["timesteps"]
+    config: str | None = _TRAIN_DEFAULTS["config"]
     overrides: list[str] = field(default_factory=list)
-    eval_trials: int = 5
+    eval_trials: int = _TRAIN_DEFAULTS["eval_trials"]
     eval_every: int = 0
-    threads: int = 1
+    threads: int = _TRAIN_DEFAULTS["threads"]
     select: str = "final"
-    imitation_steps: int = 0
+    imitation_steps: int = _TRAIN_DEFAULTS["imitation_steps"]
     eval_also: list[str] = field(default_factory=list)
 
     def check(self) -> None:

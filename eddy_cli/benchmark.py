@@ -12,17 +12,29 @@ runs only the seeds a cell has not finished.
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import math
 import shlex
-import sys
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tqdm.auto import tqdm
+
+from eddy_cli.common import add_commands
+from eddy_cli.evaluation_run import resolve_checked, run_condition
+from eddy_cli.plant_options import plant_kwargs
 from eddy_cli.policy_spec import PolicySpec, parse_policy_spec
+from eddy_gym.atomic_file import write_text_atomic
+from eddy_gym.calibration import load_system
+from eddy_gym.evaluation import MAX_SEED, MAX_TRIALS
+from eddy_gym.evaluation import benchmark_tables as tables
+from eddy_gym.evaluation.compute_environment import compute_environment
+from eddy_gym.evaluation.figures import benchmark_figure
+from eddy_gym.evaluation.run_folder import RunFolder, check_output_folder, default_run_dir, finished_trials
+from eddy_gym.tasks.trajectories import TRAJECTORIES
 
 __all__ = [
     "CONDITIONS",
@@ -30,7 +42,7 @@ __all__ = [
     "BenchmarkOutcome",
     "run_benchmark",
     "condition_env_kwargs",
-    "add_benchmark_command",
+    "record_model_results",
 ]
 
 CONDITIONS: dict[str, tuple[str | None, str]] = {
@@ -49,8 +61,6 @@ _SETTING_KEYS = ("policies", "conditions", "system", "trajectory", "trials", "se
 
 def condition_env_kwargs(condition: str) -> dict[str, Any]:
     """The env arguments of a condition: what evaluate's plant options make of its flags."""
-    from eddy_cli.plant_options import plant_kwargs
-
     randomize, plant = CONDITIONS[condition]
     return plant_kwargs(argparse.Namespace(randomize=randomize, plant=plant, plant_file=None, plant_set=[]))
 
@@ -89,9 +99,6 @@ class BenchmarkSettings:
     def check(self) -> None:
         """:raises ValueError: no policy, a policy or condition given twice, two policies sharing
         a folder name, an unknown condition or trajectory, trials or seed out of range"""
-        from eddy_gym.evaluation import MAX_SEED, MAX_TRIALS
-        from eddy_gym.tasks.trajectories import TRAJECTORIES
-
         if not self.policies:
             raise ValueError("give at least one --policy")
         seen: dict[str, str] = {}
@@ -166,8 +173,7 @@ def _flags(key: str, value: Any) -> str:
 
 def _prepare(out: Path, settings: BenchmarkSettings, resume: bool, overwrite: bool) -> dict[str, Any] | None:
     """Check (and for a new run, clear and record) the benchmark folder; the recorded settings when resuming."""
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"--out {out} is a file, not a folder")
+    check_output_folder(out, overwrite=True)  # a file is refused even when resuming or overwriting
     if resume:
         try:
             recorded = json.loads((out / SETTINGS).read_text(encoding="utf-8"))
@@ -183,12 +189,8 @@ def _prepare(out: Path, settings: BenchmarkSettings, resume: bool, overwrite: bo
                     f"not {_flags(key, given[key])}: give the settings it was started with"
                 )
         return recorded
-    if out.is_dir() and any(out.iterdir()):
-        if not overwrite:
-            raise FileExistsError(
-                f"--out {out} exists and is not empty: choose another folder, pass --resume to finish the "
-                "benchmark there, or --overwrite"
-            )
+    check_output_folder(out, overwrite=overwrite)
+    if overwrite:
         for name in OUTPUTS:
             for path in (out / name, out / f"{name}.part"):
                 path.unlink(missing_ok=True)
@@ -197,8 +199,6 @@ def _prepare(out: Path, settings: BenchmarkSettings, resume: bool, overwrite: bo
 
 
 def _write_record(out: Path, settings: BenchmarkSettings, command: str, complete: bool) -> None:
-    from eddy_gym.atomic_file import write_text_atomic
-
     doc = {**settings.record(), "command": command, "complete": complete}
     write_text_atomic(out / SETTINGS, json.dumps(doc, indent=2))
 
@@ -228,13 +228,10 @@ def run_benchmark(
         (each unfinished cell's summary ``"complete": false``) and the tables of what finished
     :param command: the command line the report shows (default: one equivalent to ``settings``)
     :raises ValueError: bad settings, an unknown policy or system, resume settings that differ
-    :raises FileExistsError: ``out`` is not empty and neither ``resume`` nor ``overwrite`` is given
+    :raises FolderNotEmptyError: ``out`` is not empty and neither ``resume`` nor ``overwrite`` is given
+        (:func:`~eddy_gym.evaluation.run_folder.check_output_folder`)
     :raises NotADirectoryError: ``out`` is a file
     """
-    from eddy_cli.evaluation_run import resolve_checked, run_condition
-    from eddy_gym.calibration import load_system
-    from eddy_gym.evaluation.run_folder import RunFolder, default_run_dir, finished_trials
-
     if resume and overwrite:
         raise ValueError("--resume and --overwrite do not combine: --resume keeps the finished trials")
     if resume and out is None:
@@ -260,8 +257,6 @@ def run_benchmark(
     def done(condition: str, spec: PolicySpec) -> set[int]:
         d = cell_dir(condition, spec)
         return {t.seed for t in finished_trials(d) if t.seed in seeds} if d.is_dir() else set()
-
-    from tqdm.auto import tqdm
 
     initial = sum(len(done(c, p)) for c, p in cells) if resume else 0
     bar = tqdm(
@@ -308,11 +303,6 @@ def _write_outputs(
     resumed: bool,
 ) -> BenchmarkOutcome:
     """The tables, the figure, the report and the final record, from every cell's trial records."""
-    from eddy_gym.evaluation import benchmark_tables as tables
-    from eddy_gym.evaluation.compute_environment import compute_environment
-    from eddy_gym.evaluation.figures import benchmark_figure
-    from eddy_gym.evaluation.run_folder import finished_trials, write_text_atomic
-
     seeds = range(settings.seed, settings.seed + settings.trials)
     trials: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for condition, spec in cells:
@@ -354,7 +344,6 @@ def record_model_results(out: Path, settings: BenchmarkSettings) -> list[Path]:
     the model's metadata (``results``: what ``tests/test_shipped_models.py`` re-runs), with the
     first policy's per-trial RMSE as the baseline; returns the models written."""
     from agents.report import record_entry
-    from eddy_gym.evaluation.run_folder import finished_trials
 
     recorded = json.loads((out / SETTINGS).read_text(encoding="utf-8"))
     if not recorded.get("complete"):
@@ -402,107 +391,15 @@ def _std(values: list[float]) -> float:
     return math.sqrt(sum((v - m) ** 2 for v in values) / (len(values) - 1))
 
 
-def _main() -> Any:
-    """The ``eddy_cli.main`` module (imported late: it imports this one)."""
-    return importlib.import_module("eddy_cli.main")
-
-
-def _mm(x: float) -> str:
-    return "-" if math.isnan(x) else f"{x:.3f}"
-
-
-def cmd_benchmark(args: argparse.Namespace) -> int:
-    m = _main()
-    try:
-        settings = BenchmarkSettings.parse(
-            args.policy, args.condition or ["nominal"], args.system, args.trajectory, args.trials, args.seed
+def __getattr__(name: str) -> Any:
+    """``add_benchmark_command``, moved to :mod:`eddy_cli.commands.evaluate`, for one more version."""
+    if name == "add_benchmark_command":
+        warnings.warn(
+            "eddy_cli.benchmark.add_benchmark_command is deprecated; the command is eddy_cli.commands.evaluate.BENCHMARK",
+            DeprecationWarning,
+            stacklevel=2,
         )
-    except ValueError as exc:
-        raise m.CliError(str(exc)) from None
-    m._compile_notice()
-    argv = getattr(args, "argv", None)
-    command = shlex.join(["eddy-gym", *argv]) if argv else None
-    try:
-        with m._stop_on_signals() as stop:
-            outcome = run_benchmark(
-                settings,
-                args.out,
-                resume=args.resume,
-                overwrite=args.overwrite,
-                progress=not args.no_progress,
-                stop=stop,
-                command=command,
-            )
-    except ValueError as exc:
-        raise m.CliError(str(exc)) from exc
-    except OSError as exc:
-        raise m.CliError(m.describe_os_error(exc)) from exc
-    table = [
-        [
-            r["condition"],
-            r["policy"],
-            r["trials"],
-            r["lost"],
-            _mm(r["rmse_mm_mean"]) + f" [{_mm(r['rmse_mm_ci_low'])}, {_mm(r['rmse_mm_ci_high'])}]",
-            _mm(r["rmse_mm_iqm"]),
-        ]
-        for r in outcome.rows
-    ]
-    m._print_table(table, ["condition", "policy", "trials", "lost", "RMSE mm, mean [95% CI]", "RMSE IQM (mm)"])
-    print(f"wrote {outcome.out}/benchmark.csv, paired.csv, report.md and rmse.png")
-    if args.record and outcome.complete:
-        for model in record_model_results(outcome.out, settings):
-            print(f"recorded the results in {model.with_suffix('.json')}")
-    if not outcome.complete:
-        print(
-            f"eddy-gym benchmark: interrupted: kept {outcome.finished} of {outcome.expected} trials in "
-            f"{outcome.out}; finish with the same command and --resume",
-            file=sys.stderr,
-        )
-        return stop.exit_status
-    return 0
+        from eddy_cli.commands.evaluate import BENCHMARK  # the command module imports this one
 
-
-def add_benchmark_command(sub: Any) -> None:
-    """Register ``eddy-gym benchmark``."""
-    m = _main()
-    from eddy_gym.tasks.trajectories import TRAJECTORIES
-
-    p = sub.add_parser(
-        "benchmark",
-        help="policies x conditions on the same seeds: tables with confidence intervals and paired tests",
-        description="Run every --policy on every --condition, each cell exactly as eddy-gym evaluate runs it "
-        "on seeds SEED..SEED+TRIALS-1, then write benchmark.csv, paired.csv (each policy against the first), "
-        "report.md and rmse.png into --out.",
-    )
-    p.add_argument(
-        "--policy",
-        action="append",
-        required=True,
-        metavar="P",
-        help="what evaluate's --policy takes (pid-sqp, open-loop, a model path), optionally with evaluate's "
-        "policy flags after a colon: pid-sqp:observer=force-scale,strategy=min-power,start=zero; repeatable, "
-        "the first is the baseline of the paired tests",
-    )
-    p.add_argument(
-        "--condition",
-        action="append",
-        choices=tuple(CONDITIONS),
-        default=None,
-        help="nominal (no plant option), default (--randomize default), wide (--randomize wide) or rig "
-        "(--plant rig); repeatable (default: nominal)",
-    )
-    p.add_argument("--system", default="5coil", help="bundled name (5coil, 4coil) or mpem YAML path")
-    p.add_argument("--trajectory", default="cube", choices=sorted(TRAJECTORIES), help="reference trajectory")
-    p.add_argument("--trials", type=int, default=DEFAULT_TRIALS, help="trials per cell (seeds SEED, SEED+1, ...)")
-    p.add_argument("--seed", type=m.seed_type, default=0, help="seed of the first trial (>= 0)")
-    p.add_argument("--out", default=None, help="benchmark folder (default: a new runs/<time>-<suffix>)")
-    p.add_argument("--resume", action="store_true", help="finish the interrupted benchmark in --out (same settings)")
-    p.add_argument("--overwrite", action="store_true", help="allow an existing non-empty --out (not with --resume)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument(
-        "--record",
-        action="store_true",
-        help="write each trained model's per-trial results into its metadata (.json) when the benchmark completes",
-    )
-    p.set_defaults(run=cmd_benchmark)
+        return lambda sub: add_commands(sub, BENCHMARK)
+    raise AttributeError(f"module 'eddy_cli.benchmark' has no attribute {name!r}")

@@ -8,12 +8,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-if TYPE_CHECKING:
-    from eddy_gym.calibration import CoilSystem
-    from eddy_gym.evaluation import Evaluation, TrialResult
-    from eddy_gym.evaluation.run_folder import RunFolder
+from eddy_gym.calibration import CoilSystem
+from eddy_gym.envs.registration import CONTROL_HZ
+from eddy_gym.evaluation import Evaluation, TrialResult, evaluate
+from eddy_gym.evaluation.run_folder import RunFolder
+from eddy_gym.policy import EnvSpec, check_spec
 
 __all__ = ["PolicyChoice", "resolve_checked", "start_config", "run_condition"]
 
@@ -44,10 +45,8 @@ def resolve_checked(choice: PolicyChoice, system: CoilSystem, trajectory: str, w
     :param what: how an error names the policy (``--policy NAME``)
     :raises ValueError: unknown policy or option, a missing model file, a policy built for another env
     """
-    from eddy_cli.policies import resolve_policy
-    from eddy_gym.envs.registration import CONTROL_HZ
-    from eddy_gym.observation import ObservationLayout
-    from eddy_gym.policy import EnvSpec, check_spec
+    from eddy_cli.policies import resolve_policy  # the controllers' compiled kernels: not at startup
+    from eddy_gym.observation import ObservationLayout  # compiled kernels: not at startup
 
     policy = resolve_policy(choice.name, system, choice.strategy, trajectory, choice.observer, choice.start)
     check_spec(policy, EnvSpec.from_parts(system.name, ObservationLayout.of(system), CONTROL_HZ), what)
@@ -90,8 +89,6 @@ def run_condition(
     :returns: the evaluation of the trials run now, and the summary written (every trial of the folder)
     :raises ValueError: the inputs cannot run together (the folder is removed again if it holds no trial)
     """
-    from eddy_gym.evaluation import Evaluation, evaluate
-
     extra = dict(extra_config or {})
     config = {**start_config(choice, seed, trials, env_kwargs), **extra}
     folder.start(Evaluation(system_name, trajectory, choice.name, choice.recorded_strategy, [], config))

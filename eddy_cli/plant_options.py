@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from eddy_gym.plant.settings import load_plant_file, parse_plant_set
+
 __all__ = ["PLANT_CHOICES", "add_plant_argument", "add_plant_arguments", "plant_kwargs"]
 
 # written here so that `eddy-gym --help` does not import the simulation; a test checks it equals eddy_gym.plant.rig.PLANTS
@@ -49,8 +51,6 @@ def plant_kwargs(args: argparse.Namespace) -> dict[str, Any]:
 
     :raises ValueError: a bad ``--plant-set`` item or plant file, or --randomize with --plant rig
     """
-    from eddy_gym.plant.settings import load_plant_file, parse_plant_set
-
     kwargs: dict[str, Any] = {}
     if args.randomize:
         kwargs["randomize"] = args.randomize

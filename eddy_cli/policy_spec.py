@@ -12,16 +12,12 @@ import re
 from dataclasses import dataclass
 from pathlib import PurePath
 
+from eddy_cli.common import OBSERVER_CHOICES, START_CHOICES, STRATEGY_CHOICES
 from eddy_cli.evaluation_run import PolicyChoice
 
 __all__ = ["PolicySpec", "parse_policy_spec", "POLICY_OPTIONS"]
 
-
-def _options() -> dict[str, tuple[str, ...]]:
-    from eddy_cli.main import OBSERVER_CHOICES, START_CHOICES, STRATEGY_CHOICES
-
-    return {"strategy": STRATEGY_CHOICES, "observer": OBSERVER_CHOICES, "start": START_CHOICES}
-
+_CHOICES = {"strategy": STRATEGY_CHOICES, "observer": OBSERVER_CHOICES, "start": START_CHOICES}
 
 POLICY_OPTIONS = ("strategy", "observer", "start")
 """The keys a spec may set: evaluate's ``--strategy``, ``--observer`` and ``--start`` (pid-sqp only)."""
@@ -76,7 +72,7 @@ def parse_policy_spec(text: str) -> PolicySpec:
     name = name.strip()
     if not name:
         raise ValueError(f"--policy {text!r}: no policy name before the options")
-    choices = _options()
+    choices = _CHOICES
     given: dict[str, str] = {}
     for item in rest.split(",") if sep else []:
         key, eq, value = item.partition("=")

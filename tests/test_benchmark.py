@@ -137,7 +137,7 @@ def test_resume_finishes_an_interrupted_benchmark_with_the_same_numbers(
     doc["trials"], doc["complete"] = doc["trials"][:1], False
     (first / "summary.json").write_text(json.dumps(doc))
 
-    evaluation = importlib.import_module("eddy_gym.evaluation")
+    evaluation = importlib.import_module("eddy_cli.evaluation_run")  # where each cell calls evaluate
     ran: list[tuple[str, list[int] | None]] = []
     real = evaluation.evaluate
 
@@ -166,14 +166,14 @@ def test_resume_finishes_an_interrupted_benchmark_with_the_same_numbers(
 def test_ctrl_c_keeps_the_finished_trials_and_exits_130(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    run_folder = importlib.import_module("eddy_gym.evaluation.run_folder")
+    benchmark = importlib.import_module("eddy_cli.benchmark")
 
-    class SignalledAfterATrial(run_folder.RunFolder):
+    class SignalledAfterATrial(benchmark.RunFolder):
         def add(self, trial) -> None:
             super().add(trial)
             os.kill(os.getpid(), signal.SIGINT)  # as Ctrl-C would, while the run goes on
 
-    monkeypatch.setattr(run_folder, "RunFolder", SignalledAfterATrial)
+    monkeypatch.setattr(benchmark, "RunFolder", SignalledAfterATrial)
     out = tmp_path / "bench"
     argv = ["benchmark", "--policy", "pid-sqp", "--condition", "nominal", "--condition", "default"]
     assert main([*argv, "--trajectory", "hold", "--trials", "1", "--out", str(out), "--no-progress"]) == 130

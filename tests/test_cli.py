@@ -5,14 +5,39 @@ from __future__ import annotations
 import importlib
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import eddy_gym
+from eddy_cli.commands import physics
 from eddy_cli.main import main
 from eddy_gym.physics import sphere_alpha
+
+Capsys = pytest.CaptureFixture[str]
+
+
+@dataclass
+class Run:
+    """What one in-process ``eddy-gym`` command left: its exit status and output."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def run_cli(capsys: Capsys, *argv: str) -> Run:
+    """``eddy-gym ARGV`` in this process: the exit status (``main``'s, or an argument error's
+    ``SystemExit``) and what it printed, as a subprocess would have reported them."""
+    capsys.readouterr()
+    try:
+        code = main(list(argv))
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    out, err = capsys.readouterr()
+    return Run(code, out, err)
 
 
 def test_field_prints_the_force_of_the_system(capsys: pytest.CaptureFixture[str]) -> None:
@@ -41,8 +66,8 @@ def test_export_writes_a_loadable_calibration(tmp_path: Path) -> None:
         (["info", "--system", "missing.yaml"], "does not exist"),
     ],
 )
-def test_bad_input_exits_2_with_one_line_and_no_traceback(argv: list[str], message: str) -> None:
-    proc = subprocess.run([sys.executable, "-m", "eddy_cli", *argv], capture_output=True, text=True, timeout=60)
+def test_bad_input_exits_2_with_one_line_and_no_traceback(argv: list[str], message: str, capsys: Capsys) -> None:
+    proc = run_cli(capsys, *argv)
     assert proc.returncode == 2
     assert message in proc.stderr
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
@@ -118,31 +143,27 @@ def test_islands_prints_the_table_of_the_islands_found(capsys: pytest.CaptureFix
         (["islands", "--at", "0,0,90"], "outside the workspace"),
     ],
 )
-def test_evaluate_bad_input_is_one_line(argv: list[str], message: str) -> None:
-    proc = subprocess.run([sys.executable, "-m", "eddy_cli", *argv], capture_output=True, text=True, timeout=120)
+def test_evaluate_bad_input_is_one_line(argv: list[str], message: str, capsys: Capsys) -> None:
+    proc = run_cli(capsys, *argv)
     assert proc.returncode == 2 and message in proc.stderr
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
 # ----------------------------------------------------------------------------- errors, never tracebacks
-def run_cli(*argv: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "eddy_cli", *argv], capture_output=True, text=True, timeout=timeout)
-
-
-def assert_one_line_error(proc: subprocess.CompletedProcess[str], code: int, *fragments: str) -> None:
+def assert_one_line_error(proc: Run, code: int, *fragments: str) -> None:
     assert proc.returncode == code, proc.stderr
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     for fragment in fragments:
         assert fragment in proc.stderr, proc.stderr
 
 
-def test_a_directory_given_as_calibration_is_one_line(tmp_path: Path) -> None:
+def test_a_directory_given_as_calibration_is_one_line(tmp_path: Path, capsys: Capsys) -> None:
     folder = tmp_path / "calib.yaml"
     folder.mkdir()
-    assert_one_line_error(run_cli("info", "--system", str(folder)), 2, str(folder))
+    assert_one_line_error(run_cli(capsys, "info", "--system", str(folder)), 2, str(folder))
 
 
-def test_an_unreadable_calibration_is_one_line(tmp_path: Path) -> None:
+def test_an_unreadable_calibration_is_one_line(tmp_path: Path, capsys: Capsys) -> None:
     import os
 
     if os.geteuid() == 0:
@@ -150,13 +171,13 @@ def test_an_unreadable_calibration_is_one_line(tmp_path: Path) -> None:
     path = tmp_path / "secret.yaml"
     path.write_text("Coil_List: []\n")
     path.chmod(0)
-    assert_one_line_error(run_cli("info", "--system", str(path)), 2, "Permission denied", str(path))
+    assert_one_line_error(run_cli(capsys, "info", "--system", str(path)), 2, "Permission denied", str(path))
 
 
-def test_export_into_a_folder_or_a_missing_folder_is_one_line(tmp_path: Path) -> None:
-    assert_one_line_error(run_cli("export", "5coil", str(tmp_path)), 2, str(tmp_path))
+def test_export_into_a_folder_or_a_missing_folder_is_one_line(tmp_path: Path, capsys: Capsys) -> None:
+    assert_one_line_error(run_cli(capsys, "export", "5coil", str(tmp_path)), 2, str(tmp_path))
     missing = tmp_path / "no" / "such" / "five.yaml"
-    assert_one_line_error(run_cli("export", "5coil", str(missing)), 2, str(missing))
+    assert_one_line_error(run_cli(capsys, "export", "5coil", str(missing)), 2, str(missing))
 
 
 @pytest.mark.parametrize(
@@ -173,20 +194,22 @@ def test_export_into_a_folder_or_a_missing_folder_is_one_line(tmp_path: Path) ->
         (["reproduce", "--seed", "-3"], "--seed"),
     ],
 )
-def test_out_of_range_arguments_exit_2_without_traceback(argv: list[str], fragment: str) -> None:
-    proc = run_cli(*argv)
+def test_out_of_range_arguments_exit_2_without_traceback(argv: list[str], fragment: str, capsys: Capsys) -> None:
+    proc = run_cli(capsys, *argv)
     assert proc.returncode == 2 and fragment in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
     assert "error" in proc.stderr.strip().splitlines()[-1]
 
 
 @pytest.mark.parametrize("at", ["0,0,0", "0,0,5", "20,0,25", "0,-24.9,25"])
-def test_islands_refuses_points_less_than_a_radius_inside_the_workspace(at: str) -> None:
-    assert_one_line_error(run_cli("islands", "--at", at), 2, "at least one sphere radius (10 mm) inside the workspace")
+def test_islands_refuses_points_less_than_a_radius_inside_the_workspace(at: str, capsys: Capsys) -> None:
+    assert_one_line_error(
+        run_cli(capsys, "islands", "--at", at), 2, "at least one sphere radius (10 mm) inside the workspace"
+    )
 
 
-def test_field_at_a_source_says_why_instead_of_printing_nan() -> None:
+def test_field_at_a_source_says_why_instead_of_printing_nan(capsys: Capsys) -> None:
     # the 5-coil system's coil 5 is a dipole at (0, 0, -45) mm
-    proc = run_cli("field", "--at", "0,0,-45.5", "--currents", "0,0,0,0,10")
+    proc = run_cli(capsys, "field", "--at", "0,0,-45.5", "--currents", "0,0,0,0,10")
     assert_one_line_error(proc, 2, "within 1 mm of source", "the field of a point dipole is infinite")
     assert "nan" not in proc.stdout.lower()
 
@@ -222,7 +245,7 @@ def test_keyboard_interrupt_is_one_line_exit_130(
     def interrupted(args: object) -> int:
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli, "cmd_info", interrupted)
+    monkeypatch.setattr(physics, "cmd_info", interrupted)
     assert cli.main(["info"]) == 130
     assert capsys.readouterr().err.strip().splitlines() == ["eddy-gym info: interrupted"]
 
@@ -306,13 +329,50 @@ def test_debug_flag_reraises_and_bugs_keep_their_traceback(monkeypatch: pytest.M
     def bug(args: object) -> int:
         raise ZeroDivisionError("an internal bug")
 
-    monkeypatch.setattr(cli, "cmd_info", bug)
+    monkeypatch.setattr(physics, "cmd_info", bug)
     with pytest.raises(ZeroDivisionError):  # not ours: propagates, so Python prints its traceback
         cli.main(["info"])
 
     def internal_value_error(args: object) -> int:
         raise ValueError("an internal ValueError, not a user error")
 
-    monkeypatch.setattr(cli, "cmd_info", internal_value_error)
+    monkeypatch.setattr(physics, "cmd_info", internal_value_error)
     with pytest.raises(ValueError, match="internal"):
         cli.main(["info"])
+
+
+def test_the_console_script_and_python_m_run_main_and_help_stays_light() -> None:
+    """``eddy-gym`` is ``eddy_cli.main:main``; ``python -m eddy_cli --help`` runs it in a fresh
+    process and imports none of the heavy libraries (the controllers, the agents, the bridge)."""
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    target = tomllib.loads((root / "pyproject.toml").read_text())["project"]["scripts"]["eddy-gym"]
+    module, _, name = target.partition(":")
+    assert getattr(importlib.import_module(module), name) is main
+    heavy = ("torch", "stable_baselines3", "ray", "numba", "cv2", "baselines", "agents", "hardware_bridge")
+    code = (
+        "import runpy, sys\n"
+        "try:\n    runpy.run_module('eddy_cli', run_name='__main__')\n"
+        "except SystemExit as exc:\n    code = exc.code\n"
+        f"print(code, sorted(m for m in {heavy!r} if m in sys.modules), file=sys.stderr)\n"
+    )
+    for argv, status in ((["--help"], 0), (["evaluate", "--help"], 0), (["field", "--at", "1,2"], 2)):
+        proc = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, timeout=120)
+        assert proc.stderr.strip().splitlines()[-1] == f"{status} []", proc.stderr
+        assert proc.stdout.startswith("usage: eddy-gym") if status == 0 else "--at (mm)" in proc.stderr
+
+
+def test_the_old_module_names_still_import_with_a_deprecation_warning() -> None:
+    import warnings
+
+    for old in ("agents_commands", "sweep_command", "hardware_commands", "identify_command"):
+        sys.modules.pop(f"eddy_cli.{old}", None)
+        with pytest.warns(DeprecationWarning, match=f"eddy_cli.{old} is deprecated"):
+            importlib.import_module(f"eddy_cli.{old}")
+    cli = importlib.import_module("eddy_cli.main")
+    with pytest.warns(DeprecationWarning, match="use eddy_cli.common.compile_notice"):
+        assert cli._compile_notice is importlib.import_module("eddy_cli.common").compile_notice
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert cli.CliError is importlib.import_module("eddy_cli.common").CliError  # not moved: no warning

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eddy_cli.main import OBSERVER_CHOICES, RANDOMIZE_CHOICES, START_CHOICES, STRATEGY_CHOICES, main
+from eddy_cli.common import OBSERVER_CHOICES, RANDOMIZE_CHOICES, START_CHOICES, STRATEGY_CHOICES
+from eddy_cli.main import main
 
 FAST = ["--trajectory", "hold", "--no-progress", "--no-figures"]
 
@@ -127,11 +128,11 @@ def test_a_lost_trial_reports_when_it_was_lost(
 
 
 def test_the_first_run_says_it_compiles(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from eddy_cli.main import _compile_notice
+    from eddy_cli.common import compile_notice
 
-    assert _compile_notice(tmp_path) and "compiling the simulation and controller kernels" in capsys.readouterr().err
+    assert compile_notice(tmp_path) and "compiling the simulation and controller kernels" in capsys.readouterr().err
     (tmp_path / "stages.step-123.py311.nbi").write_text("")
-    assert not _compile_notice(tmp_path) and capsys.readouterr().err == ""
+    assert not compile_notice(tmp_path) and capsys.readouterr().err == ""
 
 
 def test_help_shows_defaults_and_choices(capsys: pytest.CaptureFixture[str]) -> None:

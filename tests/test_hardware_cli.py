@@ -162,27 +162,25 @@ def test_rollout_completes_and_writes_its_sidecar(tmp_path: Path) -> None:
         (["--driver", "tcp://127.0.0.1:9", "--policy", "nope"], "unknown policy"),
     ],
 )
-def test_rollout_refusals_are_one_line(tmp_path: Path, args: list[str], words: str) -> None:
+def test_rollout_refusals_are_one_line(
+    tmp_path: Path, args: list[str], words: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     cams = save_cameras(rig_cameras(eddy_gym.load_system("5coil").workspace), tmp_path / "c.yaml")
-    r = subprocess.run(
-        [*CLI, "rollout", "--cameras", str(cams), "--log", str(tmp_path / "r.csv"), *args],
-        env=_env(), capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
-    assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    capsys.readouterr()
+    assert main(["rollout", "--cameras", str(cams), "--log", str(tmp_path / "r.csv"), *args]) == 2
+    err = capsys.readouterr().err
+    assert words in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "r.csv").exists()
 
 
-def test_unreachable_driver_is_a_one_line_fault(tmp_path: Path) -> None:
+def test_unreachable_driver_is_a_one_line_fault(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     cams = save_cameras(rig_cameras(eddy_gym.load_system("5coil").workspace), tmp_path / "c.yaml")
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    r = subprocess.run(
-        [*CLI, "rollout", "--trajectory", "hold", "--driver", f"tcp://127.0.0.1:{port}", "--cameras", str(cams),
-         "--log", str(tmp_path / "r.csv")],
-        env=_env(), capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
-    assert r.returncode == 1 and "cannot connect to the driver" in r.stderr
+    argv = ["rollout", "--trajectory", "hold", "--driver", f"tcp://127.0.0.1:{port}", "--cameras", str(cams)]
+    assert main([*argv, "--log", str(tmp_path / "r.csv")]) == 1
+    assert "cannot connect to the driver" in capsys.readouterr().err
 
 
 def test_calibrate_camera_writes_and_replaces_entries(tmp_path: Path) -> None:
@@ -212,7 +210,7 @@ def test_calibrate_camera_writes_and_replaces_entries(tmp_path: Path) -> None:
 
 
 def test_the_cli_and_the_runner_agree_on_the_fault_status() -> None:
-    from eddy_cli import hardware_commands
+    from eddy_cli.commands import hardware
     from hardware_bridge import runner
 
-    assert hardware_commands.EXIT_FAULT == runner.EXIT_FAULT
+    assert hardware.EXIT_FAULT == runner.EXIT_FAULT

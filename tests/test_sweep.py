@@ -212,25 +212,32 @@ def test_bad_settings_are_refused_before_ray_starts(tmp_path, args, match):
         check_sweep(SweepSettings("ppo", "residual", overrides=overrides), {}, seeds, samples, first)
 
 
-def test_sweep_cli_refuses_bad_folders(tmp_path):
+def test_sweep_cli_refuses_bad_folders(tmp_path, monkeypatch, capsys):
+    from eddy_cli.main import main
+
+    monkeypatch.setenv("RAY_ADDRESS", "")
     out = tmp_path / "full"
     out.mkdir()
     (out / "x").write_text("x")
-    env = {**os.environ, "RAY_ADDRESS": ""}
-    res = subprocess.run(_cli("--seeds", "1", "--out", str(out)), capture_output=True, text=True, env=env, timeout=120)
-    assert res.returncode == 2 and "exists and is not empty" in res.stderr and len(res.stderr.strip().splitlines()) == 1
-    res = subprocess.run([sys.executable, "-m", "eddy_cli", "sweep", "--out", str(tmp_path / "none"), "--resume"], capture_output=True,
-                         text=True, env=env, timeout=120)  # fmt: skip
-    assert res.returncode == 2 and "no sweep to resume" in res.stderr
-    res = subprocess.run(_cli("--seeds", "1", "--out", str(tmp_path / "o"), "--search", str(tmp_path / "missing.yml")),
-                         capture_output=True, text=True, env=env, timeout=120)  # fmt: skip
-    assert res.returncode == 2 and "does not exist" in res.stderr
-    res = subprocess.run([sys.executable, "-m", "eddy_cli", "sweep", "--out", str(tmp_path / "p")], capture_output=True,
-                         text=True, env=env, timeout=120)  # fmt: skip
-    assert res.returncode == 2 and "--action and --seeds are required" in res.stderr
-    res = subprocess.run(_cli("--seeds", "1", "--set", "n_epochz=3", "--out", str(tmp_path / "q")), capture_output=True,
-                         text=True, env=env, timeout=120)  # fmt: skip
-    assert res.returncode == 2 and res.stderr.strip().endswith("['n_epochz']") and not (tmp_path / "q").exists()
+
+    def refused(*argv: str) -> str:
+        """The one line ``eddy-gym sweep ARGV`` prints, once it exits 2."""
+        capsys.readouterr()
+        assert main(["sweep", *argv]) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1, err
+        return err
+
+    assert "exists and is not empty" in refused("--action", "residual", "--seeds", "1", "--out", str(out))
+    assert "no sweep to resume" in refused("--out", str(tmp_path / "none"), "--resume")
+    missing = str(tmp_path / "missing.yml")
+    assert "does not exist" in refused(
+        "--action", "residual", "--seeds", "1", "--out", str(tmp_path / "o"), "--search", missing
+    )
+    assert "--action and --seeds are required" in refused("--out", str(tmp_path / "p"))
+    err = refused("--action", "residual", "--seeds", "1", "--set", "n_epochz=3", "--out", str(tmp_path / "q"))
+    assert err.strip().endswith("['n_epochz']") and not (tmp_path / "q").exists()
+    assert "drop --seeds" in refused("--out", str(tmp_path / "none"), "--resume", "--seeds", "2")
 
 
 def test_check_sweep_probes_fixed_choice_and_range_values():

@@ -37,6 +37,8 @@ from eddy_gym.evaluation.telemetry import read_telemetry, write_telemetry
 
 __all__ = [
     "RunFolder",
+    "FolderNotEmptyError",
+    "check_output_folder",
     "FIGURE_NAMES",
     "SUMMARY_INTERVAL_S",
     "default_run_dir",
@@ -65,6 +67,25 @@ def default_run_dir(root: str | Path = "runs") -> Path:
             continue
         return path
     raise OSError(f"could not create a unique run folder under {root}")
+
+
+class FolderNotEmptyError(FileExistsError):
+    """An output folder that exists and already holds files, where a new run was asked for."""
+
+
+def check_output_folder(path: str | Path, overwrite: bool = False) -> Path:
+    """``path`` as a :class:`~pathlib.Path` once it is fit for a new run's output: missing, an empty
+    folder, or (with ``overwrite``) any folder. Creates and removes nothing.
+
+    :raises NotADirectoryError: ``path`` is a file
+    :raises FolderNotEmptyError: ``path`` is a folder that is not empty and ``overwrite`` is False
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise NotADirectoryError(f"{path} is a file, not a folder")
+    if path.is_dir() and not overwrite and any(path.iterdir()):
+        raise FolderNotEmptyError(f"{path} exists and is not empty")
+    return path
 
 
 def _is_run_file(path: Path) -> bool:
@@ -135,7 +156,7 @@ class RunFolder:
         trials run; 0 rewrites it after every trial. :meth:`start` and :meth:`finish` always write it
     :param resume: keep the finished trials recorded in ``out`` (:func:`finished_trials`) and add
         to them: the run then only needs the missing seeds. Not with ``overwrite``
-    :raises FileExistsError: ``out`` exists, is not empty and neither ``overwrite`` nor ``resume`` is given
+    :raises FolderNotEmptyError: ``out`` exists, is not empty and neither ``overwrite`` nor ``resume`` is given
     :raises NotADirectoryError: ``out`` is a file
     :raises ValueError: ``overwrite`` with ``resume``, or ``resume`` finds a damaged ``trials.jsonl``
     """
@@ -159,9 +180,7 @@ class RunFolder:
         if out is None:
             self.path = default_run_dir()
             return
-        self.path = Path(out)
-        if self.path.exists() and not self.path.is_dir():
-            raise NotADirectoryError(f"--out {self.path} is a file, not a folder")
+        self.path = check_output_folder(out, overwrite=overwrite or resume)
         if resume:
             self.path.mkdir(parents=True, exist_ok=True)
             self.trials = finished_trials(self.path)
@@ -169,11 +188,7 @@ class RunFolder:
             lines = "".join(json.dumps(t.as_dict()) + "\n" for t in self.trials)
             write_text_atomic(self.path / TRIALS, lines)  # without a torn last line, so appends stay whole lines
             return
-        if self.path.is_dir() and any(self.path.iterdir()):
-            if not overwrite:
-                raise FileExistsError(
-                    f"--out {self.path} exists and is not empty: choose another folder or pass --overwrite"
-                )
+        if overwrite and self.path.is_dir():
             for f in self.path.iterdir():
                 if f.is_file() and _is_run_file(f):
                     f.unlink()
