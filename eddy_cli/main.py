@@ -17,7 +17,7 @@ import os
 import sys
 import warnings
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, cast
 
 import eddy_gym
 from eddy_cli import common
@@ -91,7 +91,7 @@ def _assemble() -> tuple[argparse.ArgumentParser, _Subcommands]:
         action="store_true",
         help="show the full traceback of any error instead of one line (before the command)",
     )
-    sub = parser.add_subparsers(dest="command", required=True, action=_Subcommands)
+    sub = cast(_Subcommands, parser.add_subparsers(dest="command", required=True, action=_Subcommands))
     for command in COMMANDS:
         sub.add_command(command)
     return parser, sub

@@ -22,7 +22,7 @@ from eddy_gym.evaluation.run_folder import RunFolder, write_text_atomic
 
 __all__ = ["CONDITIONS", "PAPER", "reproduce", "report_markdown"]
 
-CONDITIONS = [
+CONDITIONS: list[tuple[str, str, str | None]] = [
     ("5coil", "pid-sqp", "min-delta"),
     ("5coil", "pid-sqp", "min-power"),
     ("5coil", "pid-sqp", "reference"),
@@ -32,7 +32,7 @@ CONDITIONS = [
     ("4coil", "pid-sqp", "reference"),
 ]
 
-PAPER = {
+PAPER: dict[str, dict[str, list[float]]] = {
     "5coil/min-delta": {"rmse_mm": [0.448, 1.55, 0.522, 0.649, 0.853], "switches": [0, 7, 0, 1, 3]},
     "5coil/min-power": {"rmse_mm": [0.601, 0.620, 0.689, 0.539, 0.500], "switches": [5, 6, 9, 6, 3]},
 }
@@ -76,7 +76,7 @@ def reproduce(
         if stop is not None and stop():
             skipped.append(name)
             continue
-        pol = OpenLoopPolicy(system) if policy == "open-loop" else PidSqpPolicy(system, strategy=strategy)
+        pol = OpenLoopPolicy(system) if policy == "open-loop" else PidSqpPolicy(system, strategy=str(strategy))
         folder = RunFolder(out / name.replace("/", "_"), overwrite=True)
         folder.start(Evaluation(system, "cube", policy, strategy, [], {"seed": seed, "plant": plant}))
         ev = evaluate(

@@ -13,7 +13,7 @@ import pytest
 
 from baselines import PidSqpPolicy
 from eddy_gym.evaluation import evaluate
-from eddy_gym.evaluation.run_folder import FIGURE_NAMES, RunFolder, default_run_dir, read_trials
+from eddy_gym.evaluation.run_folder import FIGURE_NAMES, FolderNotEmptyError, RunFolder, default_run_dir, read_trials
 from eddy_gym.evaluation.telemetry import read_telemetry, telemetry_columns
 
 HOLD = {"trajectory_kwargs": {"duration": 12.0}}
@@ -146,8 +146,9 @@ def test_an_existing_folder_is_refused_unless_overwrite_and_overwrite_keeps_othe
     out.mkdir()
     (out / "notes.txt").write_text("mine")
     (out / "trial_99.csv").write_text("old")
-    with pytest.raises(FileExistsError, match="--overwrite"):
+    with pytest.raises(FolderNotEmptyError, match="exists and is not empty") as refused:
         RunFolder(out)
+    assert isinstance(refused.value, FileExistsError) and "--" not in str(refused.value)  # the core names no CLI flag
     RunFolder(out, overwrite=True)
     assert (out / "notes.txt").read_text() == "mine" and not (out / "trial_99.csv").exists()
     (tmp_path / "file").write_text("x")
