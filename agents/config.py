@@ -95,7 +95,7 @@ def apply_overrides(hyperparams: dict[str, Any], overrides: Iterable[str]) -> di
 
 def _wrapper_entries(value: Any) -> list[tuple[str, dict[str, Any]]]:
     items = value if isinstance(value, list) else [value]
-    out = []
+    out: list[tuple[str, dict[str, Any]]] = []
     for item in items:
         if isinstance(item, str):
             out.append((item, {}))

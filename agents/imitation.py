@@ -18,7 +18,7 @@ trials from the run's training seeds (never from evaluation seeds).
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -102,11 +102,12 @@ def imitate(
     norm = env if isinstance(env, VecNormalize) else None
     n = env.num_envs
     obs = env.reset()
-    raw_obs, labels, rewards, dones, truncations = [], [], [], [], []
+    raw_obs: list[NDArray[Any]] = []  # the level's observations are arrays (a Box space), not dicts or tuples
+    labels, rewards, dones, truncations = [], [], [], []
     lost = 0
     for _ in range(max(steps // n, 1)):
         teacher = level.teacher_actions()
-        raw_obs.append(norm.get_original_obs() if norm is not None else obs)
+        raw_obs.append(cast("NDArray[Any]", norm.get_original_obs()) if norm is not None else obs)
         labels.append(teacher)
         act = np.clip(teacher + noise * rng.standard_normal(teacher.shape), -1.0, 1.0).astype(np.float32)
         obs, reward, done, infos = env.step(act)
@@ -117,7 +118,7 @@ def imitate(
         lost += int(np.sum(done & ~cut))
     x = np.concatenate(raw_obs)
     if norm is not None:
-        x = norm.normalize_obs(x)
+        x = cast("NDArray[Any]", norm.normalize_obs(x))
     y = np.concatenate(labels)
     r = np.stack(rewards)
     if norm is not None:
@@ -129,12 +130,15 @@ def imitate(
     gt = torch.as_tensor(g.reshape(-1), dtype=torch.float32)
     kt = torch.as_tensor(keep.reshape(-1))
 
+    # one Tensor, not SB3's (actor, critic) pair: the features extractor is shared (SB3's default; no config unshares it)
     def actor_mean(batch: torch.Tensor) -> torch.Tensor:
-        latent = policy.mlp_extractor.forward_actor(policy.extract_features(batch, policy.pi_features_extractor))
+        features = cast("torch.Tensor", policy.extract_features(batch, policy.pi_features_extractor))
+        latent = policy.mlp_extractor.forward_actor(features)
         return policy.action_net(latent)
 
     def value(batch: torch.Tensor) -> torch.Tensor:
-        latent = policy.mlp_extractor.forward_critic(policy.extract_features(batch, policy.vf_features_extractor))
+        features = cast("torch.Tensor", policy.extract_features(batch, policy.vf_features_extractor))
+        latent = policy.mlp_extractor.forward_critic(features)
         return policy.value_net(latent).reshape(-1)
 
     def errors() -> tuple[float, float]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,7 @@ def plot_curve(
     from eddy_gym.evaluation.figures import new_figure
 
     monitor = history
+    steps: Sequence[Any]
     fig = new_figure(figsize=(7.0, 5.0))
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     if monitor:

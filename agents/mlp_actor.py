@@ -75,7 +75,9 @@ class FixedOrderMlp:
     def __init__(
         self, linears: list[tuple[NDArray[Any], NDArray[Any], str]], low: NDArray[Any], high: NDArray[Any]
     ) -> None:
-        rows, chunks, offset = [], [], 0
+        rows: list[tuple[int, int, int, int, int]] = []
+        chunks: list[NDArray[np.float64]] = []
+        offset = 0
         for w, b, act in linears:
             w64, b64 = np.asarray(w, dtype=np.float64), np.asarray(b, dtype=np.float64)
             if act not in ACTIVATIONS:

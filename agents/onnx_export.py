@@ -42,6 +42,9 @@ def export_policy(model_path: str | Path, out: str | Path, opset: int = 17) -> d
     policy = actor.model.policy.to("cpu").eval()
 
     class Exported(torch.nn.Module):
+        mean: torch.Tensor  # the buffers registered in __init__
+        scale: torch.Tensor
+
         def __init__(self) -> None:
             super().__init__()
             self.policy = policy

@@ -24,7 +24,7 @@ import json
 import re
 from collections import defaultdict
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from scipy import stats
@@ -145,17 +145,18 @@ def _against(
         both = [k for k in range(trials) if r[k] is not None and reference[k] is not None]
         if both:
             means.append(float(np.mean([r[k] for k in both])))
-            ref_means.append(float(np.mean([reference[k] for k in both])))
+            ref_means.append(float(np.mean([cast(float, reference[k]) for k in both])))
         for k in both:
             per_trial[k].append(r[k])
     pairs_a = [float(np.mean(v)) for _, v in sorted(per_trial.items())]
-    pairs_b = [reference[k] for k in sorted(per_trial)]
+    pairs_b = [cast(float, reference[k]) for k in sorted(per_trial)]  # per_trial has only trials in `both`
     p = float(stats.ttest_rel(pairs_a, pairs_b).pvalue) if len(pairs_a) >= 2 else None
     return {
         "lost": lost,
         "rmse_both_mm": {"mean": _mean(means), "std": _std(means)},
         "baseline_rmse_both_mm": _mean(ref_means),
-        "ratio": None if not means else _mean(means) / _mean(ref_means),
+        # means and ref_means grow together: neither is empty here, so neither _mean is None
+        "ratio": None if not means else cast(float, _mean(means)) / cast(float, _mean(ref_means)),
         "paired_t_p": p,
         "pairs": len(pairs_a),
         "better_in": int(sum(a < b for a, b in zip(pairs_a, pairs_b))),

@@ -36,7 +36,7 @@ import time
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import yaml
@@ -153,9 +153,9 @@ def load_search_space(path: str | Path) -> dict[str, dict[str, Any]]:
             raise ValueError(f"search file {str(path)!r}: {key}: {kind} takes a non-empty list, got {args!r}")
         if kind in ("uniform", "loguniform", "randint"):
             args = [_number(a) for a in args]  # YAML reads 1e-5 (no decimal point) as a string
-            kinds = int if kind == "randint" else (int, float)
+            number_types = int if kind == "randint" else (int, float)
             ok = len(args) == 2 and all(
-                isinstance(a, kinds) and not isinstance(a, bool) and math.isfinite(a) for a in args
+                isinstance(a, number_types) and not isinstance(a, bool) and math.isfinite(a) for a in args
             )
             if not ok or not args[0] < args[1] or (kind == "loguniform" and args[0] <= 0):
                 raise ValueError(
@@ -585,7 +585,7 @@ class ResultsWriter(tune.Callback):
 def _one_line(error: BaseException) -> str:
     cause: BaseException = error
     while getattr(cause, "cause", None) is not None:  # RayTaskError wraps the trial's own exception
-        cause = cause.cause
+        cause = cast(Any, cause).cause  # the checked attribute (BaseException declares none)
     text = str(cause).strip().splitlines()
     return f"{type(cause).__name__}: {text[-1] if text else ''}"
 

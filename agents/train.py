@@ -22,7 +22,7 @@ Seeds: :mod:`agents.seeds`.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -81,7 +81,7 @@ def train(
     seed: int = 0,
     out: str | Path = "runs/train",
     config: str | Path | None = None,
-    overrides: Iterable[str] = (),
+    overrides: Sequence[str] = (),
     eval_every: int = 50_000,
     eval_trials: int = 5,
     eval_randomize: Any = None,
@@ -196,12 +196,12 @@ class TrainingRun:
 
     def _learn(self, validator: Validator) -> None:
         """Train with the periodic validation and the checkpoints; on Ctrl-C keep what was learned and re-raise."""
-        from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+        from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 
         from agents.callbacks import PeriodicValidation
 
         s, cfg = self.settings, self.cfg
-        callbacks = [PeriodicValidation(validator, s.eval_every, self.history)]
+        callbacks: list[BaseCallback] = [PeriodicValidation(validator, s.eval_every, self.history)]
         if s.checkpoint_every > 0:
             callbacks.append(
                 CheckpointCallback(

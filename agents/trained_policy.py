@@ -222,8 +222,9 @@ def load_policy(path: str | Path, trajectory: Any = "random") -> TrainedPolicy:
 
         if not p.is_file():
             raise ModelFileError(f"model file {str(p)!r} does not exist")
-        actor: Actor = OnnxActor(p)  # one session: the network and its embedded metadata
-        meta = check_metadata(actor.metadata, str(p))
+        onnx_actor = OnnxActor(p)  # one session: the network and its embedded metadata
+        actor: Actor = onnx_actor
+        meta = check_metadata(onnx_actor.metadata, str(p))
     elif p.suffix == ".zip":
         from agents.sb3_actor import Sb3Actor
 

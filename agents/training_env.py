@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -20,7 +20,7 @@ ENV_IDS = tuple(ENV_SYSTEMS)
 
 def build_env(cfg: TrainConfig, seed: int, n_envs: int | None = None) -> Any:
     """The training env: batched env -> action level -> monitor -> normalisation (if configured)."""
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+    from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
     from agents.vec_env import EddyVecEnv, LevelVecEnv
 
@@ -30,7 +30,7 @@ def build_env(cfg: TrainConfig, seed: int, n_envs: int | None = None) -> Any:
         raise ValueError(f"env_kwargs {sorted(cfg.env_kwargs)}: {exc}") from None
     venv.seed(train_seed(seed))
     level = LevelVecEnv(venv, cfg.level, **cfg.options.to_dict(), **cfg.level_kwargs)
-    env = VecMonitor(level)
+    env: VecEnv = VecMonitor(level)
     if cfg.normalize is not None:
         kwargs = {"gamma": cfg.hyperparams.get("gamma", 0.99), **cfg.normalize}
         try:
@@ -52,11 +52,13 @@ def find_level_env(env: Any) -> Any:
 
 def normalizer_of(env: Any) -> ObservationNormalizer:
     """The training env's observation normalisation (its statistics so far), as models carry it."""
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
     from stable_baselines3.common.vec_env import VecNormalize
 
     if isinstance(env, VecNormalize) and env.norm_obs:
+        rms = cast(RunningMeanStd, env.obs_rms)  # a dict only for Dict observation spaces; the levels' are Box
         return ObservationNormalizer(
-            np.asarray(env.obs_rms.mean, float).copy(), np.asarray(env.obs_rms.var, float).copy(),
+            np.asarray(rms.mean, float).copy(), np.asarray(rms.var, float).copy(),
             float(env.clip_obs), float(env.epsilon),
         )  # fmt: skip
     return ObservationNormalizer()

@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -23,6 +23,9 @@ from agents.run_files import write_json, write_rows
 from agents.seeds import VALIDATION_SEED
 from agents.trained_policy import TrainedPolicy
 from eddy_gym.tasks.trajectories import TRAJECTORIES, Trajectory, make_trajectory
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = [
     "SELECTION_RULE",
@@ -114,7 +117,8 @@ class ValidationTrajectory:
             return self.name
         from eddy_gym.calibration import load_system
 
-        return make_trajectory(self.name, load_system(system).workspace, **self.options)
+        # a workspace of None is passed on as before (make_trajectory fails on it)
+        return make_trajectory(self.name, cast("ArrayLike", load_system(system).workspace), **self.options)
 
     def to_dict(self) -> dict[str, Any]:
         """As the env's arguments (``trajectory``, and ``trajectory_kwargs`` where it has options)."""

@@ -14,7 +14,7 @@ costs more than the physics).
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -31,6 +31,9 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 import eddy_gym  # noqa: F401  (registers the env ids)
 from agents.action_levels import ActionLevel, ObservationOptions
 
+if TYPE_CHECKING:
+    from eddy_gym.envs.vector import EddySphereVectorEnv
+
 __all__ = ["EddyVecEnv", "LevelVecEnv"]
 
 
@@ -46,12 +49,16 @@ class EddyVecEnv(VecEnv):
     def __init__(
         self, env_id: str = "EddySphere-5coil-v0", num_envs: int = 8, info_keys: Iterable[str] = (), **env_kwargs: Any
     ) -> None:
-        self.venv = gym.make_vec(
-            env_id,
-            num_envs=int(num_envs),
-            vectorization_mode="vector_entry_point",
-            autoreset_mode=AutoresetMode.SAME_STEP,
-            **env_kwargs,
+        # an eddy-gym id's vector entry point is EddySphereVectorEnv, returned unwrapped by make_vec
+        self.venv = cast(
+            "EddySphereVectorEnv",
+            gym.make_vec(
+                env_id,
+                num_envs=int(num_envs),
+                vectorization_mode="vector_entry_point",
+                autoreset_mode=AutoresetMode.SAME_STEP,
+                **env_kwargs,
+            ),
         )
         inner = self.venv.unwrapped
         self.layout = inner.layout
@@ -68,7 +75,7 @@ class EddyVecEnv(VecEnv):
         super().__init__(inner.num_envs, inner.single_observation_space, inner.single_action_space)
 
     # ------------------------------------------------------------------ stepping
-    def reset(self) -> VecEnvObs:
+    def reset(self) -> NDArray[np.float32]:
         seeds = list(self._seeds)
         options = self._options[0] if self._options and all(o == self._options[0] for o in self._options) else None
         if options is None and any(self._options):
@@ -85,7 +92,7 @@ class EddyVecEnv(VecEnv):
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
 
-    def step_wait(self) -> VecEnvStepReturn:
+    def step_wait(self) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_], list[dict[str, Any]]]:
         if self._actions is None:
             raise RuntimeError("step_wait() without step_async()")
         obs, reward, terminated, truncated, info = self.venv.step(self._actions)
@@ -157,6 +164,8 @@ class LevelVecEnv(VecEnvWrapper):
         :class:`~agents.action_levels.ObservationOptions`) and the level's settings (``force_scale``,
         ``residual_scale``, ``strategy``, ``trajectory``, ``observer``)
     """
+
+    venv: EddyVecEnv
 
     def __init__(self, venv: EddyVecEnv, level: str = "currents", **kwargs: Any) -> None:
         options, level_kwargs = ObservationOptions.split(kwargs)

@@ -76,6 +76,7 @@ class ForceAllocator:
             raise ValueError(f"alpha must be finite and non-zero (A m^2/T), got {alpha!r}")
         self.alpha = float(alpha)
         self.scale = convention_factor(convention) * self.alpha
+        w: NDArray[np.float64]
         if weights is None:
             w = np.eye(n)
         else:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import warnings
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,7 +46,7 @@ class PidSqpController:
         """This row's state record (a (1,) view of :func:`baselines.compiled_controller.row_dtype`)."""
         return self.rows.rows[self.index : self.index + 1]
 
-    def _value(self, name: str) -> NDArray[np.generic]:
+    def _value(self, name: str) -> NDArray[Any]:
         """A copy of field ``name`` of this row's record."""
         return np.array(self.record[name][0])
 

@@ -27,9 +27,10 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize
 from threadpoolctl import threadpool_limits
 
@@ -86,7 +87,8 @@ def plannable_trajectory(system: CoilSystem, trajectory: str | Trajectory | None
         raise ValueError(f"unknown trajectory {trajectory!r}; choose one of {sorted(TRAJECTORIES)}")
     if trajectory == "random":
         return None
-    return make_trajectory(trajectory, system.workspace)
+    # a workspace of None is passed on as before (make_trajectory fails on it)
+    return make_trajectory(trajectory, cast("ArrayLike", system.workspace))
 
 
 def _array_key(arr: NDArray[np.generic]) -> tuple[object, ...]:
