@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -40,6 +41,28 @@ def _finished(out: Path) -> int:
 
 def _run(cmd: list[str], **env: str) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT_S, env={**os.environ, **env})
+
+
+@pytest.fixture(scope="module")
+def shared_ray():
+    """One local Ray session for the sweeps run in this process (a sweep started while Ray is
+    up uses it and leaves it up): Ray starts once for them, not once per sweep."""
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    yield
+    ray.shutdown()
+
+
+def _sweep(capsys, *args: str) -> SimpleNamespace:
+    """``eddy-gym sweep --action residual ARGS`` in this process, on the shared Ray session:
+    its exit status and what it printed."""
+    from eddy_cli.main import main
+
+    capsys.readouterr()
+    code = main(["sweep", "--action", "residual", *args])
+    out = capsys.readouterr()
+    return SimpleNamespace(returncode=code, stdout=out.out, stderr=out.err)
 
 
 def test_two_seed_sweep_interrupted_and_resumed(tmp_path):
@@ -103,12 +126,12 @@ def test_two_seed_sweep_interrupted_and_resumed(tmp_path):
         assert summary["rmse_mm"]["mean"] == pytest.approx(float(best["rmse_mm"]), rel=0.05)
 
 
-def test_failed_trial_does_not_fail_the_sweep(tmp_path):
+def test_failed_trial_does_not_fail_the_sweep(tmp_path, shared_ray, capsys):
     search = tmp_path / "space.yml"
     search.write_text("learning_rate: {grid: [3.0e-4, lin_abc]}\n")
     out = tmp_path / "sweep"
-    res = _run(_cli("--seeds", "1", "--search", str(search), "--out", str(out), "--select", "best",
-                    "--eval-every", "1024", *SMALL))  # fmt: skip
+    res = _sweep(capsys, "--seeds", "1", "--search", str(search), "--out", str(out), "--select", "best",
+                 "--eval-every", "1024", *SMALL)  # fmt: skip
     assert res.returncode == 0, res.stdout + res.stderr
     assert "2 trials: 1 finished, 1 failed, 0 not finished" in res.stdout
     rows = {r["config.learning_rate"]: r for r in _rows(out)}
@@ -129,13 +152,13 @@ def test_failed_trial_does_not_fail_the_sweep(tmp_path):
     assert meta["validation"]["lost_trials"] == int(top["lost"])
 
 
-def test_optuna_search_trains_each_configuration_over_every_seed(tmp_path):
+def test_optuna_search_trains_each_configuration_over_every_seed(tmp_path, shared_ray, capsys):
     search = tmp_path / "space.yml"
     search.write_text("learning_rate: {loguniform: [1e-4, 1e-3]}\nn_epochs: 2\n")  # 1e-4: YAML's string form
     out = tmp_path / "sweep"
     small = [*SMALL]
     small[small.index("2048")] = "1024"
-    res = _run(_cli("--seeds", "2", "--samples", "2", "--search", str(search), "--out", str(out), *small))
+    res = _sweep(capsys, "--seeds", "2", "--samples", "2", "--search", str(search), "--out", str(out), *small)
     assert res.returncode == 0, res.stdout + res.stderr
     rows = _rows(out)
     assert len(rows) == 4 and {r["status"] for r in rows} == {"TERMINATED"}
@@ -351,12 +374,12 @@ def test_select_best_scores_the_chosen_evaluation_in_every_condition(tmp_path):
         _keep(run, tmp_path / "keep3", final, s, 0, 2.0)
 
 
-def test_a_sweep_with_extra_validation_scores_every_condition(tmp_path):
+def test_a_sweep_with_extra_validation_scores_every_condition(tmp_path, shared_ray, capsys):
     from agents.sweep import score_over_conditions
 
     out = tmp_path / "sweep"
-    res = _run(_cli("--seeds", "1", "--out", str(out), "--select", "best", "--eval-every", "1024",
-                    "--eval-also", "none", *SMALL))  # fmt: skip
+    res = _sweep(capsys, "--seeds", "1", "--out", str(out), "--select", "best", "--eval-every", "1024",
+                 "--eval-also", "none", *SMALL)  # fmt: skip
     assert res.returncode == 0, res.stdout + res.stderr
     (row,) = _rows(out)
     meta = json.loads((out / "ppo-residual-5coil-best.json").read_text())
