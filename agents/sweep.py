@@ -48,6 +48,7 @@ from agents.algorithms import ALGORITHMS
 from agents.config import read_yaml
 from agents.train import ENV_IDS, ENV_SYSTEMS, level_name, rmse_ratio
 from eddy_gym.atomic_file import write_text_atomic
+from eddy_gym.evaluation.run_folder import check_output_folder
 
 __all__ = [
     "SweepSettings", "load_search_space", "sweep", "score_of", "score_over_conditions", "RESULT_FIELDS", "EXPERIMENT",
@@ -396,22 +397,19 @@ def sweep(
     experiment = root / EXPERIMENT
     if resume:
         if not (experiment / "sweep.json").is_file():
-            raise ValueError(f"--resume: no sweep to resume in {str(out)!r} (no {EXPERIMENT}/sweep.json)")
+            raise ValueError(f"resume: no sweep to resume in {str(out)!r} (no {EXPERIMENT}/sweep.json)")
         if not tune.Tuner.can_restore(str(experiment)):
-            raise ValueError(f"--resume: {str(experiment)!r} holds no Tune experiment state to restore")
+            raise ValueError(f"resume: {str(experiment)!r} holds no Tune experiment state to restore")
         saved = json.loads((experiment / "sweep.json").read_text())
         settings = SweepSettings(**saved["settings"])
         space, seeds, samples, seed_start = saved["space"], saved["seeds"], saved["samples"], saved["seed_start"]
         cpus_per_trial = saved.get("cpus_per_trial", cpus_per_trial)
     else:
-        if root.exists() and any(root.iterdir()):
-            raise ValueError(
-                f"--out {str(out)!r} exists and is not empty: pick another folder, or --resume the sweep in it"
-            )
+        check_output_folder(out)  # FolderNotEmptyError: the caller says how to go on (another folder, resume)
         space = load_search_space(search) if search is not None else {}
         check_sweep(settings, space, seeds, samples, seed_start)
     if cpus_per_trial <= 0:
-        raise ValueError(f"--cpus-per-trial must be > 0, got {cpus_per_trial}")
+        raise ValueError(f"cpus_per_trial must be > 0, got {cpus_per_trial}")
     root.mkdir(parents=True, exist_ok=True)
     searched = sorted(space)
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")

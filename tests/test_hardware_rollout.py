@@ -84,7 +84,12 @@ def test_baseline_holds_through_emulated_cameras_within_2_mm(emulator, pid, hold
     assert np.array_equal(policy_rows, np.isfinite(cols["policy_t"]))
     assert policy_rows.sum() == pytest.approx(5.0 * 30, abs=8)  # 5 s at 30 Hz; a loaded machine may run a few over
     steps = np.diff(tel["t"])
-    assert np.all(steps > 0) and np.mean(np.abs(steps - 1 / 30) < 0.01) > 0.95  # the 30 Hz schedule
+    # the 30 Hz schedule keeps its deadlines (t0 + k / 30): a late update is followed by a short one,
+    # so the median step and the mean rate hold where single steps jitter by several ms (a test
+    # worker beside this one on a 2-core machine); running free or at another rate fails both
+    assert np.all(steps > 0)
+    assert abs(np.median(steps) - 1 / 30) < 0.003, np.median(steps)
+    assert abs(np.mean(steps) - 1 / 30) < 0.1 / 30, np.mean(steps)
     rmse = rmse_mm(tel["t"][policy_rows], tel["meas"][policy_rows], tel["ref"][policy_rows], settle=0.0)
     assert rmse < 2.0, rmse
     truth = emulator.device.truth()

@@ -19,6 +19,7 @@ from eddy_cli.common import (
     exit_missing_extra,
     fmt,
     missing_extra,
+    out_folder_error,
     positive_float,
     seed_type,
     starts_type,
@@ -83,11 +84,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     out = Path(args.out)
     try:
         check_output_folder(out, overwrite=args.overwrite)
-    except (NotADirectoryError, FolderNotEmptyError):
-        if not args.overwrite:  # a file is refused as "not empty" too; --overwrite lets train itself say why
-            raise CliError(
-                f"--out {str(out)!r} exists and is not empty: pick another folder or pass --overwrite"
-            ) from None
+    except (NotADirectoryError, FolderNotEmptyError) as exc:
+        if not args.overwrite:  # with --overwrite, train itself says why a file cannot be the folder
+            raise out_folder_error(exc, remedy="pick another folder or pass --overwrite") from None
     try:
         from agents.train import train
     except ImportError as exc:
@@ -153,8 +152,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             address=args.address, cpus_per_trial=args.cpus_per_trial, max_concurrent=args.max_concurrent,
             resume=args.resume, verbose=0 if args.quiet else 1,
         )  # fmt: skip
+    except (NotADirectoryError, FolderNotEmptyError) as exc:
+        raise out_folder_error(exc, remedy="pick another folder, or --resume the sweep in it") from None
     except ValueError as exc:
-        raise CliError(str(exc).splitlines()[0] if str(exc) else repr(exc)) from exc
+        text = str(exc).splitlines()[0] if str(exc) else repr(exc)
+        # the library names its keywords; at this edge they are flags
+        text = text.replace("resume: ", "--resume: ", 1).replace("cpus_per_trial ", "--cpus-per-trial ", 1)
+        raise CliError(text) from exc
     rows = outcome.rows
     failed = [r for r in rows if r["status"] == "ERROR"]
     unfinished = outcome.missing
