@@ -10,8 +10,9 @@ drift apart.
 Levels (:data:`ACTION_LEVELS`):
 
 * ``currents``: the agent's action is the env's (n normalised coil currents).
-* ``force``: the agent asks for a force ``hover + force_scale * a`` (N, ``a`` in [-1, 1]^3,
-  ``hover`` the nominal weight straight up); the paper's SQP allocator turns it into currents at
+* ``force``: the agent asks for a force ``hover + newtons_per_action * a`` (N, ``a`` in [-1, 1]^3,
+  ``hover`` the nominal weight straight up; its setting, the ``level_kwargs`` key ``force_scale``,
+  is the newtons per action unit, not the plant's force gain of the same name); the paper's SQP allocator turns it into currents at
   the baseline EKF's position estimate (as the paper's controller allocates), closest to the
   last currents.
 * ``residual``: the paper's EKF + PID computes its force request from each observation; the
@@ -44,6 +45,7 @@ from baselines.nominal import NominalModel
 from baselines.policies import OBSERVERS, PidSqpPolicy
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.observation import ERROR_SCALE, VELOCITY_SCALE, ObservationLayout
+from eddy_gym.renamed import RenamedAttribute
 
 __all__ = [
     "ACTION_LEVELS",
@@ -138,7 +140,8 @@ class ActionLevel:
     :param system: the coil system (name, path or :class:`CoilSystem`)
     :param control_hz: the env's control rate (Hz)
     :param options: observation options
-    :param force_scale: ``force``: the force (N) that action 1.0 adds per axis
+    :param force_scale: ``force``: the force (N) that action 1.0 adds per axis (the ``level_kwargs``
+        key; held as :attr:`newtons_per_action`)
     :param residual_scale: ``residual``: the correction (N) that action 1.0 adds per axis
     :param strategy: ``residual``: the baseline's current reference
     :param trajectory: ``residual`` with ``strategy="reference"``: the trajectory to plan for
@@ -148,6 +151,8 @@ class ActionLevel:
 
     level: ClassVar[str]
     """The level's name (:data:`ACTION_LEVELS`), as model metadata records it."""
+
+    force_scale = RenamedAttribute("newtons_per_action")
 
     def __new__(cls, *args: Any, **kwargs: Any) -> ActionLevel:
         if cls is ActionLevel:  # built by name: the level's own class
@@ -175,7 +180,8 @@ class ActionLevel:
         self.control_hz = float(control_hz)
         self.options = options or ObservationOptions()
         self.env_layout = ObservationLayout.of(self.system)
-        self.force_scale = _check_scale("force_scale", force_scale)
+        self.newtons_per_action = _check_scale("force_scale", force_scale)
+        """``force``: the force (N) that action 1.0 adds per axis."""
         self.residual_scale = _check_scale("residual_scale", residual_scale)
         self.strategy = strategy
         if observer not in OBSERVERS:
@@ -345,7 +351,7 @@ class ActionLevel:
     def teacher_actions(self) -> NDArray[np.float32]:
         """The baseline's own choice as this level's action (N, action_size), after :meth:`observe`.
 
-        ``force``: the PID's force request as ``(request - hover) / force_scale``, clipped to
+        ``force``: the PID's force request as ``(request - hover) / newtons_per_action``, clipped to
         [-1, 1]; ``residual``: the zero correction; ``currents`` (with ``ekf_estimate``, which runs
         the baseline): the currents its allocator finds for the request, normalised. The first call
         after an observation computes them (at the currents level that advances the baseline's
@@ -396,14 +402,14 @@ class CurrentsLevel(ActionLevel):
 
 
 class ForceLevel(ActionLevel):
-    """The ``force`` level: the agent asks for ``hover + force_scale * a`` (N); the baseline's allocator
+    """The ``force`` level: the agent asks for ``hover + newtons_per_action * a`` (N); the baseline's allocator
     finds the currents at the baseline EKF's position estimate, closest to the last currents."""
 
     level = "force"
 
     @property
     def kwargs(self) -> dict[str, Any]:
-        return {"force_scale": self.force_scale}
+        return {"force_scale": self.newtons_per_action}
 
     def _resize(self, n: int) -> None:
         self._positions = np.zeros((n, 3))  # where the allocator works: the EKF's estimate (m)
@@ -418,12 +424,12 @@ class ForceLevel(ActionLevel):
 
     def _teacher_actions(self, n: int) -> NDArray[np.float32]:
         assert self.baseline is not None
-        a = (self.baseline.desired_force() - self.hover) / self.force_scale
+        a = (self.baseline.desired_force() - self.hover) / self.newtons_per_action
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
     def _env_actions(self, a: NDArray[np.float64]) -> NDArray[np.float32]:
         assert self.baseline is not None
-        self.baseline.allocate_at(self._positions, self.hover + self.force_scale * a, self._currents)
+        self.baseline.allocate_at(self._positions, self.hover + self.newtons_per_action * a, self._currents)
         return np.clip(self._currents / self._limit, -1.0, 1.0).astype(np.float32)
 
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from baselines.scaling import FORCE_SCALE
+from baselines.scaling import SOLVER_UNITS_PER_NEWTON
 from baselines.sqp_kernel import allocate_multistart, force_quadratics, force_tolerance, forces_of, least_squares_force
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.kernels.fastfield import actuation_at, source_arrays
@@ -99,12 +99,12 @@ class ForceAllocator:
     def quadratics(self, position: NDArray[np.float64]) -> NDArray[np.float64]:
         """Q (3, n, n) in uN/A^2 at a position (m)."""
         a = actuation_at(position, self.src.positions, self.src.moments, self.src.coil, self.src.n_coils)
-        return force_quadratics(a, self.scale * FORCE_SCALE)
+        return force_quadratics(a, self.scale * SOLVER_UNITS_PER_NEWTON)
 
     def force(self, position: ArrayLike, currents: ArrayLike) -> NDArray[np.float64]:
         """The force (N) this allocator's model predicts."""
         p = np.ascontiguousarray(position, dtype=float)
-        return forces_of(self.quadratics(p), np.ascontiguousarray(currents, dtype=float)) / FORCE_SCALE
+        return forces_of(self.quadratics(p), np.ascontiguousarray(currents, dtype=float)) / SOLVER_UNITS_PER_NEWTON
 
     def solve(
         self,
@@ -119,7 +119,7 @@ class ForceAllocator:
         :param initial: warm start (default: ``reference``)
         """
         p = np.ascontiguousarray(position, dtype=float)
-        fd = np.asarray(force, dtype=float) * FORCE_SCALE
+        fd = np.asarray(force, dtype=float) * SOLVER_UNITS_PER_NEWTON
         n = self.system.n_coils
         if p.shape != (3,) or fd.shape != (3,) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(fd))):
             raise ValueError(f"position and force must be finite 3-vectors, got {position!r}, {force!r}")
@@ -181,7 +181,7 @@ class ForceAllocator:
 
     def _result(self, x, ok, it, res, iref) -> AllocationResult:
         d = x - iref
-        return AllocationResult(x, bool(ok), int(it), float(res) / FORCE_SCALE, float(quad_form(d, self.w)))
+        return AllocationResult(x, bool(ok), int(it), float(res) / SOLVER_UNITS_PER_NEWTON, float(quad_form(d, self.w)))
 
 
 def _sqp_qpsolvers(q, fd, w, iref, lb, ub, x0, max_iter, tol, backend):
@@ -244,8 +244,8 @@ def solve_with_slsqp(
         constraints=[
             {
                 "type": "eq",
-                "fun": lambda i: (f(i) - fd) * FORCE_SCALE,
-                "jac": lambda i: force_jacobian_from_actuation(a, i, alpha) * FORCE_SCALE,
+                "fun": lambda i: (f(i) - fd) * SOLVER_UNITS_PER_NEWTON,
+                "jac": lambda i: force_jacobian_from_actuation(a, i, alpha) * SOLVER_UNITS_PER_NEWTON,
             }
         ],
         options={"maxiter": max_iter, "ftol": 1e-12},

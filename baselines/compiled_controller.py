@@ -14,7 +14,7 @@ search at a new start point) stay in Python
 
 State per row is a record of :func:`row_dtype`; the fixed settings are one
 record of :func:`settings_dtype` (SI, forces scaled by
-:data:`baselines.scaling.FORCE_SCALE` inside the allocation, as there).
+:data:`baselines.scaling.SOLVER_UNITS_PER_NEWTON` inside the allocation, as there).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from numba import njit
 
 from baselines.ekf import _currents, _kalman_update, _predict, dp5_step
 from baselines.scale_ekf import clamp_scale, predict_scaled, propagate_scaled, states_updated
-from baselines.scaling import FORCE_SCALE
+from baselines.scaling import SOLVER_UNITS_PER_NEWTON
 from baselines.sqp_kernel import allocate_multistart, force_quadratics
 from eddy_gym.kernels.fastfield import actuation_at
 from eddy_gym.observation import CORE_FIELDS, POSITION_SCALE, TIME_SCALE, VELOCITY_SCALE
@@ -48,7 +48,7 @@ _MEAS_POS, _REF_POS, _REF_VEL = _NAMES.index("meas_pos"), _NAMES.index("ref_pos"
 _CURRENTS, _MEAS_FRESH, _TIME = _NAMES.index("currents"), _NAMES.index("meas_fresh"), _NAMES.index("time")
 
 
-def row_dtype(n_coils: int, latency: int, n_states: int = 6) -> np.dtype:
+def row_dtype(n_coils: int, latency_frames: int, n_states: int = 6) -> np.dtype:
     """One row's controller state: the EKF's delayed estimate and covariance, its present estimate
     (``n_states``: 6 for the paper's filter, 7 with the force scale) and command queue, the PID
     integral, the last allocation."""
@@ -57,7 +57,7 @@ def row_dtype(n_coils: int, latency: int, n_states: int = 6) -> np.dtype:
             ("x_d", "f8", (n_states,)),
             ("p_d", "f8", (n_states, n_states)),
             ("i_d", "f8", (n_coils,)),
-            ("queue", "f8", (latency + 1, n_coils)),
+            ("queue", "f8", (latency_frames + 1, n_coils)),
             ("queued", "i8"),
             ("x", "f8", (n_states,)),
             ("i_now", "f8", (n_coils,)),
@@ -78,7 +78,7 @@ def settings_dtype(n_coils: int, n_sources: int, n_fallback: int) -> np.dtype:
     return np.dtype(
         [
             ("dt", "f8"),
-            ("latency", "i8"),
+            ("latency_frames", "i8"),
             ("r", "f8", (3, 3)),
             ("gate", "f8"),
             ("max_rejections", "i8"),
@@ -140,7 +140,7 @@ def forward_row(r, s, model):  # pragma: no cover - compiled
 @njit(cache=True)
 def _ekf_step(r, s, model, command, z, fresh):  # pragma: no cover - compiled
     """:meth:`baselines.ekf.EKF.step`: queue the command, advance the delayed estimate, update, forward."""
-    lat = s.latency
+    lat = s.latency_frames
     r.queue[r.queued] = command
     r.queued += 1
     if r.queued > lat:
@@ -199,8 +199,10 @@ def _allocate(warm, s, position, force, iref):  # pragma: no cover - compiled
     """:meth:`baselines.allocation.ForceAllocator.solve` warm-started from the currents ``warm`` (A):
     currents (A) for ``force`` (N) at ``position`` (m) closest to ``iref`` (A), and whether it is reached."""
     a = actuation_at(position, s.src_pos, s.src_mom, s.src_coil, iref.shape[0])
-    q = force_quadratics(a, s.alloc_scale * FORCE_SCALE)
-    x, ok, _, _ = allocate_multistart(q, force * FORCE_SCALE, s.w, iref, s.lb, s.ub, warm, True, s.fallback, s.max_iter)
+    q = force_quadratics(a, s.alloc_scale * SOLVER_UNITS_PER_NEWTON)
+    x, ok, _, _ = allocate_multistart(
+        q, force * SOLVER_UNITS_PER_NEWTON, s.w, iref, s.lb, s.ub, warm, True, s.fallback, s.max_iter
+    )
     return x, ok
 
 

@@ -74,14 +74,14 @@ class ControllerRows:
 
     def _records(self, n: int) -> NDArray[np.void]:
         """``n`` zeroed row records."""
-        return np.zeros(n, row_dtype(self.policy.system.n_coils, self.filter.latency, self.filter.n_states))
+        return np.zeros(n, row_dtype(self.policy.system.n_coils, self.filter.latency_frames, self.filter.n_states))
 
     def _settings(self) -> NDArray[np.void]:
         """The (1,) settings record: the filter's, the PID's, the allocator's and the policy's options (SI)."""
         p, ekf, pid, alloc = self.policy, self.filter, self.pid, self.policy.allocator
         src = alloc.src
         st = np.zeros(1, settings_dtype(p.system.n_coils, len(src.positions), len(alloc.fallback_starts)))
-        st["dt"], st["latency"], st["r"] = p.dt, ekf.latency, ekf.r
+        st["dt"], st["latency_frames"], st["r"] = p.dt, ekf.latency_frames, ekf.r
         st["gate"] = -1.0 if ekf.gate is None else ekf.gate
         st["max_rejections"], st["gains"] = ekf.max_rejections, pid.gains
         st["integral_bound"], st["force_limit"], st["error_limit"] = (
@@ -115,8 +115,8 @@ class ControllerRows:
             ekf.reset(decoded["meas_pos"][k], decoded["currents"][k])
             r = self.rows[first + e : first + e + 1]
             r["x_d"], r["p_d"], r["i_d"] = ekf.x_d, ekf.p_d, ekf.i_d
-            r["queued"] = ekf.latency
-            r["queue"][0, : ekf.latency] = ekf.i_d
+            r["queued"] = ekf.latency_frames
+            r["queue"][0, : ekf.latency_frames] = ekf.i_d
             r["x"], r["i_now"] = ekf.x, ekf.i_now
             r["rejections"], r["n_rejected"], r["integral"] = 0, 0, 0.0
             r["success"], r["first"] = True, True

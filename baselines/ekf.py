@@ -29,6 +29,7 @@ from baselines.nominal import NominalModel
 from eddy_gym.kernels.fastfield import force_and_stiffness_at, force_at
 from eddy_gym.kernels.small_linalg import inv, matmul, matvec, quad_form, sandwich
 from eddy_gym.plant.actuators import current_at
+from eddy_gym.renamed import RenamedAttribute
 
 __all__ = [
     "EKF",
@@ -63,7 +64,7 @@ _B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84])
 
 MODEL_DTYPE = np.dtype(
     [
-        ("tau", "f8"),
+        ("lag", "f8"),
         ("slew", "f8"),
         ("scale", "f8"),
         ("weight", "f8"),
@@ -73,14 +74,14 @@ MODEL_DTYPE = np.dtype(
     ],
     align=True,
 )
-"""The filter's nominal model as one record: coil lag tau (s) and slew (A/s), force scale
+"""The filter's nominal model as one record: coil lag (s) and slew (A/s), force scale
 (alpha x convention), weight (N), mass (kg), Stokes drag (N s/m), process noise q ((m/s^2)^2 s)."""
 
 
 def model_record(model: NominalModel, accel_noise: float) -> NDArray[np.void]:
     """The (1,) record of :data:`MODEL_DTYPE` for a nominal model and process noise q."""
     rec = np.zeros(1, MODEL_DTYPE)
-    rec["tau"], rec["slew"], rec["scale"] = model.lag, model.slew_rate, model.scale
+    rec["lag"], rec["slew"], rec["scale"] = model.lag, model.slew, model.scale
     rec["weight"], rec["mass"], rec["drag"], rec["q"] = model.weight, model.mass, model.drag, accel_noise
     return rec
 
@@ -90,7 +91,7 @@ def _currents(i0, cmd, m, t):  # pragma: no cover - compiled
     """The modelled coil currents (A) a time t (s) after ``cmd`` was commanded from ``i0``."""
     cur = np.empty(i0.shape[0])
     for j in range(i0.shape[0]):
-        cur[j] = current_at(i0[j], cmd[j], m.tau, m.slew, t)
+        cur[j] = current_at(i0[j], cmd[j], m.lag, m.slew, t)
     return cur
 
 
@@ -218,6 +219,8 @@ class EKF:
     n_states = 6
     """Length of the state vector (position, velocity)."""
 
+    latency = RenamedAttribute("latency_frames")
+
     def __init__(
         self,
         model: NominalModel,
@@ -235,7 +238,7 @@ class EKF:
         src = model.sources
         self._src = (src.positions, src.moments, src.coil)
         self._model = model_record(model, self.q)
-        self.latency = max(0, model.latency_frames)
+        self.latency_frames = max(0, model.latency_frames)
         self.rejections = 0
         self.n_rejected = 0
         self.x = np.zeros(self.n_states)
@@ -255,7 +258,9 @@ class EKF:
         """
         self.x_d, self.p_d = self._initial(np.asarray(position, dtype=float), position_std, velocity_std)
         self.i_d = np.asarray(currents, dtype=float).copy()
-        self.commands: deque[NDArray[np.float64]] = deque([self.i_d.copy()] * self.latency, maxlen=self.latency + 1)
+        self.commands: deque[NDArray[np.float64]] = deque(
+            [self.i_d.copy()] * self.latency_frames, maxlen=self.latency_frames + 1
+        )
         self.rejections = 0
         self.n_rejected = 0
         self._forward()
@@ -283,7 +288,7 @@ class EKF:
         :return: the present state estimate (6,)
         """
         self.commands.append(np.asarray(command, dtype=float).copy())
-        if len(self.commands) > self.latency:
+        if len(self.commands) > self.latency_frames:
             oldest = self.commands.popleft()
             self.x_d, self.p_d, self.i_d = self._predict(self.x_d, self.p_d, self.i_d, oldest)
         if measurement is not None:

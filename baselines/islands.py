@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize
 from threadpoolctl import threadpool_limits
 
-from baselines.scaling import FORCE_SCALE, STIFFNESS_SCALE
+from baselines.scaling import SOLVER_UNITS_PER_N_PER_M, SOLVER_UNITS_PER_NEWTON
 from baselines.sqp_kernel import force_quadratics, project_to_force
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.kernels.fastfield import actuation_at, field_gradient_hessian_at, source_arrays
@@ -80,12 +80,12 @@ class StabilityModel:
         p = np.ascontiguousarray(position, dtype=float)
         scale = convention_factor(convention) * alpha
         a = actuation_at(p, src.positions, src.moments, src.coil, src.n_coils)
-        self.q = force_quadratics(a, scale * FORCE_SCALE)  # (3, n, n)
+        self.q = force_quadratics(a, scale * SOLVER_UNITS_PER_NEWTON)  # (3, n, n)
         b, g, h = field_gradient_hessian_at(p, src.positions, src.moments, src.coil, src.n_coils)
         # K = s alpha (G^T G + sum_i B_i H_i), G and B linear in I: K = sum_cd I_c I_d M_cd
         gtg = np.einsum("ikc,ild->cdkl", g, g)
         bh = np.einsum("ic,ikld->cdkl", b, h)
-        m = scale * STIFFNESS_SCALE * (gtg + bh)
+        m = scale * SOLVER_UNITS_PER_N_PER_M * (gtg + bh)
         self.m = 0.5 * (m + m.transpose(1, 0, 2, 3))  # (n, n, 3, 3), symmetric in (c, d)
 
     def force(self, i: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -156,7 +156,7 @@ def stable_islands(
     """
     system = load_system(system)
     model = StabilityModel(system, position, alpha, convention)
-    fd = np.asarray(force, dtype=float) * FORCE_SCALE
+    fd = np.asarray(force, dtype=float) * SOLVER_UNITS_PER_NEWTON
     limit = system.current_limit
     rng = np.random.default_rng(seed)
     found: list[Island] = []
@@ -193,10 +193,10 @@ def round_onto_force(
 def _island(model: StabilityModel, fd: NDArray[np.float64], currents: NDArray[np.float64]) -> Island | None:
     """The island at ``currents`` (A), sign-canonical and rounded, if it holds ``fd`` (uN) stably."""
     i = round_onto_force(model, fd, canonical_sign(currents))
-    resid = math.hypot(*(model.force(i) - fd)) / FORCE_SCALE
-    if resid > max(1e-9, 1e-6 * math.hypot(*fd) / FORCE_SCALE):
+    resid = math.hypot(*(model.force(i) - fd)) / SOLVER_UNITS_PER_NEWTON
+    if resid > max(1e-9, 1e-6 * math.hypot(*fd) / SOLVER_UNITS_PER_NEWTON):
         return None
-    eig = np.linalg.eigvalsh(model.stiffness(i)) / STIFFNESS_SCALE
+    eig = np.linalg.eigvalsh(model.stiffness(i)) / SOLVER_UNITS_PER_N_PER_M
     if eig.max() >= 0:
         return None
     return Island(currents=i, stiffness=eig, margin=float(-eig.max()), residual=resid)

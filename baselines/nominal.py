@@ -25,11 +25,13 @@ from eddy_gym.kernels.fastfield import SourceArrays, source_arrays
 from eddy_gym.physics import convention_factor
 from eddy_gym.plant.actuators import ActuatorParams
 from eddy_gym.plant.sample import SphereSample, stokes_drag_coefficient
+from eddy_gym.renamed import renamed_fields
 from eddy_gym.sensing.cameras import CameraNoise
 
 __all__ = ["NominalModel"]
 
 
+@renamed_fields(slew_rate="slew")
 @dataclass(frozen=True)
 class NominalModel:
     """What the controller believes (SI)."""
@@ -41,7 +43,7 @@ class NominalModel:
     drag: float
     force_convention: str
     lag: float
-    slew_rate: float
+    slew: float
     latency_frames: int
     measurement_std: float
 
@@ -74,7 +76,7 @@ class NominalModel:
             drag=stokes_drag_coefficient(sample.radius, sample.viscosity),
             force_convention=force_convention,
             lag=actuator.lag,
-            slew_rate=actuator.slew_rate,
+            slew=actuator.slew,
             latency_frames=int(camera.latency_frames),
             measurement_std=measurement_std,
         )

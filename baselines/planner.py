@@ -35,7 +35,7 @@ from scipy.optimize import minimize
 from threadpoolctl import threadpool_limits
 
 from baselines.islands import StabilityModel, maximise_margin, round_onto_force, stable_islands
-from baselines.scaling import FORCE_SCALE, STIFFNESS_SCALE
+from baselines.scaling import SOLVER_UNITS_PER_N_PER_M, SOLVER_UNITS_PER_NEWTON
 from eddy_gym.calibration import CoilSystem
 from eddy_gym.plant.sample import SphereSample
 from eddy_gym.tasks.trajectories import TRAJECTORIES, Trajectory, make_trajectory
@@ -115,7 +115,7 @@ def _key(system: CoilSystem, traj: Trajectory, convention: str, *params: float) 
 
 def _continue(model: StabilityModel, fd, prev, margin, limit):
     n = len(prev)
-    mm = margin * STIFFNESS_SCALE
+    mm = margin * SOLVER_UNITS_PER_N_PER_M
     cons = [
         {"type": "eq", "fun": lambda i: model.force(i) - fd, "jac": model.force_jac},
         {"type": "ineq", "fun": lambda i: -model.eig_and_jac(i)[0] - mm, "jac": lambda i: -model.eig_and_jac(i)[1]},
@@ -154,12 +154,12 @@ def plan_open_loop(
     if key is not None and key in _CACHE:
         _CACHE.move_to_end(key)
         return _CACHE[key]
-    fd = np.array([0.0, 0.0, weight]) * FORCE_SCALE
+    fd = np.array([0.0, 0.0, weight]) * SOLVER_UNITS_PER_NEWTON
     limit = system.current_limit
     times = np.unique(np.r_[np.arange(0.0, trajectory.duration, step), trajectory.duration])
     points = trajectory.position(times)
     if start is None:
-        islands = stable_islands(system, points[0], fd / FORCE_SCALE, alpha, convention)
+        islands = stable_islands(system, points[0], fd / SOLVER_UNITS_PER_NEWTON, alpha, convention)
         if not islands:
             raise ValueError(f"no open-loop stable island at the start {np.round(points[0] * 1e3, 2).tolist()} mm")
         start = islands[0].currents
@@ -172,12 +172,12 @@ def plan_open_loop(
             # judged by its force, not SLSQP's status: at ftol 1e-12 its iteration limit is a knife edge
             ok = bool(np.all(np.isfinite(res.x))) and math.hypot(*(model.force(res.x) - fd)) < 1e-3
             i = res.x if ok else None
-            if i is None or np.linalg.eigvalsh(model.stiffness(i)).max() > -0.999 * margin * STIFFNESS_SCALE:
+            if i is None or np.linalg.eigvalsh(model.stiffness(i)).max() > -0.999 * margin * SOLVER_UNITS_PER_N_PER_M:
                 alt = maximise_margin(model, fd, np.r_[prev, 0.0], limit)
                 i = alt.x[: len(prev)]
             i = round_onto_force(model, fd, i)
             currents.append(i)
-            margins.append(-np.linalg.eigvalsh(model.stiffness(i)).max() / STIFFNESS_SCALE)
+            margins.append(-np.linalg.eigvalsh(model.stiffness(i)).max() / SOLVER_UNITS_PER_N_PER_M)
             prev = i
     plan = CurrentPlan(times, np.array(currents), np.array(margins))
     if key is not None:

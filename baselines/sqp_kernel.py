@@ -21,7 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
-from baselines.scaling import FORCE_SCALE
+from baselines.scaling import SOLVER_UNITS_PER_NEWTON
 from eddy_gym.kernels.small_linalg import (
     cholesky_ok,
     dot,
@@ -276,7 +276,7 @@ def project_to_force(q, x, fd, lb, ub, iterations):
 @njit(cache=True)
 def force_tolerance(fd):
     """The force residual that counts as reached for a request ``fd`` (3,) in uN: 1e-9 N or 1e-6 of |fd|."""
-    return max(1e-9 * FORCE_SCALE, 1e-6 * math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2]))
+    return max(1e-9 * SOLVER_UNITS_PER_NEWTON, 1e-6 * math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2]))
 
 
 @njit(cache=True)

@@ -22,8 +22,10 @@ import numpy as np
 
 import eddy_gym  # noqa: F401  (registers the envs)
 from benchmarks.common import machine
+from eddy_gym.calibration import load_system
 
 HOLD = np.array([0.228, -0.999, -1.0, -0.999, 0.342], dtype=np.float32)  # a stable island at the centre
+HOLD_LIMIT = load_system("5coil").current_limit  # A: HOLD is in units of it
 
 
 def steps_per_second(step, reset, n: int) -> float:
@@ -55,7 +57,7 @@ def vector(env: gym.vector.VectorEnv, action: np.ndarray, options: dict | None =
 
 def main() -> None:
     print(f"machine: {machine()}")
-    opts = {"currents": HOLD * 100.0}
+    opts = {"currents": HOLD * HOLD_LIMIT}
     pend = single("Pendulum-v1", np.array([0.5], np.float32))
     eddy = single("EddySphere-5coil-v0", HOLD, opts)
     print(
@@ -106,7 +108,7 @@ def random_actions(n_envs: int, steps: int = 600, seed: int = 0) -> tuple[float,
 def reset_cost(n_envs: int = 256, rows: int = 8, repeats: int = 200) -> tuple[float, float]:
     """Seconds of a masked reset of ``rows`` trials and of one batched step, 256 trials."""
     vec = gym.make_vec("EddySphere-5coil-v0", num_envs=n_envs, vectorization_mode="vector_entry_point")
-    vec.reset(seed=0, options={"currents": HOLD * 100.0})
+    vec.reset(seed=0, options={"currents": HOLD * HOLD_LIMIT})
     sim = vec.unwrapped.sim
     rngs = [np.random.default_rng(k) for k in range(n_envs)]
     mask = np.zeros(n_envs, dtype=bool)

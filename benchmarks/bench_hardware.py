@@ -30,6 +30,7 @@ import eddy_gym
 from baselines import PidSqpPolicy
 from benchmarks.common import machine
 from eddy_cli.policies import start_currents
+from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.evaluation.telemetry import read_telemetry
 from eddy_gym.policy import EnvSpec
 from eddy_gym.sensing.cameras import rig_cameras
@@ -44,7 +45,7 @@ from hardware_bridge.session import run_rollout
 
 SYSTEM = eddy_gym.load_system("5coil")
 RIG = RigSystem.of(SYSTEM)
-SPEC = EnvSpec.from_parts(SYSTEM.name, RIG.layout, 30.0)
+SPEC = EnvSpec.from_parts(SYSTEM.name, RIG.layout, CONTROL_HZ)
 
 
 def _ms(values: list[float]) -> str:

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from eddy_gym.sensing.cameras import PinholeCamera
+from eddy_gym.sensing.cameras import FRAME_RATE_HZ, PinholeCamera
 from hardware_bridge.rendering import SphereRenderer
 
 __all__ = ["CameraServer"]
@@ -75,7 +75,7 @@ class CameraServer:
         self,
         cameras: Sequence[PinholeCamera],
         sphere: Callable[[], tuple[NDArray[np.float64], float]],
-        fps: float = 30.0,
+        fps: float = FRAME_RATE_HZ,
         seed: int = 0,
         quality: int = 90,
         port: int = 0,

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from eddy_gym.calibration import CoilSystem
-from eddy_gym.sensing.cameras import PinholeCamera, rig_cameras, save_cameras
+from eddy_gym.sensing.cameras import FRAME_RATE_HZ, PinholeCamera, rig_cameras, save_cameras
 from eddy_gym.tasks.trajectories import Trajectory
 from hardware_bridge.camera_server import CameraServer
 from hardware_bridge.device_emulator import DEFAULT_WATCHDOG_S, DeviceServer, EmulatedDevice
@@ -42,7 +42,7 @@ class Emulator:
         randomize: bool | str = False,
         watchdog_s: float = DEFAULT_WATCHDOG_S,
         cameras: list[PinholeCamera] | None = None,
-        fps: float = 30.0,
+        fps: float = FRAME_RATE_HZ,
         camera_port: int = 0,
         plant: str = "nominal",
         plant_set: dict[str, float] | None = None,

@@ -38,7 +38,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.observation import ObservationLayout, Observer
+from eddy_gym.plant.sample import DEFAULT_RADIUS
 from eddy_gym.policy import EnvSpec, actions_to_currents, check_spec
 from eddy_gym.tasks.metrics import SWING_WINDOW, switch_flags
 from eddy_gym.tasks.trajectories import Trajectory
@@ -97,14 +99,14 @@ class RolloutConfig:
         phase against the cameras' clock (up to a period of extra latency)
     """
 
-    control_hz: float = 30.0
+    control_hz: float = CONTROL_HZ
     duration: float | None = None
     hold_currents: tuple[float, ...] | None = None
     steady_updates: int = 15
     steady_tolerance: float = 1e-3
     hold_timeout: float = 10.0
     lost_timeout: float = 0.5
-    sample_radius: float = 0.010
+    sample_radius: float = DEFAULT_RADIUS
     dry_run: bool = False
     safety: SafetyLimits | None = None
     frame_lock: bool = True

@@ -3,7 +3,7 @@
 Applied to every command before it is sent, in this order:
 
 1. **clip** to +-``current_limit`` (A, peak);
-2. **slew**: at most ``slew_rate * dt`` (A) change from the last command;
+2. **slew**: at most ``slew * dt`` (A) change from the last command;
 3. **thermal**: each coil keeps a heat account ``H += (I^2 - I_cont^2) dt``, floored at 0
    (A^2 s).  While ``H`` is at or above ``budget`` the coil is derated to ``+-I_cont``, so the
    account cannot grow further; it recovers as soon as the coil runs below ``I_cont``.
@@ -23,23 +23,26 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from eddy_gym.renamed import renamed_fields
+
 __all__ = ["SafetyLimits", "CurrentLimiter"]
 
 
+@renamed_fields(slew_rate="slew")
 @dataclass(frozen=True)
 class SafetyLimits:
-    """:param current_limit: |I| cap (A, peak); :param slew_rate: |dI/dt| cap of commands (A/s);
+    """:param current_limit: |I| cap (A, peak); :param slew: |dI/dt| cap of commands (A/s);
     :param continuous: current a coil may carry indefinitely (A, peak; None: the limit, so no derating);
     :param thermal_budget: heat above ``continuous`` a coil may store (A^2 s; None: (1 - 0.8^2) x limit^2 x 30 s,
         30 s at the limit for a coil rated at 80% of it)"""
 
     current_limit: float
-    slew_rate: float = 3000.0
+    slew: float = 3000.0
     continuous: float | None = None
     thermal_budget: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("current_limit", "slew_rate"):
+        for name in ("current_limit", "slew"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
@@ -88,7 +91,7 @@ class CurrentLimiter:
             raise ValueError(f"dt must be finite and >= 0 (s), got {dt!r}")
         lim = self.limits
         out = np.clip(r, -lim.current_limit, lim.current_limit)
-        step = lim.slew_rate * max(float(dt), 0.0)
+        step = lim.slew * max(float(dt), 0.0)
         slewed = np.clip(out, self.last - step, self.last + step)
         self.slew_limited_updates += int(np.any(slewed != out))
         out = slewed

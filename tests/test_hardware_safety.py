@@ -11,7 +11,7 @@ from hardware_bridge.safety import CurrentLimiter, SafetyLimits
 
 
 def test_clip_and_slew() -> None:
-    lim = CurrentLimiter(SafetyLimits(100.0, slew_rate=600.0), 2)
+    lim = CurrentLimiter(SafetyLimits(100.0, slew=600.0), 2)
     out = lim.apply([500.0, -50.0], dt=0.1)  # slew allows 60 A per 0.1 s
     np.testing.assert_allclose(out, [60.0, -50.0])
     out = lim.apply([500.0, -50.0], dt=0.1)
@@ -28,7 +28,7 @@ def test_non_finite_requests_raise_instead_of_being_clipped() -> None:
 
 
 def test_thermal_budget_derates_then_recovers() -> None:
-    limits = SafetyLimits(100.0, slew_rate=1e9, continuous=50.0, thermal_budget=7500.0 * 2.0)
+    limits = SafetyLimits(100.0, slew=1e9, continuous=50.0, thermal_budget=7500.0 * 2.0)
     lim = CurrentLimiter(limits, 1)
     dt = 0.01
     sent = [lim.apply([100.0], dt)[0] for _ in range(400)]  # (100^2 - 50^2) * t reaches the budget at t = 2 s

@@ -179,9 +179,9 @@ def test_fit_lag_recovers_a_slew_limited_lag() -> None:
     for k in range(1, n):
         cur[k] = [current_at(cur[k - 1, j], cmd[k, j], tau, slew, DT) for j in range(3)]
     lag = fit_lag(t, cmd, cur, 100.0)
-    assert lag["tau"] == pytest.approx(tau, rel=1e-4)
+    assert lag["lag"] == pytest.approx(tau, rel=1e-4)
     assert lag["slew_fitted"] and lag["slew"] == pytest.approx(slew, rel=1e-3)
-    assert 0 < lag["tau_std"] < 1e-3
+    assert 0 < lag["lag_std"] < 1e-3
     assert lag["coupling"] is None  # uncoupled drivers: the plain model is kept
 
 
@@ -200,7 +200,7 @@ def test_fit_lag_recovers_the_drivers_coupling() -> None:
     lag = fit_lag(t, cmd, cur, 100.0)
     assert lag["coupling"] is not None
     np.testing.assert_allclose(lag["coupling"], coupling, atol=5e-3)
-    assert lag["tau"] == pytest.approx(tau, rel=0.01)
+    assert lag["lag"] == pytest.approx(tau, rel=0.01)
 
 
 def test_identify_fits_the_lag_and_coupling_on_the_rig_plant() -> None:
@@ -214,7 +214,7 @@ def test_identify_fits_the_lag_and_coupling_on_the_rig_plant() -> None:
     ev = evaluate(PidSqpPolicy("5coil"), "5coil", "cube", trials=1, seed=0, env_kwargs={"plant": "rig"}, progress=False)
     tel = {k: v for k, v in ev.trials[0].telemetry.items() if not k.startswith("true")}
     ident = identify(tel, "5coil")
-    assert ident.lag_s.value == pytest.approx(truth["tau"], rel=0.05)
+    assert ident.lag_s.value == pytest.approx(truth["lag"], rel=0.05)
     np.testing.assert_allclose(ident.fit["coupling"], truth["coupling"], atol=0.02)
     assert np.abs(truth["coupling"] - np.eye(5)).max() > 0.05  # the coupling was there to be found
 

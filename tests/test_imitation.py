@@ -22,7 +22,7 @@ def test_the_force_teacher_is_the_pid_request_and_the_integral_field_is_its_inte
     baseline, level = env.level.baseline, env.level
     for _ in range(90):
         teacher = level.teacher_actions()[0]
-        expected = np.clip((baseline.desired_force()[0] - level.hover) / level.force_scale, -1, 1)
+        expected = np.clip((baseline.desired_force()[0] - level.hover) / level.newtons_per_action, -1, 1)
         np.testing.assert_allclose(teacher, expected, rtol=0, atol=1e-6)
         np.testing.assert_allclose(
             env.layout.decode(obs)["est_error_integral"], -baseline.error_integral()[0], rtol=1e-5, atol=1e-9

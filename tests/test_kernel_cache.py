@@ -69,6 +69,8 @@ def test_the_project_itself_is_stamped() -> None:
     sources = kernel_cache.kernel_sources(root)
     names = {p.relative_to(root).as_posix() for p in kernel_cache.kernel_modules(sources)}
     assert {"eddy_gym/kernels/small_linalg.py", "baselines/sqp_kernel.py", "agents/mlp_actor.py"} <= names
-    assert "baselines/scaling.py" in {p.relative_to(root).as_posix() for p in sources}  # FORCE_SCALE, frozen in
+    assert "baselines/scaling.py" in {
+        p.relative_to(root).as_posix() for p in sources
+    }  # SOLVER_UNITS_PER_NEWTON, frozen in
     kernel_cache.refresh(root)
     assert kernel_cache.refresh(root) == []  # a second refresh with the same sources deletes nothing

@@ -100,7 +100,7 @@ def test_current_step_response_matches_lag_and_slew(i0: float, target: float, sl
 
 
 def test_env_currents_follow_the_lag_and_slew_limit() -> None:
-    sim, rngs = sim_for("5coil", actuator=ActuatorParams(lag=0.1, slew_rate=1000.0), trial=QUIET)
+    sim, rngs = sim_for("5coil", actuator=ActuatorParams(lag=0.1, slew=1000.0), trial=QUIET)
     sim.reset(np.ones(1, bool), rngs, {"currents": [0, 0, 0, 0, -100.0]})
     action = np.array([[0.5, 0, 0, 0, 1.0]])
     seen = []
@@ -117,7 +117,7 @@ def test_env_currents_follow_the_lag_and_slew_limit() -> None:
 def test_coupling_and_saturation() -> None:
     coupling = np.eye(5)
     coupling[4, :4] = 0.2
-    sim, rngs = sim_for("5coil", actuator=ActuatorParams(lag=0.01, slew_rate=np.inf, coupling=coupling), trial=QUIET)
+    sim, rngs = sim_for("5coil", actuator=ActuatorParams(lag=0.01, slew=np.inf, coupling=coupling), trial=QUIET)
     sim.reset(np.ones(1, bool), rngs)
     for _ in range(30):
         sim.step(np.array([[1.0, 1.0, 0, 0, 0.9]]), rngs)
@@ -131,7 +131,7 @@ def test_integration_converges_at_fourth_order_and_default_is_accurate(alpha: fl
 
     def run(substeps: int) -> np.ndarray:
         sim, rngs = sim_for(
-            system, substeps=substeps, actuator=ActuatorParams(slew_rate=np.inf), trial=QUIET, trajectory="hold"
+            system, substeps=substeps, actuator=ActuatorParams(slew=np.inf), trial=QUIET, trajectory="hold"
         )
         sim.reset(np.ones(1, bool), rngs, {"start": centre + [0.004, -0.003, 0.003], "currents": currents})
         action = (currents / 100.0)[None]

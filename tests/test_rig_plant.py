@@ -77,10 +77,10 @@ def test_rig_ranges_hold_per_trial() -> None:
     sim = EddySimulation("5coil", n_envs=200, plant="rig", **HOLD)
     sim.reset(np.ones(200, bool), _rngs(200))
     ep = sim.episode
-    assert np.all((ep["tau"] >= rig.lag[0]) & (ep["tau"] <= rig.lag[1]))
+    assert np.all((ep["lag"] >= rig.lag[0]) & (ep["lag"] <= rig.lag[1]))
     assert np.all((ep["slew"] >= rig.slew[0]) & (ep["slew"] <= rig.slew[1]))
     assert np.all((ep["drag_scale"] >= rig.drag_scale[0]) & (ep["drag_scale"] <= rig.drag_scale[1]))
-    assert set(np.unique(ep["latency"]).tolist()) == {2, 3}
+    assert set(np.unique(ep["latency_frames"]).tolist()) == {2, 3}
     nominal = 56e-6
     assert np.all(np.abs(ep["weight_nominal"] / nominal - 1.0) <= rig.weight_spread + 1e-12)
     assert np.abs(ep["weight_nominal"] / nominal - 1.0).max() > 0.15
@@ -168,8 +168,8 @@ def test_plant_set_fixes_each_parameter_exactly_with_its_variation_off(plant: st
     alpha = sim._alpha_nominal
     np.testing.assert_allclose(ep["scale"], alpha * 1.7, rtol=1e-12)
     assert np.all(ep["weight_nominal"] == 80e-6) and np.all(ep["drift_std"] == 0) and np.all(ep["weight_ramp"] == 0)
-    assert np.all(ep["drag_scale"] == 1.4) and np.all(ep["tau"] == 0.15) and np.all(ep["slew"] == 700.0)
-    assert np.all(ep["latency"] == 2) and np.all(ep["pixel_std"] == 0.3)
+    assert np.all(ep["drag_scale"] == 1.4) and np.all(ep["lag"] == 0.15) and np.all(ep["slew"] == 700.0)
+    assert np.all(ep["latency_frames"] == 2) and np.all(ep["pixel_std"] == 0.3)
     for _ in _run(sim, 60, rngs):
         pass
     assert np.all(sim.plant["weight"] == 80e-6)

@@ -87,7 +87,7 @@ def _sidecar(args: argparse.Namespace, address: Any, cameras: list[PinholeCamera
         },
         "safety": {
             "current_limit": safety.current_limit,
-            "slew_rate": safety.slew_rate,
+            "slew_rate": safety.slew,  # the file's key since its first version
             "continuous": safety.i_cont,
             "thermal_budget": safety.budget,
         },
@@ -327,7 +327,7 @@ def _rollout_flags(p: argparse.ArgumentParser) -> None:
         "--no-frame-lock", action="store_true",
         help="keep the loop's phase fixed instead of running each update just after the newest frame",
     )  # fmt: skip
-    p.add_argument("--slew-limit", type=pos, default=SafetyLimits.slew_rate, help="largest commanded |dI/dt| (A/s)")
+    p.add_argument("--slew-limit", type=pos, default=SafetyLimits.slew, help="largest commanded |dI/dt| (A/s)")
     p.add_argument(
         "--thermal-continuous",
         type=pos,

@@ -53,7 +53,14 @@ import numpy as np
 import yaml
 
 from eddy_gym.calibration.safe_yaml import load_untrusted_yaml
-from eddy_gym.calibration.system import CURRENT_CONVENTIONS, Coil, CoilSystem, DipoleSource
+from eddy_gym.calibration.system import (
+    CURRENT_CONVENTIONS,
+    DEFAULT_CURRENT_LIMIT,
+    DEFAULT_FREQUENCY,
+    Coil,
+    CoilSystem,
+    DipoleSource,
+)
 
 __all__ = [
     "load_calibration",
@@ -65,8 +72,8 @@ __all__ = [
 ]
 
 EDDY_GYM_DEFAULTS: dict[str, Any] = {
-    "current_limit": 100.0,
-    "frequency": 14.5e3,
+    "current_limit": DEFAULT_CURRENT_LIMIT,
+    "frequency": DEFAULT_FREQUENCY,
     "current_convention": "peak",
 }
 _EDDY_GYM_KEYS = {"current_limit", "frequency", "current_convention", "coupling", "workspace"}

@@ -31,10 +31,14 @@ from eddy_gym.physics import (
     induced_force,
 )
 
-__all__ = ["DipoleSource", "Coil", "CoilSystem", "CurrentConvention"]
+__all__ = ["DipoleSource", "Coil", "CoilSystem", "CurrentConvention", "DEFAULT_CURRENT_LIMIT", "DEFAULT_FREQUENCY"]
 
 CurrentConvention = Literal["peak", "rms"]
 CURRENT_CONVENTIONS = ("peak", "rms")
+DEFAULT_CURRENT_LIMIT = 100.0
+"""The paper's array's current limit (A, peak): the default of a calibration that states none."""
+DEFAULT_FREQUENCY = 14.5e3
+"""The paper's array's drive frequency (Hz): the default of a calibration that states none."""
 
 
 @dataclass(frozen=True)
@@ -86,8 +90,8 @@ class CoilSystem:
     name: str
     coils: tuple[Coil, ...]
     offset: Coil | None = None
-    current_limit: float = 100.0
-    frequency: float = 14.5e3
+    current_limit: float = DEFAULT_CURRENT_LIMIT
+    frequency: float = DEFAULT_FREQUENCY
     current_convention: CurrentConvention = "peak"
     coupling: NDArray[np.float64] | None = None
     workspace: NDArray[np.float64] | None = None

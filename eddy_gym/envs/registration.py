@@ -11,10 +11,13 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-__all__ = ["ENV_IDS", "register_envs"]
+from eddy_gym.sensing.cameras import FRAME_RATE_HZ
 
-CONTROL_HZ = 30.0
-"""The default control rate (Hz): 30 Hz cameras, assumed (the paper states no camera or control rate)."""
+__all__ = ["CONTROL_HZ", "ENV_IDS", "register_envs"]
+
+CONTROL_HZ = FRAME_RATE_HZ
+"""The default control rate (Hz): one update per camera frame (30 Hz, assumed: the paper states
+no camera or control rate)."""
 ENV_IDS = {"EddySphere-5coil-v0": "5coil", "EddySphere-4coil-v0": "4coil"}
 
 

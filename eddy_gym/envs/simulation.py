@@ -502,7 +502,7 @@ class EddySimulation:
         )
         rig = None if self.rig is None else sample_rig(u[:, self.n_reset + self.n_rand :], self.rig, len(self.cameras))
         if rig is not None:
-            d.slew_rate = rig.slew
+            d.slew = rig.slew
         self._apply_plant_set(d)
         if "start" in options:
             start = assumed = np.broadcast_to(options["start"], (len(rows), 3))
@@ -540,10 +540,10 @@ class EddySimulation:
         ep["weight_nominal"][rows], ep["drift_std"][rows] = nominal, drift_std
         ep["radius"][rows], ep["mass"][rows], ep["drag_scale"][rows] = d.radius, d.mass, d.drag_scale
         ep["scale"][rows] = np.asarray(alpha) * self.force_factor * d.force_scale
-        ep["tau"][rows], ep["slew"][rows], ep["coupling"][rows] = d.lag, d.slew_rate, d.coupling
+        ep["lag"][rows], ep["slew"][rows], ep["coupling"][rows] = d.lag, d.slew, d.coupling
         ep["src_pos"][rows], ep["src_mom"][rows] = d.source_positions, d.source_moments
         ep["pixel_std"][rows], ep["dropout"][rows], ep["outlier"][rows] = d.pixel_std, d.dropout, d.outlier
-        ep["outlier_std"][rows], ep["latency"][rows] = d.outlier_std, d.latency_frames
+        ep["outlier_std"][rows], ep["latency_frames"][rows] = d.outlier_std, d.latency_frames
         ep["weight_ramp"][rows] = 0.0 if rig is None or "weight_N" in self.plant_set else rig.weight_ramp
         ep["bias_std"][rows] = 0.0 if rig is None else rig.bias_std
         ep["burst_p"][rows] = 0.0 if rig is None else rig.burst_p
@@ -617,7 +617,7 @@ class EddySimulation:
             "weight": pl["weight"],
             "measurement": s["last"],
             "camera_measurement": s["delivered"],
-            "measurement_latency": s["age"] + self.episode["latency"] * self.dt,
+            "measurement_latency": s["age"] + self.episode["latency_frames"] * self.dt,
         }
         return {key: views[key] for key in INFO_KEYS}
 
@@ -643,7 +643,7 @@ _DRAW_OF_PARAMETER = {
     "drag_scale": "drag_scale",
     "lag_s": "lag",
     "latency_s": "latency_frames",
-    "slew_A_per_s": "slew_rate",
+    "slew_A_per_s": "slew",
     "pixel_std_px": "pixel_std",
 }
 """The :class:`EpisodeDraws` field each ``plant_set`` key fixes (``latency_s`` in control periods)."""

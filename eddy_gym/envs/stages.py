@@ -7,7 +7,7 @@ One update of trial ``e`` (:func:`step`):
 3. :func:`drift_weight`: the true weight's slow drift (Ornstein-Uhlenbeck);
 4. :func:`detect`: the cameras see the new position (noise, outliers, dropouts) and
    the detections are triangulated (DLT);
-5. :func:`delay`: the latency delay line delivers the frame captured ``latency`` updates ago;
+5. :func:`delay`: the latency delay line delivers the frame captured ``latency_frames`` updates ago;
 6. :func:`track`: the measurement tracker (last valid position, velocity, age);
 7. :func:`detect_switch`: the online coil-switch detector;
 8. :func:`check_lost` and :func:`score`: the lost check and the reward;
@@ -223,7 +223,7 @@ def _detect_into(pos, ep, s, c, u, px, seen, out):  # pragma: no cover - compile
 
 @njit(cache=True)
 def delay(e, sensors, episode, meas, ok):  # pragma: no cover - compiled
-    """Push this frame into trial ``e``'s delay line; deliver the one captured ``latency`` updates ago.
+    """Push this frame into trial ``e``'s delay line; deliver the one captured ``latency_frames`` updates ago.
 
     Slot 0 is this frame, slot L is delivered now: ``sensors[e].delivered`` is its
     position (m), NaN if that frame gave none.  Returns whether one was delivered.
@@ -237,7 +237,7 @@ def delay(e, sensors, episode, meas, ok):  # pragma: no cover - compiled
     for j in range(3):
         buf[0, j] = meas[j]
     valid[0] = 1 if ok else 0
-    lat = episode[e].latency
+    lat = episode[e].latency_frames
     got = valid[lat] != 0
     for j in range(3):
         s.delivered[j] = buf[lat, j] if got else np.nan

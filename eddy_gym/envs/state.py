@@ -9,7 +9,7 @@ reads fields as views: ``sim.plant["pos"]`` is (N, 3).
 | group | fields (SI) |
 | --- | --- |
 | ``plant`` | ``t`` (s), ``k`` (update), ``pos`` (m), ``vel`` (m/s), ``cur`` actual, ``cmd`` commanded, ``target`` coil targets (A), ``force`` (N), ``weight`` true effective weight (N), ``flow`` background flow of the bath (m/s), ``contact``, ``lost`` |
-| ``episode`` | drawn at reset: ``weight_nominal``, ``drift_std`` (N), ``radius`` (m), ``mass`` (kg), ``drag_scale``, ``scale`` (force = scale G B), ``tau`` (s), ``slew`` (A/s), ``coupling``, ``src_pos`` (m), ``src_mom`` (T m^3/A), ``pixel_std``, ``outlier_std`` (px), ``dropout``, ``outlier``, ``latency`` (updates), rig plant: ``weight_ramp`` (N/s), ``bias_std`` (px), ``burst_p`` (per frame) |
+| ``episode`` | drawn at reset: ``weight_nominal``, ``drift_std`` (N), ``radius`` (m), ``mass`` (kg), ``drag_scale``, ``scale`` (force = scale G B), ``lag`` (s), ``slew`` (A/s), ``coupling``, ``src_pos`` (m), ``src_mom`` (T m^3/A), ``pixel_std``, ``outlier_std`` (px), ``dropout``, ``outlier``, ``latency_frames`` (updates), rig plant: ``weight_ramp`` (N/s), ``bias_std`` (px), ``burst_p`` (per frame) |
 | ``sensors`` | rig plant: ``bias``, ``burst_off`` (px), ``burst_left`` (frames); ``meas_buf``/``valid_buf`` (the latency delay line), ``delivered`` (m, NaN if none), tracker: ``last`` (m), ``last_t`` (s), ``vel`` (m/s), ``age`` (s), ``fresh`` |
 | ``book`` | ``switch_hist`` (A), ``switch_count``, ``switch``, ``reward``, ``terminated``, ``truncated`` |
 | ``const`` | ``dt``, ``n_sub``, fluid ``mu``/``rho``, ``box_lo``/``box_hi`` (m), ``drift_decay``, ``switch_threshold`` (A), ``max_steps``, reward weights, ``limit`` (A), ``identity_coupling``, cameras, ``src_coil``, observation offsets and centre, rig plant: ``rig``, ``bias_decay``, ``flow_decay``, ``flow_noise`` (m/s), ``burst_lo``/``burst_hi`` (frames), ``burst_std`` (px) |
@@ -56,7 +56,7 @@ def episode_dtype(n_coils: int, n_sources: int) -> np.dtype:
             ("mass", "f8"),
             ("drag_scale", "f8"),
             ("scale", "f8"),
-            ("tau", "f8"),
+            ("lag", "f8"),
             ("slew", "f8"),
             ("coupling", "f8", (n_coils, n_coils)),
             ("src_pos", "f8", (n_sources, 3)),
@@ -65,7 +65,7 @@ def episode_dtype(n_coils: int, n_sources: int) -> np.dtype:
             ("dropout", "f8"),
             ("outlier", "f8"),
             ("outlier_std", "f8"),
-            ("latency", "i8"),
+            ("latency_frames", "i8"),
             ("weight_ramp", "f8"),
             ("bias_std", "f8"),
             ("burst_p", "f8"),

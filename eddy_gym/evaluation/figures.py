@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.tasks.metrics import switch_times
 
 if TYPE_CHECKING:
@@ -84,7 +85,7 @@ def trial_figures(
     ax = fig.add_subplot()
     for k in range(tel["i_cmd"].shape[1]):
         ax.plot(t, tel["i_cmd"][:, k], lw=1, label=f"coil {k + 1}")
-    dt = float(t[1] - t[0]) if len(t) > 1 else 1 / 30
+    dt = float(t[1] - t[0]) if len(t) > 1 else 1 / CONTROL_HZ
     limit = float(ev.config["current_limit"])
     for ts in switch_times(tel["i_cmd"], dt, limit):
         ax.axvline(ts, color="red", ls="--", lw=0.8)

@@ -11,21 +11,21 @@ obtained; ``--plant-file`` reads the values.
 Model (SI units: m, s, A, N, kg), the plant of :mod:`eddy_gym.plant.dynamics`::
 
     m dv/dt = s F_nom(p, I) - W e_z - d c(|v|) v,    c(|v|) = 6 pi mu a (1 + 0.15 Re^0.687)
-    dI/dt   = clip((I_cmd - I) / tau, -S, S)           (each coil)
+    dI/dt   = clip((I_cmd - I) / lag, -S, S)           (each coil)
     meas[k] = p[k - L] + noise                         (L frames of camera latency)
 
 with ``F_nom`` the nominal calibration's force :meth:`CoilSystem.force` for the nominal
 sphere (:class:`~eddy_gym.plant.sample.SphereSample`: 10 mm, its alpha at the system's
 frequency, the "correct" force convention) and ``m`` its inertial mass (displaced
 water plus added mass).  Fitted: ``s`` (``force_scale``), ``W`` (``weight_N``, N), ``d``
-(``drag_scale``), ``tau`` (``lag_s``, s) and ``L dt`` (``latency_s``, s).
+(``drag_scale``), ``lag`` (``lag_s``, s) and ``L dt`` (``latency_s``, s).
 
 Method:
 
 1. **Lag.**  Row k's ``i_cmd`` is the command over the control period ending at row k,
    ``i_meas`` the current at row k, so ``i_meas[k] = current_at(i_meas[k-1], i_cmd[k],
-   tau, S, t[k] - t[k-1])`` (:func:`eddy_gym.plant.actuators.currents_at`).
-   ``tau`` and the slew limit ``S`` (A/s) are fitted over all coils and rows by
+   lag, S, t[k] - t[k-1])`` (:func:`eddy_gym.plant.actuators.currents_at`).
+   ``lag`` and the slew limit ``S`` (A/s) are fitted over all coils and rows by
    ``scipy.optimize.least_squares`` (soft-L1 loss); ``S`` is kept only if it binds at ten
    or more coil-rows (else it cannot be seen, and the nominal 1000 A/s is used).
 2. **Measurements.**  A row carries a measurement when ``meas`` changed since the row
@@ -54,7 +54,7 @@ Method:
    frames is fitted and the one with the lowest residual kept (``fit["latency_source"]``).
 6. **Uncertainty.**  ``(s, W, d)``: the instrumental-variable sandwich covariance
    clustered by window (residuals within a window are correlated; windows are taken
-   as independent).  ``tau``: the same clustered sandwich of the current fit's Jacobian
+   as independent).  ``lag``: the same clustered sandwich of the current fit's Jacobian
    over 1 s blocks.  Latency from the data: the curvature of the residual over the
    frames, inflated as the clustering inflates the others, never below the frame
    quantisation (``dt / sqrt(12)``); from the column: its spread, never below 1 ms (the
@@ -210,9 +210,9 @@ def identify(
     max_shift = frames[-1]
 
     # lag
-    lag = fit_lag(t, i_cmd, i_meas, sys_.current_limit)
+    drivers = fit_lag(t, i_cmd, i_meas, sys_.current_limit)
     i_mid = currents_at(
-        i_meas[:-1], lag_targets(i_cmd[1:], lag["coupling"], sys_.current_limit), lag["tau"], lag["slew"],
+        i_meas[:-1], lag_targets(i_cmd[1:], drivers["coupling"], sys_.current_limit), drivers["lag"], drivers["slew"],
         np.diff(t)[:, None] / 2.0,
     )  # fmt: skip
 
@@ -305,10 +305,10 @@ def identify(
         "latency_frames": chosen,
         "latency_best_fit_frames": best,
         "latency_cost_m2": {str(s): c for s, c in zip(frames, cost)},
-        "slew_A_per_s": lag["slew"],
-        "slew_fitted": lag["slew_fitted"],
-        "lag_residual_rms_A": lag["residual_rms_A"],
-        "coupling": None if lag["coupling"] is None else np.round(lag["coupling"], 5).tolist(),
+        "slew_A_per_s": drivers["slew"],
+        "slew_fitted": drivers["slew_fitted"],
+        "lag_residual_rms_A": drivers["residual_rms_A"],
+        "coupling": None if drivers["coupling"] is None else np.round(drivers["coupling"], 5).tolist(),
         "lateral_bias_N": {"x": float(fit.theta[3]), "y": float(fit.theta[4])},
         "correlation": _correlation(fit.cov),
         "sample": {"radius_m": sample.radius, "mass_kg": mass, "alpha_A_m2_per_T": alpha},
@@ -319,7 +319,7 @@ def identify(
         force_scale=Estimate(float(fit.theta[0]), float(std[0])),
         weight_N=Estimate(float(fit.theta[1]), float(std[1])),
         drag_scale=Estimate(float(fit.theta[2]), float(std[2])),
-        lag_s=Estimate(lag["tau"], lag["tau_std"]),
+        lag_s=Estimate(drivers["lag"], drivers["lag_std"]),
         latency_s=latency_est,
         fit=record,
     )

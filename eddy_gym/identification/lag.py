@@ -22,16 +22,16 @@ COUPLING_GAIN = 0.2
 def fit_lag(
     t: NDArray[np.float64], i_cmd: NDArray[np.float64], i_meas: NDArray[np.float64], current_limit: float
 ) -> dict[str, Any]:
-    """Fit the coil lag ``tau`` (s) and slew limit (A/s) to the current channels, with the drivers'
+    """Fit the coil lag ``lag`` (s) and slew limit (A/s) to the current channels, with the drivers'
     cross-coupling where the data show it.
 
     Each coil's current follows ``clip(C i_cmd)`` through the lag, ``C`` the coupling matrix.
     ``C`` is first the identity.  It is then fitted by least squares to the targets the lag
-    implies (``(i1 - a i0) / (1 - a)``, ``a = exp(-h / tau)``, over the rows off the current
-    and slew limits), ``tau`` is refitted through it, twice, and the coupled model is kept only if
+    implies (``(i1 - a i0) / (1 - a)``, ``a = exp(-h / lag)``, over the rows off the current
+    and slew limits), ``lag`` is refitted through it, twice, and the coupled model is kept only if
     it cuts the residual by :data:`COUPLING_GAIN` or more.
 
-    Returns ``tau``, ``tau_std`` (s), ``slew`` (A/s), ``slew_fitted`` (False: no row was
+    Returns ``lag``, ``lag_std`` (s), ``slew`` (A/s), ``slew_fitted`` (False: no row was
     slew-limited, the nominal value is kept), ``residual_rms_A``, ``coupling`` (the fitted
     (n, n) matrix, or None when the uncoupled model is kept).
     """
@@ -41,10 +41,10 @@ def fit_lag(
     h = np.diff(t)[:, None]
     i0, i1, cmd = i_meas[:-1], i_meas[1:], i_cmd[1:]
     for _ in range(2):
-        a = np.exp(-h / best["tau"])
+        a = np.exp(-h / best["lag"])
         implied = (i1 - a * i0) / np.maximum(1.0 - a, 1e-6)
         target = lag_targets(cmd, coupling, current_limit)
-        linear = np.all(np.abs(target - i0) < 0.8 * best["slew"] * best["tau"], axis=1)
+        linear = np.all(np.abs(target - i0) < 0.8 * best["slew"] * best["lag"], axis=1)
         linear &= np.all(np.abs(cmd) < current_limit, axis=1) & np.all(np.abs(implied) < current_limit, axis=1)
         if np.count_nonzero(linear) < 4 * cmd.shape[1]:
             break
@@ -70,20 +70,20 @@ def fit_lag_through(
     coupling: NDArray[np.float64] | None,
 ) -> dict[str, Any]:
     """:func:`fit_lag` for a given coupling (None: the identity)."""
-    nominal_slew = ActuatorParams().slew_rate
+    nominal_slew = ActuatorParams().slew
     h = np.diff(t)[:, None]
     i0, i1 = i_meas[:-1], i_meas[1:]
     target = lag_targets(i_cmd[1:], coupling, current_limit)
-    # a starting value from the linear band: (target - i1) = exp(-h / tau) (target - i0)
+    # a starting value from the linear band: (target - i1) = exp(-h / lag) (target - i0)
     e0, e1 = (target - i0).ravel(), (target - i1).ravel()
     a = float(np.clip(np.dot(e0, e1) / max(np.dot(e0, e0), 1e-300), 1e-3, 0.999))
-    tau0 = float(np.clip(-np.median(h) / math.log(a), 1e-3, 5.0))
+    lag0 = float(np.clip(-np.median(h) / math.log(a), 1e-3, 5.0))
     groups = np.repeat(((t[1:] - t[1]) // 1.0).astype(np.int64), i_meas.shape[1])  # 1 s blocks of rows
 
     def residual(x: NDArray[np.float64], slew_fixed: float | None) -> NDArray[np.float64]:
-        tau = math.exp(x[0])
+        lag = math.exp(x[0])
         slew = slew_fixed if slew_fixed is not None else math.exp(x[1])
-        return (currents_at(i0, target, tau, slew, h) - i1).ravel()
+        return (currents_at(i0, target, lag, slew, h) - i1).ravel()
 
     def solve(x0: list[float], slew_fixed: float | None) -> Any:
         lo = [math.log(1e-4)] + ([] if slew_fixed is not None else [math.log(1.0)])
@@ -94,13 +94,13 @@ def fit_lag_through(
             residual, first.x, bounds=(lo, hi), args=(slew_fixed,), loss="soft_l1", f_scale=3.0 * scale
         )
 
-    sol = solve([math.log(tau0)], nominal_slew)
-    tau, slew, slew_fitted = math.exp(sol.x[0]), nominal_slew, False
+    sol = solve([math.log(lag0)], nominal_slew)
+    lag, slew, slew_fitted = math.exp(sol.x[0]), nominal_slew, False
     # the slew limit is identified only where it binds: fit it, and keep it if it binds at some rows
     joint = solve([sol.x[0], math.log(nominal_slew)], None)
-    tau_j, slew_j = math.exp(joint.x[0]), math.exp(joint.x[1])
-    if np.count_nonzero(np.abs(target - i0) > slew_j * tau_j) >= 10 and joint.cost <= sol.cost:
-        sol, tau, slew, slew_fitted = joint, tau_j, slew_j, True
+    lag_j, slew_j = math.exp(joint.x[0]), math.exp(joint.x[1])
+    if np.count_nonzero(np.abs(target - i0) > slew_j * lag_j) >= 10 and joint.cost <= sol.cost:
+        sol, lag, slew, slew_fitted = joint, lag_j, slew_j, True
     fixed = None if slew_fitted else nominal_slew
     step = 1e-6
     jac = np.column_stack(
@@ -111,8 +111,8 @@ def fit_lag_through(
     )
     cov = clustered_cov(cast(NDArray[np.float64], np.linalg.pinv(jac.T @ jac)), jac, residual(sol.x, fixed), groups)
     return {
-        "tau": tau,
-        "tau_std": tau * math.sqrt(max(float(cov[0, 0]), 0.0)),
+        "lag": lag,
+        "lag_std": lag * math.sqrt(max(float(cov[0, 0]), 0.0)),
         "slew": slew,
         "slew_fitted": slew_fitted,
         "residual_rms_A": float(np.sqrt(np.mean(sol.fun**2))),

@@ -3,11 +3,11 @@
 Each coil's actual current ``i`` follows its target ``u`` (the commanded
 currents mixed by the coupling matrix and saturated at the current limit) as
 
-    di/dt = clip((u - i) / tau, -S, S),
+    di/dt = clip((u - i) / lag, -S, S),
 
-a first-order lag of time constant ``tau`` whose rate is capped at the slew
-limit ``S``.  With ``u`` held over a control period the solution is exact and
-closed form (a ramp at ``S`` until the error falls to ``S tau``, then the
+a first-order lag of time constant ``lag`` (s) whose rate is capped at the slew
+limit ``S`` (``slew``, A/s).  With ``u`` held over a control period the solution is exact and
+closed form (a ramp at ``S`` until the error falls to ``S lag``, then the
 exponential), so the plant integrates the current lag exactly instead of
 shrinking its step for it.  :func:`current_at` is compiled with numba so the
 plant kernel can call it; it is also a plain Python function for tests.
@@ -22,60 +22,64 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from eddy_gym.renamed import renamed_fields, renamed_keywords
+
 __all__ = ["ActuatorParams", "current_at", "currents_at", "coil_targets", "cross_coupling"]
 
 
+@renamed_fields(slew_rate="slew")
 @dataclass(frozen=True)
 class ActuatorParams:
     """Nominal actuator settings.
 
-    :param lag: first-order time constant tau (s); 0.1 s is assumed: the paper gives no value,
+    :param lag: first-order time constant (s); 0.1 s is assumed: the paper gives no value,
         only that "inductors cannot change current instantly" and that the coils take time
         "to reach steady-state current"
-    :param slew_rate: largest |dI/dt| (A/s); ``inf`` disables the limit
+    :param slew: largest |dI/dt| (A/s); ``inf`` disables the limit
     :param coupling: n x n matrix, actual target = coupling @ commanded; None uses the
         coil system's ``coupling`` (identity for the bundled systems)
     """
 
     lag: float = 0.1
-    slew_rate: float = 1000.0
+    slew: float = 1000.0
     coupling: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.lag) and self.lag > 0):
             raise ValueError(f"lag must be finite and > 0 (s), got {self.lag!r}")
-        if not self.slew_rate > 0:
-            raise ValueError(f"slew_rate must be > 0 (A/s), got {self.slew_rate!r}")
+        if not self.slew > 0:
+            raise ValueError(f"slew must be > 0 (A/s), got {self.slew!r}")
 
 
 @njit(cache=True)
-def current_at(i0: float, target: float, tau: float, slew: float, t: float) -> float:
+def current_at(i0: float, target: float, lag: float, slew: float, t: float) -> float:
     """Actual current (A) a time ``t`` (s) after the target changed, from ``i0`` (A).
 
-    Exact solution of ``di/dt = clip((target - i)/tau, -slew, slew)`` for constant target.
+    Exact solution of ``di/dt = clip((target - i)/lag, -slew, slew)`` for constant target.
     """
     e0 = target - i0
-    band = slew * tau
+    band = slew * lag
     if abs(e0) <= band:
-        return target - e0 * math.exp(-t / tau)
+        return target - e0 * math.exp(-t / lag)
     sign = 1.0 if e0 > 0 else -1.0
     t_ramp = (abs(e0) - band) / slew
     if t <= t_ramp:
         return i0 + sign * slew * t
-    return target - sign * band * math.exp(-(t - t_ramp) / tau)
+    return target - sign * band * math.exp(-(t - t_ramp) / lag)
 
 
-def currents_at(i0: ArrayLike, target: ArrayLike, tau: ArrayLike, slew: ArrayLike, t: ArrayLike) -> NDArray[np.float64]:
+@renamed_keywords(tau="lag")
+def currents_at(i0: ArrayLike, target: ArrayLike, lag: ArrayLike, slew: ArrayLike, t: ArrayLike) -> NDArray[np.float64]:
     """Vectorised :func:`current_at` over broadcast arrays (A): the same closed form, in numpy."""
-    i0, target, tau, slew, t = (np.asarray(x, dtype=float) for x in (i0, target, tau, slew, t))
+    i0, target, lag, slew, t = (np.asarray(x, dtype=float) for x in (i0, target, lag, slew, t))
     e0 = target - i0
-    band = slew * tau
+    band = slew * lag
     sign = np.sign(e0)
     with np.errstate(invalid="ignore"):  # inf - inf where there is no slew limit: that branch is unused
         t_ramp = (np.abs(e0) - band) / slew
-    linear = target - e0 * np.exp(-t / tau)
+    linear = target - e0 * np.exp(-t / lag)
     ramped = np.where(
-        t <= t_ramp, i0 + sign * slew * t, target - sign * band * np.exp(-np.maximum(t - t_ramp, 0.0) / tau)
+        t <= t_ramp, i0 + sign * slew * t, target - sign * band * np.exp(-np.maximum(t - t_ramp, 0.0) / lag)
     )
     return np.where(np.abs(e0) <= band, linear, ramped)
 

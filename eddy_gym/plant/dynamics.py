@@ -89,8 +89,8 @@ def advance(e, plant, episode, const, work):  # pragma: no cover - compiled
     for k in range(c.n_sub):
         t0 = k * h
         for j in range(n_coil):
-            c_half[j] = current_at(i0[j], pl.target[j], ep.tau, ep.slew, t0 + 0.5 * h)
-            c_end[j] = current_at(i0[j], pl.target[j], ep.tau, ep.slew, t0 + h)
+            c_half[j] = current_at(i0[j], pl.target[j], ep.lag, ep.slew, t0 + 0.5 * h)
+            c_end[j] = current_at(i0[j], pl.target[j], ep.lag, ep.slew, t0 + h)
         _accel(p, v, c_start, sp, sm, src_coil, par, fbuf, k1)
         for d in range(3):
             ptmp[d] = p[d] + 0.5 * h * v[d]

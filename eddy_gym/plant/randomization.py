@@ -34,6 +34,7 @@ from scipy.special import ndtri
 from eddy_gym.calibration import CoilSystem
 from eddy_gym.plant.actuators import ActuatorParams, cross_coupling
 from eddy_gym.plant.sample import SphereSample, inertial_mass
+from eddy_gym.renamed import renamed_fields
 from eddy_gym.sensing.cameras import MAX_LATENCY_FRAMES, CameraNoise
 
 __all__ = [
@@ -175,6 +176,7 @@ def domain_randomization(level: bool | str | DomainRandomization | None) -> Doma
     )
 
 
+@renamed_fields(slew_rate="slew")
 @dataclass
 class EpisodeDraws:
     """The true parameters of M episodes (leading dimension M, SI)."""
@@ -188,7 +190,7 @@ class EpisodeDraws:
     drag_scale: NDArray[np.float64]
     force_scale: NDArray[np.float64]
     lag: NDArray[np.float64]
-    slew_rate: NDArray[np.float64]
+    slew: NDArray[np.float64]
     coupling: NDArray[np.float64]
     source_positions: NDArray[np.float64]
     source_moments: NDArray[np.float64]
@@ -327,7 +329,7 @@ def sample_episodes(
         drag_scale=drag,
         force_scale=force,
         lag=lag,
-        slew_rate=actuator.slew_rate * ones,
+        slew=actuator.slew * ones,
         coupling=coupling,
         source_positions=src_pos,
         source_moments=src_mom,

@@ -21,6 +21,8 @@ from eddy_gym.physics import sphere_alpha
 
 __all__ = [
     "SphereSample",
+    "DEFAULT_RADIUS",
+    "ALUMINIUM_CONDUCTIVITY",
     "WATER_DENSITY",
     "WATER_VISCOSITY",
     "drag_force",
@@ -29,6 +31,10 @@ __all__ = [
     "stokes_drag_coefficient",
 ]
 
+DEFAULT_RADIUS = 0.010
+"""The default sample's radius (m), assumed: the paper does not state its samples' radius."""
+ALUMINIUM_CONDUCTIVITY = 3.5e7
+"""Electrical conductivity of aluminium (S/m)."""
 WATER_DENSITY = 998.2
 """Water at 20 C (kg/m^3)."""
 WATER_VISCOSITY = 1.0016e-3
@@ -49,8 +55,8 @@ class SphereSample:
     :param viscosity: dynamic viscosity mu (Pa s)
     """
 
-    radius: float = 0.010
-    conductivity: float = 3.5e7
+    radius: float = DEFAULT_RADIUS
+    conductivity: float = ALUMINIUM_CONDUCTIVITY
     weight: float = 56e-6
     fluid_density: float = WATER_DENSITY
     viscosity: float = WATER_VISCOSITY
