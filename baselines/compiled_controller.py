@@ -28,6 +28,7 @@ from baselines.scaling import SOLVER_UNITS_PER_NEWTON
 from baselines.sqp_kernel import allocate_multistart, force_quadratics
 from eddy_gym.kernels.fastfield import actuation_at
 from eddy_gym.observation import CORE_FIELDS, POSITION_SCALE, TIME_SCALE, VELOCITY_SCALE
+from eddy_gym.renamed import renamed_keywords
 
 __all__ = [
     "row_dtype",
@@ -48,6 +49,7 @@ _MEAS_POS, _REF_POS, _REF_VEL = _NAMES.index("meas_pos"), _NAMES.index("ref_pos"
 _CURRENTS, _MEAS_FRESH, _TIME = _NAMES.index("currents"), _NAMES.index("meas_fresh"), _NAMES.index("time")
 
 
+@renamed_keywords(latency="latency_frames")
 def row_dtype(n_coils: int, latency_frames: int, n_states: int = 6) -> np.dtype:
     """One row's controller state: the EKF's delayed estimate and covariance, its present estimate
     (``n_states``: 6 for the paper's filter, 7 with the force scale) and command queue, the PID

@@ -27,14 +27,16 @@ from scipy.signal import cont2discrete, place_poles
 
 from baselines.nominal import NominalModel
 
-__all__ = ["PID", "design_gains", "POLE_PATTERN"]
+__all__ = ["PID", "design_gains", "POLE_PATTERN", "BANDWIDTH_HZ"]
 
+BANDWIDTH_HZ = 0.4
+"""The PID's default closed-loop bandwidth (Hz), fixed (see the module docstring)."""
 POLE_PATTERN = (0.22, 0.33, 0.45)
 """Closed-loop poles as multiples of -2 pi f_b (distinct, as place_poles needs)."""
 
 
 def design_gains(
-    mass: float, drag: float, dt: float, bandwidth_hz: float = 0.4
+    mass: float, drag: float, dt: float, bandwidth_hz: float = BANDWIDTH_HZ
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Gains K = [K_i, K_p, K_d] (N/(m s), N/m, N s/m) and the discrete (Ad, Bd, requested poles)."""
     if not bandwidth_hz > 0:
@@ -64,7 +66,7 @@ class PID:
         self,
         model: NominalModel,
         dt: float,
-        bandwidth_hz: float = 0.4,
+        bandwidth_hz: float = BANDWIDTH_HZ,
         integral_limit: float = 150e-6,
         force_limit: float = 1e-3,
         error_limit: float = 10e-3,

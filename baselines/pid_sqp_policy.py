@@ -23,6 +23,7 @@ from baselines.ekf import DEFAULT_MAX_REJECTIONS as PAPER_MAX_REJECTIONS
 from baselines.ekf import GATE_CHI2, check_max_rejections
 from baselines.islands import stable_islands
 from baselines.nominal import NominalModel
+from baselines.pid import BANDWIDTH_HZ
 from baselines.pid_sqp_controller import PidSqpController
 from baselines.planner import CurrentPlan, plan_open_loop, plannable_trajectory
 from baselines.scale_ekf import DEFAULT_MAX_REJECTIONS as SCALE_MAX_REJECTIONS
@@ -103,7 +104,7 @@ class PidSqpPolicy(BatchedPolicy):
         system: str | CoilSystem = "5coil",
         strategy: str = "min-delta",
         trajectory: str | Trajectory | None = "cube",
-        bandwidth_hz: float = 0.4,
+        bandwidth_hz: float = BANDWIDTH_HZ,
         force_convention: str = "correct",
         gate: bool = True,
         gate_chi2: float = GATE_CHI2,

@@ -32,6 +32,7 @@ from benchmarks.common import machine
 from eddy_cli.policies import start_currents
 from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.evaluation.telemetry import read_telemetry
+from eddy_gym.plant.sample import DEFAULT_RADIUS
 from eddy_gym.policy import EnvSpec
 from eddy_gym.sensing.cameras import rig_cameras
 from eddy_gym.tasks.metrics import rmse_mm
@@ -65,7 +66,9 @@ def bench_camera_path(n: int = 300) -> None:
     for k in range(n):
         p = path.sample(np.array([10.0 + 0.3 * k]))[0][0]
         t0 = time.perf_counter()
-        frames = [cv2.imencode(".jpg", r.render(p, 0.01), [cv2.IMWRITE_JPEG_QUALITY, 90])[1] for r in renderers]
+        frames = [
+            cv2.imencode(".jpg", r.render(p, DEFAULT_RADIUS), [cv2.IMWRITE_JPEG_QUALITY, 90])[1] for r in renderers
+        ]
         render.append(time.perf_counter() - t0)
         images = [cv2.imdecode(f, cv2.IMREAD_COLOR) for f in frames]  # what cv2.VideoCapture hands over
         t0 = time.perf_counter()
@@ -160,7 +163,7 @@ def main() -> None:
             st = r["result"].stats
             f2c, loop = st["frame_to_command_s"], st["loop_s"]
             print(
-                f"hold {args.hold:g} s at 30 Hz ({r['result'].reason}): frame to command median {f2c['median'] * 1e3:.1f} ms, "
+                f"hold {args.hold:g} s at {CONTROL_HZ:g} Hz ({r['result'].reason}): frame to command median {f2c['median'] * 1e3:.1f} ms, "
                 f"p99 {f2c['p99'] * 1e3:.1f} ms; update compute median {loop['median'] * 1e3:.2f} ms, p99 {loop['p99'] * 1e3:.2f} ms; "
                 f"late p99 {st['late_s']['p99'] * 1e3:.2f} ms; missed updates {st['missed_updates']}; "
                 f"measurement age at the command median {np.median(r['latency_s']) * 1e3:.1f} ms"

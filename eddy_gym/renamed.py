@@ -58,8 +58,11 @@ class RenamedAttribute:
         RENAMED.setdefault(self.owner, {})[name] = self.new
 
     def __get__(self, obj: Any, objtype: type | None = None) -> Any:
-        if obj is None:
-            return self
+        if obj is None:  # on the class: the new name's class attribute (a dataclass default), if any
+            if objtype is None or not hasattr(objtype, self.new):
+                return self
+            _warn(self.owner, self.old, self.new, 2)
+            return getattr(objtype, self.new)
         _warn(self.owner, self.old, self.new, 2)
         return getattr(obj, self.new)
 
@@ -70,7 +73,8 @@ class RenamedAttribute:
 
 def renamed_fields(**renames: str) -> Callable[[type[T]], type[T]]:
     """Class decorator: accept each old keyword in the constructor and read each old attribute,
-    warning.  ``renames`` maps old name -> new name."""
+    warning; an object pickled under the old names unpickles under the new ones.  ``renames``
+    maps old name -> new name.  (``dataclasses.replace`` takes the new names only.)"""
 
     def decorate(cls: type[T]) -> type[T]:
         owner = f"{cls.__module__}.{cls.__qualname__}"
@@ -83,6 +87,12 @@ def renamed_fields(**renames: str) -> Callable[[type[T]], type[T]]:
             init(self, *args, **kwargs)
 
         setattr(cls, "__init__", __init__)  # noqa: B010 (mypy refuses assigning a method)
+        if "__setstate__" not in cls.__dict__ and not hasattr(cls, "__slots__"):
+
+            def __setstate__(self: Any, state: dict[str, Any]) -> None:
+                self.__dict__.update({renames.get(k, k): v for k, v in state.items()})
+
+            setattr(cls, "__setstate__", __setstate__)  # noqa: B010
         for old, new in renames.items():
             attribute = RenamedAttribute(new)
             attribute.__set_name__(cls, old)

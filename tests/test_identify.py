@@ -172,35 +172,35 @@ def test_a_still_reference_falls_back_to_least_squares() -> None:
 
 def test_fit_lag_recovers_a_slew_limited_lag() -> None:
     rng = np.random.default_rng(3)
-    n, tau, slew = 600, 0.12, 400.0
+    n, lag, slew = 600, 0.12, 400.0
     t = np.arange(n) * DT
     cmd = np.repeat(rng.uniform(-100, 100, (n // 15, 3)), 15, axis=0)
     cur = np.zeros((n, 3))
     for k in range(1, n):
-        cur[k] = [current_at(cur[k - 1, j], cmd[k, j], tau, slew, DT) for j in range(3)]
-    lag = fit_lag(t, cmd, cur, 100.0)
-    assert lag["lag"] == pytest.approx(tau, rel=1e-4)
-    assert lag["slew_fitted"] and lag["slew"] == pytest.approx(slew, rel=1e-3)
-    assert 0 < lag["lag_std"] < 1e-3
-    assert lag["coupling"] is None  # uncoupled drivers: the plain model is kept
+        cur[k] = [current_at(cur[k - 1, j], cmd[k, j], lag, slew, DT) for j in range(3)]
+    drivers = fit_lag(t, cmd, cur, 100.0)
+    assert drivers["lag"] == pytest.approx(lag, rel=1e-4)
+    assert drivers["slew_fitted"] and drivers["slew"] == pytest.approx(slew, rel=1e-3)
+    assert 0 < drivers["lag_std"] < 1e-3
+    assert drivers["coupling"] is None  # uncoupled drivers: the plain model is kept
 
 
 def test_fit_lag_recovers_the_drivers_coupling() -> None:
     """Each coil follows clip(C i_cmd) through the lag (as the rig plant's drivers do)."""
     rng = np.random.default_rng(4)
-    n, tau = 900, 0.15
+    n, lag = 900, 0.15
     coupling = np.eye(4) + rng.uniform(-0.08, 0.08, (4, 4)) * (1 - np.eye(4))
     t = np.arange(n) * DT
     cmd = np.repeat(rng.uniform(-70, 70, (n // 12, 4)), 12, axis=0)
     target = np.clip(cmd @ coupling.T, -100, 100)
     cur = np.zeros((n, 4))
     for k in range(1, n):
-        cur[k] = [current_at(cur[k - 1, j], target[k, j], tau, 1e6, DT) for j in range(4)]
+        cur[k] = [current_at(cur[k - 1, j], target[k, j], lag, 1e6, DT) for j in range(4)]
     cur += rng.normal(0.0, 0.05, cur.shape)  # current sensor noise (A)
-    lag = fit_lag(t, cmd, cur, 100.0)
-    assert lag["coupling"] is not None
-    np.testing.assert_allclose(lag["coupling"], coupling, atol=5e-3)
-    assert lag["lag"] == pytest.approx(tau, rel=0.01)
+    drivers = fit_lag(t, cmd, cur, 100.0)
+    assert drivers["coupling"] is not None
+    np.testing.assert_allclose(drivers["coupling"], coupling, atol=5e-3)
+    assert drivers["lag"] == pytest.approx(lag, rel=0.01)
 
 
 def test_identify_fits_the_lag_and_coupling_on_the_rig_plant() -> None:

@@ -38,13 +38,30 @@ def _build(owner: str, **kwargs):
 
 @pytest.mark.parametrize("owner", ["ActuatorParams", "SafetyLimits", "NominalModel"])
 def test_the_old_slew_keyword_and_attribute_warn_and_mean_the_new(owner: str) -> None:
-    with pytest.warns(DeprecationWarning, match="'slew_rate' is deprecated.*use 'slew'"):
+    with pytest.warns(DeprecationWarning, match="'slew_rate' is deprecated.*use 'slew'") as caught:
         old = _build(owner, slew_rate=640.0)
+    assert caught[0].filename == __file__  # the warning points at the caller's line
     assert old.slew == _build(owner, slew=640.0).slew == 640.0
     with pytest.warns(DeprecationWarning, match="slew_rate"):
         assert old.slew_rate == 640.0
     with pytest.raises(TypeError, match="give 'slew' only, not also its old name 'slew_rate'"):
         _build(owner, slew=1.0, slew_rate=2.0)
+
+
+def test_the_old_class_attribute_reads_the_default_and_old_pickles_load() -> None:
+    import pickle
+
+    from eddy_gym.plant.actuators import ActuatorParams
+    from hardware_bridge.safety import SafetyLimits
+
+    with pytest.warns(DeprecationWarning, match="slew_rate"):
+        assert SafetyLimits.slew_rate == SafetyLimits.slew == 3000.0
+    params = ActuatorParams(lag=0.2, slew=5.0)
+    old_state = {"lag": 0.2, "slew_rate": 5.0, "coupling": None}  # an object pickled before the rename
+    restored = ActuatorParams.__new__(ActuatorParams)
+    restored.__setstate__(old_state)  # what pickle does with the old state
+    assert restored.slew == 5.0 and restored == params
+    assert pickle.loads(pickle.dumps(params)) == params
 
 
 def test_a_frozen_settings_object_stays_frozen_under_its_old_name() -> None:
@@ -118,9 +135,11 @@ def test_every_rename_is_listed() -> None:
         ("scaling", "FORCE_SCALE", "SOLVER_UNITS_PER_NEWTON"),
         ("scaling", "STIFFNESS_SCALE", "SOLVER_UNITS_PER_N_PER_M"),
     }
-    docs = (ROOT / "docs" / "deprecations.md").read_text()
+    rows = [line for line in (ROOT / "docs" / "deprecations.md").read_text().splitlines() if line.startswith("| `")]
     for owner, old, new in listed:
-        assert f"`{old}`" in docs and f"`{new}`" in docs, (owner, old, new)
+        assert any(row.startswith(f"| `{old}`") and f"| `{new}` |" in row and owner in row for row in rows), (
+            f"docs/deprecations.md has no row for {owner}.{old} -> {new}"
+        )
 
 
 def test_the_plant_records_name_lag_slew_and_latency_once() -> None:
@@ -159,7 +178,33 @@ SOURCES = {
     3.5e7: {"eddy_gym/plant/sample.py"},
     14.5e3: {"eddy_gym/calibration/system.py"},
 }
-RATE_NAMES = {"fps", "control_hz", "frame_rate", "sample_radius", "radius", "conductivity", "frequency"}
+RATE_NAMES = {
+    "fps",
+    "render_fps",
+    "frame_rate",
+    "sample_radius",
+    "radius",
+    "conductivity",
+    "frequency",
+    "current_limit",
+}
+"""Names whose numeric value (a default, a keyword argument, a dict entry) must come from an owner."""
+
+
+def _is_number(node: ast.AST | None) -> bool:
+    return isinstance(node, ast.Constant) and type(node.value) in (int, float)
+
+
+SHARED_VALUES = (30.0, 0.010, 3.5e7, 100.0, 14.5e3)
+"""30 Hz, 10 mm, 3.5e7 S/m, 100 A, 14.5 kHz: the shared values, each owned by one module."""
+
+
+def _watched(name: str) -> bool:
+    return name in RATE_NAMES or name.endswith("_hz")
+
+
+def _is_shared(node: ast.AST | None) -> bool:
+    return _is_number(node) and any(math.isclose(node.value, v) for v in SHARED_VALUES)  # type: ignore[union-attr]
 
 
 def _code_constants(tree: ast.AST) -> list[ast.Constant]:
@@ -191,24 +236,42 @@ def _strays(rel: str, text: str) -> list[str]:
             if isinstance(node.value, float) and math.isclose(node.value, value) and rel not in owners:
                 stray.append(f"{rel}:{node.lineno}: {node.value!r}")
     for node in ast.walk(tree):
+        pairs: list[tuple[str, ast.AST | None]]
         if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
             pairs = [(node.target.id, node.value)]
         elif isinstance(node, ast.arguments):
             pos = node.posonlyargs + node.args
             pairs = list(zip([a.arg for a in pos[len(pos) - len(node.defaults) :]], node.defaults))
             pairs += [(a.arg, d) for a, d in zip(node.kwonlyargs, node.kw_defaults)]
+        elif isinstance(node, ast.Call):
+            pairs = [(k.arg, k.value) for k in node.keywords if k.arg]
+        elif isinstance(node, ast.Dict):
+            pairs = [
+                (k.value, v)
+                for k, v in zip(node.keys, node.values)
+                if isinstance(k, ast.Constant) and isinstance(k.value, str)
+            ]
+        elif (
+            isinstance(node, ast.BinOp)
+            and isinstance(node.op, ast.Div)
+            and _is_number(node.left)
+            and _is_number(node.right)
+        ):
+            if node.right.value == 30:  # type: ignore[attr-defined]  # a 30 Hz period spelled 1 / 30
+                stray.append(f"{rel}:{node.lineno}: {ast.unparse(node)}")
+            continue
         else:
             continue
-        for name, default in pairs:
-            if name in RATE_NAMES and isinstance(default, ast.Constant) and isinstance(default.value, float):
-                if rel not in ALLOWED_DEFAULTS:
-                    stray.append(f"{rel}:{default.lineno}: {name} = {default.value!r}")
+        for name, value in pairs:
+            if _watched(name) and _is_shared(value) and rel not in ALLOWED_DEFAULTS:
+                stray.append(f"{rel}:{value.lineno}: {name} = {value.value!r}")  # type: ignore[union-attr]
     return stray
 
 
 def test_the_paper_literals_are_spelled_once() -> None:
-    """3.5e7 S/m and 14.5 kHz appear in code only at their sources; no default of a rate, radius,
-    conductivity or frequency is a bare number outside them."""
+    """3.5e7 S/m and 14.5 kHz appear in code only at their sources; no rate, radius, conductivity,
+    frequency or current limit (a default, a keyword argument, a dict entry) is a shared value
+    spelled as a bare number outside them, and no period is spelled 1 / 30."""
     stray = [s for path in _python_files() for s in _strays(path.relative_to(ROOT).as_posix(), path.read_text())]
     assert not stray, "literals beside their single source:\n" + "\n".join(stray)
 
@@ -219,3 +282,7 @@ def test_the_scan_sees_a_copy() -> None:
     snippet = 'def f(fps: float = 30.0):\n    """3.5e7 S/m in prose"""\n    return 3.5e7\n'
     assert _strays("x.py", snippet) == ["x.py:3: 35000000.0", "x.py:1: fps = 30.0"]
     assert _strays("eddy_gym/plant/sample.py", "conductivity: float = 3.5e7\n") == []
+    more = "A = {'current_limit': 100.0, 'render_fps': 30}\nB = run(control_hz=30)\nC = 1 / 30\n"
+    assert sorted(_strays("y.py", more)) == sorted(
+        ["y.py:1: current_limit = 100.0", "y.py:1: render_fps = 30", "y.py:2: control_hz = 30", "y.py:3: 1 / 30"]
+    )

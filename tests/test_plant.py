@@ -81,9 +81,9 @@ def test_released_with_zero_current_the_sphere_sinks_and_is_lost_at_the_floor() 
     assert reward < -100  # the loss penalty
 
 
-def lag_reference(i0: float, target: float, tau: float, slew: float, t: float) -> float:
+def lag_reference(i0: float, target: float, lag: float, slew: float, t: float) -> float:
     sol = solve_ivp(
-        lambda _, i: [np.clip((target - i[0]) / tau, -slew, slew)], (0, t), [i0], rtol=1e-10, atol=1e-10, max_step=1e-3
+        lambda _, i: [np.clip((target - i[0]) / lag, -slew, slew)], (0, t), [i0], rtol=1e-10, atol=1e-10, max_step=1e-3
     )
     return float(sol.y[0, -1])
 
@@ -92,11 +92,11 @@ def lag_reference(i0: float, target: float, tau: float, slew: float, t: float) -
     ("i0", "target", "slew"), [(0.0, 50.0, np.inf), (0.0, 100.0, 1000.0), (-100.0, 100.0, 1000.0), (80.0, -30.0, 400.0)]
 )
 def test_current_step_response_matches_lag_and_slew(i0: float, target: float, slew: float) -> None:
-    tau = 0.1
+    lag = 0.1
     for t in (0.01, 0.05, 0.1, 0.2, 0.5):
-        assert current_at(i0, target, tau, slew, t) == pytest.approx(lag_reference(i0, target, tau, slew, t), abs=1e-6)
+        assert current_at(i0, target, lag, slew, t) == pytest.approx(lag_reference(i0, target, lag, slew, t), abs=1e-6)
     if np.isinf(slew):
-        assert current_at(i0, target, tau, slew, tau) == pytest.approx(target * (1 - np.exp(-1)), rel=1e-12)
+        assert current_at(i0, target, lag, slew, lag) == pytest.approx(target * (1 - np.exp(-1)), rel=1e-12)
 
 
 def test_env_currents_follow_the_lag_and_slew_limit() -> None:
@@ -178,8 +178,8 @@ def test_camera_noise_does_not_move_the_sphere(alpha: float) -> None:
 def test_the_vectorised_currents_equal_the_compiled_closed_form() -> None:
     rng = np.random.default_rng(3)
     i0, target = rng.uniform(-100, 100, 400), rng.uniform(-100, 100, 400)
-    tau, t = rng.uniform(0.02, 0.3, 400), rng.uniform(0.0, 0.5, 400)
+    lag, t = rng.uniform(0.02, 0.3, 400), rng.uniform(0.0, 0.5, 400)
     for slew in (np.inf, 300.0, rng.uniform(100.0, 3000.0, 400)):
         s = np.broadcast_to(slew, (400,))
-        expected = [current_at(a, b, c, d, e) for a, b, c, d, e in zip(i0, target, tau, s, t)]
-        np.testing.assert_allclose(currents_at(i0, target, tau, slew, t), expected, rtol=1e-12, atol=1e-12)
+        expected = [current_at(a, b, c, d, e) for a, b, c, d, e in zip(i0, target, lag, s, t)]
+        np.testing.assert_allclose(currents_at(i0, target, lag, slew, t), expected, rtol=1e-12, atol=1e-12)

@@ -56,18 +56,18 @@ def test_detections_equal_the_numpy_simulator_and_triangulation(sim: EddySimulat
     assert checked > 100 and dropped > 0
 
 
-@pytest.mark.parametrize("latency", [0, 1, 3])
-def test_the_delay_line_delivers_the_frame_captured_latency_updates_ago(latency: int) -> None:
+@pytest.mark.parametrize("latency_frames", [0, 1, 3])
+def test_the_delay_line_delivers_the_frame_captured_latency_updates_ago(latency_frames: int) -> None:
     sim = EddySimulation(
-        "5coil", camera_noise=CameraNoise(pixel_std=0.0, dropout=0.0, outlier=0.0, latency_frames=latency)
+        "5coil", camera_noise=CameraNoise(pixel_std=0.0, dropout=0.0, outlier=0.0, latency_frames=latency_frames)
     )
     rng = [np.random.default_rng(1)]
     sim.reset(np.ones(1, bool), rng, options={"currents": [0, 0, 0, 0, 60.0]})
-    history = [sim.pos[0].copy()] * (latency + 1)  # at reset every buffered frame saw the start
+    history = [sim.pos[0].copy()] * (latency_frames + 1)  # at reset every buffered frame saw the start
     for _ in range(30):
         sim.step(np.array([[0.1, -0.1, 0.0, 0.2, 0.6]]), rng)
         history.append(sim.pos[0].copy())
-        np.testing.assert_allclose(sim.sensors["delivered"][0], history[-1 - latency], atol=1e-12)
+        np.testing.assert_allclose(sim.sensors["delivered"][0], history[-1 - latency_frames], atol=1e-12)
 
 
 def test_the_delay_stage_equals_a_queue() -> None:
@@ -188,18 +188,18 @@ def test_bundled_four_coil_runs_the_same_stages() -> None:
     assert res.obs.shape == (2, 22) and np.isfinite(res.obs).all()
 
 
-@pytest.mark.parametrize("latency", [1, 3])
-def test_measurement_latency_is_the_age_since_capture(latency: int) -> None:
-    env = eddy_gym.EddySphereEnv(camera_noise=CameraNoise(dropout=0.3, latency_frames=latency))
+@pytest.mark.parametrize("latency_frames", [1, 3])
+def test_measurement_latency_is_the_age_since_capture(latency_frames: int) -> None:
+    env = eddy_gym.EddySphereEnv(camera_noise=CameraNoise(dropout=0.3, latency_frames=latency_frames))
     env.reset(seed=2)
     dt = 1 / 30
     for _ in range(60):
         _, _, _, _, info = env.step(np.array([0.2, 0, 0, 0, 0.5], np.float32))
         fresh = np.isfinite(info["camera_measurement"]).all()
         if fresh:
-            assert info["measurement_latency"] == pytest.approx(latency * dt)
+            assert info["measurement_latency"] == pytest.approx(latency_frames * dt)
         else:
-            assert info["measurement_latency"] > latency * dt
+            assert info["measurement_latency"] > latency_frames * dt
 
 
 def test_a_start_no_camera_saw_begins_where_the_sample_was_put_not_at_its_true_position() -> None:

@@ -9,6 +9,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.envs.simulation import EddySimulation
 
 if TYPE_CHECKING:
@@ -118,7 +119,7 @@ class EddySphereEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       the return scale and kept default PPO from learning); ``reward`` also takes a dict.
     """
 
-    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 30}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": int(CONTROL_HZ)}
 
     def __init__(self, system: str = "5coil", render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:

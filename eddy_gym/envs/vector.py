@@ -11,6 +11,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
+from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.envs.simulation import EddySimulation
 
 if TYPE_CHECKING:
@@ -39,7 +40,7 @@ class EddySphereVectorEnv(VectorEnv):
     :param kwargs: the single env's arguments
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 30, "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": int(CONTROL_HZ), "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(
         self,

@@ -292,7 +292,7 @@ def sample_episodes(
         src_mom = np.broadcast_to(system.source_moments, (m, s, 3)).copy()
         pixel = camera.pixel_std * ones
         dropout, outlier = camera.dropout * ones, camera.outlier * ones
-        latency = np.full(m, int(camera.latency_frames), dtype=np.int64)
+        latency_frames = np.full(m, int(camera.latency_frames), dtype=np.int64)
     else:
         radius = uniform_between(u[:, col["radius"]][:, 0], domain.radius)
         weight = uniform_between(u[:, col["weight"]][:, 0], domain.weight)
@@ -316,7 +316,7 @@ def sample_episodes(
         dropout = uniform_between(cam[:, 1], domain.dropout)
         outlier = uniform_between(cam[:, 2], domain.outlier)
         lo, hi = domain.latency_frames
-        latency = np.minimum(lo + np.floor(cam[:, 3] * (hi - lo + 1)), hi).astype(np.int64)
+        latency_frames = np.minimum(lo + np.floor(cam[:, 3] * (hi - lo + 1)), hi).astype(np.int64)
     nominal_weight = weight * (1.0 + trial.weight_spread * (2.0 * u[:, col["spread"]][:, 0] - 1.0))
     direction = standard_normals(u[:, col["direction"]])
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
@@ -337,6 +337,6 @@ def sample_episodes(
         dropout=dropout,
         outlier=outlier,
         outlier_std=camera.outlier_std * ones,
-        latency_frames=latency,
+        latency_frames=latency_frames,
         start_offset=offset,
     )
