@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +14,7 @@ import pytest
 import eddy_gym
 from eddy_gym.physics import sphere_alpha
 
+ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).parent / "data"
 CALIBRATIONS = DATA / "calibrations"
 REAL_CALIBRATIONS = {
@@ -38,3 +43,38 @@ def five_coil() -> eddy_gym.CoilSystem:
 @pytest.fixture()
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+def _kernel_cache_is_empty() -> bool:
+    from eddy_gym.envs import stages
+
+    root = os.environ.get("NUMBA_CACHE_DIR")
+    cache = Path(root) if root else Path(stages.__file__).resolve().parent / "__pycache__"
+    return not any(cache.rglob("stages.step-*.nbi"))
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """On an empty kernel cache with parallel workers, compile each kernel once, in two processes
+    side by side (:mod:`tests.kernel_warmup`), before the workers start (each would compile them
+    all).  ``EDDY_GYM_TEST_WARMUP=0`` skips it; a failed warm-up only costs the time it took."""
+    config = session.config
+    workers = getattr(config.option, "numprocesses", None)
+    if hasattr(config, "workerinput") or not workers or os.environ.get("EDDY_GYM_TEST_WARMUP") == "0":
+        return
+    if not _kernel_cache_is_empty():
+        return
+    from tests.kernel_warmup import GROUPS
+
+    t0 = time.monotonic()
+    procs = [
+        subprocess.Popen([sys.executable, "-m", "tests.kernel_warmup", g], cwd=ROOT, stdout=subprocess.DEVNULL)
+        for g in GROUPS
+    ]
+    codes = []
+    for proc in procs:
+        try:
+            codes.append(proc.wait(timeout=900))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            codes.append("timeout")
+    print(f"\nkernel warm-up: {time.monotonic() - t0:.0f} s, exit codes {codes}", file=sys.stderr)

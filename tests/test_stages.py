@@ -229,3 +229,15 @@ def test_a_loss_charges_the_error_cap_for_at_most_the_loss_horizon(horizon: floa
         RewardWeights(loss_horizon=-1.0)
     with pytest.raises(ValueError, match=r"unknown reward weights \['bonus'\]"):
         EddySimulation("5coil", reward={"bonus": 1.0})
+
+
+def test_the_usual_latencies_share_one_record_layout() -> None:
+    """Nominal (1 frame), randomized (up to 2 or 3) and rig (2-3) trials keep delay lines of one
+    length, so the compiled stages compile once for all of them; a longer latency still fits."""
+    layouts = {
+        EddySimulation("5coil", randomize=r, plant=p).sensors.dtype
+        for r, p in ((False, "nominal"), (True, "nominal"), ("wide", "nominal"), (False, "rig"))
+    }
+    assert len(layouts) == 1
+    long = EddySimulation("5coil", camera_noise=CameraNoise(latency_frames=6))
+    assert long.sensors["meas_buf"].shape[1] == 7

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.envs import stages
 from eddy_gym.envs.registration import CONTROL_HZ
-from eddy_gym.envs.state import SimState
+from eddy_gym.envs.state import MIN_DELAY_SLOTS, SimState
 from eddy_gym.observation import CORE_FIELDS, ObservationLayout
 from eddy_gym.physics import convention_factor, sphere_alpha
 from eddy_gym.plant.actuators import ActuatorParams
@@ -300,7 +300,8 @@ class EddySimulation:
         self.n_rand = stages.n_uniforms(len(self.cameras), rig=self.rig is not None)
         self.n_reset = reset_draws(nc, ns)
         self.n_rig_reset = 0 if self.rig is None else n_reset_uniforms(len(self.cameras))
-        self.state = SimState.allocate(n, nc, ns, int(lmax) + 1, window, len(self.cameras), len(CORE_FIELDS))
+        n_buffer = max(int(lmax) + 1, MIN_DELAY_SLOTS)
+        self.state = SimState.allocate(n, nc, ns, n_buffer, window, len(self.cameras), len(CORE_FIELDS))
         self.plant, self.episode = self.state.plant, self.state.episode
         self.sensors, self.book, self.const = self.state.sensors, self.state.book, self.state.const
         self._drift_decay = math.exp(-self.dt / self.trial.drift_time)

@@ -22,7 +22,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["SimState", "plant_dtype", "episode_dtype", "sensor_dtype", "book_dtype", "const_dtype"]
+__all__ = ["SimState", "MIN_DELAY_SLOTS", "plant_dtype", "episode_dtype", "sensor_dtype", "book_dtype", "const_dtype"]
+
+MIN_DELAY_SLOTS = 4
+"""Fewest slots of a trial's camera delay line.  The compiled stages specialise on the record
+layout, so the usual latencies (0-3 frames: nominal, randomized, rig) share one layout and one
+compile; a slot beyond a trial's latency is never read, so the padding changes no number."""
 
 
 def plant_dtype(n_coils: int) -> np.dtype:
