@@ -70,11 +70,15 @@ def pytest_sessionstart(session: pytest.Session) -> None:
         subprocess.Popen([sys.executable, "-m", "tests.kernel_warmup", g], cwd=ROOT, stdout=subprocess.DEVNULL)
         for g in GROUPS
     ]
-    codes = []
-    for proc in procs:
-        try:
-            codes.append(proc.wait(timeout=900))
-        except subprocess.TimeoutExpired:
+    finished: dict[str, str] = {}
+    while len(finished) < len(procs) and time.monotonic() - t0 < 900:
+        for group, proc in zip(GROUPS, procs):
+            if group not in finished and proc.poll() is not None:
+                finished[group] = f"{group} {time.monotonic() - t0:.0f} s (exit {proc.returncode})"
+        time.sleep(0.5)
+    for group, proc in zip(GROUPS, procs):
+        if group not in finished:
             proc.kill()
-            codes.append("timeout")
-    print(f"\nkernel warm-up: {time.monotonic() - t0:.0f} s, exit codes {codes}", file=sys.stderr)
+            finished[group] = f"{group} stopped at 900 s"
+    done = [finished[g] for g in GROUPS]
+    print(f"\nkernel warm-up, each group in its own process: {', '.join(done)}", file=sys.stderr)
