@@ -54,14 +54,17 @@ def _kernel_cache_is_empty() -> bool:
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
-    """On an empty kernel cache with parallel workers, compile each kernel once, in two processes
+    """For the whole suite on an empty kernel cache with parallel workers, compile each kernel once, in two processes
     side by side (:mod:`tests.kernel_warmup`), before the workers start (each would compile them
     all).  ``EDDY_GYM_TEST_WARMUP=0`` skips it; a failed warm-up only costs the time it took."""
     config = session.config
     workers = getattr(config.option, "numprocesses", None)
     if hasattr(config, "workerinput") or not workers or os.environ.get("EDDY_GYM_TEST_WARMUP") == "0":
         return
-    if not _kernel_cache_is_empty():
+    whole_suite = config.args_source == pytest.Config.ArgsSource.TESTPATHS or [
+        Path(a).resolve() for a in config.args
+    ] == [ROOT / "tests"]
+    if not whole_suite or not _kernel_cache_is_empty():  # a few files compile only what they use
         return
     from tests.kernel_warmup import GROUPS
 
