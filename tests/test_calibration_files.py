@@ -373,6 +373,43 @@ def test_source_inside_the_workspace_is_refused(tmp_path: Path) -> None:
         assert not np.all(np.isfinite(system.field([0.0, 0.01, 0.0], np.ones(system.n_coils))))
 
 
+def test_sources_on_or_beside_the_workspace_boundary_load_unchanged(tmp_path: Path) -> None:
+    """Fitted sources of real calibrations sit at the corners and edges of their workspace, some a
+    fraction of a micrometre on either side of a face (a vendor file with a 1 cm workspace had one
+    0.3 um outside in x and inside in y and z): each loads, at exactly the position in the file.
+    Only a source strictly inside on every axis is refused."""
+    lo, hi = -0.005, 0.005
+    cases = {
+        "corner": [hi, hi, lo],
+        "on a face": [0.0, hi, 0.001],
+        "0.3 um outside in x only": [hi + 0.3e-6, hi - 0.2e-6, hi - 0.4e-6],
+        "0.3 um inside a face, outside another": [lo - 1e-9, 0.0, hi - 0.3e-6],
+    }
+    for name, position in cases.items():
+        doc = navion()
+        doc["Workspace_Dimensions"] = [[lo, hi]] * 3
+        for coil in doc["Coil_List"]:
+            for src in doc[coil]["Source_List"]:
+                doc[coil][src]["Source_Position"] = [0.2, 0.2, 0.2]  # every other source far outside
+        doc["Coil_1"]["Src_2"]["Source_Position"] = position
+        system = load_calibration(write(tmp_path, doc))
+        src = system.coils[1].sources[2]
+        assert src.position.tolist() == position, name  # unchanged, to the last bit
+    doc["Coil_1"]["Src_2"]["Source_Position"] = [hi - 0.3e-6, hi - 0.2e-6, hi - 0.4e-6]  # inside on every axis
+    with pytest.raises(ValueError, match=r"Coil_1\.Src_2\.Source_Position: .* inside the workspace .* on every axis"):
+        load_calibration(write(tmp_path, doc))
+
+
+def test_the_bundled_real_calibrations_keep_their_sources_where_the_files_put_them() -> None:
+    """The three vendor files load, and each source is where its file says (none moved or dropped)."""
+    for name, path in REAL_CALIBRATIONS.items():
+        doc = yaml.safe_load(path.read_text())
+        system = load_calibration(path)
+        for coil, loaded in zip(doc["Coil_List"], system.coils):
+            written = [doc[coil][s]["Source_Position"] for s in doc[coil]["Source_List"]]
+            assert [s.position.tolist() for s in loaded.sources] == [[float(v) for v in w] for w in written], name
+
+
 def test_non_name_values_are_refused(tmp_path: Path) -> None:
     doc = navion()
     doc["System_Name"] = {"a": 1}

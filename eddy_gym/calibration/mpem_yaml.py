@@ -32,8 +32,9 @@ key                                allowed
 ``eddy_gym.frequency``             0 < f <= 1e7 Hz
 ``eddy_gym.coupling`` entries      abs <= 10
 ``B_Coeff[0]``                     abs <= 1e15 T m^3/A (fitted far sources are large)
-``Source_Position``                abs <= 1e6 m per coordinate, and outside the
-                                   workspace by at least 1 um
+``Source_Position``                abs <= 1e6 m per coordinate, and not strictly
+                                   inside the workspace on every axis (on its
+                                   boundary or outside on any axis is allowed)
 ``Source_Direction``               not zero, sum of squares neither over- nor underflows
 workspace bounds                   abs <= 100 m, min < max
 names (system, coils, sources)     text or integer, at most 256 characters
@@ -85,7 +86,6 @@ LIMITS: dict[str, float] = {
     "coefficient": 1e15,  # T m^3/A
     "position": 1e6,  # m, per coordinate
     "workspace": 100.0,  # m, per bound
-    "clearance": 1e-6,  # m, least distance from a source to the workspace box
     "name_length": 256,  # characters
     "list_length": 1000,  # names per list
 }
@@ -220,14 +220,19 @@ class _Reader:
         return Coil(name=name, sources=tuple(self.source(entry, name, s) for s in names))
 
     def outside(self, coil: Coil, workspace: np.ndarray) -> None:
-        """Refuse a source inside the workspace box or closer to it than ``LIMITS["clearance"]`` (m)."""
+        """Refuse a source strictly inside the workspace box on every axis, where the sample could
+        sit on it (its field is infinite there).  A source on the boundary, or outside on any one
+        axis, loads unchanged: fitted sources of real calibrations sit at the workspace's corners
+        and edges, some a fraction of a micrometre on either side of a face."""
         for s in coil.sources:
-            gap = np.maximum(0.0, np.maximum(workspace[:, 0] - s.position, s.position - workspace[:, 1]))
-            if float(np.linalg.norm(gap)) < LIMITS["clearance"]:
+            if np.all((s.position > workspace[:, 0]) & (s.position < workspace[:, 1])):
+                depth = float(np.min(np.minimum(s.position - workspace[:, 0], workspace[:, 1] - s.position)))
                 raise self.fail(
                     f"{coil.name}.{s.name}.Source_Position",
-                    f"source at {s.position.tolist()} m lies inside (or within 1 um of) the workspace "
-                    f"{workspace.tolist()} m, where its field is infinite; sources must lie outside the workspace",
+                    f"source at {(s.position * 1e3).round(6).tolist()} mm lies inside the workspace "
+                    f"{(workspace * 1e3).round(6).tolist()} mm on every axis ({depth * 1e3:.3g} mm inside its "
+                    "nearest face), where its field is infinite; a source must lie on or outside the "
+                    "workspace boundary on at least one axis",
                 )
 
 
