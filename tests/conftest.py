@@ -45,18 +45,37 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
 
 
-def _kernel_cache_is_empty() -> bool:
-    from eddy_gym.envs import stages
+WARMUP_STAMP = "eddy_gym_warmup.sha256"
+"""Written beside the stage kernels' cache after a warm-up: the kernel-sources hash it compiled."""
 
-    root = os.environ.get("NUMBA_CACHE_DIR")
-    cache = Path(root) if root else Path(stages.__file__).resolve().parent / "__pycache__"
-    return not any(cache.rglob("stages.step-*.nbi"))
+
+def _warmup_stamp() -> tuple[Path, str]:
+    """The warm-up stamp's path and the hash it must hold to be current (the kernel cache's own stamp)."""
+    from eddy_gym.envs import stages
+    from eddy_gym.kernels.cache import STAMP_NAME, _cache_dir
+
+    folder = _cache_dir(Path(stages.__file__).resolve())
+    try:
+        digest = (folder / STAMP_NAME).read_text(encoding="utf-8").strip()
+    except OSError:
+        digest = ""
+    return folder / WARMUP_STAMP, digest
+
+
+def _warmed_up() -> bool:
+    stamp, digest = _warmup_stamp()
+    try:
+        return bool(digest) and stamp.read_text(encoding="utf-8").strip() == digest
+    except OSError:
+        return False
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
-    """For the whole suite on an empty kernel cache with parallel workers, compile each kernel once, in two processes
-    side by side (:mod:`tests.kernel_warmup`), before the workers start (each would compile them
-    all).  ``EDDY_GYM_TEST_WARMUP=0`` skips it; a failed warm-up only costs the time it took."""
+    """For the whole suite with parallel workers, compile each kernel once, in two processes side by
+    side (:mod:`tests.kernel_warmup`), before the workers start (each would compile them all),
+    unless a warm-up already ran for the kernels' current sources (:data:`WARMUP_STAMP`; the kernel
+    cache drops compiled kernels when any source changes).  ``EDDY_GYM_TEST_WARMUP=0`` skips it; a
+    failed warm-up only costs the time it took."""
     config = session.config
     workers = getattr(config.option, "numprocesses", None)
     if hasattr(config, "workerinput") or not workers or os.environ.get("EDDY_GYM_TEST_WARMUP") == "0":
@@ -64,7 +83,9 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     whole_suite = config.args_source == pytest.Config.ArgsSource.TESTPATHS or [
         Path(a).resolve() for a in config.args
     ] == [ROOT / "tests"]
-    if not whole_suite or not _kernel_cache_is_empty():  # a few files compile only what they use
+    opt = config.option
+    selected = opt.collectonly or opt.keyword or opt.markexpr or getattr(opt, "lf", False)
+    if not whole_suite or selected or _warmed_up():  # a few tests compile only what they use
         return
     from tests.kernel_warmup import GROUPS
 
@@ -84,4 +105,10 @@ def pytest_sessionstart(session: pytest.Session) -> None:
             proc.kill()
             finished[group] = f"{group} stopped at 900 s"
     done = [finished[g] for g in GROUPS]
+    if all(f.endswith("(exit 0)") for f in done):
+        stamp, digest = _warmup_stamp()
+        try:
+            stamp.write_text(digest + "\n", encoding="utf-8")
+        except OSError:
+            pass
     print(f"\nkernel warm-up, each group in its own process: {', '.join(done)}", file=sys.stderr)

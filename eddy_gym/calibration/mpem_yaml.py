@@ -229,8 +229,8 @@ class _Reader:
                 depth = float(np.min(np.minimum(s.position - workspace[:, 0], workspace[:, 1] - s.position)))
                 raise self.fail(
                     f"{coil.name}.{s.name}.Source_Position",
-                    f"source at {(s.position * 1e3).round(6).tolist()} mm lies inside the workspace "
-                    f"{(workspace * 1e3).round(6).tolist()} mm on every axis ({depth * 1e3:.3g} mm inside its "
+                    f"source at {(s.position * 1e3).tolist()} mm lies inside the workspace "
+                    f"{(workspace * 1e3).tolist()} mm on every axis ({depth * 1e3:.3g} mm inside its "
                     "nearest face), where its field is infinite; a source must lie on or outside the "
                     "workspace boundary on at least one axis",
                 )
