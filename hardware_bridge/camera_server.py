@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from eddy_gym.sensing.cameras import FRAME_RATE_HZ, PinholeCamera
+from eddy_gym.sensing import FRAME_RATE_HZ
+from eddy_gym.sensing.cameras import PinholeCamera
 from hardware_bridge.rendering import SphereRenderer
 
 __all__ = ["CameraServer"]

@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from eddy_gym.calibration import CoilSystem
-from eddy_gym.sensing.cameras import FRAME_RATE_HZ, PinholeCamera, rig_cameras, save_cameras
+from eddy_gym.sensing import FRAME_RATE_HZ
+from eddy_gym.sensing.cameras import PinholeCamera, rig_cameras, save_cameras
 from eddy_gym.tasks.trajectories import Trajectory
 from hardware_bridge.camera_server import CameraServer
 from hardware_bridge.device_emulator import DEFAULT_WATCHDOG_S, DeviceServer, EmulatedDevice

@@ -157,7 +157,7 @@ def test_the_shared_defaults_come_from_one_source() -> None:
     from eddy_gym.calibration.system import DEFAULT_CURRENT_LIMIT, DEFAULT_FREQUENCY, CoilSystem
     from eddy_gym.envs.registration import CONTROL_HZ
     from eddy_gym.plant.sample import ALUMINIUM_CONDUCTIVITY, DEFAULT_RADIUS, SphereSample
-    from eddy_gym.sensing.cameras import FRAME_RATE_HZ
+    from eddy_gym.sensing import FRAME_RATE_HZ
     from hardware_bridge.emulator import Emulator
     from hardware_bridge.runner import RolloutConfig
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from eddy_gym.sensing.cameras import FRAME_RATE_HZ
+from eddy_gym.sensing import FRAME_RATE_HZ
 
 __all__ = ["CONTROL_HZ", "ENV_IDS", "register_envs"]
 

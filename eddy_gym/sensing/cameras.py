@@ -180,9 +180,6 @@ def triangulate(
     return pts, ok
 
 
-FRAME_RATE_HZ = 30.0
-"""The cameras' frame rate (Hz), assumed (the paper states no camera or control rate); the
-control loop runs one update per frame (:data:`eddy_gym.envs.registration.CONTROL_HZ`)."""
 MAX_LATENCY_FRAMES = 100
 """Longest camera latency the simulator models (frames): every trial keeps a delay line this long."""
 
