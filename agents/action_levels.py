@@ -26,8 +26,13 @@ Levels (:data:`ACTION_LEVELS`):
 Observation options (:class:`ObservationOptions`), for partial observability: ``ekf_estimate``
 adds the baseline EKF's position error to the reference and velocity estimate as extra fields
 (``est_error``, ``est_vel``); ``error_integral`` adds the integral of ``est_error``
-(``est_error_integral``, the PID's own integral state); ``frame_stack`` > 1 stacks the last k agent observations, oldest
-first (the first observation of an episode fills the stack).
+(``est_error_integral``, the PID's own integral state); ``observer_gain`` adds the force-scale
+observer's estimate of the force gain and its standard deviation (``est_force_scale``,
+``est_force_scale_std``: what that observer has learnt about the trial, on a rig too);
+``privileged`` reads the env's true plant parameters (an env made with ``privileged=True``:
+:mod:`eddy_gym.envs.plant_info`), for teachers in training: such a model runs only in simulation;
+``frame_stack`` > 1 stacks the last k agent observations, oldest first (the first observation of
+an episode fills the stack).
 """
 
 from __future__ import annotations
@@ -44,7 +49,9 @@ from numpy.typing import NDArray
 from baselines.nominal import NominalModel
 from baselines.policies import OBSERVERS, PidSqpPolicy
 from eddy_gym.calibration import CoilSystem, load_system
+from eddy_gym.envs.plant_info import observation_fields
 from eddy_gym.observation import ERROR_SCALE, VELOCITY_SCALE, ObservationLayout
+from eddy_gym.plant.sample import SphereSample
 from eddy_gym.renamed import RenamedAttribute
 
 __all__ = [
@@ -70,6 +77,8 @@ FORCE_FIELD_SCALE = 1e-4
 """Scale of the ``force_request`` observation field (N): 100 uN reads as 1."""
 INTEGRAL_FIELD_SCALE = 0.05
 """Scale of the ``est_error_integral`` field (m s), about the PID's clamp on its integral."""
+GAIN_STD_FIELD_SCALE = 0.1
+"""Scale of the ``est_force_scale_std`` field (the force gain's standard deviation)."""
 MAX_FRAME_STACK = 64
 
 
@@ -87,15 +96,24 @@ class ObservationOptions:
         ``est_error`` (m s, scale :data:`INTEGRAL_FIELD_SCALE`), clamped as the baseline PID
         clamps its own: the memory that lets a memoryless policy cancel a constant force error
         (a sample heavier or lighter than nominal). Needs ``ekf_estimate``.
+    :param observer_gain: add ``est_force_scale`` (the force-scale observer's estimate of the
+        trial's force gain s, scale 1) and ``est_force_scale_std`` (its standard deviation, scale
+        :data:`GAIN_STD_FIELD_SCALE`). Needs the level's baseline to run that observer
+        (``observer="force-scale"``, the residual level).
+    :param privileged: read the env's privileged fields (the trial's true plant parameters; the env
+        must be made with ``privileged=True``), for teachers and critics in training. A model with
+        it cannot run on a rig: ``rollout`` and ``evaluate`` refuse it (its layout says so).
     """
 
     ekf_estimate: bool = False
     frame_stack: int = 1
     include_time: bool = False
     error_integral: bool = False
+    observer_gain: bool = False
+    privileged: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("ekf_estimate", "include_time", "error_integral"):
+        for name in ("ekf_estimate", "include_time", "error_integral", "observer_gain", "privileged"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.error_integral and not self.ekf_estimate:
@@ -173,13 +191,18 @@ class ActionLevel:
         strategy: str = "min-delta",
         trajectory: Any = "random",
         observer: str = "paper",
+        env_layout: ObservationLayout | None = None,
     ) -> None:
         if level != self.level:
             raise ValueError(f"{type(self).__name__} is the {self.level!r} level, got level={level!r}")
         self.system = load_system(system)
         self.control_hz = float(control_hz)
         self.options = options or ObservationOptions()
-        self.env_layout = ObservationLayout.of(self.system)
+        core = ObservationLayout.of(self.system)
+        self._core_size = core.size
+        self.env_layout = env_layout if env_layout is not None else self.default_env_layout(core, self.options)
+        """The layout of the env's observation (the core fields; with ``privileged``, the plant's after them)."""
+        self._check_env_layout()
         self.newtons_per_action = _check_scale("force_scale", force_scale)
         """``force``: the force (N) that action 1.0 adds per axis."""
         self.residual_scale = _check_scale("residual_scale", residual_scale)
@@ -188,11 +211,18 @@ class ActionLevel:
             raise ValueError(f"unknown observer {observer!r}; choose one of {list(OBSERVERS)}")
         self._check_observer(observer)
         self.observer = observer
+        if self.options.observer_gain and observer != "force-scale":
+            raise ValueError(
+                f"observer_gain reads the force-scale observer's gain estimate: it needs observer='force-scale' "
+                f"(a residual-level setting), got observer={observer!r} at the {self.level} level"
+            )
         extras = self._request_fields()
         if self.options.ekf_estimate:
             extras += [("est_error", 3, ERROR_SCALE), ("est_vel", 3, VELOCITY_SCALE)]
         if self.options.error_integral:
             extras.append(("est_error_integral", 3, INTEGRAL_FIELD_SCALE))
+        if self.options.observer_gain:
+            extras += [("est_force_scale", 1, 1.0), ("est_force_scale_std", 1, GAIN_STD_FIELD_SCALE)]
         self.layout = self.env_layout.with_extras(extras)
         """The layout of one frame of the agent's observation."""
         self.baseline: PidSqpPolicy | None = None
@@ -212,6 +242,24 @@ class ActionLevel:
         self._frames = np.zeros((0, self.options.frame_stack, self.layout.size), np.float32)
         self._resize(0)
         self._teacher: NDArray[np.float32] | None = None
+
+    @staticmethod
+    def default_env_layout(core: ObservationLayout, options: ObservationOptions) -> ObservationLayout:
+        """The env layout a level reads by default: the core one, with the plant's fields for ``privileged``
+        (scaled for the default sample, as an env made with ``privileged=True`` scales them)."""
+        return core.with_extras(observation_fields(SphereSample().weight)) if options.privileged else core
+
+    def _check_env_layout(self) -> None:
+        has_plant = any(f.name.startswith("plant_") for f in self.env_layout.extras)
+        if self.options.privileged and not has_plant:
+            raise ValueError(
+                "the privileged option reads the env's true plant parameters: make the env with privileged=True"
+            )
+        if has_plant and not self.options.privileged:
+            raise ValueError(
+                "the env gives privileged fields (privileged=True) that this level would not read: set the level's "
+                "privileged option, or make the env without them"
+            )
 
     # ------------------------------------------------------------------ what the levels set
     def _check_observer(self, observer: str) -> None:
@@ -275,7 +323,7 @@ class ActionLevel:
 
     # ------------------------------------------------------------------ observations
     def _frame(
-        self, obs: NDArray[np.float32], request: NDArray[np.float64] | None, estimate: Any, integral: Any
+        self, obs: NDArray[np.float32], request: NDArray[np.float64] | None, estimate: Any, integral: Any, gain: Any
     ) -> NDArray:
         out = np.zeros((len(obs), self.layout.size), dtype=np.float32)
         out[:, : obs.shape[1]] = obs
@@ -290,15 +338,22 @@ class ActionLevel:
             extras["est_vel"] = estimate[:, 3:6]
         if integral is not None:
             extras["est_error_integral"] = -integral  # the PID integrates estimate - reference
+        if gain is not None:
+            extras["est_force_scale"], extras["est_force_scale_std"] = gain[:, :1], gain[:, 1:]
         return self.layout.fill_extras(out, extras) if extras else out
 
     def _baseline_outputs(
         self, request: NDArray[np.float64], state: NDArray[np.float64], integral: NDArray[np.float64]
-    ) -> tuple[Any, Any, Any]:
+    ) -> tuple[Any, Any, Any, Any]:
+        gain = None
+        if self.options.observer_gain:
+            assert self.baseline is not None
+            gain = np.stack([self.baseline.force_scale_estimate(), self.baseline.force_scale_std()], axis=1)
         return (
             self._observed_request(request),
             state if self.options.ekf_estimate else None,
             integral if self.options.error_integral else None,
+            gain,
         )
 
     def observe(self, obs: NDArray[np.floating], starts: NDArray[np.bool_]) -> NDArray[np.float32]:
@@ -316,10 +371,10 @@ class ActionLevel:
             self._frames = np.zeros((n, self.options.frame_stack, self.layout.size), np.float32)
             self._resize(n)
             starts = np.ones(n, bool)
-        outputs: tuple[Any, Any, Any] = (None, None, None)
+        outputs: tuple[Any, Any, Any, Any] = (None, None, None, None)
         self._teacher = None
         if self.baseline is not None:
-            request = self.baseline.request(obs, episode_start=starts)
+            request = self.baseline.request(obs[:, : self._core_size], episode_start=starts)
             outputs = self._baseline_outputs(request, self.baseline.state_estimate(), self.baseline.error_integral())
         frame = self._frame(obs, *outputs)
         self._push(self._frames, frame, starts)
@@ -340,9 +395,12 @@ class ActionLevel:
         For the last observation of a finished episode (SB3's ``terminal_observation``).
         """
         obs = np.asarray(obs, dtype=np.float32).reshape(len(rows), -1)
-        outputs: tuple[Any, Any, Any] = (None, None, None)
+        outputs: tuple[Any, Any, Any, Any] = (None, None, None, None)
         if self.baseline is not None:
-            outputs = self._baseline_outputs(*self.baseline.peek_request(obs, rows))
+            # the gain fields read the observer as of this update: a terminal observation's are one update old
+            outputs = self._baseline_outputs(*self.baseline.peek_request(obs[:, : self._core_size], rows))
+            if outputs[3] is not None:
+                outputs = (*outputs[:3], outputs[3][rows])
         frame = self._frame(obs, *outputs)
         frames = self._frames[rows].copy()
         self._push(frames, frame, np.zeros(len(rows), bool))
@@ -475,7 +533,7 @@ def make_level(level: str, env: Any, options: ObservationOptions | dict[str, Any
     inner = env.unwrapped
     if isinstance(options, dict):
         options = ObservationOptions(**options)
-    return ActionLevel(level, inner.system, inner.control_hz, options, **kwargs)
+    return ActionLevel(level, inner.system, inner.control_hz, options, env_layout=inner.layout, **kwargs)
 
 
 class LevelWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):

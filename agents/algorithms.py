@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import importlib
+from collections.abc import Mapping
 from typing import Any
 
-__all__ = ["ALGORITHMS", "algorithm_class", "default_policy"]
+__all__ = ["ALGORITHMS", "algorithm_class", "default_policy", "steps_per_iteration", "whole_iterations"]
 
 ALGORITHMS: dict[str, tuple[str, str]] = {
     "ppo": ("stable_baselines3", "PPO"),
@@ -32,3 +33,28 @@ def algorithm_class(name: str) -> Any:
 def default_policy(name: str) -> str:
     """The default network of an algorithm: an MLP, with an LSTM for ``recurrent-ppo``."""
     return "MlpLstmPolicy" if name == "recurrent-ppo" else "MlpPolicy"
+
+
+ON_POLICY = ("ppo", "recurrent-ppo")
+_SB3_DEFAULT_N_STEPS = 2048
+
+
+def steps_per_iteration(algo: str, n_envs: int, hyperparams: Mapping[str, Any]) -> tuple[int, str]:
+    """The env steps one training iteration takes (SB3 stops only between iterations), and their name.
+
+    On-policy (PPO): a rollout of ``n_steps`` per env; off-policy: ``train_freq`` steps per env
+    (1 unless given in steps). A run of T steps therefore runs T rounded up to a multiple of this.
+    """
+    if algo in ON_POLICY:
+        n_steps = int(hyperparams.get("n_steps", _SB3_DEFAULT_N_STEPS))
+        return n_steps * n_envs, f"rollouts of {n_steps} x {n_envs} envs"
+    freq = hyperparams.get("train_freq", 1)
+    if isinstance(freq, (list, tuple)):
+        freq = freq[0] if len(freq) == 2 and freq[1] == "step" else 1
+    every = max(int(freq), 1)
+    return every * n_envs, f"steps of {n_envs} envs" if every == 1 else f"{every} steps of {n_envs} envs"
+
+
+def whole_iterations(timesteps: int, per_iteration: int) -> int:
+    """The env steps a run asked for ``timesteps`` runs: the first whole multiple of ``per_iteration`` at or above."""
+    return -(-int(timesteps) // int(per_iteration)) * int(per_iteration)

@@ -20,6 +20,8 @@ from typing import Any
 import yaml
 
 from agents.action_levels import ACTION_LEVELS, OPTION_KEYS, ObservationOptions
+from agents.hyperparameter_checks import check_hyperparameters
+from eddy_gym.calibration.safe_yaml import GuardedLoader
 
 __all__ = ["CONFIG_DIR", "default_config", "load_config", "apply_overrides", "TrainConfig", "WRAPPERS"]
 
@@ -43,12 +45,22 @@ def default_config(algo: str, action: str) -> Path:
 
 
 def read_yaml(path: str | Path, what: str) -> Any:
-    """A YAML file's content; ``ValueError`` naming ``what`` (``"config file"``) if missing or invalid."""
+    """A YAML file's content; ``ValueError`` naming ``what`` (``"config file"``) if missing, not text or invalid.
+
+    Read as the calibration files are (:mod:`eddy_gym.calibration.safe_yaml`): ``3e-4`` is a float,
+    as a user writes it, not YAML 1.1's string.
+    """
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"{what} {str(p)!r} does not exist")
     try:
-        return yaml.safe_load(p.read_text())
+        text = p.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(
+            f"{what} {str(p)!r} is not a text file (byte {exc.start} is not UTF-8); give a YAML file"
+        ) from None
+    try:
+        return yaml.load(text, Loader=GuardedLoader)  # a guarded SafeLoader
     except yaml.YAMLError as exc:
         raise ValueError(f"{what} {str(p)!r} is not valid YAML: {str(exc).splitlines()[0]}") from None
 
@@ -77,7 +89,7 @@ def apply_overrides(hyperparams: dict[str, Any], overrides: Iterable[str]) -> di
         if not key or any(not part for part in key.split(".")):
             raise ValueError(f"--set expects KEY=VALUE with a non-empty key, got {item!r}")
         try:
-            value = yaml.safe_load(text)
+            value = yaml.load(text, Loader=GuardedLoader)  # 3e-4 is a float here too
         except yaml.YAMLError:
             value = text
         node = out
@@ -189,6 +201,7 @@ class TrainConfig:
             hp["action_noise"] = {"type": noise_type, "std": std}
         if isinstance(hp.get("policy_kwargs"), str):
             raise ValueError("policy_kwargs must be a YAML mapping here (the zoo's string form is evaluated code)")
+        check_hyperparameters(hp)
         return cls(
             env_id, algo, level, level_kwargs, ObservationOptions(**options), n_envs, n_timesteps, policy,
             normalize, env_kwargs, hp, raw,

@@ -40,3 +40,7 @@ def build_model(algo_cls: type, cfg: TrainConfig, env: Any, seed: int, action_si
     except TypeError as exc:  # an unknown or misspelt hyperparameter
         env.close()
         raise ValueError(f"{cfg.algo} does not take these hyperparameters: {exc}") from None
+    except (AssertionError, ValueError) as exc:  # SB3's own checks (asserts) of a value ours let through
+        env.close()
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ValueError(f"{cfg.algo} refused the hyperparameters {sorted(cfg.hyperparams)}: {first}") from None

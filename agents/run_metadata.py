@@ -39,7 +39,8 @@ def training_record(
     :param steps: env steps trained
     :param wall_s: wall time of the training (s), the imitation warm start included
     :param trial_seeds: the first and last trial seed of the training env's last seeded reset
-    :param imitation: the imitation warm start's record (None: none)
+    :param imitation: the imitation warm start's record (None: none; ``warm_start`` then reads
+        ``"none"``: trained from scratch)
     """
     return {
         "command": shlex.join(recorded["command"]),
@@ -48,6 +49,7 @@ def training_record(
         "wall_s": round(wall_s, 1),
         "n_envs": recorded["n_envs"],
         "trial_seeds": trial_seeds,
+        "warm_start": "none" if imitation is None else "imitation",
         "imitation": imitation,
         "config": recorded,
     }

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.algorithms import ALGORITHMS, default_policy
+from agents.algorithms import ALGORITHMS, default_policy, steps_per_iteration, whole_iterations
 from agents.config import TrainConfig, apply_overrides, default_config, load_config
 from agents.seeds import MAX_RUN_SEED, VALIDATION_SEED
 from agents.training_env import ENV_IDS, ENV_SYSTEMS
@@ -146,6 +146,23 @@ class RunPlan:
     def system(self) -> str:
         """The bundled system the env runs."""
         return ENV_SYSTEMS[self.settings.env_id]
+
+    @property
+    def steps_run(self) -> int:
+        """The env steps the run will take: ``n_timesteps`` rounded up to whole iterations (:meth:`rounding`)."""
+        return whole_iterations(self.cfg.n_timesteps, self.rounding[0])
+
+    @property
+    def rounding(self) -> tuple[int, str]:
+        """The steps of one training iteration (SB3 stops only between them) and what they are."""
+        return steps_per_iteration(self.settings.algo, self.cfg.n_envs, self.cfg.hyperparams)
+
+    def describe_steps(self) -> str:
+        """``300000 steps (303104: whole rollouts of 128 x 32 envs)``, or just the steps where none are added."""
+        asked, run = self.cfg.n_timesteps, self.steps_run
+        if run == asked:
+            return f"{asked} steps"
+        return f"{asked} steps (rounded up to {run}: whole {self.rounding[1]})"
 
     def recorded_config(self, reference: Mapping[str, float | None]) -> dict[str, Any]:
         """What ``config.yml`` records: the command, the seed, the file, the overrides, the evaluations

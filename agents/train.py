@@ -38,13 +38,14 @@ from agents.run_settings import RunPlan, RunSettings, check_training_options
 from agents.seeds import IMITATION_TRIAL_OFFSET, TEST_SEED, TRAIN_SEED_BASE, VALIDATION_SEED, train_seed
 from agents.training_env import ENV_IDS, ENV_SYSTEMS, build_env, find_level_env, normalizer_of, trial_seeds
 from agents.validation import (
+    BASELINE_NAME,
     SELECTION_RULE,
     SELECTION_RULE_ALSO,
     ValidationTrajectory,
     Validator,
+    baseline_scores,
     evaluate_model,
     level_name,
-    reference_rmse,
     rmse_ratio,
 )
 from eddy_gym.policy import EnvSpec
@@ -140,14 +141,23 @@ class TrainingRun:
         torch.set_num_threads(int(s.threads))
         self.folder = Path(s.out)
         self.folder.mkdir(parents=True, exist_ok=True)
+        self.condition = level_name(cfg.env_kwargs.get("randomize", False))
+        """The training condition's name (its randomization level), in every progress line."""
+        s.log(
+            f"building the training env: {cfg.n_envs} trials of {s.env_id} [{self.condition}] at the {cfg.level} level "
+            "(a first run also compiles the simulation and controller kernels: about a minute)"
+        )
         self.env = build_env(cfg, s.seed)
         level_env = find_level_env(self.env)
         self.level = level_env.level
         self.spec = EnvSpec.from_parts(level_env.system.name, self.level.env_layout, level_env.control_hz)
-        self.reference: dict[str, float | None] = {}
-        if plan.also:
-            levels = [plan.randomize, *plan.also]
-            self.reference = reference_rmse(plan.system, levels, s.eval_trials, s.validation_trajectory)
+        levels = [plan.randomize, *plan.also]
+        names = ", ".join(level_name(v) for v in levels)
+        s.log(f"evaluating {BASELINE_NAME} on the validation trials [{names}] ({s.eval_trials} per condition)")
+        self.baseline = baseline_scores(plan.system, levels, s.eval_trials, s.validation_trajectory)
+        self.reference: dict[str, float | None] = (
+            {name: score["rmse_mm"] for name, score in self.baseline.items()} if plan.also else {}
+        )
         self.recorded = plan.recorded_config(self.reference)
         (self.folder / "config.yml").write_text(yaml.safe_dump(self.recorded, sort_keys=False))
         self.model = build_model(algo_cls, cfg, self.env, s.seed, self.level.action_size, self.folder / "tb")
@@ -169,8 +179,9 @@ class TrainingRun:
         warm_start = self._imitate(t0) if s.imitation_steps else None
         validator = Validator(
             self.model, self.metadata, self.folder, s.eval_trials, self.plan.randomize, self.plan.also,
-            self.reference, s.validation_trajectory, t0, s.log,
+            self.reference, s.validation_trajectory, t0, s.log, self.baseline,
         )  # fmt: skip
+        s.log(validator.baseline_line())
         if warm_start is not None:
             validator.evaluate(0)
         self._learn(validator)
@@ -180,14 +191,18 @@ class TrainingRun:
         """The imitation warm start from the baseline (on trials of their own); its record."""
         from agents.imitation import imitate
 
-        seed = self.settings.seed
+        seed, condition = self.settings.seed, self.condition
+        self.settings.log(
+            f"imitation warm start [{condition}]: {self.settings.imitation_steps} steps of the baseline controller, "
+            "then fitting the actor and critic to them"
+        )
         self.env.seed(train_seed(seed) + IMITATION_TRIAL_OFFSET)
         result = imitate(
             self.model, self.env, self.level, int(self.settings.imitation_steps), np.random.default_rng(seed)
         )
         warm_start = {**result.to_dict(), "wall_s": round(time.perf_counter() - t0, 1)}
         self.settings.log(
-            f"imitation warm start: {result.samples} samples, actor MSE {result.actor_mse_before:.4f} -> "
+            f"imitation warm start [{condition}]: {result.samples} samples, actor MSE {result.actor_mse_before:.4f} -> "
             f"{result.actor_mse_after:.4f}, teacher lost {result.teacher_episodes_lost} episodes"
         )
         self.env.seed(train_seed(seed))
@@ -212,8 +227,9 @@ class TrainingRun:
                 )  # fmt: skip
             )
         s.log(
-            f"training {s.algo} at the {cfg.level} level on {s.env_id}: {cfg.n_timesteps} steps, {cfg.n_envs} envs, "
-            f"seed {s.seed} -> {self.folder}"
+            f"training {s.algo} at the {cfg.level} level on {s.env_id} "
+            f"[{self.condition}]: {self.plan.describe_steps()}, "
+            f"{cfg.n_envs} envs, seed {s.seed} -> {self.folder}"
         )
         try:
             self.model.learn(

@@ -170,6 +170,9 @@ class TrainedPolicy(BatchedPolicy):
             **meta["level_kwargs"],
         )
         super().__init__(level.system, described.control_hz)
+        if level.options.privileged:  # its input has the plant's fields: it runs only on an env that gives them
+            self.layout = level.env_layout
+            self.spec = EnvSpec.from_parts(level.system.name, self.layout, self.control_hz)
         diff = described.mismatch(self.spec)
         if diff is not None:
             raise ModelFileError(f"model metadata names {diff}, the system's own layout: the file is inconsistent")

@@ -19,13 +19,16 @@ ENV_IDS = tuple(ENV_SYSTEMS)
 
 
 def build_env(cfg: TrainConfig, seed: int, n_envs: int | None = None) -> Any:
-    """The training env: batched env -> action level -> monitor -> normalisation (if configured)."""
+    """The training env: batched env -> action level -> monitor -> normalisation (if configured).
+
+    A level with the ``privileged`` option gets an env made with ``privileged=True``."""
     from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
     from agents.vec_env import EddyVecEnv, LevelVecEnv
 
+    env_kwargs = {**cfg.env_kwargs, **({"privileged": True} if cfg.options.privileged else {})}
     try:
-        venv = EddyVecEnv(cfg.env_id, num_envs=n_envs or cfg.n_envs, **cfg.env_kwargs)
+        venv = EddyVecEnv(cfg.env_id, num_envs=n_envs or cfg.n_envs, **env_kwargs)
     except TypeError as exc:
         raise ValueError(f"env_kwargs {sorted(cfg.env_kwargs)}: {exc}") from None
     venv.seed(train_seed(seed))

@@ -34,8 +34,12 @@ __all__ = [
     "Validator",
     "evaluate_model",
     "level_name",
+    "baseline_scores",
     "reference_rmse",
     "rmse_ratio",
+    "BASELINE_NAME",
+    "format_mm",
+    "format_return",
 ]
 
 SELECTION_RULE = "the periodic validation evaluation with the fewest lost trials, then the lowest RMSE"
@@ -134,23 +138,34 @@ def evaluate_model(
 
     path = ValidationTrajectory.of(trajectory)
     policy = TrainedPolicy(Sb3Actor.of_model(model, meta["algorithm"]), meta, trajectory=path.planned(meta["system"]))
+    env_kwargs = path.env_kwargs(randomize)
+    if meta["observation"].get("privileged"):  # a teacher: validated on an env that gives it the plant
+        env_kwargs["privileged"] = True
     ev = evaluate(
         policy, system=meta["system"], trajectory=path.name, trials=trials, seed=seed,
-        env_kwargs=path.env_kwargs(randomize), policy_name=policy.name, progress=False, keep_telemetry=False,
+        env_kwargs=env_kwargs, policy_name=policy.name, progress=False, keep_telemetry=False,
     )  # fmt: skip
     return ev.summary()
 
 
-def reference_rmse(
-    system: str, levels: list[Any], trials: int, trajectory: ValidationTrajectory | None = None
-) -> dict[str, float | None]:
-    """The paper's controller (``pid-sqp min-delta``) on each condition's validation trials: mean RMSE (mm)
-    over the trials it finishes (where it finishes none, over its RMSE until each loss)."""
+BASELINE_NAME = "the paper's controller (pid-sqp min-delta)"
+"""What the validation compares every model with."""
+
+
+def baseline_scores(
+    system: str, levels: Sequence[Any], trials: int, trajectory: ValidationTrajectory | None = None
+) -> dict[str, dict[str, Any]]:
+    """The paper's controller (``pid-sqp min-delta``) on each condition's validation trials, by condition name.
+
+    Each entry: ``rmse_mm``, the mean RMSE (mm) over the trials it finishes (where it finishes none,
+    over its RMSE until each loss); ``lost`` (trials); ``return``, its mean episode return (the
+    env's reward, every trial); ``trials``.
+    """
     from baselines import PidSqpPolicy
     from eddy_gym.evaluation import evaluate
 
     path = trajectory or ValidationTrajectory()
-    out: dict[str, float | None] = {}
+    out: dict[str, dict[str, Any]] = {}
     for level in levels:
         summary = evaluate(
             PidSqpPolicy(system, trajectory=path.planned(system)), system=system, trajectory=path.name,
@@ -161,8 +176,20 @@ def reference_rmse(
         finished = [t["rmse_mm"] for t in summary["trials"] if t["rmse_mm"] is not None]
         until = [t["rmse_until_lost_mm"] for t in summary["trials"] if t.get("rmse_until_lost_mm") is not None]
         known = finished or until
-        out[level_name(level)] = float(np.mean(known)) if known else None
+        out[level_name(level)] = {
+            "rmse_mm": float(np.mean(known)) if known else None,
+            "lost": int(summary["lost_trials"]),
+            "return": summary["return"]["mean"],
+            "trials": int(trials),
+        }
     return out
+
+
+def reference_rmse(
+    system: str, levels: list[Any], trials: int, trajectory: ValidationTrajectory | None = None
+) -> dict[str, float | None]:
+    """The paper's controller's mean RMSE (mm) on each condition's validation trials (:func:`baseline_scores`)."""
+    return {name: score["rmse_mm"] for name, score in baseline_scores(system, levels, trials, trajectory).items()}
 
 
 class Validator:
@@ -179,6 +206,8 @@ class Validator:
     :param trajectory: the validation trajectory
     :param t0: the run's start (``time.perf_counter``), for the rows' wall time
     :param log: where each evaluation's line goes
+    :param baseline: the paper's controller's scores per condition (:func:`baseline_scores`), printed
+        beside the model's
     """
 
     def __init__(
@@ -193,8 +222,10 @@ class Validator:
         trajectory: ValidationTrajectory | None = None,
         t0: float | None = None,
         log: Callable[[str], None] = print,
+        baseline: Mapping[str, Mapping[str, Any]] | None = None,
     ) -> None:
         self.model, self.metadata, self.run, self.trials = model, metadata, Path(run), int(trials)
+        self.baseline = {name: dict(score) for name, score in (baseline or {}).items()}
         self.randomize, self.also, self.reference = randomize, list(also), dict(reference or {})
         self.trajectory = trajectory or ValidationTrajectory()
         self.t0 = time.perf_counter() if t0 is None else t0
@@ -216,12 +247,14 @@ class Validator:
             "rmse_std_mm": summary["rmse_mm"]["std"],
             "lost": summary["lost_trials"],
             "trials": self.trials,
+            "return": summary["return"]["mean"],
         }
         lost, ratios = row["lost"], [rmse_ratio(row["rmse_mm"], self.reference.get(level_name(self.randomize)))]
         for level in self.also:
             extra = self._evaluate(meta, level)
             name = level_name(level)
             row[f"rmse_mm_{name}"], row[f"lost_{name}"] = extra["rmse_mm"]["mean"], extra["lost_trials"]
+            row[f"return_{name}"] = extra["return"]["mean"]
             lost += extra["lost_trials"]
             ratios.append(rmse_ratio(extra["rmse_mm"]["mean"], self.reference[name]))
         if self.also:
@@ -254,12 +287,31 @@ class Validator:
         write_json(self.run / "best.json", {**meta, "selected_at": selected})
 
     def _line(self, row: dict[str, Any]) -> str:
-        more = "".join(
-            f"; {level_name(v)}: {_mm(row[f'rmse_mm_{level_name(v)}'])} mm, lost {row[f'lost_{level_name(v)}']}"
-            for v in self.also
-        )
-        rmse = f"{self.trajectory.name} RMSE {_mm(row['rmse_mm'])} mm"
-        return f"steps {row['steps']}: {rmse}, lost {row['lost']}/{self.trials}{more}"
+        """``steps N [default]: cube RMSE .. mm, lost ../5, return ..`` with the baseline's beside it, per condition."""
+        main = level_name(self.randomize)
+        parts = [f"{self.trajectory.name} RMSE {format_mm(row['rmse_mm'])} mm, lost {row['lost']}/{self.trials}, "
+                 f"return {format_return(row['return'])}{self._beside(main)}"]  # fmt: skip
+        for v in self.also:
+            name = level_name(v)
+            parts.append(
+                f"[{name}] {format_mm(row[f'rmse_mm_{name}'])} mm, lost {row[f'lost_{name}']}/{self.trials}, "
+                f"return {format_return(row[f'return_{name}'])}{self._beside(name)}"
+            )
+        return f"steps {row['steps']} [{main}]: " + "; ".join(parts)
+
+    def _beside(self, name: str) -> str:
+        b = self.baseline.get(name)
+        if b is None:
+            return ""
+        return f" (paper's controller: {format_mm(b['rmse_mm'])} mm, lost {b['lost']}/{b['trials']}, return {format_return(b['return'])})"
+
+    def baseline_line(self) -> str:
+        """The paper's controller's validation scores, one line naming each condition."""
+        parts = [
+            f"[{name}] {format_mm(b['rmse_mm'])} mm, lost {b['lost']}/{b['trials']}, return {format_return(b['return'])}"
+            for name, b in self.baseline.items()
+        ]
+        return f"{BASELINE_NAME} on the {self.trials} validation {self.trajectory.name} trials: " + "; ".join(parts)
 
     def summary(self, final: dict[str, Any]) -> dict[str, Any]:
         """The ``validation`` block of the final model's metadata, for its evaluation ``final``."""
@@ -270,12 +322,16 @@ class Validator:
             "seeds": [VALIDATION_SEED, VALIDATION_SEED + self.trials - 1],
             "rmse_mm": final["rmse_mm"],
             "lost_trials": final["lost_trials"],
+            "return": final["return"]["mean"],
         }
+        if self.baseline:
+            block["baseline"] = {"policy": BASELINE_NAME, **self.baseline}
         if self.also:
             block["also"] = {
                 level_name(v): {
                     "rmse_mm": self.rows[-1][f"rmse_mm_{level_name(v)}"],
                     "lost_trials": self.rows[-1][f"lost_{level_name(v)}"],
+                    "return": self.rows[-1][f"return_{level_name(v)}"],
                 }
                 for v in self.also
             }
@@ -318,5 +374,11 @@ class Validator:
         write_json(path, best)
 
 
-def _mm(value: float | None) -> str:
+def format_mm(value: float | None) -> str:
+    """An RMSE (mm) to 3 decimals; ``n/a`` for None (every trial lost)."""
     return "n/a" if value is None else f"{value:.3f}"
+
+
+def format_return(value: float | None) -> str:
+    """An episode return to whole units with thousands separators; ``n/a`` for None."""
+    return "n/a" if value is None else f"{value:,.0f}"

@@ -111,7 +111,8 @@ class EddyVecEnv(VecEnv):
         for key in self.info_keys:
             values = info[key]
             for i in range(self.num_envs):
-                out[i][key] = values[i]
+                # plant: a dict of arrays (N,) -> each trial's dict of floats, as the single env gives it
+                out[i][key] = {k: float(v[i]) for k, v in values.items()} if isinstance(values, dict) else values[i]
         return out
 
     def close(self) -> None:
@@ -170,7 +171,9 @@ class LevelVecEnv(VecEnvWrapper):
     def __init__(self, venv: EddyVecEnv, level: str = "currents", **kwargs: Any) -> None:
         options, level_kwargs = ObservationOptions.split(kwargs)
         try:
-            self.level = ActionLevel(level, venv.system, venv.control_hz, options, **level_kwargs)
+            self.level = ActionLevel(
+                level, venv.system, venv.control_hz, options, env_layout=venv.layout, **level_kwargs
+            )
         except TypeError as exc:
             raise ValueError(f"the {level} level does not take {sorted(level_kwargs)}: {exc}") from None
         self.layout = self.level.layout

@@ -260,6 +260,13 @@ class PidSqpPolicy(BatchedPolicy):
             return np.ones(self._n_rows)
         return self._field("x")[:, 6]
 
+    def force_scale_std(self) -> NDArray[np.float64]:
+        """Each row's standard deviation of its force-gain estimate (N,), from the filter's covariance
+        at its delayed time (0 for the paper's observer, which does not estimate the gain)."""
+        if self.observer == "paper":
+            return np.zeros(self._n_rows)
+        return np.sqrt(np.maximum(self._field("p_d")[:, 6, 6], 0.0))
+
     def rejected_measurements(self) -> NDArray[np.int64]:
         """Measurements each row's EKF has rejected as outliers since its episode started."""
         return self._field("n_rejected")

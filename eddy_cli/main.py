@@ -13,6 +13,7 @@ assembles their parsers (in :data:`COMMANDS` order) and runs the chosen one.
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
 import sys
 import warnings
@@ -108,6 +109,20 @@ def command_parsers() -> dict[str, argparse.ArgumentParser]:
     return {command.name: sub.parser_of(command.name) for command in COMMANDS}
 
 
+def unrecognized(unknown: Sequence[str], command: argparse.ArgumentParser) -> str:
+    """The error for arguments ``command`` does not take, with the closest flag it has where one is close."""
+    first = unknown[0]
+    flag = first.split("=", 1)[0]
+    what = "argument" if len(unknown) == 1 else "arguments"
+    message = f"unrecognized {what}: {' '.join(unknown)}"
+    if flag.startswith("-"):
+        flags = [o for action in command._actions for o in action.option_strings if o.startswith("--")]
+        close = difflib.get_close_matches(flag, flags, n=1, cutoff=0.6)
+        if close:
+            message += f"; did you mean {close[0]}?"
+    return message
+
+
 def _quiet_stdout() -> None:
     """After a broken pipe: point stdout at devnull so the flush at exit cannot fail again."""
     try:
@@ -132,8 +147,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     by its reader. ``--debug`` re-raises every error instead. Exceptions that are not user
     errors (bugs) propagate with their traceback.
     """
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    parser, sub = _assemble()
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:
+        command = sub.parser_of(args.command)
+        command.error(unrecognized(unknown, command))
     args.argv = list(sys.argv[1:] if argv is None else argv)  # the command as typed, for run records
     prefix = f"eddy-gym {args.command}"
     try:

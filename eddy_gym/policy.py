@@ -32,6 +32,7 @@ __all__ = [
     "EstimatingPolicy",
     "EnvSpec",
     "check_spec",
+    "privileged_fields",
     "actions_to_currents",
     "currents_to_actions",
 ]
@@ -165,8 +166,24 @@ def check_spec(policy: Any, spec: EnvSpec, what: str = "policy") -> Any:
         raise ValueError(f"{what}.spec must be an eddy_gym.policy.EnvSpec, got {type(own).__name__}")
     diff = own.mismatch(spec)
     if diff is not None:
+        mine, theirs = privileged_fields(own.layout), privileged_fields(spec.layout)
+        if mine and not theirs:
+            raise ValueError(
+                f"{what} takes privileged input (the simulator's true plant parameters: {mine[0]}, ... "
+                f"{len(mine)} fields): it runs only on a simulated env made with privileged=True, never on a rig; "
+                "distill it into a student that observes what a rig gives"
+            )
         raise ValueError(f"{what} was built for {diff} (the env's): it cannot run on this env")
     return policy
+
+
+PRIVILEGED_PREFIX = "plant_"
+"""Observation fields named so hold the simulator's true plant parameters (an env made with ``privileged=True``)."""
+
+
+def privileged_fields(layout: Any) -> list[str]:
+    """The privileged field names of a layout signature ((name, size, scale), ...)."""
+    return [str(name) for name, _, _ in layout if str(name).startswith(PRIVILEGED_PREFIX)]
 
 
 def actions_to_currents(actions: ArrayLike, current_limit: float) -> NDArray[np.float64]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -25,6 +26,8 @@ TINY = [
 HOLD = {"trajectory": "hold", "trajectory_kwargs": {"duration": 11.0}}
 VALIDATION = {"trajectory": "hold", "trajectory_kwargs": {"duration": 4.0, "settle": 2.0}}
 """The validation trials of these runs: a short hold, not the 109 s cube (the default)."""
+LOGS: dict[str, list[str]] = {}
+"""The progress lines of each run of the ``trained`` fixture, by action level."""
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +42,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         )
         train(
             "ppo", action=level, timesteps=512, seed=1, out=root / level, overrides=overrides, eval_every=256,
-            eval_trials=1, progress=False, log=lambda _: None, validation_trajectory=VALIDATION,
+            eval_trials=1, progress=False, log=LOGS.setdefault(level, []).append, validation_trajectory=VALIDATION,
         )  # fmt: skip
         runs[level] = root / level
     return runs
@@ -61,7 +64,7 @@ def test_a_short_run_writes_a_model_that_loads_and_evaluates(trained: dict[str, 
     assert best["validation"]["lost_trials"] == best["selection"]["lost"]
     rows = (run / "evaluations.csv").read_text().splitlines()
     assert len(rows) == 1 + 2  # the periodic evaluation at 256 steps and the final one
-    assert rows[0] == "steps,wall_s,rmse_mm,rmse_std_mm,lost,trials"
+    assert rows[0] == "steps,wall_s,rmse_mm,rmse_std_mm,lost,trials,return"
     assert meta["validation"]["trajectory"] == "hold"  # validated where it was told to
     assert meta["validation"]["trajectory_kwargs"] == VALIDATION["trajectory_kwargs"]
     assert meta["training"]["config"]["eval"]["trajectory_kwargs"] == VALIDATION["trajectory_kwargs"]
@@ -70,6 +73,87 @@ def test_a_short_run_writes_a_model_that_loads_and_evaluates(trained: dict[str, 
                   progress=False)  # fmt: skip
     assert len(ev.trials) == 2
     assert all(t.lost or np.isfinite(t.rmse_mm) for t in ev.trials)
+
+
+def test_every_progress_line_names_the_condition_beside_the_baseline(trained: dict[str, Path]) -> None:
+    """What ``train`` prints before and while it trains, and the baseline's scores in the metadata."""
+    lines = LOGS["force"]
+    assert len(lines) >= 6 and all("[default]" in line for line in lines), lines
+    assert lines[0].startswith("building the training env: 4 trials of EddySphere-5coil-v0 [default]")
+    assert "compiles the simulation and controller kernels" in lines[0]  # what the first minute is
+    baseline = next(line for line in lines if line.startswith("the paper's controller (pid-sqp min-delta) on the 1"))
+    meta = json.loads((trained["force"] / "model.json").read_text())
+    score = meta["validation"]["baseline"]["default"]
+    assert score["trials"] == 1 and score["lost"] == 0 and score["rmse_mm"] > 0 and score["return"] < 0
+    assert f"{score['rmse_mm']:.3f} mm, lost 0/1, return {score['return']:,.0f}" in baseline
+    steps = [line for line in lines if line.startswith("steps ")]
+    assert len(steps) == 2 and all(f"(paper's controller: {score['rmse_mm']:.3f} mm" in line for line in steps)
+    assert all(", return " in line.split("(")[0] for line in steps)  # the agent's own return, before the baseline's
+    assert meta["validation"]["return"] < 0 and meta["training"]["warm_start"] == "none"
+
+
+def test_a_privileged_teacher_trains_and_runs_only_where_the_plant_is_given(tmp_path: Path) -> None:
+    """A teacher's input holds the true plant: validated on a privileged env, refused by the CLI's runners."""
+    wrapper = ("env_wrapper=[{agents.action_levels.ResidualAction: {privileged: true, observer: force-scale, "
+               "observer_gain: true, strategy: min-power}}]")  # fmt: skip
+    meta = train(
+        "ppo", action="residual", timesteps=256, seed=0, out=tmp_path / "teacher", overrides=[*TINY, wrapper],
+        eval_every=0, eval_trials=1, progress=False, log=lambda _: None, validation_trajectory=VALIDATION,
+    )  # fmt: skip
+    assert meta["observation"]["privileged"] is True and meta["observation"]["observer_gain"] is True
+    names = [name for name, _, _ in meta["env_spec"]["layout"]]
+    assert "plant_force_scale" in names and "est_force_scale" not in names  # the env's fields; the level adds its own
+    policy = load_policy(tmp_path / "teacher" / "model.zip", trajectory="hold")
+    ev = evaluate(policy, trajectory="hold", trials=1, seed=3, progress=False,
+                  env_kwargs={"privileged": True, "trajectory_kwargs": HOLD["trajectory_kwargs"]})  # fmt: skip
+    assert len(ev.trials) == 1
+    with pytest.raises(ValueError, match="takes privileged input"):
+        evaluate(load_policy(tmp_path / "teacher" / "model.zip"), trajectory="hold", trials=1, progress=False,
+                 env_kwargs={"trajectory_kwargs": HOLD["trajectory_kwargs"]})  # fmt: skip
+    proc = _cli("evaluate", "--policy", str(tmp_path / "teacher" / "model.zip"), "--trials", "1", "--no-progress",
+                "--out", str(tmp_path / "ev"))  # fmt: skip
+    assert proc.returncode == 2 and "takes privileged input" in proc.stderr and "never on a rig" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_timesteps_round_up_to_whole_iterations_and_say_so(tmp_path: Path) -> None:
+    from agents.algorithms import steps_per_iteration, whole_iterations
+    from agents.run_settings import RunSettings
+
+    assert steps_per_iteration("ppo", 32, {"n_steps": 128}) == (4096, "rollouts of 128 x 32 envs")
+    assert steps_per_iteration("sac", 8, {"train_freq": [4, "step"]}) == (32, "4 steps of 8 envs")
+    assert steps_per_iteration("td3", 8, {}) == (8, "steps of 8 envs")
+    assert [whole_iterations(t, 4096) for t in (1, 4096, 4097, 300_000)] == [4096, 4096, 8192, 303_104]
+    plan = RunSettings("ppo", action="force", timesteps=300_000, out=tmp_path).resolve()
+    assert plan.steps_run == 303_104
+    assert plan.describe_steps() == "300000 steps (rounded up to 303104: whole rollouts of 128 x 32 envs)"
+    assert RunSettings("ppo", action="force", timesteps=8192, out=tmp_path).resolve().describe_steps() == "8192 steps"
+    from eddy_cli.main import command_parsers
+
+    help_text = " ".join(command_parsers()["train"].format_help().split())
+    assert "the run takes N rounded up to whole iterations: PPO rollouts of n_steps x n_envs" in help_text
+
+
+def test_hyperparameters_are_checked_before_any_work() -> None:
+    from agents.config import apply_overrides
+    from agents.hyperparameter_checks import check_hyperparameters
+
+    assert apply_overrides({}, ["learning_rate=3e-4"]) == {"learning_rate": 3e-4}  # a float, not YAML 1.1's string
+    check_hyperparameters({"learning_rate": "lin_3e-4", "gamma": 1.0, "ent_coef": "auto_0.1", "target_kl": None,
+                           "n_steps": 128, "policy_kwargs": {"log_std_init": -1.0}})  # fmt: skip
+    for bad, message in [
+        ({"learning_rate": float("nan")}, "learning_rate=nan"),
+        ({"learning_rate": "lin_nan"}, "learning_rate='lin_nan'"),
+        ({"learning_rate": 0}, "learning_rate=0"),
+        ({"gamma": 0.0}, "gamma=0.0"),
+        ({"gae_lambda": 1.01}, "gae_lambda=1.01"),
+        ({"batch_size": 64.5}, "batch_size=64.5: must be an integer >= 1"),
+        ({"n_epochs": True}, "n_epochs=True"),
+        ({"ent_coef": "often"}, "ent_coef='often': must be a finite number >= 0, or 'auto'"),
+        ({"policy_kwargs": {"log_std_init": float("inf")}}, "policy_kwargs.log_std_init=inf"),
+    ]:
+        with pytest.raises(ValueError, match=f"hyperparameter {re.escape(message)}"):
+            check_hyperparameters(bad)
 
 
 def test_the_loaded_policy_acts_as_the_model_does(trained: dict[str, Path]) -> None:
@@ -176,10 +260,12 @@ def _cli(*argv: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
 def test_the_cli_trains_evaluates_and_exports(trained: dict[str, Path], tmp_path: Path) -> None:
     out = tmp_path / "run"
     sets = [x for s in TINY for x in ("--set", s)]
-    proc = _cli("train", "--algo", "ppo", "--action", "force", "--timesteps", "256", "--seed", "2", "--out", str(out),
+    proc = _cli("train", "--algo", "ppo", "--action", "force", "--timesteps", "200", "--seed", "2", "--out", str(out),
                 "--eval-every", "0", "--eval-trials", "1", "--no-progress", *sets)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
-    assert "done: 256 steps" in proc.stdout and (out / "model.zip").is_file()
+    done = proc.stdout.strip().splitlines()[-1]
+    assert done.startswith("done: 256 steps (200 asked, rounded up to whole rollouts of 64 x 4 envs: 256 steps each)")
+    assert "cube [default], 1 trials:" in done and "(paper's controller: " in done and (out / "model.zip").is_file()
     meta = json.loads((out / "model.json").read_text())
     assert meta["training"]["command"].startswith("eddy-gym train --algo ppo --action force")
     proc = _cli("export-policy", str(out / "model.zip"))
@@ -210,9 +296,22 @@ def test_the_cli_trains_evaluates_and_exports(trained: dict[str, Path], tmp_path
          "the config's env_wrapper is the 'residual' level"),
         (["evaluate", "--policy", "{tmp}/none.zip"], "model file '{tmp}/none.zip' does not exist"),
         (["export-policy", "{tmp}/none.zip"], "does not exist"),
+        (["train", "--set", "learning_rate=nan", "--out", "{tmp}/n"],
+         "hyperparameter learning_rate='nan': must be a finite number > 0, or 'lin_<value>'"),
+        (["train", "--set", "gamma=1.5", "--out", "{tmp}/g"], "hyperparameter gamma=1.5: must be a finite number in (0, 1]"),
+        (["train", "--set", "n_steps=1", "--set", "batch_size=1", "--out", "{tmp}/b"],
+         "ppo refused the hyperparameters"),
+        (["train", "--steps", "100", "--out", "{tmp}/u"],
+         "eddy-gym train: error: unrecognized arguments: --steps 100; did you mean --timesteps? (see eddy-gym train --help)"),
+        (["train", "--out", "{tmp}/file"], "--out {tmp}/file is a file, not a folder"),
+        (["train", "--out", "{tmp}/file", "--overwrite"], "--out {tmp}/file is a file, not a folder"),
+        (["train", "--out", "{tmp}/file/run"], "--out {tmp}/file/run: {tmp}/file is a file, not a folder"),
+        (["sweep", "--action", "force", "--seeds", "1", "--search", "{tmp}/file", "--out", "{tmp}/sw"],
+         "search file '{tmp}/file' is not a text file (byte 0 is not UTF-8)"),
     ],
 )  # fmt: skip
 def test_bad_agent_input_is_a_one_line_error(argv: list[str], message: str, tmp_path: Path) -> None:
+    (tmp_path / "file").write_bytes(b"\x95\x00 not text")  # a file where a folder or a YAML file is meant
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
     proc = _cli(*argv, timeout=120)
     assert proc.returncode == 2, proc.stderr

@@ -318,6 +318,9 @@ def test_single_and_batched_info_come_from_one_key_list() -> None:
     batch = env.sim.batch_info()
     assert tuple(info) == INFO_KEYS == tuple(batch)
     for key in INFO_KEYS:
+        if key == "plant":  # a dict of floats, batched: a dict of arrays (N,)
+            assert info[key] == {k: v[0] for k, v in batch[key].items()}
+            continue
         np.testing.assert_array_equal(np.asarray(info[key]), batch[key][0], err_msg=key)
     vec = gym.make_vec("EddySphere-5coil-v0", num_envs=2, vectorization_mode="vector_entry_point")
     _, vinfo = vec.reset(seed=0)

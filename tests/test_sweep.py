@@ -130,23 +130,28 @@ def test_failed_trial_does_not_fail_the_sweep(tmp_path, shared_ray, capsys):
     search = tmp_path / "space.yml"
     search.write_text("learning_rate: {grid: [3.0e-4, lin_abc]}\n")
     out = tmp_path / "sweep"
+    # a value no algorithm takes is refused before any trial runs, naming it
+    res = _sweep(capsys, "--seeds", "1", "--search", str(search), "--out", str(out), *SMALL)
+    assert res.returncode == 2 and "hyperparameter learning_rate='lin_abc': must be a finite number > 0" in res.stderr
+    # one that passes the checks and fails inside SB3 (PPO asserts batch_size > 1) fails its trial only
+    search.write_text("batch_size: {grid: [256, 1]}\n")
     res = _sweep(capsys, "--seeds", "1", "--search", str(search), "--out", str(out), "--select", "best",
                  "--eval-every", "1024", *SMALL)  # fmt: skip
     assert res.returncode == 0, res.stdout + res.stderr
     assert "2 trials: 1 finished, 1 failed, 0 not finished" in res.stdout
-    rows = {r["config.learning_rate"]: r for r in _rows(out)}
-    assert rows["lin_abc"]["status"] == "ERROR"
-    assert "could not convert string to float" in rows["lin_abc"]["error"]
-    assert rows["0.0003"]["status"] == "TERMINATED" and int(rows["0.0003"]["steps"]) == 2048
+    rows = {r["config.batch_size"]: r for r in _rows(out)}
+    assert rows["1"]["status"] == "ERROR"
+    assert "ppo refused the hyperparameters" in rows["1"]["error"] and "batch_size" in rows["1"]["error"]
+    assert rows["256"]["status"] == "TERMINATED" and int(rows["256"]["steps"]) == 2048
     meta = json.loads((out / "ppo-residual-5coil-best.json").read_text())
-    assert meta["sweep"]["config"] == {"learning_rate": 3.0e-4}
-    assert "1 failed" in res.stdout and "could not convert" in res.stdout
+    assert meta["sweep"]["config"] == {"batch_size": 256}
+    assert "1 failed" in res.stdout and "ppo refused" in res.stdout
     # --select best: the trial reports (and keeps) its best periodic evaluation, at 1024 or 2048 steps
     with next((out / "tune").glob("run_trial_*/checkpoint_*/evaluations.csv")).open() as fh:
         evals = list(csv.DictReader(fh))
     assert [int(e["steps"]) for e in evals] == [1024, 2048]
     top = min(evals, key=lambda e: (int(e["lost"]), float(e["rmse_mm"] or "inf")))
-    good = rows["0.0003"]
+    good = rows["256"]
     assert good["lost"] == top["lost"] and good["rmse_mm"] == top["rmse_mm"]
     assert meta["selected_at"]["steps"] == int(top["steps"]) and meta["sweep"]["select"] == "best"
     assert meta["validation"]["lost_trials"] == int(top["lost"])
@@ -154,7 +159,7 @@ def test_failed_trial_does_not_fail_the_sweep(tmp_path, shared_ray, capsys):
 
 def test_optuna_search_trains_each_configuration_over_every_seed(tmp_path, shared_ray, capsys):
     search = tmp_path / "space.yml"
-    search.write_text("learning_rate: {loguniform: [1e-4, 1e-3]}\nn_epochs: 2\n")  # 1e-4: YAML's string form
+    search.write_text("learning_rate: {loguniform: [1e-4, 1e-3]}\nn_epochs: 2\n")  # 1e-4: a float here, as written
     out = tmp_path / "sweep"
     small = [*SMALL]
     small[small.index("2048")] = "1024"

@@ -84,8 +84,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     out = Path(args.out)
     try:
         check_output_folder(out, overwrite=args.overwrite)
-    except (NotADirectoryError, FolderNotEmptyError) as exc:
-        if not args.overwrite:  # with --overwrite, train itself says why a file cannot be the folder
+    except NotADirectoryError as exc:  # --overwrite replaces a folder's files, never a file
+        raise out_folder_error(exc) from None
+    except FolderNotEmptyError as exc:
+        if not args.overwrite:
             raise out_folder_error(exc, remedy="pick another folder or pass --overwrite") from None
     try:
         from agents.train import train
@@ -101,14 +103,38 @@ def cmd_train(args: argparse.Namespace) -> int:
         )  # fmt: skip
     except ValueError as exc:
         raise CliError(str(exc)) from exc
-    v = meta["validation"]
-    rmse = v["rmse_mm"]["mean"]
-    print(
-        f"done: {meta['training']['steps']} steps in {meta['training']['wall_s']:.0f} s; cube "
-        f"({v['randomize'] or 'nominal'}, {v['seeds'][1] - v['seeds'][0] + 1} trials) RMSE "
-        f"{'n/a' if rmse is None else f'{rmse:.3f}'} mm, lost {v['lost_trials']}; model: {out / 'model.zip'}"
-    )
+    print(done_line(meta, out))
     return 0
+
+
+def done_line(meta: dict[str, Any], out: Path) -> str:
+    """The last line of ``train``: steps (and their rounding to whole iterations), the validation beside
+    the paper's controller's on the same trials, the model."""
+    from agents.algorithms import steps_per_iteration
+    from agents.validation import format_mm as _mm
+    from agents.validation import format_return as _return
+    from agents.validation import level_name
+
+    training, v = meta["training"], meta["validation"]
+    config = training["config"]
+    steps, asked = int(training["steps"]), int(config["n_timesteps"])
+    rounded = ""
+    if steps != asked:
+        per, what = steps_per_iteration(config["algo"], int(config["n_envs"]), config["hyperparams"])
+        rounded = f" ({asked} asked, rounded up to whole {what}: {per} steps each)"
+    condition = level_name(v["randomize"])
+    trials = v["seeds"][1] - v["seeds"][0] + 1
+    line = (
+        f"done: {steps} steps{rounded} in {training['wall_s']:.0f} s; {v['trajectory']} [{condition}], "
+        f"{trials} trials: RMSE {_mm(v['rmse_mm']['mean'])} mm, lost {v['lost_trials']}, return {_return(v.get('return'))}"
+    )
+    baseline = v.get("baseline", {}).get(condition)
+    if baseline is not None:
+        line += (
+            f" (paper's controller: {_mm(baseline['rmse_mm'])} mm, lost {baseline['lost']}, "
+            f"return {_return(baseline['return'])})"
+        )
+    return f"{line}; model: {out / 'model.zip'}"
 
 
 def cmd_export_policy(args: argparse.Namespace) -> int:
@@ -191,7 +217,11 @@ def _train_flags(p: argparse.ArgumentParser) -> None:
         exit_missing_extra(p, "training needs the 'rl' extra", "rl", exc)
     helps = {
         "--action": "action level (default: the config's env_wrapper; without --config, residual)",
-        "--timesteps": "env steps (default: the config's n_timesteps)",
+        "--timesteps": (
+            "env steps (default: the config's n_timesteps); training stops only between iterations, so the "
+            "run takes N rounded up to whole iterations: PPO rollouts of n_steps x n_envs (4096 with the "
+            "shipped configs), off-policy train_freq x n_envs; the last line says where it rounded"
+        ),
         "--config": "rl-baselines3-zoo YAML (default: agents/hyperparams/ALGO-ACTION.yml)",
         "--set": "override a config entry (repeatable)",
         "--eval-trials": "cube trials per evaluation",
@@ -222,7 +252,7 @@ def _sweep_flags(p: argparse.ArgumentParser) -> None:
         exit_missing_extra(p, "sweeps need the 'distributed' extra", "distributed", exc)
     helps = {
         "--action": "action level (required unless --resume)",
-        "--timesteps": "env steps per trial (default: the config's)",
+        "--timesteps": "env steps per trial (default: the config's), rounded up to whole iterations as train does",
         "--config": "rl-baselines3-zoo YAML (default: the shipped one)",
         "--set": "fix a config entry in every trial",
         "--eval-trials": "cube trials of each trial's evaluation",

@@ -108,6 +108,8 @@ class EddySphereEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       ``max_episode_steps`` is registered.
     * v0: ``info`` gains ``camera_measurement``, the position delivered to the controller at
       this update (NaN where none arrived), and ``measurement_latency`` (s).
+    * v0: ``info`` gains ``plant``, the trial's true plant parameters (simulation only), and the
+      env takes ``privileged=True``, which appends them to the observation for teachers.
     * v0: stepping after termination raises ``RuntimeError``.
     * v0: a non-finite plant state counts as lost (the episode terminates).
     * v0: ``randomize`` accepts the levels ``"default"`` and ``"wide"`` and a

@@ -25,10 +25,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from eddy_gym.calibration import CoilSystem, load_system
-from eddy_gym.envs import stages
+from eddy_gym.envs import plant_info, stages
 from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.envs.state import MIN_DELAY_SLOTS, SimState
-from eddy_gym.observation import CORE_FIELDS, ObservationLayout
+from eddy_gym.observation import CORE_FIELDS, OBS_CLIP, ObservationLayout
 from eddy_gym.physics import convention_factor, sphere_alpha
 from eddy_gym.plant.actuators import ActuatorParams
 from eddy_gym.plant.randomization import (
@@ -68,6 +68,7 @@ INFO_KEYS = (
     "measurement",
     "camera_measurement",
     "measurement_latency",
+    "plant",
 )
 """The keys of ``info``, single and batched (see :meth:`EddySimulation.trial_info`)."""
 
@@ -205,6 +206,9 @@ class EddySimulation:
     :param plant_set: parameters fixed exactly in every trial, their variation off
         (:mod:`eddy_gym.plant.settings`: ``force_scale``, ``weight_N``, ``drag_scale``, ``lag_s``,
         ``latency_s``, ``slew_A_per_s``, ``pixel_std_px``)
+    :param privileged: append each trial's true plant parameters to the observation, normalised
+        (:mod:`eddy_gym.envs.plant_info`; fields ``plant_<key>``), for teachers and critics in
+        training. A rig has no such input: a model that needs it runs only here.
     """
 
     def __init__(
@@ -225,7 +229,10 @@ class EddySimulation:
         reward: RewardWeights | dict[str, float] | None = None,
         plant: str | RigPlant = "nominal",
         plant_set: dict[str, float] | None = None,
+        privileged: bool = False,
     ) -> None:
+        if not isinstance(privileged, bool):
+            raise ValueError(f"privileged must be true or false, got {privileged!r}")
         self.system = load_system(system)
         workspace = self.system.workspace
         if workspace is None:
@@ -283,7 +290,9 @@ class EddySimulation:
         self.cameras = cameras if cameras is not None else rig_cameras(self.workspace)
         self.cam = CameraArrays.of(self.cameras)
         self.limit = self.system.current_limit
-        self.layout = ObservationLayout.of(self.system)
+        self.privileged = privileged
+        core = ObservationLayout.of(self.system)
+        self.layout = core.with_extras(plant_info.observation_fields(self.sample.weight)) if privileged else core
         self.trajectory_spec = trajectory
         self.trajectory_kwargs = dict(trajectory_kwargs or {})
 
@@ -309,6 +318,8 @@ class EddySimulation:
         self._blocks = _UniformBlocks(n, self.n_rand)
         self._alpha_nominal = float(sphere_alpha(self.sample.radius, self.sample.conductivity, self.system.frequency))
         self._obs = np.zeros((n, self.layout.size), dtype=np.float32)
+        self._plant_table = np.zeros((n, len(plant_info.PLANT_KEYS)))
+        self._plant_scales = np.array([f.scale for f in self.layout.extras]) if privileged else None
         self._all = np.ones(n, dtype=bool)
         self._rows = np.arange(n)
         # a probe trajectory fixes the episode length (random paths all share the duration)
@@ -558,6 +569,13 @@ class EddySimulation:
             rows, np.ascontiguousarray(u[:, self.n_reset : self.n_reset + self.n_rand]), np.ascontiguousarray(assumed),
             pl, ep, self.sensors, self.const,
         )  # fmt: skip
+        self._plant_table[rows] = plant_info.plant_parameters(
+            ep[rows], self._alpha_nominal * self.force_factor, self.dt, self.system.source_moments
+        )
+        if self._plant_scales is not None:  # constant over the episode: the compiled steps fill only the core fields
+            first = self.layout.slices[self.layout.extras[0].name].start
+            scaled = np.clip(self._plant_table[rows] / self._plant_scales, -OBS_CLIP, OBS_CLIP)
+            self._obs[rows, first:] = scaled.astype(np.float32)
         self._blocks.restart(rows)
 
     def _apply_plant_set(self, d: EpisodeDraws) -> None:
@@ -620,11 +638,14 @@ class EddySimulation:
             "camera_measurement": s["delivered"],
             "measurement_latency": s["age"] + self.episode["latency_frames"] * self.dt,
         }
-        return {key: views[key] for key in INFO_KEYS}
+        return {key: views[key] for key in INFO_KEYS if key != "plant"}
 
-    def batch_info(self) -> dict[str, NDArray[Any]]:
-        """The ``info`` of every trial as arrays (leading dimension N); keys :data:`INFO_KEYS`."""
-        return {key: np.array(value) for key, value in self._info_views().items()}
+    def batch_info(self) -> dict[str, Any]:
+        """The ``info`` of every trial as arrays (leading dimension N); keys :data:`INFO_KEYS`
+        (``plant``: a dict of arrays (N,), :data:`~eddy_gym.envs.plant_info.PLANT_KEYS`)."""
+        out: dict[str, Any] = {key: np.array(value) for key, value in self._info_views().items()}
+        out["plant"] = {key: self._plant_table[:, j].copy() for j, key in enumerate(plant_info.PLANT_KEYS)}
+        return out
 
     def trial_info(self, i: int) -> dict[str, Any]:
         """The ``info`` of trial ``i`` (keys :data:`INFO_KEYS`): time (s), true position (m) and
@@ -632,10 +653,13 @@ class EddySimulation:
         power I.I (A^2), coil-switch flag, lost flag, true weight (N), the last valid measurement
         (m), ``camera_measurement``, the triangulated position delivered at this update (m,
         NaN where none arrived), and ``measurement_latency``, the age of the last valid measurement
-        since its capture (s: the time since it arrived plus the camera latency)."""
-        return {
+        since its capture (s: the time since it arrived plus the camera latency), and ``plant``, the
+        trial's true plant parameters (a dict of floats: :mod:`eddy_gym.envs.plant_info`)."""
+        out: dict[str, Any] = {
             key: value[i].item() if value.ndim == 1 else value[i].copy() for key, value in self._info_views().items()
         }
+        out["plant"] = dict(zip(plant_info.PLANT_KEYS, self._plant_table[i].tolist()))
+        return out
 
 
 _DRAW_OF_PARAMETER = {

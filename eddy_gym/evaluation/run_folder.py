@@ -77,12 +77,16 @@ def check_output_folder(path: str | Path, overwrite: bool = False) -> Path:
     """``path`` as a :class:`~pathlib.Path` once it is fit for a new run's output: missing, an empty
     folder, or (with ``overwrite``) any folder. Creates and removes nothing.
 
-    :raises NotADirectoryError: ``path`` is a file
+    :raises NotADirectoryError: ``path``, or the nearest of its parents that exists, is a file
+        (``overwrite`` replaces a folder's files, never a file)
     :raises FolderNotEmptyError: ``path`` is a folder that is not empty and ``overwrite`` is False
     """
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise NotADirectoryError(f"{path} is a file, not a folder")
+    parent = next((p for p in path.parents if p.exists()), None)
+    if parent is not None and not path.exists() and not parent.is_dir():
+        raise NotADirectoryError(f"{path}: {parent} is a file, not a folder")
     if path.is_dir() and not overwrite and any(path.iterdir()):
         raise FolderNotEmptyError(f"{path} exists and is not empty")
     return path

@@ -24,6 +24,8 @@ Metrics (mm, A^2; aggregates over trials not lost):
 * ``switches``: coil-switching events on the commanded currents;
 * ``switches_actual``: the same detector on the actual (lagged) currents, after the settle;
 * ``mean_power_A2``: mean I.I of the commanded currents;
+* ``return``: the episode's summed reward (the env's own; over every trial, lost ones included,
+  whose return carries the loss cost);
 * a lost trial has no ``rmse_mm``: its ``rmse_until_lost_mm`` (after the settle, or from the
   start if it was lost during the settle) and ``lost_at_s`` are reported.
 """
@@ -66,6 +68,8 @@ class TrialResult:
     telemetry: dict[str, NDArray[np.float64]] = field(repr=False, default_factory=dict)
     rmse_est_mm: float | None = None
     switches_actual: int = 0
+    episode_return: float | None = None
+    """The episode's summed reward (the env's own reward; a lost trial's includes its loss cost)."""
 
     def as_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -77,6 +81,8 @@ class TrialResult:
             "mean_power_A2": self.mean_power_A2,
             "lost": self.lost,
         }
+        if self.episode_return is not None:
+            out["return"] = self.episode_return
         if self.lost:
             out["rmse_until_lost_mm"] = self.rmse_until_lost_mm
             out["lost_at_s"] = round(self.duration_s, 3)
@@ -108,6 +114,7 @@ class TrialResult:
                 duration_s=float(d["lost_at_s"]) if lost else math.nan,
                 rmse_est_mm=number("rmse_est_mm"),
                 switches_actual=int(d.get("switches_actual", 0)),
+                episode_return=number("return"),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"not a trial record ({exc!r}): {d!r}") from None
@@ -151,6 +158,7 @@ def summarize(ev: Evaluation) -> dict[str, Any]:
         "switches": _stats([t.switches for t in kept]),
         "switches_actual": _stats([t.switches_actual for t in kept]),
         "mean_power_A2": _stats([t.mean_power_A2 for t in kept]),
+        "return": _stats([t.episode_return for t in ev.trials]),
         "lost_trials": len(ev.trials) - len(kept),
         "config": ev.config,
         "environment": compute_environment(),
@@ -272,6 +280,7 @@ def _run(
     start = np.ones(n, dtype=bool)
     estimating = isinstance(policy, EstimatingPolicy)
     settle, dt, limit = sim.trajectory(0).settle, sim.dt, sim.system.current_limit
+    returns = np.zeros(n)
     while not done.all():
         if stop is not None and stop():
             break
@@ -279,12 +288,14 @@ def _run(
         if estimating:
             rec.estimate(~done, policy.position_estimate())  # type: ignore[attr-defined]
         start[:] = False
-        obs, _, terminated, truncated, info = benv.step(np.asarray(action, dtype=np.float32).reshape(n, -1))
+        obs, reward, terminated, truncated, info = benv.step(np.asarray(action, dtype=np.float32).reshape(n, -1))
         rec.add(~done, info)
+        returns[~done] += np.asarray(reward, dtype=float).reshape(n)[~done]
         finished = ~done & (np.asarray(terminated) | np.asarray(truncated))
         done |= finished
         for i in np.nonzero(finished)[0]:
             res = _score(int(seeds[int(i)]), rec.trial(int(i)), bool(terminated[i]), settle, dt, limit)
+            res.episode_return = float(returns[i])
             if on_trial is not None:
                 on_trial(res)
             if not keep_telemetry:
