@@ -51,7 +51,7 @@ from baselines.policies import OBSERVERS, PidSqpPolicy
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.envs.plant_info import observation_fields
 from eddy_gym.observation import ERROR_SCALE, VELOCITY_SCALE, ObservationLayout
-from eddy_gym.plant.sample import SphereSample
+from eddy_gym.policy import privileged_fields
 from eddy_gym.renamed import RenamedAttribute
 
 __all__ = [
@@ -246,11 +246,11 @@ class ActionLevel:
     @staticmethod
     def default_env_layout(core: ObservationLayout, options: ObservationOptions) -> ObservationLayout:
         """The env layout a level reads by default: the core one, with the plant's fields for ``privileged``
-        (scaled for the default sample, as an env made with ``privileged=True`` scales them)."""
-        return core.with_extras(observation_fields(SphereSample().weight)) if options.privileged else core
+        (as an env made with ``privileged=True`` appends them)."""
+        return core.with_extras(observation_fields()) if options.privileged else core
 
     def _check_env_layout(self) -> None:
-        has_plant = any(f.name.startswith("plant_") for f in self.env_layout.extras)
+        has_plant = bool(privileged_fields(self.env_layout.signature()))
         if self.options.privileged and not has_plant:
             raise ValueError(
                 "the privileged option reads the env's true plant parameters: make the env with privileged=True"
@@ -343,17 +343,17 @@ class ActionLevel:
         return self.layout.fill_extras(out, extras) if extras else out
 
     def _baseline_outputs(
-        self, request: NDArray[np.float64], state: NDArray[np.float64], integral: NDArray[np.float64]
+        self,
+        request: NDArray[np.float64],
+        state: NDArray[np.float64],
+        integral: NDArray[np.float64],
+        gain: NDArray[np.float64] | None,
     ) -> tuple[Any, Any, Any, Any]:
-        gain = None
-        if self.options.observer_gain:
-            assert self.baseline is not None
-            gain = np.stack([self.baseline.force_scale_estimate(), self.baseline.force_scale_std()], axis=1)
         return (
             self._observed_request(request),
             state if self.options.ekf_estimate else None,
             integral if self.options.error_integral else None,
-            gain,
+            gain if self.options.observer_gain else None,
         )
 
     def observe(self, obs: NDArray[np.floating], starts: NDArray[np.bool_]) -> NDArray[np.float32]:
@@ -375,7 +375,11 @@ class ActionLevel:
         self._teacher = None
         if self.baseline is not None:
             request = self.baseline.request(obs[:, : self._core_size], episode_start=starts)
-            outputs = self._baseline_outputs(request, self.baseline.state_estimate(), self.baseline.error_integral())
+            b = self.baseline
+            gain = (
+                np.column_stack([b.force_scale_estimate(), b.force_scale_std()]) if self.options.observer_gain else None
+            )
+            outputs = self._baseline_outputs(request, b.state_estimate(), b.error_integral(), gain)
         frame = self._frame(obs, *outputs)
         self._push(self._frames, frame, starts)
         self._after_observe(obs, starts)
@@ -397,10 +401,7 @@ class ActionLevel:
         obs = np.asarray(obs, dtype=np.float32).reshape(len(rows), -1)
         outputs: tuple[Any, Any, Any, Any] = (None, None, None, None)
         if self.baseline is not None:
-            # the gain fields read the observer as of this update: a terminal observation's are one update old
             outputs = self._baseline_outputs(*self.baseline.peek_request(obs[:, : self._core_size], rows))
-            if outputs[3] is not None:
-                outputs = (*outputs[:3], outputs[3][rows])
         frame = self._frame(obs, *outputs)
         frames = self._frames[rows].copy()
         self._push(frames, frame, np.zeros(len(rows), bool))

@@ -36,25 +36,32 @@ def default_policy(name: str) -> str:
 
 
 ON_POLICY = ("ppo", "recurrent-ppo")
-_SB3_DEFAULT_N_STEPS = 2048
+_DEFAULT_N_STEPS = {"ppo": 2048, "recurrent-ppo": 128}
+"""SB3's and sb3-contrib's own ``n_steps`` where a config gives none."""
 
 
-def steps_per_iteration(algo: str, n_envs: int, hyperparams: Mapping[str, Any]) -> tuple[int, str]:
+def steps_per_iteration(algo: str, n_envs: int, hyperparams: Mapping[str, Any]) -> tuple[int | None, str]:
     """The env steps one training iteration takes (SB3 stops only between iterations), and their name.
 
-    On-policy (PPO): a rollout of ``n_steps`` per env; off-policy: ``train_freq`` steps per env
-    (1 unless given in steps). A run of T steps therefore runs T rounded up to a multiple of this.
+    On-policy (PPO): a rollout of ``n_steps`` per env; off-policy: ``train_freq`` steps per env (1
+    unless given). A run of T steps therefore runs T rounded up to a multiple of this. None where
+    ``train_freq`` counts episodes: the run then ends at the first episode end after T.
     """
     if algo in ON_POLICY:
-        n_steps = int(hyperparams.get("n_steps", _SB3_DEFAULT_N_STEPS))
+        n_steps = int(hyperparams.get("n_steps", _DEFAULT_N_STEPS[algo]))
         return n_steps * n_envs, f"rollouts of {n_steps} x {n_envs} envs"
     freq = hyperparams.get("train_freq", 1)
     if isinstance(freq, (list, tuple)):
-        freq = freq[0] if len(freq) == 2 and freq[1] == "step" else 1
+        if len(freq) == 2 and str(freq[1]).startswith("episode"):
+            return None, f"training every {freq[0]} episode(s) of {n_envs} envs"
+        freq = freq[0]
     every = max(int(freq), 1)
     return every * n_envs, f"steps of {n_envs} envs" if every == 1 else f"{every} steps of {n_envs} envs"
 
 
-def whole_iterations(timesteps: int, per_iteration: int) -> int:
-    """The env steps a run asked for ``timesteps`` runs: the first whole multiple of ``per_iteration`` at or above."""
+def whole_iterations(timesteps: int, per_iteration: int | None) -> int:
+    """The env steps a run asked for ``timesteps`` runs: the first whole multiple of ``per_iteration`` at
+    or above (``timesteps`` itself where the iterations are whole episodes: at least that many)."""
+    if per_iteration is None:
+        return int(timesteps)
     return -(-int(timesteps) // int(per_iteration)) * int(per_iteration)

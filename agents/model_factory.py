@@ -43,4 +43,5 @@ def build_model(algo_cls: type, cfg: TrainConfig, env: Any, seed: int, action_si
     except (AssertionError, ValueError) as exc:  # SB3's own checks (asserts) of a value ours let through
         env.close()
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ValueError(f"{cfg.algo} refused the hyperparameters {sorted(cfg.hyperparams)}: {first}") from None
+        given = ", ".join(f"{k}={v!r}" for k, v in sorted(cfg.hyperparams.items()) if not isinstance(v, dict))
+        raise ValueError(f"{cfg.algo} refused the hyperparameters ({given}): {first}") from None

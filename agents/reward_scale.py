@@ -3,8 +3,10 @@
 An episode return means little alone (the env's reward costs the tracking error in mm per update,
 capped at 10, plus a loss cost: docs/env.md). :func:`baseline_returns` gives the return the paper's
 controller (``pid-sqp min-delta``) earns on exactly the episodes an :class:`~agents.vec_env.EddyVecEnv`
-of ``episodes`` trials seeded with ``seed`` runs first, so an agent evaluated on the same env
-(SB3's ``evaluate_policy`` with one episode per trial) is compared episode by episode.
+of ``episodes`` trials seeded with ``seed`` runs first, in trial order; an agent evaluated on the
+same env (SB3's ``evaluate_policy`` with one episode per trial) runs the same episodes, so the two
+means compare like with like (``evaluate_policy`` lists its returns in the order the episodes end,
+not by trial).
 
 Compare with care: the return is undiscounted, and a loss costs a bounded amount. On a long
 episode a controller that tracks at 0.7 mm (about -0.7 per update) can score below one that
@@ -31,7 +33,8 @@ def baseline_returns(
     :param env_id: a registered eddy-gym id
     :param episodes: number of episodes (one per trial)
     :param seed: the first trial's seed
-    :param env_kwargs: the env's arguments (``trajectory``, ``randomize``, ``reward``, ...)
+    :param env_kwargs: the env's arguments (``trajectory``, ``randomize``, ``reward``, ...);
+        ``privileged`` is dropped (it changes the observation, never the episode or its reward)
     :returns: the returns (episodes,), in trial order
     """
     from agents.vec_env import EddyVecEnv
@@ -39,6 +42,7 @@ def baseline_returns(
 
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    env_kwargs = {k: v for k, v in env_kwargs.items() if k != "privileged"}
     venv = EddyVecEnv(env_id, num_envs=int(episodes), **env_kwargs)
     try:
         venv.seed(int(seed))

@@ -53,6 +53,9 @@ class RunSettings:
     :param validation_trajectory: the trajectory of the validation trials: a name (``cube``,
         ``hold``, ``random``), the env's ``{"trajectory": ..., "trajectory_kwargs": {...}}`` or a
         :class:`~agents.validation.ValidationTrajectory` (default: the paper's cube)
+    :param compare_baseline: evaluate the paper's controller on the validation trials first and show
+        its scores beside the model's (with ``eval_also`` it is evaluated anyway, as the reference);
+        a sweep's trials, whose lines nobody reads, skip it
     """
 
     algo: str
@@ -74,6 +77,7 @@ class RunSettings:
     command: list[str] | None = None
     log: Callable[[str], None] = field(default=print, compare=False, repr=False)
     validation_trajectory: Any = "cube"
+    compare_baseline: bool = True
 
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
@@ -87,8 +91,9 @@ class RunSettings:
         _check_int("eval_trials", self.eval_trials, 1)
         _check_int("checkpoint_every", self.checkpoint_every, 0)
         _check_int("threads", self.threads, 1)
-        if not isinstance(self.progress, bool):
-            raise ValueError(f"progress must be true or false, got {self.progress!r}")
+        for name in ("progress", "compare_baseline"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not callable(self.log):
             raise ValueError(f"log must be a function of one string, got {self.log!r}")
         if isinstance(self.overrides, str) or isinstance(self.eval_also, str):
@@ -153,13 +158,16 @@ class RunPlan:
         return whole_iterations(self.cfg.n_timesteps, self.rounding[0])
 
     @property
-    def rounding(self) -> tuple[int, str]:
+    def rounding(self) -> tuple[int | None, str]:
         """The steps of one training iteration (SB3 stops only between them) and what they are."""
         return steps_per_iteration(self.settings.algo, self.cfg.n_envs, self.cfg.hyperparams)
 
     def describe_steps(self) -> str:
         """``300000 steps (303104: whole rollouts of 128 x 32 envs)``, or just the steps where none are added."""
         asked, run = self.cfg.n_timesteps, self.steps_run
+        per, what = self.rounding
+        if per is None:
+            return f"{asked} steps or a little more ({what}: it stops at an episode's end)"
         if run == asked:
             return f"{asked} steps"
         return f"{asked} steps (rounded up to {run}: whole {self.rounding[1]})"

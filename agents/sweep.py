@@ -236,6 +236,7 @@ def run_trial(config: dict[str, Any], settings: dict[str, Any], searched: Sequen
             [*s.overrides, *_overrides_of(config, searched)], eval_every=s.eval_every, eval_trials=s.eval_trials,
             checkpoint_every=0, progress=False, threads=s.threads, imitation_steps=s.imitation_steps,
             eval_also=s.eval_also, command=_train_command(s, seed, config, searched), log=lambda _msg: None,
+            compare_baseline=False,  # its lines go nowhere: save the trial a cube evaluation per condition
         )  # fmt: skip
         wall = time.perf_counter() - t0
         metrics = _keep(run / "run", run / "keep", meta, s, seed, wall)

@@ -94,6 +94,7 @@ def train(
     command: list[str] | None = None,
     log: Callable[[str], None] = print,
     validation_trajectory: Any = "cube",
+    compare_baseline: bool = True,
 ) -> dict[str, Any]:
     """Train one agent; returns its metadata (also written as ``DIR/model.json``).
 
@@ -115,12 +116,15 @@ def train(
         :mod:`agents.imitation`); the warm-started model is evaluated (at step 0) and can be selected
     :param validation_trajectory: the trajectory of the validation trials (default: the paper's 109 s
         cube): a name, or the env's ``{"trajectory": "hold", "trajectory_kwargs": {"duration": 12.0}}``
+    :param compare_baseline: evaluate the paper's controller on the validation trials first and print
+        its scores beside the model's (``validation.baseline`` in the metadata)
     """
     settings = RunSettings(
         algo, env_id=env_id, action=action, timesteps=timesteps, seed=seed, out=out, config=config,
         overrides=overrides, eval_every=eval_every, eval_trials=eval_trials, eval_randomize=eval_randomize,
         eval_also=eval_also, checkpoint_every=checkpoint_every, progress=progress, threads=threads,
         imitation_steps=imitation_steps, command=command, log=log, validation_trajectory=validation_trajectory,
+        compare_baseline=compare_baseline,
     )  # fmt: skip
     return TrainingRun(settings.resolve()).run()
 
@@ -153,8 +157,10 @@ class TrainingRun:
         self.spec = EnvSpec.from_parts(level_env.system.name, self.level.env_layout, level_env.control_hz)
         levels = [plan.randomize, *plan.also]
         names = ", ".join(level_name(v) for v in levels)
-        s.log(f"evaluating {BASELINE_NAME} on the validation trials [{names}] ({s.eval_trials} per condition)")
-        self.baseline = baseline_scores(plan.system, levels, s.eval_trials, s.validation_trajectory)
+        self.baseline: dict[str, dict[str, Any]] = {}
+        if s.compare_baseline or plan.also:
+            s.log(f"evaluating {BASELINE_NAME} on the validation trials [{names}] ({s.eval_trials} per condition)")
+            self.baseline = baseline_scores(plan.system, levels, s.eval_trials, s.validation_trajectory)
         self.reference: dict[str, float | None] = (
             {name: score["rmse_mm"] for name, score in self.baseline.items()} if plan.also else {}
         )
@@ -181,7 +187,8 @@ class TrainingRun:
             self.model, self.metadata, self.folder, s.eval_trials, self.plan.randomize, self.plan.also,
             self.reference, s.validation_trajectory, t0, s.log, self.baseline,
         )  # fmt: skip
-        s.log(validator.baseline_line())
+        if self.baseline:
+            s.log(validator.baseline_line())
         if warm_start is not None:
             validator.evaluate(0)
         self._learn(validator)

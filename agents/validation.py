@@ -325,7 +325,7 @@ class Validator:
             "return": final["return"]["mean"],
         }
         if self.baseline:
-            block["baseline"] = {"policy": BASELINE_NAME, **self.baseline}
+            block["baseline"] = {"policy": BASELINE_NAME, "conditions": self.baseline}
         if self.also:
             block["also"] = {
                 level_name(v): {

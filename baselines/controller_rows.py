@@ -146,12 +146,16 @@ class ControllerRows:
 
     def peek_request(
         self, batch: NDArray[np.float64], rows: NDArray[np.int64]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """What :meth:`request` would give rows ``rows`` for ``batch`` (len(rows), D), changing nothing:
-        (force requests (M, 3) (N), filter states (M, 6), error integrals (M, 3) (m s))."""
+        (force requests (M, 3) (N), filter states (M, 6), error integrals (M, 3) (m s), force gains (M, 2):
+        the estimate and its standard deviation, 1 and 0 for a filter without the gain)."""
         sub = self.rows[np.asarray(rows, dtype=np.int64)]  # a copy: the rows themselves are untouched
         request_rows(batch, sub, self.settings, self.model)
-        return sub["force_desired"].copy(), sub["x"][:, :6].copy(), sub["integral"].copy()
+        gain = np.column_stack([np.ones(len(sub)), np.zeros(len(sub))])
+        if sub["x"].shape[1] > 6:
+            gain = np.column_stack([sub["x"][:, 6], np.sqrt(np.maximum(sub["p_d"][:, 6, 6], 0.0))])
+        return sub["force_desired"].copy(), sub["x"][:, :6].copy(), sub["integral"].copy(), gain
 
     def allocate_at(
         self, positions: NDArray[np.float64], forces: NDArray[np.float64], currents: NDArray[np.float64]

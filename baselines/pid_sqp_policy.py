@@ -213,9 +213,10 @@ class PidSqpPolicy(BatchedPolicy):
 
     def peek_request(
         self, observation: NDArray[np.floating], rows: NDArray[np.int64]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """What :meth:`request` would give rows ``rows`` for ``observation`` (len(rows), D), changing
-        nothing: (force requests (M, 3) (N), EKF states (M, 6), error integrals (M, 3) (m s))."""
+        nothing: (force requests (M, 3) (N), EKF states (M, 6), error integrals (M, 3) (m s), force gains
+        (M, 2): :meth:`force_scale_estimate` and :meth:`force_scale_std` as they would be)."""
         if not self._n_rows:
             raise RuntimeError("peek_request needs a request() first")
         batch = np.asarray(observation, dtype=np.float64).reshape(len(rows), -1)

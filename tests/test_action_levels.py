@@ -164,6 +164,7 @@ def test_bad_actions_scales_and_options_are_refused() -> None:
     [
         ("residual", {"ekf_estimate": True, "frame_stack": 2}),
         ("residual", {"observer": "force-scale"}),
+        ("residual", {"observer": "force-scale", "observer_gain": True, "privileged": True}),
         ("force", {}),
         ("currents", {"frame_stack": 2}),
     ],
@@ -175,6 +176,8 @@ def test_the_batched_level_env_equals_dummy_vec_env_of_wrappers(level: str, kwar
     from agents.vec_env import EddyVecEnv, LevelVecEnv
 
     n, env_kwargs = 3, {"trajectory": "hold", "trajectory_kwargs": {"duration": 11.0}, "randomize": "wide"}
+    if kwargs.get("privileged"):
+        env_kwargs["privileged"] = True
     ours = LevelVecEnv(EddyVecEnv("EddySphere-5coil-v0", num_envs=n, **env_kwargs), level, **kwargs)
     theirs = DummyVecEnv(
         [lambda: LevelWrapper(gym.make("EddySphere-5coil-v0", **env_kwargs), level, **kwargs) for _ in range(n)]

@@ -83,7 +83,8 @@ def test_every_progress_line_names_the_condition_beside_the_baseline(trained: di
     assert "compiles the simulation and controller kernels" in lines[0]  # what the first minute is
     baseline = next(line for line in lines if line.startswith("the paper's controller (pid-sqp min-delta) on the 1"))
     meta = json.loads((trained["force"] / "model.json").read_text())
-    score = meta["validation"]["baseline"]["default"]
+    assert meta["validation"]["baseline"]["policy"] == "the paper's controller (pid-sqp min-delta)"
+    score = meta["validation"]["baseline"]["conditions"]["default"]
     assert score["trials"] == 1 and score["lost"] == 0 and score["rmse_mm"] > 0 and score["return"] < 0
     assert f"{score['rmse_mm']:.3f} mm, lost 0/1, return {score['return']:,.0f}" in baseline
     steps = [line for line in lines if line.startswith("steps ")]
@@ -114,6 +115,15 @@ def test_a_privileged_teacher_trains_and_runs_only_where_the_plant_is_given(tmp_
                 "--out", str(tmp_path / "ev"))  # fmt: skip
     assert proc.returncode == 2 and "takes privileged input" in proc.stderr and "never on a rig" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+    from eddy_gym.calibration import load_system
+    from eddy_gym.sensing.cameras import rig_cameras, save_cameras
+
+    cameras = tmp_path / "cameras.yml"
+    save_cameras(rig_cameras(load_system("5coil").workspace), cameras)
+    proc = _cli("rollout", "--policy", str(tmp_path / "teacher" / "model.zip"), "--driver", "tcp://127.0.0.1:9",
+                "--cameras", str(cameras), "--log", str(tmp_path / "rollout.csv"), "--dry-run")  # fmt: skip
+    assert proc.returncode == 2 and "takes privileged input" in proc.stderr, proc.stderr  # before any connection
+    assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "rollout.csv").exists()
 
 
 def test_timesteps_round_up_to_whole_iterations_and_say_so(tmp_path: Path) -> None:
@@ -123,6 +133,9 @@ def test_timesteps_round_up_to_whole_iterations_and_say_so(tmp_path: Path) -> No
     assert steps_per_iteration("ppo", 32, {"n_steps": 128}) == (4096, "rollouts of 128 x 32 envs")
     assert steps_per_iteration("sac", 8, {"train_freq": [4, "step"]}) == (32, "4 steps of 8 envs")
     assert steps_per_iteration("td3", 8, {}) == (8, "steps of 8 envs")
+    assert steps_per_iteration("recurrent-ppo", 4, {}) == (512, "rollouts of 128 x 4 envs")  # sb3-contrib's default
+    assert steps_per_iteration("sac", 4, {"train_freq": [1, "episode"]})[0] is None
+    assert whole_iterations(1000, None) == 1000
     assert [whole_iterations(t, 4096) for t in (1, 4096, 4097, 300_000)] == [4096, 4096, 8192, 303_104]
     plan = RunSettings("ppo", action="force", timesteps=300_000, out=tmp_path).resolve()
     assert plan.steps_run == 303_104

@@ -25,6 +25,7 @@ def test_info_plant_reports_the_parameters_the_trial_was_given() -> None:
     assert tuple(plant) == PLANT_KEYS and all(isinstance(v, float) for v in plant.values())
     for key, value in FIXED.items():
         assert plant[key] == pytest.approx(value, rel=1e-12), key
+    assert plant["force_gain"] == pytest.approx(1.3, rel=1e-12)  # the nominal sphere: gain = the set multiplier
     # the nominal plant without randomization: the calibration as the controller knows it, the default sample
     assert plant["calibration_error"] == 0.0 and plant["radius_m"] == pytest.approx(0.010)
     assert plant["weight_ramp_N_per_s"] == plant["bias_std_px"] == plant["burst_p"] == 0.0
@@ -42,6 +43,12 @@ def test_batched_plant_info_is_each_trials_single_env_info() -> None:
     )
     _, vinfo = vec.reset(seed=[11, 12, 13])
     assert set(vinfo["plant"]) == set(PLANT_KEYS) and vinfo["plant"]["force_scale"].shape == (3,)
+    fixed = gym.make_vec("EddySphere-5coil-v0", num_envs=3, vectorization_mode="vector_entry_point", randomize="wide",
+                         plant_set={"force_scale": 1.3}, **HOLD)  # fmt: skip
+    _, finfo = fixed.reset(seed=[11, 12, 13])
+    np.testing.assert_allclose(finfo["plant"]["force_scale"], 1.3, rtol=1e-12)  # the set multiplier, as named
+    alpha_ratio = finfo["plant"]["force_gain"] / finfo["plant"]["force_scale"]  # the drawn radii's polarisability
+    assert len(set(alpha_ratio.round(6))) == 3 and np.all(np.abs(alpha_ratio - 1) < 0.6)
     assert len(set(vinfo["plant"]["force_scale"].round(9))) == 3  # three trials, three draws
     for i, seed in enumerate((11, 12, 13)):
         single = gym.make("EddySphere-5coil-v0", randomize="wide", **HOLD)
@@ -67,17 +74,23 @@ def test_the_privileged_observation_carries_the_plant_normalised_through_autores
         "EddySphere-5coil-v0", num_envs=2, vectorization_mode="vector_entry_point", randomize="wide",
         privileged=True, trajectory="hold", trajectory_kwargs={"duration": 0.5, "settle": 0.1},
     )  # fmt: skip
-    layout = vec.unwrapped.layout
+    layout, sim = vec.unwrapped.layout, vec.unwrapped.sim
     core = ObservationLayout.of(vec.unwrapped.system)
     assert layout.size == core.size + len(PLANT_FIELDS) and vec.single_observation_space.shape == (layout.size,)
     obs, info = vec.reset(seed=[1, 2])
+    seen = set()
     for step in range(40):  # 15 updates per episode: two autoresets per trial
         decoded = layout.decode(obs)
-        for key in ("force_scale", "lag_s", "calibration_error", "radius_m"):
+        # against the episode records themselves, not the table the info and observation share
+        np.testing.assert_allclose(decoded["plant_lag_s"][:, 0], sim.episode["lag"], rtol=1e-6, err_msg=f"{step}")
+        np.testing.assert_allclose(decoded["plant_radius_m"][:, 0], sim.episode["radius"], rtol=1e-6)
+        for key in ("force_scale", "force_gain", "calibration_error", "weight_N"):
             np.testing.assert_allclose(
                 decoded[f"plant_{key}"][:, 0], info["plant"][key], rtol=1e-6, err_msg=f"{step} {key}"
             )
+        seen.update(np.round(sim.episode["lag"], 12).tolist())
         obs, _, _, _, info = vec.step(np.zeros((2, 5), np.float32))
+    assert len(seen) == 6  # 2 trials x 3 episodes, each with its own draw: the fields follow the autoresets
     plain = gym.make(
         "EddySphere-5coil-v0", randomize="wide", trajectory="hold", trajectory_kwargs={"duration": 0.5, "settle": 0.1}
     )

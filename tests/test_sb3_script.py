@@ -65,5 +65,7 @@ def test_baseline_returns_are_the_evaluations_returns_on_the_same_trials() -> No
     np.testing.assert_allclose(ours, theirs, rtol=1e-6)  # the adapter's rewards are float32
     assert ev.summary()["return"]["mean"] == pytest.approx(np.mean(theirs))
     assert len(set(np.round(ours, 3))) == 3  # three different episodes, not one repeated
+    privileged = baseline_returns(episodes=3, seed=123, trajectory="hold", privileged=True, **kwargs)
+    np.testing.assert_array_equal(privileged, ours)  # the same episodes: privileged changes only what is observed
     with pytest.raises(ValueError, match="episodes must be an integer >= 1, got 0"):
         baseline_returns(episodes=0)

@@ -30,6 +30,25 @@ def test_models_are_shipped_with_metadata_and_curves() -> None:
         assert path.stat().st_size < 1_000_000, f"{path.name} is not small"
 
 
+def test_the_scratch_models_are_three_force_agents_trained_without_a_warm_start() -> None:
+    scratch = [p for p in MODELS if "-scratch-s" in p.stem]
+    assert [p.stem for p in scratch] == [f"ppo-force-5coil-scratch-s{k}" for k in range(3)]
+    for path in scratch:
+        meta = json.loads(path.with_suffix(".json").read_text())
+        training = meta["training"]
+        assert training["warm_start"] == "none" and training["imitation"] is None, path.name
+        assert "--imitate" not in training["command"] and training["config"]["imitation_steps"] == 0
+        assert meta["action_level"] == "force" and not meta["observation"].get("privileged")
+        assert path.with_name(f"{path.stem}-evaluations.csv").is_file(), f"{path.name}: learning curve data"
+
+
+def test_no_shipped_actor_takes_privileged_input() -> None:
+    for path in MODELS:
+        meta = json.loads(path.with_suffix(".json").read_text())
+        assert not meta["observation"].get("privileged"), path.name
+        assert not any(name.startswith("plant_") for name, _, _ in meta["env_spec"]["layout"]), path.name
+
+
 @pytest.mark.parametrize("path", MODELS, ids=[p.stem for p in MODELS])
 def test_a_shipped_model_reproduces_its_recorded_results(path: Path) -> None:
     meta = json.loads(path.with_suffix(".json").read_text())

@@ -141,7 +141,8 @@ def test_failed_trial_does_not_fail_the_sweep(tmp_path, shared_ray, capsys):
     assert "2 trials: 1 finished, 1 failed, 0 not finished" in res.stdout
     rows = {r["config.batch_size"]: r for r in _rows(out)}
     assert rows["1"]["status"] == "ERROR"
-    assert "ppo refused the hyperparameters" in rows["1"]["error"] and "batch_size" in rows["1"]["error"]
+    assert "ppo refused the hyperparameters (" in rows["1"]["error"] and "batch_size=1," in rows["1"]["error"]
+    assert "`batch_size` must be greater than 1" in rows["1"]["error"]  # SB3's own reason, passed on
     assert rows["256"]["status"] == "TERMINATED" and int(rows["256"]["steps"]) == 2048
     meta = json.loads((out / "ppo-residual-5coil-best.json").read_text())
     assert meta["sweep"]["config"] == {"batch_size": 256}

@@ -121,14 +121,15 @@ def done_line(meta: dict[str, Any], out: Path) -> str:
     rounded = ""
     if steps != asked:
         per, what = steps_per_iteration(config["algo"], int(config["n_envs"]), config["hyperparams"])
-        rounded = f" ({asked} asked, rounded up to whole {what}: {per} steps each)"
+        each = f": {per} steps each" if per is not None else ""
+        rounded = f" ({asked} asked, rounded up to whole {what}{each})"
     condition = level_name(v["randomize"])
     trials = v["seeds"][1] - v["seeds"][0] + 1
     line = (
         f"done: {steps} steps{rounded} in {training['wall_s']:.0f} s; {v['trajectory']} [{condition}], "
         f"{trials} trials: RMSE {_mm(v['rmse_mm']['mean'])} mm, lost {v['lost_trials']}, return {_return(v.get('return'))}"
     )
-    baseline = v.get("baseline", {}).get(condition)
+    baseline = v.get("baseline", {}).get("conditions", {}).get(condition)
     if baseline is not None:
         line += (
             f" (paper's controller: {_mm(baseline['rmse_mm'])} mm, lost {baseline['lost']}, "

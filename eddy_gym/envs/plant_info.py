@@ -8,8 +8,9 @@ observation layout says so, and every runner checks the layout).
 
 | key | unit | meaning | observation scale |
 | --- | --- | --- | --- |
-| ``force_scale`` | - | magnetic force gain relative to the nominal model (the drawn gain times the drawn radius's polarisability ratio) | 1 |
-| ``weight_N`` | N | the weight the slow drift is centred on | the nominal sample's weight |
+| ``force_scale`` | - | the drawn multiplier of the magnetic force (the ``plant_set`` key of that name) | 1 |
+| ``force_gain`` | - | the force relative to the nominal model's: ``force_scale`` times the drawn radius's polarisability over the nominal one (what the force-scale observer estimates) | 1 |
+| ``weight_N`` | N | the weight the slow drift is centred on | 100 uN |
 | ``drag_scale`` | - | the drag model's multiplier (1: nominal) | 1 |
 | ``lag_s`` | s | coil current time constant | 100 ms |
 | ``latency_s`` | s | camera latency (whole control periods) | 100 ms |
@@ -18,10 +19,15 @@ observation layout says so, and every runner checks the layout).
 | ``dropout`` | - | per-camera probability a frame misses the sphere | 0.05 |
 | ``outlier`` | - | per-camera probability a frame's detection is an outlier | 0.01 |
 | ``radius_m`` | m | sphere radius | 10 mm |
+| ``mass_kg`` | kg | sphere mass | 10 g |
+| ``coupling`` | - | size of the coil cross-coupling, ``|C - I|`` (Frobenius; 0: none) | 0.1 |
 | ``calibration_error`` | - | relative size of the field sources' moment error, ``|M - M_cal| / |M_cal|`` (Frobenius) | 0.1 |
 | ``weight_ramp_N_per_s`` | N/s | the rig plant's weight ramp (0 on the nominal plant) | 1e-8 N/s |
 | ``bias_std_px`` | px | the rig plant's slow camera bias (0 on the nominal plant) | 1 px |
 | ``burst_p`` | - | the rig plant's outlier-burst probability per frame (0 on the nominal plant) | 0.001 |
+
+Not included: the rig plant's background flow, which changes within an episode (a state, not a
+parameter).
 
 The keys that have a ``--plant-set`` parameter use its name. Field names in the observation are
 ``plant_<key>``.
@@ -48,7 +54,8 @@ class PlantField:
 
 PLANT_FIELDS: tuple[PlantField, ...] = (
     PlantField("force_scale", 1.0, "-"),
-    PlantField("weight_N", 0.0, "N"),  # 0: the nominal sample's weight, known per simulation
+    PlantField("force_gain", 1.0, "-"),
+    PlantField("weight_N", 1e-4, "N"),
     PlantField("drag_scale", 1.0, "-"),
     PlantField("lag_s", 0.1, "s"),
     PlantField("latency_s", 0.1, "s"),
@@ -57,6 +64,8 @@ PLANT_FIELDS: tuple[PlantField, ...] = (
     PlantField("dropout", 0.05, "-"),
     PlantField("outlier", 0.01, "-"),
     PlantField("radius_m", 0.01, "m"),
+    PlantField("mass_kg", 0.01, "kg"),
+    PlantField("coupling", 0.1, "-"),
     PlantField("calibration_error", 0.1, "-"),
     PlantField("weight_ramp_N_per_s", 1e-8, "N/s"),
     PlantField("bias_std_px", 1.0, "px"),
@@ -66,26 +75,36 @@ PLANT_FIELDS: tuple[PlantField, ...] = (
 PLANT_KEYS = tuple(f.key for f in PLANT_FIELDS)
 
 
-def observation_fields(nominal_weight: float) -> list[tuple[str, int, float]]:
+def observation_fields() -> list[tuple[str, int, float]]:
     """The observation's extra fields (name, size, scale) for the privileged parameters."""
-    return [(f"plant_{f.key}", 1, f.scale or float(nominal_weight)) for f in PLANT_FIELDS]
+    return [(f"plant_{f.key}", 1, f.scale) for f in PLANT_FIELDS]
 
 
 def plant_parameters(
-    episode: np.ndarray, nominal_scale: float, dt: float, calibrated_moments: NDArray[np.float64]
+    episode: np.ndarray,
+    polarisability: NDArray[np.float64],
+    nominal_polarisability: float,
+    force_factor: float,
+    dt: float,
+    calibrated_moments: NDArray[np.float64],
 ) -> NDArray[np.float64]:
     """The privileged parameters (M, len(PLANT_KEYS)) of episode records ``episode`` (M,), SI.
 
-    :param nominal_scale: the force scale of the nominal model (the nominal polarisability times the
-        force law's factor); the plant's ``scale`` divided by it is ``force_scale``
+    :param polarisability: each episode's sphere polarisability (M,) (A m^2/T), from its drawn radius
+    :param nominal_polarisability: the nominal sphere's (A m^2/T)
+    :param force_factor: the force law's factor (the plant's ``scale`` is polarisability x factor x
+        ``force_scale``)
     :param dt: control period (s): latency is kept in whole periods
     :param calibrated_moments: the calibration's source moments (S, 3), against which the error is sized
     """
     ep = episode
     diff = ep["src_mom"] - calibrated_moments[None]
     norm = float(np.linalg.norm(calibrated_moments)) or 1.0
+    n_coils = ep["coupling"].shape[1]
+    off = ep["coupling"] - np.eye(n_coils)[None]
     columns = {
-        "force_scale": ep["scale"] / nominal_scale,
+        "force_scale": ep["scale"] / (np.asarray(polarisability, dtype=float) * force_factor),
+        "force_gain": ep["scale"] / (nominal_polarisability * force_factor),
         "weight_N": ep["weight_nominal"],
         "drag_scale": ep["drag_scale"],
         "lag_s": ep["lag"],
@@ -95,6 +114,8 @@ def plant_parameters(
         "dropout": ep["dropout"],
         "outlier": ep["outlier"],
         "radius_m": ep["radius"],
+        "mass_kg": ep["mass"],
+        "coupling": np.sqrt(np.einsum("mij,mij->m", off, off)),
         "calibration_error": np.sqrt(np.einsum("mij,mij->m", diff, diff)) / norm,
         "weight_ramp_N_per_s": ep["weight_ramp"],
         "bias_std_px": ep["bias_std"],

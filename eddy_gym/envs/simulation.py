@@ -292,7 +292,7 @@ class EddySimulation:
         self.limit = self.system.current_limit
         self.privileged = privileged
         core = ObservationLayout.of(self.system)
-        self.layout = core.with_extras(plant_info.observation_fields(self.sample.weight)) if privileged else core
+        self.layout = core.with_extras(plant_info.observation_fields()) if privileged else core
         self.trajectory_spec = trajectory
         self.trajectory_kwargs = dict(trajectory_kwargs or {})
 
@@ -570,8 +570,9 @@ class EddySimulation:
             pl, ep, self.sensors, self.const,
         )  # fmt: skip
         self._plant_table[rows] = plant_info.plant_parameters(
-            ep[rows], self._alpha_nominal * self.force_factor, self.dt, self.system.source_moments
-        )
+            ep[rows], np.broadcast_to(alpha, (len(rows),)), self._alpha_nominal, self.force_factor, self.dt,
+            self.system.source_moments,
+        )  # fmt: skip
         if self._plant_scales is not None:  # constant over the episode: the compiled steps fill only the core fields
             first = self.layout.slices[self.layout.extras[0].name].start
             scaled = np.clip(self._plant_table[rows] / self._plant_scales, -OBS_CLIP, OBS_CLIP)
