@@ -73,6 +73,16 @@ def test_bad_input_exits_2_with_one_line_and_no_traceback(argv: list[str], messa
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
+def test_evaluate_refuses_an_out_under_a_file_before_it_compiles(tmp_path: Path, capsys: Capsys) -> None:
+    (tmp_path / "f").write_text("a file")
+    proc = run_cli(capsys, "evaluate", "--trials", "1", "--out", str(tmp_path / "f" / "run"))
+    assert proc.returncode == 2
+    assert (
+        proc.stderr.strip()
+        == f"eddy-gym evaluate: error: --out {tmp_path / 'f' / 'run'}: {tmp_path / 'f'} is a file, not a folder"
+    )
+
+
 def test_evaluate_writes_the_summary_contract(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     import json
 

@@ -47,6 +47,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         env_kwargs = plant_kwargs(args)
     except ValueError as exc:
         raise CliError(str(exc)) from None
+    if args.out:  # refuse a bad --out before the notice and the compiling it announces
+        try:
+            check_output_folder(args.out, overwrite=args.overwrite)
+        except (NotADirectoryError, FolderNotEmptyError) as exc:
+            raise out_folder_error(exc) from None
     compile_notice()
     choice = PolicyChoice(args.policy, args.strategy, args.observer, args.start)
     try:
