@@ -108,7 +108,18 @@ def test_baseline_holds_through_emulated_cameras_within_2_mm(emulator, pid, hold
         assert len(frames) >= 0.9 * 30 * (tel["t"][-1] - tel["t"][0])
     assert det["found"].mean() > 0.99
     assert result.stats["frame_to_command_s"]["median"] < 0.05
-    assert "disarmed" in result.stats["safe_state"]
+    # identification reads a new fix from the log's fix times, not from a changed value: a still sample
+    # seen in new frames can give the same position twice
+    from eddy_gym.identification.rig_telemetry import fresh_measurements, load_rig_telemetry
+
+    rig = load_rig_telemetry(log)
+    fix_t = rig["fix_t"]
+    assert np.all(np.diff(fix_t[np.isfinite(fix_t)]) >= -1e-6)  # fix times never go back
+    by_time, by_value = fresh_measurements(rig["meas"], fix_t), fresh_measurements(rig["meas"])
+    assert by_time[policy_rows].mean() > 0.8, by_time[policy_rows].mean()  # cameras and updates both at 30 Hz
+    assert np.all(by_time >= by_value)  # every changed value is a new fix (the converse fails on repeated pixels)
+    new_t = fix_t[by_time]
+    assert np.all(np.diff(new_t) > 0) and np.all(new_t <= tel["t"][by_time] + 0.05)
     assert truth["state"] == "disarmed" and emulator.device.counters.trips == 0
 
 

@@ -180,7 +180,7 @@ def identify(
     dt = float(np.median(np.diff(t)))
 
     # measurements
-    fresh = fresh_measurements(meas)
+    fresh = fresh_measurements(meas, tel.get("fix_t"))
     used = drop_outliers(meas, fresh)
     need = int(math.ceil(MIN_VALID_FRACTION * n))
     if used.sum() < need:

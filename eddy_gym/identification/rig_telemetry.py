@@ -40,7 +40,10 @@ def load_rig_telemetry(path: str | Path) -> dict[str, NDArray[np.float64]]:
     """Read a telemetry CSV keeping only what a rig records (no ``true_*`` columns).
 
     Returns the arrays of :func:`eddy_gym.evaluation.telemetry.read_telemetry` without ``pos`` and
-    ``weight``, plus ``has_ref`` and ``has_latency`` flags (0-d arrays).
+    ``weight``, plus ``has_ref`` and ``has_latency`` flags (0-d arrays) and, for a hardware-bridge log
+    (its ``loop_s`` column), ``fix_t``: the time of the camera fix each row's ``meas_*`` holds, on the
+    log's clock (s: ``t + loop_s - latency_s``, the command's time less the fix's age; NaN before the
+    first fix). A row carries a new fix where it advances.
     :raises ValueError: (one line) not a telemetry CSV, columns missing, cells that are not numbers
     :raises OSError: the file cannot be read
     """
@@ -82,7 +85,18 @@ def load_rig_telemetry(path: str | Path) -> dict[str, NDArray[np.float64]]:
     tel = {k: v for k, v in tel.items() if k not in ("pos", "weight")}  # the simulator's truth: never used
     tel["has_ref"] = np.array(all(f"ref_{a}" in names for a in _XYZ))
     tel["has_latency"] = np.array("latency_s" in names)
+    if "loop_s" in names and "latency_s" in names:
+        loop = read_column(path, "loop_s")
+        tel["fix_t"] = tel["t"] + loop - tel["latency"]
     return tel
+
+
+def read_column(path: Path, name: str) -> NDArray[np.float64]:
+    """One numeric column of a CSV (empty cells: NaN), in row order (empty rows skipped)."""
+    with path.open(newline="") as fh:
+        reader = csv.reader(fh)
+        k = next(reader).index(name)
+        return np.array([float(r[k]) if r[k] != "" else np.nan for r in reader if r], dtype=float)
 
 
 def check_telemetry(tel: dict[str, NDArray[np.float64]], n_coils: int, what: str) -> None:
@@ -123,9 +137,24 @@ def check_telemetry(tel: dict[str, NDArray[np.float64]], n_coils: int, what: str
         raise ValueError(f"{what}: meas_* is infinite at row {row}; allowed: finite positions (m) or empty cells")
 
 
-def fresh_measurements(meas: NDArray[np.float64]) -> NDArray[np.bool_]:
-    """Rows whose measurement is new: finite and not the held value of the row before."""
+FIX_TIME_RESOLUTION_S = 1e-6
+"""Fix times closer than this are one fix (the bridge logs its times to 1 ns)."""
+
+
+def fresh_measurements(meas: NDArray[np.float64], fix_t: NDArray[np.float64] | None = None) -> NDArray[np.bool_]:
+    """Rows whose measurement is new: finite, and a new camera fix.
+
+    With ``fix_t`` (a bridge log's fix times, :func:`load_rig_telemetry`) a fix is new where its time
+    advances: a still sample gives the same position from new frames (the same pixels), and that is
+    a measurement too. Without it, a new fix is a value that differs from the row before's (logs
+    hold the last value between fixes).
+    """
     fresh = np.all(np.isfinite(meas), axis=1)
+    if fix_t is not None:
+        ft = np.asarray(fix_t, dtype=float)
+        fresh &= np.isfinite(ft)
+        fresh[1:] &= ~(np.abs(ft[1:] - ft[:-1]) < FIX_TIME_RESOLUTION_S)  # NaN before: a first fix is new
+        return fresh
     fresh[1:] &= ~np.all(meas[1:] == meas[:-1], axis=1)
     return fresh
 
