@@ -110,9 +110,14 @@ class EddyVecEnv(VecEnv):
         out: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         for key in self.info_keys:
             values = info[key]
+            if isinstance(
+                values, dict
+            ):  # plant: arrays (N,) -> each trial's dict of floats, as the single env gives it
+                for i in range(self.num_envs):
+                    out[i][key] = {k: float(v[i]) for k, v in values.items()}
+                continue
             for i in range(self.num_envs):
-                # plant: a dict of arrays (N,) -> each trial's dict of floats, as the single env gives it
-                out[i][key] = {k: float(v[i]) for k, v in values.items()} if isinstance(values, dict) else values[i]
+                out[i][key] = values[i]
         return out
 
     def close(self) -> None:

@@ -28,7 +28,7 @@ from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.envs import plant_info, stages
 from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.envs.state import MIN_DELAY_SLOTS, SimState
-from eddy_gym.observation import CORE_FIELDS, OBS_CLIP, ObservationLayout
+from eddy_gym.observation import CORE_FIELDS, ObservationLayout
 from eddy_gym.physics import convention_factor, sphere_alpha
 from eddy_gym.plant.actuators import ActuatorParams
 from eddy_gym.plant.randomization import (
@@ -319,7 +319,6 @@ class EddySimulation:
         self._alpha_nominal = float(sphere_alpha(self.sample.radius, self.sample.conductivity, self.system.frequency))
         self._obs = np.zeros((n, self.layout.size), dtype=np.float32)
         self._plant_table = np.zeros((n, len(plant_info.PLANT_KEYS)))
-        self._plant_scales = np.array([f.scale for f in self.layout.extras]) if privileged else None
         self._all = np.ones(n, dtype=bool)
         self._rows = np.arange(n)
         # a probe trajectory fixes the episode length (random paths all share the duration)
@@ -573,10 +572,11 @@ class EddySimulation:
             ep[rows], np.broadcast_to(alpha, (len(rows),)), self._alpha_nominal, self.force_factor, self.dt,
             self.system.source_moments,
         )  # fmt: skip
-        if self._plant_scales is not None:  # constant over the episode: the compiled steps fill only the core fields
-            first = self.layout.slices[self.layout.extras[0].name].start
-            scaled = np.clip(self._plant_table[rows] / self._plant_scales, -OBS_CLIP, OBS_CLIP)
-            self._obs[rows, first:] = scaled.astype(np.float32)
+        if self.privileged:  # constant over the episode: the compiled steps fill only the core fields
+            table = self._plant_table[rows]
+            obs = self._obs[rows]
+            self.layout.fill_extras(obs, {f"plant_{k}": table[:, j] for j, k in enumerate(plant_info.PLANT_KEYS)})
+            self._obs[rows] = obs
         self._blocks.restart(rows)
 
     def _apply_plant_set(self, d: EpisodeDraws) -> None:

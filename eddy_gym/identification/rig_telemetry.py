@@ -52,7 +52,13 @@ def load_rig_telemetry(path: str | Path) -> dict[str, NDArray[np.float64]]:
         with path.open(newline="") as fh:
             reader = csv.reader(fh)
             header = next(reader, None)
-            lengths = [(k, len(r)) for k, r in enumerate(reader) if r]
+            loop_col = header.index("loop_s") if header and "loop_s" in header else None
+            lengths, loop_cells = [], []  # the loop times too, in this one pass: read_telemetry has no bridge columns
+            for k, r in enumerate(reader):
+                if r:
+                    lengths.append((k, len(r)))
+                    if loop_col is not None:
+                        loop_cells.append(r[loop_col] if loop_col < len(r) else "")
     except (UnicodeDecodeError, csv.Error) as exc:
         raise ValueError(_one_line(f"{path}: not a text CSV ({exc}); allowed: a telemetry CSV")) from None
     if not header:
@@ -85,18 +91,10 @@ def load_rig_telemetry(path: str | Path) -> dict[str, NDArray[np.float64]]:
     tel = {k: v for k, v in tel.items() if k not in ("pos", "weight")}  # the simulator's truth: never used
     tel["has_ref"] = np.array(all(f"ref_{a}" in names for a in _XYZ))
     tel["has_latency"] = np.array("latency_s" in names)
-    if "loop_s" in names and "latency_s" in names:
-        loop = read_column(path, "loop_s")
+    if loop_col is not None and "latency_s" in names:  # the cells parsed as numbers above (read_telemetry)
+        loop = np.array([float(v) if v != "" else np.nan for v in loop_cells], dtype=float)
         tel["fix_t"] = tel["t"] + loop - tel["latency"]
     return tel
-
-
-def read_column(path: Path, name: str) -> NDArray[np.float64]:
-    """One numeric column of a CSV (empty cells: NaN), in row order (empty rows skipped)."""
-    with path.open(newline="") as fh:
-        reader = csv.reader(fh)
-        k = next(reader).index(name)
-        return np.array([float(r[k]) if r[k] != "" else np.nan for r in reader if r], dtype=float)
 
 
 def check_telemetry(tel: dict[str, NDArray[np.float64]], n_coils: int, what: str) -> None:
