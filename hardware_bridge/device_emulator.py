@@ -231,7 +231,8 @@ class EmulatedDevice:
             return self.sim.pos[0].copy(), float(self.sim.radius[0])
 
     def truth(self) -> dict[str, Any]:
-        """The plant's true state (for tests): position (m), currents (A), lost, state."""
+        """The plant's true state (for tests): position (m), currents (A), lost, state, and ``plant``,
+        the trial's true plant parameters (:mod:`eddy_gym.envs.plant_info`, SI)."""
         with self.lock:
             return {
                 "position": self.sim.pos[0].copy(),
@@ -239,6 +240,7 @@ class EmulatedDevice:
                 "lost": bool(self.sim.lost[0]),
                 "state": self.state,
                 "t": self.clock() - self.t0,
+                "plant": self.sim.trial_info(0)["plant"],
             }
 
     def _run(self) -> None:

@@ -309,3 +309,31 @@ def test_the_four_coil_rig_runs_too(tmp_path) -> None:
         assert result.completed, result.reason
         assert np.linalg.norm(emu.device.truth()["position"] - traj.start) < 2e-3
     assert read_telemetry(log)["i_cmd"].shape[1] == 4
+
+
+@pytest.mark.parametrize("plant", ["nominal", "rig"])
+def test_identify_reads_back_the_emulators_plant_from_a_30_s_rollout_log(plant: str, tmp_path: Path) -> None:
+    """End to end: emulate, a 30 s rollout along a random path, identify on the bridge's log alone;
+    the parameters come back within tolerance of the emulator's true plant (its camera errors are
+    the rendered images', so on the rig plant only its physical errors apply)."""
+    from eddy_gym.identification import identify_file
+
+    path = make_trajectory("random", SYSTEM.workspace, np.random.default_rng(3), duration=30.0, settle=2.0)
+    with Emulator(SYSTEM, trajectory=path, seed=11, plant=plant) as emu:
+        emu.write_camera_file(tmp_path / "cams.yaml")
+        policy = PidSqpPolicy(SYSTEM, strategy="min-delta", trajectory=path)
+        log = tmp_path / "run.csv"
+        result, _ = run_rollout(
+            policy, SPEC, RIG, path, emu.driver_url, load_cameras(tmp_path / "cams.yaml"), log,
+            RolloutConfig(duration=30.0, hold_currents=tuple(start_currents(SYSTEM, path.start))),
+        )  # fmt: skip
+        truth = emu.device.truth()["plant"]
+    assert result.completed, result.reason
+    try:
+        ident = identify_file(log, SYSTEM)
+    except ValueError as exc:  # say how the loop and the cameras kept time on this machine
+        raise AssertionError(f"{exc}; rollout stats: {result.stats}") from None
+    assert ident.fit["estimator"].startswith("instrumental")  # the path moves: the reference instruments work
+    assert ident.force_scale.value == pytest.approx(truth["force_gain"], rel=0.15)
+    assert ident.weight_N.value == pytest.approx(truth["weight_N"], rel=0.15)
+    assert ident.lag_s.value == pytest.approx(truth["lag_s"], rel=0.2)

@@ -19,6 +19,7 @@ import pytest
 
 from baselines import PidSqpPolicy
 from eddy_cli.main import main
+from eddy_gym.calibration import load_system
 from eddy_gym.evaluation import evaluate
 from eddy_gym.evaluation.telemetry import write_telemetry
 from eddy_gym.identification import (
@@ -26,6 +27,7 @@ from eddy_gym.identification import (
     fit_lag,
     identify,
     identify_file,
+    identify_files,
     load_rig_telemetry,
     write_parameters,
 )
@@ -204,8 +206,8 @@ def test_fit_lag_recovers_the_drivers_coupling() -> None:
 
 
 def test_identify_fits_the_lag_and_coupling_on_the_rig_plant() -> None:
-    """The rig plant's drivers mix the commands (2%, 3x for coil 5 pairs): without the coupling the
-    lag fit read 0.36 s for a true 0.18 s."""
+    """The rig plant's drivers mix the commands (1%, 3x for coil 5 pairs): without the coupling the
+    lag fit reads a lag far from the true one (0.36 s for a true 0.18 s at 2%)."""
     import gymnasium as gym
 
     env = gym.make("EddySphere-5coil-v0", plant="rig")
@@ -216,7 +218,7 @@ def test_identify_fits_the_lag_and_coupling_on_the_rig_plant() -> None:
     ident = identify(tel, "5coil")
     assert ident.lag_s.value == pytest.approx(truth["lag"], rel=0.05)
     np.testing.assert_allclose(ident.fit["coupling"], truth["coupling"], atol=0.02)
-    assert np.abs(truth["coupling"] - np.eye(5)).max() > 0.05  # the coupling was there to be found
+    assert np.abs(truth["coupling"] - np.eye(5)).max() > 0.03  # the coupling was there to be found
 
 
 # ---------------------------------------------------------------------------------- output
@@ -329,3 +331,96 @@ def test_the_cli_refuses_a_system_that_does_not_match(trials: dict, capsys: pyte
     assert main(["identify", str(case["rig"]), "--system", "4coil", "--out", str(out)]) == 2
     lines = capsys.readouterr().err.splitlines()
     assert len(lines) == 1 and "has 4" in lines[0] and not out.exists()
+
+
+# ---------------------------------------------------------------------------------- calibration error
+
+
+def test_the_calibration_columns_are_the_forces_derivatives_in_the_dipoles_parameters() -> None:
+    """A small error of coil 5's dipole (0.3 mm, 0.5 deg, 2%) changes the force as the columns predict."""
+    from eddy_gym.identification.calibration_error import (
+        PRIOR_DIRECTION_RAD,
+        PRIOR_POSITION_M,
+        PRIOR_STRENGTH,
+        calibration_columns,
+        source_force,
+    )
+    from eddy_gym.plant.sample import SphereSample
+
+    system = load_system("5coil")
+    alpha = SphereSample().alpha(system.frequency)
+    rng = np.random.default_rng(0)
+    points = np.array([0.0, 0.0, 0.025]) + 0.008 * rng.uniform(-1, 1, (50, 3))
+    currents = 80.0 * rng.uniform(-1, 1, (50, 5))
+    pos, mom = system.source_positions, system.source_moments
+    np.testing.assert_allclose(
+        source_force(points, currents, pos, mom, system.source_coil, alpha), system.force(points, currents, alpha),
+        rtol=1e-12, atol=1e-18,
+    )  # fmt: skip
+    d = mom[4] / np.linalg.norm(mom[4])  # coil 5 points up: a tilt about x is one of its tilt axes, up to sign
+    shift, tilt, gain = np.array([0.0, 0.3e-3, -0.2e-3]), math.radians(0.5), 0.02
+    true_pos, true_mom = pos.copy(), mom.copy()
+    true_pos[4] += shift
+    true_mom[4] *= 1.0 + gain
+    cols = calibration_columns(system, points, currents, alpha)[24:30]  # coil 5's six
+    err = source_force(points, currents, true_pos, true_mom, system.source_coil, alpha) - system.force(
+        points, currents, alpha
+    )
+    coef = np.concatenate([shift / PRIOR_POSITION_M, [0.0, 0.0], [gain / PRIOR_STRENGTH]])
+    predicted = np.einsum("k,kpi->pi", coef, cols)
+    assert np.linalg.norm(err - predicted) < 0.03 * np.linalg.norm(err)  # linear to second order
+    # a tilt: the two tilt columns span the moment's perpendicular plane
+    true_mom = mom.copy()
+    axis = np.cross(d, [1.0, 0.0, 0.0])
+    axis /= np.linalg.norm(axis)
+    true_mom[4] = np.linalg.norm(mom[4]) * (math.cos(tilt) * d + math.sin(tilt) * axis)
+    err = source_force(points, currents, pos, true_mom, system.source_coil, alpha) - system.force(
+        points, currents, alpha
+    )
+    basis = cols[3:5].reshape(2, -1).T
+    c, *_ = np.linalg.lstsq(basis, err.reshape(-1), rcond=None)
+    assert np.linalg.norm(basis @ c - err.reshape(-1)) < 0.03 * np.linalg.norm(err)
+    assert math.hypot(*c) * PRIOR_DIRECTION_RAD == pytest.approx(tilt, rel=0.03)
+
+
+def test_identify_on_rig_plant_telemetry_fits_the_calibration_error_and_recovers_the_weight() -> None:
+    """On the rig plant the calibration is off (R^2 ~ 0.988): with the calibration error fitted the weight
+    comes back within 15% and the residual falls; the force scale is not reliable there (docs: over 20
+    trials per strategy the weight came back within 15% in 16 and 20, the force scale in 2 and 5)."""
+    from eddy_gym.envs.simulation import EddySimulation
+
+    seed = 5003
+    sim = EddySimulation("5coil", n_envs=1, plant="rig")
+    sim.reset(np.ones(1, bool), [np.random.default_rng(seed)])
+    truth = sim.trial_info(0)["plant"]
+    ev = evaluate(
+        PidSqpPolicy("5coil", strategy="min-power"), "5coil", "cube", trials=1, seed=seed,
+        env_kwargs={"plant": "rig"}, progress=False,
+    )  # fmt: skip
+    tel = {k: v for k, v in ev.trials[0].telemetry.items() if not k.startswith("true")}
+    fitted, trusted = identify(tel, "5coil"), identify(tel, "5coil", calibration="trust")
+    assert fitted.fit["calibration_error"]["parameters"] == 30
+    assert trusted.fit["calibration_error"] is None
+    assert fitted.weight_N.value == pytest.approx(truth["weight_N"], rel=0.15)
+    rms = fitted.fit["calibration_error"]["residual_rms_m"]
+    assert rms["calibration_fitted"] < rms["calibration_trusted"]
+
+
+def test_several_files_are_fitted_one_by_one_and_pooled(trials: dict, tmp_path: Path, capsys) -> None:
+    weight, scale, lag, drag, _ = CASES["heavy-strong-slow"]
+    again = write_telemetry(_simulate(weight, scale, lag, drag, seed=31), tmp_path / "again-full.csv")
+    files = [trials["heavy-strong-slow"]["rig"], _rewrite(again, tmp_path / "again.csv")]
+    ident = identify_files(files, "5coil")
+    single = [identify_file(f, "5coil") for f in files]
+    assert [f["source"] for f in ident.fit["files"]] == [str(f) for f in files]
+    for key in PARAMETERS:
+        values = [getattr(s, key).value for s in single]
+        assert min(values) - 1e-12 <= getattr(ident, key).value <= max(values) + 1e-12, key
+    assert ident.force_scale.value == pytest.approx(scale, rel=0.07)
+    assert ident.lag_s.value == pytest.approx(lag, rel=0.05)
+    out = tmp_path / "pooled.json"
+    assert main(["identify", *map(str, files), "--system", "5coil", "--out", str(out)]) == 0
+    assert "pooled over 2 files" in capsys.readouterr().out
+    doc = json.loads(out.read_text())
+    assert {k: doc[k]["value"] for k in PARAMETERS} == {k: getattr(ident, k).value for k in PARAMETERS}
+    assert identify_files(files[:1], "5coil").as_dict() == single[0].as_dict()

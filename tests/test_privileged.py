@@ -62,7 +62,7 @@ def test_calibration_error_is_the_relative_size_of_the_sources_moment_error() ->
 
     sim = EddySimulation(n_envs=4, plant="rig", **HOLD)
     sim.reset(np.ones(4, bool), [np.random.default_rng(s) for s in range(4)])
-    truth = sim.system.source_moments
+    truth = np.vstack([sim.system.source_moments, np.zeros((1, 3))])  # and the near-field source, 0 in the calibration
     expected = [np.linalg.norm(m - truth) / np.linalg.norm(truth) for m in sim.episode["src_mom"]]
     got = sim.batch_info()["plant"]["calibration_error"]
     np.testing.assert_allclose(got, expected, rtol=1e-12)

@@ -12,6 +12,7 @@ import pytest
 from eddy_cli.main import main
 from eddy_cli.plant_options import PLANT_CHOICES
 from eddy_gym.envs.simulation import EddySimulation
+from eddy_gym.kernels.fastfield import actuation_at
 from eddy_gym.plant.rig import PLANTS, RigPlant, calibration_r2
 from eddy_gym.plant.settings import PLANT_PARAMETERS, load_plant_file, parse_plant_set
 
@@ -47,29 +48,65 @@ def test_the_nominal_plant_is_the_default_and_draws_the_same_streams() -> None:
     assert not a.const["rig"][0] and np.all(a.plant["flow"] == 0) and np.all(a.sensors["bias"] == 0)
 
 
-def test_rig_calibration_error_matches_the_papers_fit_quality_and_sits_at_coil_5() -> None:
+def _field_error(sim: EddySimulation, k: int, points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """|B_true - B_nominal| (T) of trial ``k`` at ``points`` (P, 3), each with random currents."""
+    s = sim.system
+    coil = sim.const["src_coil"][0]
+    nominal_pos = np.vstack([s.source_positions, sim.episode["src_pos"][k, -1:]])
+    nominal_mom = np.vstack([s.source_moments, np.zeros((1, 3))])
+    out = np.empty(len(points))
+    for j, p in enumerate(points):
+        cur = s.current_limit * (2.0 * rng.random(s.n_coils) - 1.0)
+        true = actuation_at(p, sim.episode["src_pos"][k], sim.episode["src_mom"][k], coil, s.n_coils)[:3] @ cur
+        nominal = actuation_at(p, nominal_pos, nominal_mom, coil, s.n_coils)[:3] @ cur
+        out[j] = math.hypot(*(true - nominal))
+    return out
+
+
+def test_rig_calibration_error_matches_the_papers_fit_quality_and_sits_near_coil_5() -> None:
+    """R^2 ~ 0.988 as the paper's fit, with most of the error near coil 5 (under the workspace floor):
+    the near-field source carries most of the R^2 loss, and the field error falls with height."""
     sim = EddySimulation("5coil", n_envs=40, plant="rig", **HOLD)
     sim.reset(np.ones(40, bool), _rngs(40))
     s = sim.system
-    r2 = [
-        calibration_r2(
-            s.source_positions,
-            s.source_moments,
-            sim.episode["src_pos"][k],
-            sim.episode["src_mom"][k],
-            s.source_coil,
-            s.workspace,
-            s.current_limit,
+    coil = sim.const["src_coil"][0]
+    nominal_pos = np.broadcast_to(np.vstack([s.source_positions, sim.episode["src_pos"][0, -1:]]), (40, 6, 3))
+    nominal_mom = np.vstack([s.source_moments, np.zeros((1, 3))])
+
+    def r2(k: int, moments: np.ndarray) -> float:
+        return calibration_r2(
+            nominal_pos[k], nominal_mom, sim.episode["src_pos"][k], moments, coil, s.workspace, s.current_limit,
             np.random.default_rng(k),
         )  # fmt: skip
-        for k in range(40)
+
+    full = [r2(k, sim.episode["src_mom"][k]) for k in range(40)]
+    dipoles_only = [r2(k, np.vstack([sim.episode["src_mom"][k, :-1], np.zeros((1, 3))])) for k in range(40)]
+    assert 0.980 <= float(np.median(full)) <= 0.993  # the paper's calibration: R^2 = 0.988
+    loss, dipole_loss = 1.0 - float(np.median(full)), 1.0 - float(np.median(dipoles_only))
+    assert dipole_loss < 0.35 * loss  # most of the error is the near-field source's
+    # the near-field source sits between coil 5 and the workspace floor, 8 mm under it
+    np.testing.assert_allclose(sim.episode["src_pos"][:, -1], np.broadcast_to([0.0, 0.0, -8e-3], (40, 3)))
+    assert np.all(coil[-1] == s.n_coils - 1)
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-0.015, 0.015, (60, 2))
+    low = np.column_stack([xy, np.full(60, 0.010)])  # the lowest the sphere's centre can go
+    high = np.column_stack([xy, np.full(60, 0.040)])
+    ratio = [
+        np.sqrt(np.mean(_field_error(sim, k, low, rng) ** 2) / np.mean(_field_error(sim, k, high, rng) ** 2))
+        for k in range(10)
     ]
-    assert 0.980 <= float(np.median(r2)) <= 0.993  # the paper's calibration: R^2 = 0.988
-    moved = np.linalg.norm(sim.episode["src_pos"] - s.source_positions, axis=-1)  # (M, S)
-    last = s.source_coil == s.n_coils - 1
-    assert moved[:, last].mean() > 1.8 * moved[:, ~last].mean()
+    assert np.median(ratio) > 3.0
     off = sim.episode["coupling"] - np.eye(s.n_coils)
     assert np.abs(off[:, -1, :-1]).mean() > 2.0 * np.abs(off[:, :-2, :-2][:, ~np.eye(3, dtype=bool)]).mean()
+
+
+def test_the_nominal_plant_has_no_near_field_source() -> None:
+    sim = EddySimulation("5coil", n_envs=2, randomize="wide", **HOLD)
+    sim.reset(np.ones(2, bool), _rngs(2))
+    assert np.all(sim.episode["src_mom"][:, -1] == 0.0)
+    four = EddySimulation("4coil", n_envs=2, plant="rig", **HOLD)
+    four.reset(np.ones(2, bool), _rngs(2))
+    assert np.all(four.episode["src_mom"][:, -1] == 0.0)
 
 
 def test_rig_ranges_hold_per_trial() -> None:

@@ -1,4 +1,4 @@
-"""``eddy-gym identify``: fit the plant parameters to one trial's telemetry (:mod:`eddy_gym.identification`).
+"""``eddy-gym identify``: fit the plant parameters to trials' telemetry (:mod:`eddy_gym.identification`).
 
 Reads only what a rig records (the ``true_*`` columns of a simulated trial are ignored) and
 writes ``{"force_scale", "weight_N", "drag_scale", "lag_s", "latency_s"}``, each
@@ -20,8 +20,8 @@ LATENCY_CHOICES = ("auto", "column", "fit")
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
-    """Fit the plant parameters to ``telemetry`` and write them to ``--out``."""
-    from eddy_gym.identification import identify_file, write_parameters  # the simulation: not at startup
+    """Fit the plant parameters to each ``telemetry`` file, pool them, and write them to ``--out``."""
+    from eddy_gym.identification import identify_files, write_parameters  # the simulation: not at startup
 
     out = Path(args.out)
     if out.is_dir():
@@ -31,31 +31,54 @@ def cmd_identify(args: argparse.Namespace) -> int:
     system = load_system(args.system)
     start = time.perf_counter()
     try:
-        ident = identify_file(args.telemetry, system, latency=args.latency, system_name=args.system)
+        ident = identify_files(
+            args.telemetry, system, latency=args.latency, system_name=args.system, calibration=args.calibration
+        )
     except ValueError as exc:
         raise CliError(str(exc)) from None
     ident.fit["wall_s"] = round(time.perf_counter() - start, 3)
     write_parameters(ident, out)
-    f = ident.fit
-    s, w, d, lag, lat = ident.force_scale, ident.weight_N, ident.drag_scale, ident.lag_s, ident.latency_s
-    frames = f["latency_frames"]
-    print(
-        f"force scale {s.value:.3f} +- {s.std:.2g}, weight {w.value * 1e6:.2f} +- {w.std * 1e6:.2g} uN, "
-        f"drag scale {d.value:.2f} +- {d.std:.2g}, lag {lag.value * 1e3:.1f} +- {lag.std * 1e3:.2g} ms, "
-        f"latency {lat.value * 1e3:.1f} +- {lat.std * 1e3:.2g} ms ({frames} frame{'' if frames == 1 else 's'}, "
-        f"{f['latency_source']})"
-    )
-    print(
-        f"{f['estimator']}; {f['windows']} windows of {f['window_s']:g} s, residual {f['residual_rms_m'] * 1e3:.3f} mm "
-        f"RMS; wrote {out}"
-    )
+    for f in ident.fit.get("files", [ident.as_dict() | {"source": args.telemetry[0]}]):
+        fit = f["fit"]
+        print(f"{f['source']}: " + _values(f) + f" ({fit['latency_source']})")
+        print(
+            f"  {fit['estimator']}; calibration {_calibration(fit)}; {fit['windows']} windows of "
+            f"{fit['window_s']:g} s, residual {fit['residual_rms_m'] * 1e3:.3f} mm RMS"
+        )
+    if "files" in ident.fit:
+        print(f"pooled over {len(ident.fit['files'])} files: " + _values(ident.as_dict()))
+    print(f"wrote {out}")
     return 0
 
 
-def _identify_flags(p: argparse.ArgumentParser) -> None:
-    from eddy_gym.identification import identify_file  # the simulation: not at startup
+def _values(d: dict) -> str:
+    """One line of the five parameters of an identification's JSON document ``d``."""
+    s, w, dr, lag, lat = (d[k] for k in ("force_scale", "weight_N", "drag_scale", "lag_s", "latency_s"))
+    return (
+        f"force scale {s['value']:.3f} +- {s['std']:.2g}, weight {w['value'] * 1e6:.2f} +- {w['std'] * 1e6:.2g} uN, "
+        f"drag scale {dr['value']:.2f} +- {dr['std']:.2g}, lag {lag['value'] * 1e3:.1f} +- {lag['std'] * 1e3:.2g} ms, "
+        f"latency {lat['value'] * 1e3:.1f} +- {lat['std'] * 1e3:.2g} ms"
+    )
 
-    p.add_argument("telemetry", help="telemetry CSV (a rollout --log or a simulated trial's telemetry)")
+
+def _calibration(fit: dict) -> str:
+    c = fit.get("calibration_error")
+    if c is None:
+        return "trusted"
+    if "skipped" in c:
+        return f"trusted ({c['skipped']})"
+    return f"error fitted ({c['parameters']} parameters)"
+
+
+def _identify_flags(p: argparse.ArgumentParser) -> None:
+    from eddy_gym.identification import CALIBRATION_CHOICES, identify_file  # the simulation: not at startup
+
+    p.add_argument(
+        "telemetry",
+        nargs="+",
+        help="telemetry CSV (a rollout --log or a simulated trial's telemetry); several are fitted one by one "
+        "and pooled (inverse-variance weighted)",
+    )
     p.add_argument("--system", default="5coil", help="bundled name or mpem YAML path: the calibration the trial ran on")
     p.add_argument("--out", required=True, help="parameter file to write (JSON, SI units)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
@@ -66,11 +89,18 @@ def _identify_flags(p: argparse.ArgumentParser) -> None:
         help="camera latency: from the latency_s column (column), from the data over 0-4 frames (fit), "
         "or the column when the log has one (auto)",
     )
+    p.add_argument(
+        "--calibration",
+        default=default_of(identify_file, "calibration"),
+        choices=CALIBRATION_CHOICES,
+        help="fit a calibration error (each dipole's position, direction and strength, with a prior of "
+        "1 mm, 1.5 deg, 4%%) beside the parameters (fit), or take the calibration as exact (trust)",
+    )
     p.set_defaults(run=cmd_identify)
 
 
 IDENTIFY = Command(
     "identify",
-    "fit force scale, weight, drag, current lag and camera latency to one trial's telemetry CSV",
+    "fit force scale, weight, drag, current lag and camera latency to trials' telemetry CSVs",
     _identify_flags,
 )

@@ -95,7 +95,8 @@ def plant_parameters(
     :param force_factor: the force law's factor (the plant's ``scale`` is polarisability x factor x
         ``force_scale``)
     :param dt: control period (s): latency is kept in whole periods
-    :param calibrated_moments: the calibration's source moments (S, 3), against which the error is sized
+    :param calibrated_moments: the calibration's source moments, against which the error is sized, with a
+        zero row for the near-field source the true field adds (S + 1, 3)
     """
     ep = episode
     diff = ep["src_mom"] - calibrated_moments[None]

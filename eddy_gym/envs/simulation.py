@@ -39,7 +39,7 @@ from eddy_gym.plant.randomization import (
     reset_draws,
     sample_episodes,
 )
-from eddy_gym.plant.rig import PLANTS, RigPlant, n_reset_uniforms, sample_rig
+from eddy_gym.plant.rig import PLANTS, RigPlant, n_reset_uniforms, near_field_position, sample_rig
 from eddy_gym.plant.sample import SphereSample
 from eddy_gym.plant.settings import check_plant_set, latency_frames_of
 from eddy_gym.policy import actions_to_currents
@@ -297,6 +297,16 @@ class EddySimulation:
         self.trajectory_kwargs = dict(trajectory_kwargs or {})
 
         n, nc, ns = self.n, self.system.n_coils, len(self.system.source_positions)
+        # the true field has one source more than the calibration: the rig plant's near-field source of
+        # the last coil (zero moment on the nominal plant, which leaves every sum bit for bit unchanged)
+        last = self.system.source_coil == nc - 1
+        self._near_field_at = (
+            np.zeros(3)
+            if self.rig is None
+            else near_field_position(self.system.source_positions[last], self.workspace, self.rig.near_field_depth)
+        )
+        self._near_field_scale = float(np.sum(np.linalg.norm(self.system.source_moments[last], axis=1)))
+        self._calibrated_moments = np.vstack([self.system.source_moments, np.zeros((1, 3))])
         lmax = self.camera_noise.latency_frames if self.domain is None else self.domain.latency_frames[1]
         if self._latency_set is not None:
             if self._latency_set > MAX_LATENCY_FRAMES:
@@ -308,6 +318,7 @@ class EddySimulation:
         window = max(1, int(round(SWING_WINDOW / self.dt)))
         self.n_rand = stages.n_uniforms(len(self.cameras), rig=self.rig is not None)
         self.n_reset = reset_draws(nc, ns)
+        ns += 1
         self.n_rig_reset = 0 if self.rig is None else n_reset_uniforms(len(self.cameras))
         n_buffer = max(int(lmax) + 1, MIN_DELAY_SLOTS)
         self.state = SimState.allocate(n, nc, ns, n_buffer, window, len(self.cameras), len(CORE_FIELDS))
@@ -336,7 +347,7 @@ class EddySimulation:
         c["loss_horizon"] = w.loss_horizon
         c["n_i2"], c["limit"] = self.system.n_coils * self.limit**2, self.limit
         c["projections"], c["sizes"] = self.cam.projections, self.cam.sizes
-        c["src_coil"] = self.system.source_coil
+        c["src_coil"] = np.append(self.system.source_coil, self.system.n_coils - 1)
         c["obs_off"], c["centre"] = self.layout.core_offsets, self.layout.centre
         c["identity_coupling"] = True
         rig = self.rig
@@ -552,7 +563,9 @@ class EddySimulation:
         ep["radius"][rows], ep["mass"][rows], ep["drag_scale"][rows] = d.radius, d.mass, d.drag_scale
         ep["scale"][rows] = np.asarray(alpha) * self.force_factor * d.force_scale
         ep["lag"][rows], ep["slew"][rows], ep["coupling"][rows] = d.lag, d.slew, d.coupling
-        ep["src_pos"][rows], ep["src_mom"][rows] = d.source_positions, d.source_moments
+        ep["src_pos"][rows, :-1], ep["src_mom"][rows, :-1] = d.source_positions, d.source_moments
+        ep["src_pos"][rows, -1] = self._near_field_at
+        ep["src_mom"][rows, -1] = 0.0 if rig is None else self._near_field_scale * rig.near_field
         ep["pixel_std"][rows], ep["dropout"][rows], ep["outlier"][rows] = d.pixel_std, d.dropout, d.outlier
         ep["outlier_std"][rows], ep["latency_frames"][rows] = d.outlier_std, d.latency_frames
         ep["weight_ramp"][rows] = 0.0 if rig is None or "weight_N" in self.plant_set else rig.weight_ramp
@@ -570,7 +583,7 @@ class EddySimulation:
         )  # fmt: skip
         self._plant_table[rows] = plant_info.plant_parameters(
             ep[rows], np.broadcast_to(alpha, (len(rows),)), self._alpha_nominal, self.force_factor, self.dt,
-            self.system.source_moments,
+            self._calibrated_moments,
         )  # fmt: skip
         if self.privileged:  # constant over the episode: the compiled steps fill only the core fields
             table = self._plant_table[rows]
@@ -675,13 +688,23 @@ _DRAW_OF_PARAMETER = {
 """The :class:`EpisodeDraws` field each ``plant_set`` key fixes (``latency_s`` in control periods)."""
 
 
+FOUR_COIL_RIG = RigPlant(
+    calibration_position=1.0e-3,
+    calibration_strength=0.04,
+    calibration_direction=math.radians(1.5),
+    near_field_strength=0.0,
+)
+"""The rig plant of a system with fewer than five coils: no coil under the workspace, so no near-field
+source; the calibration error spread evenly over the coils' dipoles (median R^2 ~ 0.995)."""
+
+
 def _rig_plant(plant: Any, n_coils: int) -> RigPlant | None:
     """The rig plant's settings for ``plant=`` (None: the nominal plant).  ``"rig"`` concentrates the
-    calibration error at the last coil only on a 5-coil system (the paper's coil 5 under the workspace)."""
+    calibration error near the last coil only on a 5-coil system (the paper's coil 5 under the workspace)."""
     if isinstance(plant, RigPlant):
         return plant
     if plant == "rig":
-        return RigPlant() if n_coils >= 5 else RigPlant(last_coil_error=1.0)
+        return RigPlant() if n_coils >= 5 else FOUR_COIL_RIG
     if plant == "nominal":
         return None
     raise ValueError(f"unknown plant {plant!r}; choose one of {list(PLANTS)} or a RigPlant")

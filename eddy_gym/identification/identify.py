@@ -30,7 +30,7 @@ Method:
    or more coil-rows (else it cannot be seen, and the nominal 1000 A/s is used).
 2. **Measurements.**  A row carries a measurement when ``meas`` changed since the row
    before (held values and NaN do not); outliers (more than 6 robust sigma from a
-   9-sample running median) are dropped, and again after the fit (6 sigma of its residual).
+   31-sample running median) are dropped, and again after the fit (6 sigma of its residual).
 3. **Dynamics, prediction-error form.**  The trial is cut into windows of
    :data:`WINDOW_S` (2 s).  Integrating the model twice from a window's start t0 gives
    ``p(t) = p0 + v0 (t - t0) + s X_F(t) - W X_W(t) - d X_D(t)``, where ``X_F`` is the double
@@ -78,9 +78,18 @@ from scipy.signal import savgol_filter
 
 from eddy_gym.atomic_file import write_text_atomic
 from eddy_gym.calibration import CoilSystem, load_system
+from eddy_gym.identification.calibration_error import (
+    PARAMETERS_PER_SOURCE,
+    PRIOR_DIRECTION_RAD,
+    PRIOR_POSITION_M,
+    PRIOR_STRENGTH,
+    calibration_columns,
+    column_labels,
+)
 from eddy_gym.identification.lag import fit_lag, lag_targets
 from eddy_gym.identification.regression import (
     RegressionFit,
+    Windows,
     constant_force,
     double_integral,
     drag_acceleration,
@@ -98,7 +107,16 @@ from eddy_gym.plant.actuators import currents_at
 from eddy_gym.plant.sample import SphereSample
 from eddy_gym.sensing.cameras import MAX_LATENCY_FRAMES
 
-__all__ = ["PARAMETERS", "WINDOW_S", "Estimate", "Identification", "identify", "identify_file", "write_parameters"]
+__all__ = [
+    "PARAMETERS",
+    "WINDOW_S",
+    "CALIBRATION_CHOICES",
+    "Estimate",
+    "Identification",
+    "identify",
+    "identify_file",
+    "write_parameters",
+]
 
 PARAMETERS = ("force_scale", "weight_N", "drag_scale", "lag_s", "latency_s")
 """The fitted parameters, the keys of the output beside ``fit``."""
@@ -111,6 +129,12 @@ LATENCY_CLOCK_S = 1e-3
 """Least uncertainty of a latency read from the ``latency_s`` column (s)."""
 SMOOTH_S = 1.0
 """Savitzky-Golay window of the velocity used for drag (s)."""
+PRIOR_WEIGHT = 1.0
+"""Weight of the calibration-error prior N(0, 1) (per coefficient, in units of its prior std)."""
+COMMON_STRENGTH_WEIGHT = 1e6
+"""Weight of the constraint that the strengths' errors sum to zero (their common part is the force scale)."""
+CALIBRATION_CHOICES = ("fit", "trust")
+"""``identify(calibration=...)``: fit a calibration error beside the parameters, or trust the calibration."""
 
 
 @dataclass(frozen=True)
@@ -151,6 +175,7 @@ def identify(
     sample: SphereSample | None = None,
     source: str = "telemetry",
     system_name: str | None = None,
+    calibration: str = "fit",
 ) -> Identification:
     """Fit the plant parameters to one trial's telemetry arrays (keys of :func:`load_rig_telemetry`).
 
@@ -160,8 +185,12 @@ def identify(
     :param window_s: prediction-error window (s)
     :param sample: the nominal sphere (mass, radius, alpha); default :class:`SphereSample`
     :param source: how ``fit`` names the input
+    :param calibration: ``"fit"`` (the default: fit a calibration error beside the parameters,
+        :mod:`eddy_gym.identification.calibration_error`) or ``"trust"`` (take the calibration as exact)
     :raises ValueError: (one line) telemetry the fit cannot use
     """
+    if calibration not in CALIBRATION_CHOICES:
+        raise ValueError(f"calibration must be one of {list(CALIBRATION_CHOICES)}, got {calibration!r}")
     if latency not in ("auto", "column", "fit"):
         raise ValueError(f"latency must be 'auto', 'column' or 'fit', got {latency!r}")
     if not (isinstance(window_s, (int, float)) and math.isfinite(window_s) and 0.3 <= window_s <= 10.0):
@@ -246,6 +275,7 @@ def identify(
     keep0 = np.repeat(windows.w.reshape(-1) > 0, 3)
 
     fits: dict[int, RegressionFit] = {}
+    designs: dict[int, tuple[NDArray, NDArray | None, NDArray, NDArray]] = {}
     for shift in frames:
         # true position at row j ~ the measurement at row j + shift
         p = np.concatenate([p_all[shift:], np.repeat(p_all[-1:], shift, axis=0)])
@@ -266,6 +296,7 @@ def identify(
             zcols += cols[3:]
             z = np.stack([windows.project(c) for c in zcols], axis=-1).reshape(-1, len(zcols))
         fits[shift] = solve_windows(a, b, z, nw, keep0)
+        designs[shift] = (a, z, p, pm)
 
     # latency: the residual of each candidate over the rows every candidate keeps
     common = np.logical_and.reduce([fits[s].keep for s in frames])
@@ -281,6 +312,13 @@ def identify(
         latency_est = Estimate(chosen * dt, _latency_std(cost, frames.index(chosen), dt, int(common.sum()), inflation))
         lat_source = f"data: lowest residual over {frames[0]}..{frames[-1]} frames"
     fit = fits[chosen]
+    correction: dict[str, Any] | None = None
+    if calibration == "fit" and not fit.estimator.startswith("instrumental"):
+        correction = {"skipped": "the reference barely moves: a position-dependent error cannot be told apart"}
+    elif calibration == "fit":
+        fit, correction = _fit_calibration_error(
+            sys_, fit, designs[chosen], windows, chosen, t, np.vstack([i_meas, i_mid]), alpha / mass, b, nw, keep0
+        )
     std = np.sqrt(np.maximum(np.diag(fit.cov), 0.0))
     keep = fit.keep
     rms = float(np.sqrt(np.mean(fit.residual[keep] ** 2)))
@@ -310,6 +348,7 @@ def identify(
         "lag_residual_rms_A": drivers["residual_rms_A"],
         "coupling": None if drivers["coupling"] is None else np.round(drivers["coupling"], 5).tolist(),
         "lateral_bias_N": {"x": float(fit.theta[3]), "y": float(fit.theta[4])},
+        "calibration_error": correction,
         "correlation": _correlation(fit.cov),
         "sample": {"radius_m": sample.radius, "mass_kg": mass, "alpha_A_m2_per_T": alpha},
         "force_convention": "correct",
@@ -323,6 +362,57 @@ def identify(
         latency_s=latency_est,
         fit=record,
     )
+
+
+def _fit_calibration_error(
+    system: CoilSystem,
+    base: RegressionFit,
+    design: tuple[NDArray, NDArray | None, NDArray, NDArray],
+    windows: Windows,
+    shift: int,
+    t: NDArray[np.float64],
+    currents: NDArray[np.float64],
+    alpha_per_mass: float,
+    b: NDArray[np.float64],
+    n_windows: int,
+    keep0: NDArray[np.bool_],
+) -> tuple[RegressionFit, dict[str, Any]]:
+    """Refit with the calibration-error columns beside the base fit's (ridge prior ``N(0, 1)`` on
+    each, in units of its prior standard deviation); returns the fit and a record of it."""
+    a, z, p, pm = design
+    n = len(t)
+    # the error is a smooth function of position: evaluated on smoothed positions, the camera noise
+    # does not enter the columns (the errors-in-variables bias of noisy regressors)
+    win = max(5, int(round(SMOOTH_S / float(np.median(np.diff(t))))) | 1)
+    ps = savgol_filter(p, win, 2, axis=0, mode="interp")
+    cols = calibration_columns(system, np.vstack([ps, 0.5 * (ps[:-1] + ps[1:])]), currents, 1.0) * alpha_per_mass
+    extra = []
+    for c in cols:
+        q, v = double_integral(t, c[:n], c[n:])
+        extra.append(windows.project(windows.window_of(q, v, shift)).reshape(-1))
+    e = np.stack(extra, axis=-1)
+    sigma = 1.4826 * float(np.median(np.abs(base.residual[base.keep])))
+    k0, k = a.shape[1], e.shape[1]
+    penalty = np.zeros((k0 + k, k0 + k))
+    penalty[k0:, k0:] = PRIOR_WEIGHT * sigma**2 * np.eye(k)
+    # a change common to every strength is the force scale itself: the strengths' sum is held at zero
+    strength = k0 + np.arange(len(PARAMETERS_PER_SOURCE) - 1, k, len(PARAMETERS_PER_SOURCE))
+    penalty[np.ix_(strength, strength)] += COMMON_STRENGTH_WEIGHT * sigma**2
+    assert z is not None  # only after an instrumental-variable base fit
+    fit = solve_windows(np.hstack([a, e]), b, np.hstack([z, e]), n_windows, keep0, penalty)
+    coef = fit.theta[a.shape[1] :]
+    labels = column_labels(system)
+    order = np.argsort(-np.abs(coef))[:5]
+    before = float(np.sqrt(np.mean(base.residual[base.keep] ** 2)))
+    after = float(np.sqrt(np.mean(fit.residual[fit.keep] ** 2)))
+    return fit, {
+        "model": "each dipole's position, direction and strength, linearised (6 per source)",
+        "prior_std": {"position_m": PRIOR_POSITION_M, "direction_rad": PRIOR_DIRECTION_RAD, "strength": PRIOR_STRENGTH},
+        "parameters": int(len(coef)),
+        "largest_in_prior_std": {labels[k]: float(coef[k]) for k in order},
+        "residual_rms_m": {"calibration_trusted": before, "calibration_fitted": after},
+        "without_it": {"force_scale": float(base.theta[0]), "weight_N": float(base.theta[1])},
+    }
 
 
 def _correlation(cov: NDArray[np.float64]) -> dict[str, float]:
@@ -358,11 +448,56 @@ def _latency_std(cost: NDArray[np.float64], k: int, dt: float, rows: int, inflat
 
 
 def identify_file(
-    path: str | Path, system: str | CoilSystem = "5coil", *, latency: str = "auto", system_name: str | None = None
+    path: str | Path,
+    system: str | CoilSystem = "5coil",
+    *,
+    latency: str = "auto",
+    system_name: str | None = None,
+    calibration: str = "fit",
 ) -> Identification:
     """:func:`identify` on a telemetry CSV (only its rig columns are read)."""
     tel = load_rig_telemetry(path)
-    return identify(tel, system, latency=latency, source=str(path), system_name=system_name)
+    return identify(tel, system, latency=latency, source=str(path), system_name=system_name, calibration=calibration)
+
+
+def pool(results: list[Identification], sources: list[str]) -> Identification:
+    """One estimate from several trials' identifications: each parameter's inverse-variance weighted
+    mean, its standard deviation widened by the trials' scatter where that exceeds their own
+    uncertainties (chi^2 per degree of freedom above 1); ``fit`` keeps each trial's record."""
+    if not results:
+        raise ValueError("pool needs at least one identification")
+    pooled: dict[str, Estimate] = {}
+    for name in PARAMETERS:
+        est = [getattr(r, name) for r in results]
+        v = np.array([e.value for e in est])
+        w = 1.0 / np.maximum(np.array([e.std for e in est]), 1e-300) ** 2
+        mean = float(np.sum(w * v) / np.sum(w))
+        chi2 = float(np.sum(w * (v - mean) ** 2)) / max(len(v) - 1, 1)
+        pooled[name] = Estimate(mean, float(math.sqrt(max(chi2, 1.0) / np.sum(w))))
+    fit: dict[str, Any] = {
+        "pooled": "inverse-variance weighted mean over the files; std widened by their scatter (chi^2/dof > 1)",
+        "files": [{"source": src, **r.as_dict()} for src, r in zip(sources, results)],
+    }
+    return Identification(**pooled, fit=fit)
+
+
+def identify_files(
+    paths: list[str | Path] | tuple[str | Path, ...],
+    system: str | CoilSystem = "5coil",
+    *,
+    latency: str = "auto",
+    system_name: str | None = None,
+    calibration: str = "fit",
+) -> Identification:
+    """:func:`identify_file` on each telemetry CSV, one fit each, :func:`pool`-ed into one estimate
+    (a single file gives its own fit unchanged). Trials on one rig share its calibration error but
+    not necessarily their weight (the water's temperature): pool only files of the same sample and bath."""
+    if len(paths) == 1:
+        return identify_file(paths[0], system, latency=latency, system_name=system_name, calibration=calibration)
+    results = [
+        identify_file(p, system, latency=latency, system_name=system_name, calibration=calibration) for p in paths
+    ]
+    return pool(results, [str(p) for p in paths])
 
 
 def write_parameters(ident: Identification, path: str | Path) -> Path:

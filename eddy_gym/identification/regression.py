@@ -87,7 +87,7 @@ def make_windows(t: NDArray[np.float64], used: NDArray[np.bool_], size: int, fir
     starts = np.arange(first, n - size + 1, size)
     rows = starts[:, None] + np.arange(size)[None, :]
     w = used[rows].astype(float)
-    ok = w.sum(1) >= max(size // 2, 3)
+    ok = w.sum(1) >= max(size // 3, 3)  # a third of the rows: 20 measurements in 2 s at 30 Hz
     rows, w = rows[ok], w[ok]
     return Windows(rows, w, t[rows] - t[rows[:, :1]])
 
@@ -122,10 +122,22 @@ def partial_r2(a: NDArray, z: NDArray, j: int, exog: int) -> float:
     return float(np.clip(1.0 - np.sum((target - fitted) ** 2) / denom, 0.0, 1.0))
 
 
-def solve_windows(a: NDArray, b: NDArray, z: NDArray | None, n_windows: int, keep0: NDArray[np.bool_]) -> RegressionFit:
+def solve_windows(
+    a: NDArray,
+    b: NDArray,
+    z: NDArray | None,
+    n_windows: int,
+    keep0: NDArray[np.bool_],
+    penalty: NDArray[np.float64] | None = None,
+) -> RegressionFit:
     """Instrumental variables (``z`` given) or least squares of ``b ~ a theta`` (rows grouped by
     window), dropping residual outliers; the covariance is the sandwich clustered by window.
-    Falls back to least squares when the instruments do not explain the force column."""
+    Falls back to least squares when the instruments do not explain the force column.
+
+    :param penalty: ridge terms added to the normal equations, in units of ``b`` squared: a vector
+        (one per column of ``a``: a Gaussian prior ``theta_k ~ N(0, sigma^2 / penalty_k)`` for
+        residuals of standard deviation sigma; zero leaves a column unpenalised) or a full matrix
+        (a prior precision, times sigma^2)"""
     r2: list[float] = []
     estimator = "least squares"
     if z is not None:
@@ -136,12 +148,17 @@ def solve_windows(a: NDArray, b: NDArray, z: NDArray | None, n_windows: int, kee
             estimator = "least squares (the reference barely moves: closed-loop bias possible)"
             z = None
     inst = a if z is None else z
+    if penalty is None:
+        ridge = np.zeros((a.shape[1], a.shape[1]))
+    else:
+        ridge = np.asarray(penalty, dtype=float)
+        ridge = np.diag(ridge) if ridge.ndim == 1 else ridge
     keep = keep0.copy()
     theta = np.zeros(a.shape[1])
     r = b.copy()
     for _ in range(3):
         zk, ak, bk = inst[keep], a[keep], b[keep]
-        theta = np.linalg.lstsq(zk.T @ ak, zk.T @ bk, rcond=None)[0]
+        theta = np.linalg.lstsq(zk.T @ ak + ridge, zk.T @ bk, rcond=None)[0]
         r = b - a @ theta
         sigma = 1.4826 * float(np.median(np.abs(r[keep])))
         new = keep0 & (np.abs(r) <= OUTLIER_SIGMA * sigma)
@@ -150,7 +167,7 @@ def solve_windows(a: NDArray, b: NDArray, z: NDArray | None, n_windows: int, kee
         keep = new
     rk = np.where(keep, r, 0.0)
     ik = inst * keep[:, None]
-    bread = np.linalg.pinv(ik.T @ (a * keep[:, None]))
+    bread = np.linalg.pinv(ik.T @ (a * keep[:, None]) + ridge)
     windows = np.arange(len(b)) // (len(b) // n_windows)  # rows are grouped by window, in order
     cov = clustered_cov(bread, ik, rk, windows)
     naive = bread @ (ik.T @ ik) @ bread.T * float(np.sum(rk**2)) / max(int(keep.sum()) - a.shape[1], 1)

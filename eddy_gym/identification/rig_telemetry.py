@@ -16,6 +16,7 @@ __all__ = [
     "MIN_DURATION_S",
     "MIN_VALID_FRACTION",
     "OUTLIER_SIGMA",
+    "MEDIAN_SAMPLES",
     "load_rig_telemetry",
     "check_telemetry",
     "fresh_measurements",
@@ -24,10 +25,14 @@ __all__ = [
 
 MIN_DURATION_S = 20.0
 """Shortest trial identified (s): the force scale and weight separate only over many windows."""
-MIN_VALID_FRACTION = 0.5
-"""Least fraction of rows with a new valid measurement."""
+MIN_VALID_FRACTION = 1.0 / 3.0
+"""Least fraction of rows with a new valid measurement (a rig's cameras may run slower than its
+control loop, or a loaded machine may deliver late frames)."""
 OUTLIER_SIGMA = 6.0
 """Measurements and residuals further than this many robust standard deviations are dropped."""
+MEDIAN_SAMPLES = 31
+"""Length of the running median the measurement outliers are found against (samples; about 1 s
+at 30 Hz): bursts of up to 15 displaced frames, as bubbles give, stay outliers against it."""
 
 _XYZ = ("x", "y", "z")
 
@@ -158,12 +163,14 @@ def fresh_measurements(meas: NDArray[np.float64], fix_t: NDArray[np.float64] | N
 
 
 def drop_outliers(meas: NDArray[np.float64], fresh: NDArray[np.bool_]) -> NDArray[np.bool_]:
-    """``fresh`` less the measurements far (> 6 robust sigma, per axis) from a 9-sample running median."""
+    """``fresh`` less the measurements far (> 6 robust sigma, per axis) from a running median of
+    :data:`MEDIAN_SAMPLES` measurements, long enough that a burst of up to half as many displaced
+    frames (a bubble held on the blob) does not move it."""
     idx = np.nonzero(fresh)[0]
-    if idx.size < 9:
+    if idx.size < MEDIAN_SAMPLES:
         return fresh
     mv = meas[idx]
-    dev = np.abs(mv - median_filter(mv, size=(9, 1), mode="nearest"))
+    dev = np.abs(mv - median_filter(mv, size=(MEDIAN_SAMPLES, 1), mode="nearest"))
     sigma = 1.4826 * np.median(dev, axis=0)
     bad = np.any(dev > OUTLIER_SIGMA * np.maximum(sigma, 1e-12), axis=1)
     out = fresh.copy()

@@ -11,10 +11,15 @@ Per episode (drawn at reset from the trial's Generator) and per update (from
 the same stream as the rest of the step):
 
 * **calibration error**: each true dipole's position, strength and direction
-  perturbed around the nominal calibration, larger for the last coil (the
-  paper: R^2 = 0.988 with the error concentrated near coil 5);
-  :func:`calibration_r2` measures the fit quality a draw corresponds to;
-* **cross-coupling** between coil drivers, 3x for pairs with the last coil;
+  perturbed around the nominal calibration, and a *near-field source* of the
+  last coil: a small dipole of random direction between that coil and the
+  workspace face nearest it, standing in for what a point-dipole model of a
+  large coil misses close to it.  Its field falls off steeply, so the error
+  is concentrated near the last coil (the paper: R^2 = 0.988 "with most of
+  the error found close to the fifth coil"); :func:`calibration_r2` measures
+  the fit quality a draw corresponds to and :func:`near_field_position`
+  places the source;
+* **cross-coupling** between coil drivers (1%), 3x for pairs with the last coil;
 * **force scale** 1 +- 5% (sphere conductivity, amplitude calibration);
 * **weight** nominal +- 20% per trial, the slow drift of the trial variation,
   and a linear ramp (water warming: about 5.7 uN/K for this sample);
@@ -51,6 +56,7 @@ __all__ = [
     "n_reset_uniforms",
     "sample_rig",
     "calibration_r2",
+    "near_field_position",
 ]
 
 PLANTS = ("nominal", "rig")
@@ -70,7 +76,11 @@ class RigPlant:
     :param calibration_position: std of each true dipole's position error (m), coils but the last
     :param calibration_strength: relative std of each true dipole's strength, coils but the last
     :param calibration_direction: std of each true dipole's direction error (rad), coils but the last
-    :param last_coil_error: the last coil's calibration errors as a multiple of the others'
+    :param last_coil_error: the last coil's dipole errors as a multiple of the others'
+    :param near_field_strength: std of each component of the last coil's near-field source moment,
+        as a fraction of that coil's calibrated moment (0: no near-field error)
+    :param near_field_depth: distance of the near-field source outside the workspace face nearest
+        the last coil (m), on the line from that coil's dipoles to the face
     :param coupling: std of the off-diagonal driver cross-coupling (3x for pairs with the last coil)
     :param force_scale: force multiplier range (1 +- 5%)
     :param weight_spread: true weight uniform in nominal * (1 +- spread) per trial
@@ -91,21 +101,23 @@ class RigPlant:
     :param flow_time: correlation time of the background flow (s)
     """
 
-    calibration_position: float = 1.0e-3
-    calibration_strength: float = 0.04
-    calibration_direction: float = math.radians(1.5)
-    last_coil_error: float = 2.25
-    coupling: float = 0.02
+    calibration_position: float = 0.5e-3
+    calibration_strength: float = 0.02
+    calibration_direction: float = math.radians(0.75)
+    last_coil_error: float = 1.0
+    near_field_strength: float = 0.0075
+    near_field_depth: float = 8e-3
+    coupling: float = 0.01
     force_scale: tuple[float, float] = (0.95, 1.05)
     weight_spread: float = 0.20
     weight_drift: float = 0.02
     weight_ramp: float = 0.01e-6
-    pixel_std: float = 1.0
+    pixel_std: float = 0.5
     bias_std: tuple[float, float] = (0.5, 1.0)
     bias_time: float = 10.0
     outlier_fraction: tuple[float, float] = (0.01, 0.02)
     burst_frames: tuple[int, int] = (3, 15)
-    outlier_std: float = 8.0
+    outlier_std: float = 4.0
     dropout: float = 0.01
     latency_frames: tuple[int, int] = (2, 3)
     lag: tuple[float, float] = (0.10, 0.20)
@@ -166,7 +178,7 @@ def n_step_uniforms(n_cameras: int) -> int:
 
 def n_reset_uniforms(n_cameras: int) -> int:
     """Extra uniforms per episode on the rig plant (after the nominal reset block)."""
-    return 2 * n_cameras + 7
+    return 2 * n_cameras + 10
 
 
 @dataclass
@@ -181,6 +193,8 @@ class RigDraws:
     burst_p: NDArray[np.float64]
     flow: NDArray[np.float64]
     """Starting background flow (M, 3) (m/s), from the stationary distribution."""
+    near_field: NDArray[np.float64]
+    """The near-field source's moment (M, 3) as a fraction of the last coil's calibrated moment."""
 
 
 def sample_rig(u: NDArray[np.float64], rig: RigPlant, n_cameras: int) -> RigDraws:
@@ -192,9 +206,33 @@ def sample_rig(u: NDArray[np.float64], rig: RigPlant, n_cameras: int) -> RigDraw
     frac = uniform_between(u[:, 3], rig.outlier_fraction)
     bias = bias_std[:, None, None] * standard_normals(u[:, 4 : 4 + 2 * c]).reshape(m, c, 2)
     flow = rig.flow_std * standard_normals(u[:, 4 + 2 * c : 7 + 2 * c])
+    near = rig.near_field_strength * standard_normals(u[:, 7 + 2 * c : 10 + 2 * c])
     return RigDraws(
-        slew=slew, weight_ramp=ramp, bias_std=bias_std, bias=bias, burst_p=rig.burst_start_probability(frac), flow=flow
+        slew=slew,
+        weight_ramp=ramp,
+        bias_std=bias_std,
+        bias=bias,
+        burst_p=rig.burst_start_probability(frac),
+        flow=flow,
+        near_field=near,
     )
+
+
+def near_field_position(
+    source_positions: NDArray[np.float64], workspace: NDArray[np.float64], depth: float
+) -> NDArray[np.float64]:
+    """Where the last coil's near-field source sits (m): ``depth`` outside the workspace point nearest
+    the centroid of that coil's dipoles ``source_positions`` (K, 3), toward the centroid (never past it).
+
+    For the bundled 5-coil system (coil 5 at z = -45 mm under a floor at z = 0) and 15 mm that is
+    (0, 0, -15) mm: near the coil's upper windings, under the workspace floor.
+    """
+    c = np.mean(np.asarray(source_positions, dtype=float), axis=0)
+    q = np.clip(c, workspace[:, 0], workspace[:, 1])
+    gap = math.hypot(*(c - q))
+    if gap == 0.0:
+        raise ValueError(f"the last coil's dipoles' centroid {(c * 1e3).tolist()} mm lies inside the workspace")
+    return q + (c - q) * (min(depth, gap) / gap)
 
 
 def calibration_r2(
