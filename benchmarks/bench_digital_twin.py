@@ -2,13 +2,19 @@
 
 For each seed: run the paper's controller on the cube on the rig plant (the stand-in for a real
 rig), identify the plant from that trial's telemetry alone (the rig's columns, no ``true_*``),
-then rerun the same reference on the nominal plant with the identified parameters fixed (what
-``--plant-file params.json`` does) and compare the twin's trial with the rig's: the estimate RMSE
-(mm; what a rig can score), lost or kept, and the mean power (A^2). The rows "nominal, not
-identified" rerun the nominal plant with its own defaults, to show what identification adds; the
-rows "rig plant, identified fixed" rerun on the rig plant with the identified parameters fixed and
-its other error sources (calibration error, cameras, coupling, flow) drawn afresh from another seed:
-how much of the rig trial's RMSE the identified parameters do not carry.
+rerun the same reference in twins built from the identification, and compare each twin's trial
+with the rig's: the estimate RMSE (mm; what a rig can score), lost or kept, and the mean power
+(A^2). The twins:
+
+* nominal plant, identified parameters: the five parameters fixed (what ``--plant-file
+  params.json`` does), with and without the calibration-error fit in the identification;
+* identified calibration, coupling and parameters: the true field from the calibration corrected
+  by the fitted calibration error (:func:`eddy_gym.identification.calibration_error.corrected_system`),
+  the fitted driver coupling, the five parameters fixed; then the same with the rig plant's
+  cameras and bath flow drawn afresh (another seed);
+* rig plant, identified parameters, its other sources drawn afresh: the rig plant's own error
+  model, with other draws than the trial's (how much the parameters alone carry);
+* nominal plant, not identified.
 
 Seeds default to 6000 onwards, used by no other choice or table. Results in docs/plant.md.
 
@@ -24,16 +30,28 @@ import numpy as np
 
 from baselines.pid_sqp_policy import PidSqpPolicy
 from benchmarks.common import machine
+from eddy_gym.calibration import load_system
 from eddy_gym.evaluation.runner import TrialResult, evaluate
 from eddy_gym.identification import identify
+from eddy_gym.identification.calibration_error import corrected_system
+from eddy_gym.plant.rig import RigPlant
+
+CAMERAS_ONLY = RigPlant(
+    calibration_position=0.0, calibration_strength=0.0, calibration_direction=0.0, near_field_strength=0.0, coupling=0.0
+)
+"""The rig plant's camera, flow and per-trial sources without its calibration error and coupling
+(a twin on the identified calibration carries those itself)."""
 
 PLANT_KEYS = ("force_scale", "weight_N", "drag_scale", "lag_s", "latency_s")
+SYSTEM = load_system("5coil")
 
 
-def _trial(strategy: str, seed: int, env_kwargs: dict) -> TrialResult:
+def _trial(strategy: str, seed: int, env_kwargs: dict, system: object = "5coil") -> TrialResult:
+    """One cube trial of the paper's controller (on the bundled calibration) in a plant whose true
+    field is ``system``'s."""
     ev = evaluate(
-        lambda: PidSqpPolicy("5coil", strategy=strategy), "5coil", "cube", trials=1, seed=seed,
-        env_kwargs=env_kwargs, progress=False,
+        lambda: PidSqpPolicy("5coil", strategy=strategy), system, "cube", trials=1, seed=seed,
+        env_kwargs=env_kwargs, progress=False, system_name="5coil",
     )  # fmt: skip
     return ev.trials[0]
 
@@ -45,7 +63,7 @@ def _summary(name: str, rig: list[TrialResult], twin: list[TrialResult]) -> str:
     agree = sum(r.lost == t.lost for r, t in zip(rig, twin))
     power = np.array([t.mean_power_A2 / r.mean_power_A2 for r, t in zip(rig, twin)])
     return (
-        f"| {name:<28} | {np.median(err):6.1%} | {np.mean(err <= 0.25) * 100:5.0f}% ({int(np.sum(err <= 0.25))}/{len(err)}) "
+        f"| {name} | {np.median(err):6.1%} | {np.mean(err <= 0.25) * 100:5.0f}% ({int(np.sum(err <= 0.25))}/{len(err)}) "
         f"| {np.mean(ratio):5.2f} | {agree}/{len(rig)} | {np.median(np.abs(power - 1)):6.1%} |"
     )
 
@@ -65,10 +83,12 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     rig: list[TrialResult] = []
     twins: dict[str, list[TrialResult]] = {
-        "identified (calibration fitted)": [],
-        "identified (calibration trusted)": [],
-        "rig plant, identified fixed": [],
-        "nominal, not identified": [],
+        "nominal plant, identified parameters": [],
+        "nominal plant, parameters identified trusting the calibration": [],
+        "rig plant, identified parameters, its other sources drawn afresh": [],
+        "identified calibration, coupling and parameters": [],
+        "the same, with the rig cameras and flow drawn afresh": [],
+        "nominal plant, not identified": [],
     }
     for seed in range(args.seed, args.seed + args.trials):
         trial = _trial(args.strategy, seed, {"plant": "rig"})
@@ -76,8 +96,8 @@ def main(argv: list[str] | None = None) -> None:
         tel = {k: v for k, v in trial.telemetry.items() if not k.startswith("true")}
         line = [f"{seed}: rig {'lost' if trial.lost else f'{trial.rmse_est_mm:.3f} mm'}"]
         for name, calibration in (
-            ("identified (calibration fitted)", "fit"),
-            ("identified (calibration trusted)", "trust"),
+            ("nominal plant, identified parameters", "fit"),
+            ("nominal plant, parameters identified trusting the calibration", "trust"),
         ):
             ident = identify(tel, "5coil", calibration=calibration)
             plant_set = {k: getattr(ident, k).value for k in PLANT_KEYS}
@@ -89,9 +109,20 @@ def main(argv: list[str] | None = None) -> None:
             line.append(f"{calibration}: {'lost' if twin.lost else f'{twin.rmse_est_mm:.3f} mm'}")
             if calibration == "fit":  # the rig plant's other sources drawn afresh (seed + 10^6), the identified fixed
                 rigged = _trial(args.strategy, seed + 1_000_000, {"plant": "rig", "plant_set": plant_set})
-                twins["rig plant, identified fixed"].append(rigged)
+                twins["rig plant, identified parameters, its other sources drawn afresh"].append(rigged)
                 line.append(f"rig plant + fit: {'lost' if rigged.lost else f'{rigged.rmse_est_mm:.3f} mm'}")
-        twins["nominal, not identified"].append(_trial(args.strategy, seed, {}))
+                # a true field from the identified calibration error, the identified coupling
+                coefficients = ident.fit["calibration_error"].get("coefficients_in_prior_std")  # None: skipped
+                fitted = corrected_system(SYSTEM, coefficients or np.zeros(6 * 5), ident.fit["coupling"])
+                twin_cal = _trial(args.strategy, seed, {"plant_set": plant_set}, fitted)
+                twins["identified calibration, coupling and parameters"].append(twin_cal)
+                twin_cam = _trial(
+                    args.strategy, seed + 1_000_000, {"plant": CAMERAS_ONLY, "plant_set": plant_set}, fitted
+                )
+                twins["the same, with the rig cameras and flow drawn afresh"].append(twin_cam)
+                line.append(f"calibrated: {'lost' if twin_cal.lost else f'{twin_cal.rmse_est_mm:.3f} mm'}")
+                line.append(f"+ cameras: {'lost' if twin_cam.lost else f'{twin_cam.rmse_est_mm:.3f} mm'}")
+        twins["nominal plant, not identified"].append(_trial(args.strategy, seed, {}))
         print("  " + ", ".join(line), flush=True)
     print(
         "| twin | median RMSE error | within 25% (both kept) | mean twin/rig RMSE | lost/kept agree | median power error |"

@@ -399,11 +399,10 @@ def test_identify_on_rig_plant_telemetry_fits_the_calibration_error_and_recovers
     )  # fmt: skip
     tel = {k: v for k, v in ev.trials[0].telemetry.items() if not k.startswith("true")}
     fitted, trusted = identify(tel, "5coil"), identify(tel, "5coil", calibration="trust")
-    assert fitted.fit["calibration_error"]["parameters"] == 30
+    assert fitted.fit["calibration_error"]["parameters"] == 33  # 6 per dipole and the near field's 3
     assert trusted.fit["calibration_error"] is None
     assert fitted.weight_N.value == pytest.approx(truth["weight_N"], rel=0.15)
-    rms = fitted.fit["calibration_error"]["residual_rms_m"]
-    assert rms["calibration_fitted"] < rms["calibration_trusted"]
+    assert fitted.force_scale.value == pytest.approx(truth["force_scale"], rel=0.15)
 
 
 def test_several_files_are_fitted_one_by_one_and_pooled(trials: dict, tmp_path: Path, capsys) -> None:
@@ -424,3 +423,59 @@ def test_several_files_are_fitted_one_by_one_and_pooled(trials: dict, tmp_path: 
     doc = json.loads(out.read_text())
     assert {k: doc[k]["value"] for k in PARAMETERS} == {k: getattr(ident, k).value for k in PARAMETERS}
     assert identify_files(files[:1], "5coil").as_dict() == single[0].as_dict()
+
+
+def test_a_corrected_calibration_applies_the_fitted_coefficients_in_full() -> None:
+    """``corrected_system`` with zero coefficients is the calibration; with small ones its force moves as
+    the columns predict (to second order); it keeps the name, and takes an identified coupling."""
+    from eddy_gym.identification.calibration_error import calibration_columns, corrected_system
+    from eddy_gym.plant.sample import SphereSample
+
+    system = load_system("5coil")
+    alpha = SphereSample().alpha(system.frequency)
+    rng = np.random.default_rng(0)
+    points = np.array([0.0, 0.0, 0.025]) + 0.008 * rng.uniform(-1, 1, (50, 3))
+    currents = 80.0 * rng.uniform(-1, 1, (50, 5))
+    same = corrected_system(system, np.zeros(30))
+    np.testing.assert_array_equal(same.force(points, currents, alpha), system.force(points, currents, alpha))
+    c = 0.3 * rng.standard_normal(30)
+    moved = corrected_system(system, c, coupling=np.eye(5) * 1.01)
+    err = moved.force(points, currents, alpha) - system.force(points, currents, alpha)
+    predicted = np.einsum("k,kpi->pi", c, calibration_columns(system, points, currents, alpha))
+    assert np.linalg.norm(err - predicted) < 0.05 * np.linalg.norm(err)
+    assert moved.name == system.name and np.allclose(moved.coupling, np.eye(5) * 1.01)
+    # with the near-field source: a sixth dipole, under the floor, whose force the last 3 columns predict
+    c = 0.3 * rng.standard_normal(33)
+    moved = corrected_system(system, c)
+    assert len(moved.source_positions) == 6 and moved.source_positions[-1][2] < system.workspace[2, 0]
+    err = moved.force(points, currents, alpha) - system.force(points, currents, alpha)
+    predicted = np.einsum("k,kpi->pi", c, calibration_columns(system, points, currents, alpha, near_field=True))
+    assert np.linalg.norm(err - predicted) < 0.05 * np.linalg.norm(err)
+    with pytest.raises(ValueError, match="30 finite values"):
+        corrected_system(system, np.zeros(29))
+
+
+def test_pooling_weights_by_inverse_variance_and_widens_by_the_scatter() -> None:
+    from eddy_gym.identification import Estimate, Identification, pool
+
+    def ident(v: float, s: float) -> Identification:
+        e = Estimate(v, s)
+        return Identification(force_scale=e, weight_N=e, drag_scale=e, lag_s=e, latency_s=e)
+
+    agree = pool([ident(1.0, 0.1), ident(1.1, 0.2)], ["a", "b"])
+    w = np.array([1 / 0.1**2, 1 / 0.2**2])
+    assert agree.force_scale.value == pytest.approx((w @ [1.0, 1.1]) / w.sum())
+    assert agree.force_scale.std == pytest.approx(1 / math.sqrt(w.sum()))  # chi^2/dof < 1: not widened
+    apart = pool([ident(1.0, 0.01), ident(2.0, 0.01)], ["a", "b"])
+    chi2 = 2 * (0.5 / 0.01) ** 2
+    assert apart.force_scale.value == pytest.approx(1.5)
+    assert apart.force_scale.std == pytest.approx(math.sqrt(chi2 / 2e4))  # widened by the scatter
+    assert [f["source"] for f in apart.fit["files"]] == ["a", "b"]
+    with pytest.raises(ValueError, match="at least one"):
+        pool([], [])
+
+
+def test_the_same_file_twice_is_refused(trials: dict) -> None:
+    path = trials["light-weak-fast"]["rig"]
+    with pytest.raises(ValueError, match="more than once"):
+        identify_files([path, path], "5coil")

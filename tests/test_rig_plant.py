@@ -101,9 +101,25 @@ def test_rig_calibration_error_matches_the_papers_fit_quality_and_sits_near_coil
 
 
 def test_the_nominal_plant_has_no_near_field_source() -> None:
+    """Its slot has zero moment on a calibration dipole, and the plant's force with it is the force
+    without it, bit for bit, at every state a trial visits."""
+    from eddy_gym.kernels.fastfield import force_into
+
     sim = EddySimulation("5coil", n_envs=2, randomize="wide", **HOLD)
-    sim.reset(np.ones(2, bool), _rngs(2))
+    rngs = _rngs(2)
+    sim.reset(np.ones(2, bool), rngs)
     assert np.all(sim.episode["src_mom"][:, -1] == 0.0)
+    np.testing.assert_array_equal(
+        sim.episode["src_pos"][:, -1], np.broadcast_to(sim.system.source_positions[-1], (2, 3))
+    )
+    coil = sim.const["src_coil"][0]
+    with_slot, without = np.empty(3), np.empty(3)
+    for _ in _run(sim, 60, rngs, currents=np.tile([20.0, -95.0, -96.0, -95.0, 30.0], (2, 1))):
+        for k in range(2):
+            ep, p, cur = sim.episode[k], sim.pos[k], sim.cur[k]
+            force_into(p, ep["src_pos"], ep["src_mom"], coil, cur, ep["scale"], with_slot)
+            force_into(p, ep["src_pos"][:-1], ep["src_mom"][:-1], coil[:-1], cur, ep["scale"], without)
+            assert np.array_equal(with_slot, without)
     four = EddySimulation("4coil", n_envs=2, plant="rig", **HOLD)
     four.reset(np.ones(2, bool), _rngs(2))
     assert np.all(four.episode["src_mom"][:, -1] == 0.0)

@@ -39,7 +39,7 @@ from eddy_gym.plant.randomization import (
     reset_draws,
     sample_episodes,
 )
-from eddy_gym.plant.rig import PLANTS, RigPlant, n_reset_uniforms, near_field_position, sample_rig
+from eddy_gym.plant.rig import FOUR_COIL_RIG, PLANTS, RigPlant, n_reset_uniforms, near_field_position, sample_rig
 from eddy_gym.plant.sample import SphereSample
 from eddy_gym.plant.settings import check_plant_set, latency_frames_of
 from eddy_gym.policy import actions_to_currents
@@ -298,12 +298,14 @@ class EddySimulation:
 
         n, nc, ns = self.n, self.system.n_coils, len(self.system.source_positions)
         # the true field has one source more than the calibration: the rig plant's near-field source of
-        # the last coil (zero moment on the nominal plant, which leaves every sum bit for bit unchanged)
+        # the last coil. Without one it has zero moment and sits on the last coil's first dipole, where
+        # the sphere never is (a calibration's source is outside the workspace on some axis), so every
+        # sum is unchanged bit for bit
         last = self.system.source_coil == nc - 1
         self._near_field_at = (
-            np.zeros(3)
-            if self.rig is None
-            else near_field_position(self.system.source_positions[last], self.workspace, self.rig.near_field_depth)
+            near_field_position(self.system.source_positions[last], self.workspace, self.rig.near_field_depth)
+            if self.rig is not None and self.rig.near_field_strength > 0
+            else self.system.source_positions[last][0].copy()
         )
         self._near_field_scale = float(np.sum(np.linalg.norm(self.system.source_moments[last], axis=1)))
         self._calibrated_moments = np.vstack([self.system.source_moments, np.zeros((1, 3))])
@@ -686,16 +688,6 @@ _DRAW_OF_PARAMETER = {
     "pixel_std_px": "pixel_std",
 }
 """The :class:`EpisodeDraws` field each ``plant_set`` key fixes (``latency_s`` in control periods)."""
-
-
-FOUR_COIL_RIG = RigPlant(
-    calibration_position=1.0e-3,
-    calibration_strength=0.04,
-    calibration_direction=math.radians(1.5),
-    near_field_strength=0.0,
-)
-"""The rig plant of a system with fewer than five coils: no coil under the workspace, so no near-field
-source; the calibration error spread evenly over the coils' dipoles (median R^2 ~ 0.995)."""
 
 
 def _rig_plant(plant: Any, n_coils: int) -> RigPlant | None:

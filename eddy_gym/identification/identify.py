@@ -79,6 +79,8 @@ from scipy.signal import savgol_filter
 from eddy_gym.atomic_file import write_text_atomic
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.identification.calibration_error import (
+    NEAR_FIELD_DEPTH_M,
+    NEAR_FIELD_PRIOR,
     PARAMETERS_PER_SOURCE,
     PRIOR_DIRECTION_RAD,
     PRIOR_POSITION_M,
@@ -133,8 +135,10 @@ PRIOR_WEIGHT = 1.0
 """Weight of the calibration-error prior N(0, 1) (per coefficient, in units of its prior std)."""
 COMMON_STRENGTH_WEIGHT = 1e6
 """Weight of the constraint that the strengths' errors sum to zero (their common part is the force scale)."""
-CALIBRATION_CHOICES = ("fit", "trust")
-"""``identify(calibration=...)``: fit a calibration error beside the parameters, or trust the calibration."""
+CALIBRATION_CHOICES = ("fit", "dipoles", "trust")
+"""``identify(calibration=...)``: fit a calibration error beside the parameters (``fit``: the
+dipoles' errors and a near-field source of the last coil; ``dipoles``: the dipoles' only), or
+``trust`` the calibration."""
 
 
 @dataclass(frozen=True)
@@ -185,8 +189,9 @@ def identify(
     :param window_s: prediction-error window (s)
     :param sample: the nominal sphere (mass, radius, alpha); default :class:`SphereSample`
     :param source: how ``fit`` names the input
-    :param calibration: ``"fit"`` (the default: fit a calibration error beside the parameters,
-        :mod:`eddy_gym.identification.calibration_error`) or ``"trust"`` (take the calibration as exact)
+    :param calibration: ``"fit"`` (the default: fit a calibration error beside the parameters, the
+        dipoles' and a near-field source of the last coil, :mod:`eddy_gym.identification.calibration_error`),
+        ``"dipoles"`` (the dipoles' errors only) or ``"trust"`` (take the calibration as exact)
     :raises ValueError: (one line) telemetry the fit cannot use
     """
     if calibration not in CALIBRATION_CHOICES:
@@ -313,11 +318,22 @@ def identify(
         lat_source = f"data: lowest residual over {frames[0]}..{frames[-1]} frames"
     fit = fits[chosen]
     correction: dict[str, Any] | None = None
-    if calibration == "fit" and not fit.estimator.startswith("instrumental"):
+    if calibration != "trust" and not fit.estimator.startswith("instrumental"):
         correction = {"skipped": "the reference barely moves: a position-dependent error cannot be told apart"}
-    elif calibration == "fit":
+    elif calibration != "trust":
         fit, correction = _fit_calibration_error(
-            sys_, fit, designs[chosen], windows, chosen, t, np.vstack([i_meas, i_mid]), alpha / mass, b, nw, keep0
+            sys_,
+            fit,
+            designs[chosen],
+            windows,
+            chosen,
+            t,
+            np.vstack([i_meas, i_mid]),
+            alpha / mass,
+            b,
+            nw,
+            keep0,
+            calibration == "fit",
         )
     std = np.sqrt(np.maximum(np.diag(fit.cov), 0.0))
     keep = fit.keep
@@ -376,16 +392,20 @@ def _fit_calibration_error(
     b: NDArray[np.float64],
     n_windows: int,
     keep0: NDArray[np.bool_],
+    near_field: bool,
 ) -> tuple[RegressionFit, dict[str, Any]]:
     """Refit with the calibration-error columns beside the base fit's (ridge prior ``N(0, 1)`` on
-    each, in units of its prior standard deviation); returns the fit and a record of it."""
+    each, in units of its prior standard deviation); returns the fit and a record of it. The
+    columns are their own instruments (exogenous); the reference instruments' strength is the base
+    fit's, on the force column alone."""
     a, z, p, pm = design
     n = len(t)
     # the error is a smooth function of position: evaluated on smoothed positions, the camera noise
     # does not enter the columns (the errors-in-variables bias of noisy regressors)
     win = max(5, int(round(SMOOTH_S / float(np.median(np.diff(t))))) | 1)
     ps = savgol_filter(p, win, 2, axis=0, mode="interp")
-    cols = calibration_columns(system, np.vstack([ps, 0.5 * (ps[:-1] + ps[1:])]), currents, 1.0) * alpha_per_mass
+    cols = calibration_columns(system, np.vstack([ps, 0.5 * (ps[:-1] + ps[1:])]), currents, 1.0, near_field)
+    cols *= alpha_per_mass
     extra = []
     for c in cols:
         q, v = double_integral(t, c[:n], c[n:])
@@ -396,20 +416,30 @@ def _fit_calibration_error(
     penalty = np.zeros((k0 + k, k0 + k))
     penalty[k0:, k0:] = PRIOR_WEIGHT * sigma**2 * np.eye(k)
     # a change common to every strength is the force scale itself: the strengths' sum is held at zero
-    strength = k0 + np.arange(len(PARAMETERS_PER_SOURCE) - 1, k, len(PARAMETERS_PER_SOURCE))
+    n_dipole = len(PARAMETERS_PER_SOURCE) * len(system.source_positions)
+    strength = k0 + np.arange(len(PARAMETERS_PER_SOURCE) - 1, n_dipole, len(PARAMETERS_PER_SOURCE))
     penalty[np.ix_(strength, strength)] += COMMON_STRENGTH_WEIGHT * sigma**2
     assert z is not None  # only after an instrumental-variable base fit
-    fit = solve_windows(np.hstack([a, e]), b, np.hstack([z, e]), n_windows, keep0, penalty)
+    fit = solve_windows(np.hstack([a, e]), b, np.hstack([z, e]), n_windows, keep0, penalty, check_instruments=False)
+    fit.estimator = base.estimator + ", the calibration-error columns their own instruments"
+    fit.instrument_r2 = base.instrument_r2
     coef = fit.theta[a.shape[1] :]
-    labels = column_labels(system)
+    labels = column_labels(system, near_field)
     order = np.argsort(-np.abs(coef))[:5]
     before = float(np.sqrt(np.mean(base.residual[base.keep] ** 2)))
     after = float(np.sqrt(np.mean(fit.residual[fit.keep] ** 2)))
     return fit, {
-        "model": "each dipole's position, direction and strength, linearised (6 per source)",
-        "prior_std": {"position_m": PRIOR_POSITION_M, "direction_rad": PRIOR_DIRECTION_RAD, "strength": PRIOR_STRENGTH},
+        "model": "each dipole's position, direction and strength, linearised (6 per source)"
+        + (", and a near-field dipole of the last coil (3 moment components)" if near_field else ""),
+        "prior_std": {
+            "position_m": PRIOR_POSITION_M,
+            "direction_rad": PRIOR_DIRECTION_RAD,
+            "strength": PRIOR_STRENGTH,
+            **({"near_field_moment": NEAR_FIELD_PRIOR, "near_field_depth_m": NEAR_FIELD_DEPTH_M} if near_field else {}),
+        },
         "parameters": int(len(coef)),
         "largest_in_prior_std": {labels[k]: float(coef[k]) for k in order},
+        "coefficients_in_prior_std": [float(v) for v in coef],
         "residual_rms_m": {"calibration_trusted": before, "calibration_fitted": after},
         "without_it": {"force_scale": float(base.theta[0]), "weight_N": float(base.theta[1])},
     }
@@ -492,6 +522,10 @@ def identify_files(
     """:func:`identify_file` on each telemetry CSV, one fit each, :func:`pool`-ed into one estimate
     (a single file gives its own fit unchanged). Trials on one rig share its calibration error but
     not necessarily their weight (the water's temperature): pool only files of the same sample and bath."""
+    resolved = [str(Path(p).resolve()) for p in paths]
+    if len(set(resolved)) != len(resolved):
+        twice = sorted({str(p) for p, r in zip(paths, resolved) if resolved.count(r) > 1})
+        raise ValueError(f"telemetry files named more than once: {twice}; allowed: each file once")
     if len(paths) == 1:
         return identify_file(paths[0], system, latency=latency, system_name=system_name, calibration=calibration)
     results = [

@@ -129,6 +129,7 @@ def solve_windows(
     n_windows: int,
     keep0: NDArray[np.bool_],
     penalty: NDArray[np.float64] | None = None,
+    check_instruments: bool = True,
 ) -> RegressionFit:
     """Instrumental variables (``z`` given) or least squares of ``b ~ a theta`` (rows grouped by
     window), dropping residual outliers; the covariance is the sandwich clustered by window.
@@ -137,10 +138,13 @@ def solve_windows(
     :param penalty: ridge terms added to the normal equations, in units of ``b`` squared: a vector
         (one per column of ``a``: a Gaussian prior ``theta_k ~ N(0, sigma^2 / penalty_k)`` for
         residuals of standard deviation sigma; zero leaves a column unpenalised) or a full matrix
-        (a prior precision, times sigma^2)"""
+        (a prior precision, times sigma^2)
+    :param check_instruments: test the instruments' strength (else ``z`` is used as given)"""
     r2: list[float] = []
     estimator = "least squares"
-    if z is not None:
+    if z is not None and not check_instruments:
+        estimator = "instrumental variables (reference)"
+    elif z is not None:
         r2 = [partial_r2(a[keep0], z[keep0], j, 1) for j in (0, 2)]
         if r2[0] >= MIN_INSTRUMENT_R2 and r2[1] >= MIN_INSTRUMENT_R2 / 4:
             estimator = "instrumental variables (reference)"

@@ -57,6 +57,7 @@ __all__ = [
     "sample_rig",
     "calibration_r2",
     "near_field_position",
+    "FOUR_COIL_RIG",
 ]
 
 PLANTS = ("nominal", "rig")
@@ -170,6 +171,16 @@ class RigPlant:
         return f / (mean_len * (1.0 - f))
 
 
+FOUR_COIL_RIG = RigPlant(
+    calibration_position=1.0e-3,
+    calibration_strength=0.04,
+    calibration_direction=math.radians(1.5),
+    near_field_strength=0.0,
+)
+"""The rig plant of a system with fewer than five coils: no coil under the workspace, so no near-field
+source; the calibration error spread evenly over the coils' dipoles (median R^2 0.994)."""
+
+
 def n_step_uniforms(n_cameras: int) -> int:
     """Extra uniforms per trial and update on the rig plant: per camera two for the bias
     noise, one for a burst start, one for its length, two for its displacement; four for the flow."""
@@ -224,8 +235,8 @@ def near_field_position(
     """Where the last coil's near-field source sits (m): ``depth`` outside the workspace point nearest
     the centroid of that coil's dipoles ``source_positions`` (K, 3), toward the centroid (never past it).
 
-    For the bundled 5-coil system (coil 5 at z = -45 mm under a floor at z = 0) and 15 mm that is
-    (0, 0, -15) mm: near the coil's upper windings, under the workspace floor.
+    For the bundled 5-coil system (coil 5 at z = -45 mm under a floor at z = 0) and the default 8 mm
+    that is (0, 0, -8) mm: near the coil's upper windings, under the workspace floor.
     """
     c = np.mean(np.asarray(source_positions, dtype=float), axis=0)
     q = np.clip(c, workspace[:, 0], workspace[:, 1])
