@@ -479,3 +479,63 @@ def test_the_same_file_twice_is_refused(trials: dict) -> None:
     path = trials["light-weak-fast"]["rig"]
     with pytest.raises(ValueError, match="more than once"):
         identify_files([path, path], "5coil")
+
+
+def test_the_twin_of_a_rig_trial_runs_from_the_command_line(tmp_path: Path, capsys) -> None:
+    """identify --calibration-out writes the corrected calibration; evaluate --plant-calibration runs the
+    plant on it while the controller keeps the bundled one: the same trial as the Python twin, and closer to
+    the rig trial's estimate RMSE than the five parameters alone (--plant-file)."""
+    from eddy_gym.identification.calibration_error import corrected_system
+
+    seed = 6001
+    ev = evaluate(
+        PidSqpPolicy("5coil"), "5coil", "cube", trials=1, seed=seed, env_kwargs={"plant": "rig"}, progress=False
+    )
+    full = write_telemetry(ev.trials[0].telemetry, tmp_path / "rig-full.csv")
+    rig = _rewrite(full, tmp_path / "rig.csv")
+    params, calib = tmp_path / "params.json", tmp_path / "corrected.yaml"
+    assert main(["identify", str(rig), "--out", str(params), "--calibration-out", str(calib)]) == 0
+    assert "corrected calibration" in capsys.readouterr().out
+    runs = {}
+    for name, extra in {"twin": ["--plant-calibration", str(calib)], "parameters": []}.items():
+        out = tmp_path / name
+        argv = ["evaluate", "--trials", "1", "--seed", str(seed), "--plant-file", str(params), "--out", str(out)]
+        assert main([*argv, *extra, "--no-figures", "--no-progress"]) == 0
+        runs[name] = json.loads((out / "summary.json").read_text())
+    assert runs["twin"]["config"]["plant_calibration"] == str(calib)
+    ident = identify_file(rig, "5coil")
+    fitted = corrected_system(
+        load_system("5coil"), ident.fit["calibration_error"]["coefficients_in_prior_std"], ident.fit["coupling"]
+    )
+    plant_set = {k: getattr(ident, k).value for k in ("force_scale", "weight_N", "drag_scale", "lag_s")}
+    plant_set["latency_s"] = round(ident.latency_s.value * 30) / 30
+    py = evaluate(
+        PidSqpPolicy("5coil"), fitted, "cube", trials=1, seed=seed, env_kwargs={"plant_set": plant_set},
+        progress=False, system_name="5coil",
+    )  # fmt: skip
+    twin_est = runs["twin"]["trials"][0]["rmse_est_mm"]
+    assert twin_est == pytest.approx(py.trials[0].rmse_est_mm, rel=1e-9)
+    rig_est = ev.trials[0].rmse_est_mm
+    assert abs(twin_est - rig_est) < abs(runs["parameters"]["trials"][0]["rmse_est_mm"] - rig_est)
+    # refused: a calibration for other coils, and a corrected calibration from several files
+    four = tmp_path / "four.yaml"
+    from eddy_gym.calibration import save_calibration
+
+    save_calibration(load_system("4coil"), four)
+    assert main(["evaluate", "--trials", "1", "--plant-calibration", str(four), "--out", str(tmp_path / "x")]) == 2
+    assert "--plant-calibration" in capsys.readouterr().err
+    assert (
+        main(
+            [
+                "identify",
+                str(rig),
+                str(full),
+                "--out",
+                str(tmp_path / "p2.json"),
+                "--calibration-out",
+                str(tmp_path / "c2.yaml"),
+            ]
+        )
+        == 2
+    )
+    assert "one telemetry file" in capsys.readouterr().err

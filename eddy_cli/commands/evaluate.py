@@ -7,6 +7,9 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
+from typing import Any
+
+import numpy as np
 
 from eddy_cli.benchmark import CONDITIONS, DEFAULT_TRIALS, BenchmarkSettings, record_model_results, run_benchmark
 from eddy_cli.common import (
@@ -43,6 +46,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     check_range("--trials", args.trials, 1, MAX_TRIALS)
     check_range("--seed", args.seed, 0, MAX_SEED - args.trials)
     system = load_system(args.system)
+    plant_system = _plant_calibration(args.plant_calibration, system)
     try:
         env_kwargs = plant_kwargs(args)
     except ValueError as exc:
@@ -65,8 +69,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     try:
         with stop_on_signals() as stop:
             ev, summary = run_condition(
-                choice, policy, folder, system, args.system, args.trajectory, args.trials, args.seed, env_kwargs,
+                choice, policy, folder, plant_system, args.system, args.trajectory, args.trials, args.seed, env_kwargs,
                 progress=not args.no_progress, stop=stop, figures=not args.no_figures,
+                extra_config={"plant_calibration": args.plant_calibration} if args.plant_calibration else None,
             )  # fmt: skip
     except ValueError as exc:  # the inputs cannot run together (a start outside this workspace, ...)
         raise CliError(str(exc)) from exc
@@ -178,11 +183,32 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plant_calibration(path: str | None, system: Any) -> Any:
+    """The calibration the plant's true field comes from (``--plant-calibration``; default the
+    controller's ``system``), checked to drive the same coils in the same workspace."""
+    if path is None:
+        return system
+    plant = load_system(path)
+    if plant.n_coils != system.n_coils or not np.allclose(plant.workspace, system.workspace):
+        raise CliError(
+            f"--plant-calibration {path!r} has {plant.n_coils} coils and workspace "
+            f"{np.round(np.asarray(plant.workspace) * 1e3, 3).tolist()} mm; allowed: the --system's "
+            f"{system.n_coils} coils and {np.round(np.asarray(system.workspace) * 1e3, 3).tolist()} mm"
+        )
+    return plant
+
+
 def _evaluate_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--system", default=default_of(evaluate, "system"), help="bundled name (5coil, 4coil) or mpem YAML path"
     )
     p.add_argument("--policy", default="pid-sqp", help="pid-sqp, open-loop, or a trained model path")
+    p.add_argument(
+        "--plant-calibration",
+        default=None,
+        help="mpem YAML the simulated plant's true field comes from (the controller keeps --system's): a "
+        "twin of a rig trial, from eddy-gym identify --calibration-out",
+    )
     p.add_argument(
         "--strategy", default=PolicyChoice.strategy, choices=STRATEGY_CHOICES, help="current reference (pid-sqp)"
     )

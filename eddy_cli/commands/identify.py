@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import Any
 
 from eddy_cli.common import CliError, Command, default_of, load_system
 
@@ -21,6 +22,7 @@ LATENCY_CHOICES = ("auto", "column", "fit")
 
 def cmd_identify(args: argparse.Namespace) -> int:
     """Fit the plant parameters to each ``telemetry`` file, pool them, and write them to ``--out``."""
+    from eddy_gym.calibration import save_calibration
     from eddy_gym.identification import identify_files, write_parameters  # the simulation: not at startup
 
     out = Path(args.out)
@@ -28,6 +30,12 @@ def cmd_identify(args: argparse.Namespace) -> int:
         raise CliError(f"--out {str(out)!r} is a folder; allowed: a JSON file path")
     if out.exists() and not args.overwrite:
         raise CliError(f"--out {str(out)!r} exists: pass --overwrite to replace it")
+    if args.calibration_out:  # refused before the fit, not after
+        target = Path(args.calibration_out)
+        if len(args.telemetry) != 1:
+            raise CliError(f"--calibration-out takes one telemetry file, got {len(args.telemetry)}")
+        if target.exists() and not args.overwrite:
+            raise CliError(f"--calibration-out {str(target)!r} exists: pass --overwrite to replace it")
     system = load_system(args.system)
     start = time.perf_counter()
     try:
@@ -37,7 +45,13 @@ def cmd_identify(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(str(exc)) from None
     ident.fit["wall_s"] = round(time.perf_counter() - start, 3)
+    corrected = _corrected_calibration(args, ident, system) if args.calibration_out else None
     write_parameters(ident, out)
+    if corrected is not None:
+        save_calibration(
+            corrected, args.calibration_out, header=f"eddy-gym identify: {args.telemetry[0]}'s calibration, corrected"
+        )
+        print(f"wrote the corrected calibration {args.calibration_out}")
     for f in ident.fit.get("files", [ident.as_dict() | {"source": args.telemetry[0]}]):
         fit = f["fit"]
         print(f"{f['source']}: " + _values(f) + f" ({fit['latency_source']})")
@@ -49,6 +63,19 @@ def cmd_identify(args: argparse.Namespace) -> int:
         print(f"pooled over {len(ident.fit['files'])} files: " + _values(ident.as_dict()))
     print(f"wrote {out}")
     return 0
+
+
+def _corrected_calibration(args: argparse.Namespace, ident: Any, system: Any) -> Any:
+    """The calibration corrected by the fitted calibration error and driver coupling (``--calibration-out``)."""
+    from eddy_gym.identification.calibration_error import corrected_system
+
+    fitted = (ident.fit.get("calibration_error") or {}).get("coefficients_in_prior_std")
+    if fitted is None:
+        raise CliError(
+            f"--calibration-out: no calibration error was fitted ({_calibration(ident.fit)}); allowed with "
+            "--calibration fit or dipoles on a trial whose reference moves"
+        )
+    return corrected_system(system, fitted, ident.fit["coupling"])
 
 
 def _values(d: dict) -> str:
@@ -95,6 +122,12 @@ def _identify_flags(p: argparse.ArgumentParser) -> None:
         choices=CALIBRATION_CHOICES,
         help="fit a calibration error (each dipole's position, direction and strength, with a prior of "
         "1 mm, 1.5 deg, 4%%) beside the parameters (fit), or take the calibration as exact (trust)",
+    )
+    p.add_argument(
+        "--calibration-out",
+        default=None,
+        help="also write the calibration corrected by the fitted error and coupling (mpem YAML), for "
+        "eddy-gym evaluate --plant-calibration (one telemetry file)",
     )
     p.set_defaults(run=cmd_identify)
 
