@@ -48,6 +48,7 @@ from hardware_bridge.cameras import CameraError, CameraStream
 from hardware_bridge.driver import CoilDriver, DriverError
 from hardware_bridge.localization import Fix, Localizer
 from hardware_bridge.safety import CurrentLimiter, SafetyLimits
+from hardware_bridge.status_line import RolloutStatus
 from hardware_bridge.telemetry_log import DetectionWriter, TelemetryWriter
 
 __all__ = ["Rollout", "RolloutConfig", "RolloutResult", "RigSystem", "EXIT_FAULT", "ACTION_TOLERANCE"]
@@ -179,6 +180,7 @@ class Rollout:
     :param telemetry: the log
     :param detections: optional log of every frame's detection (all frames, not only those used)
     :param stop_requested: polled every update; returns the signal number to stop with, or None
+    :param on_update: called after every update with a :class:`RolloutStatus` (a live status line)
     """
 
     def __init__(
@@ -195,6 +197,7 @@ class Rollout:
         stop_requested: Callable[[], int | None] | None = None,
         detections: DetectionWriter | None = None,
         clock: Callable[[], float] = time.monotonic,
+        on_update: Callable[[RolloutStatus], object] | None = None,
     ) -> None:
         self.policy = policy
         self.spec = spec
@@ -208,6 +211,7 @@ class Rollout:
         self.config = config or RolloutConfig(control_hz=spec.control_hz)
         self.stop_requested = stop_requested or (lambda: None)
         self.clock = clock
+        self.on_update = on_update
         n = system.n_coils
         hold = self.config.hold_currents
         self.hold = np.zeros(n) if hold is None else np.asarray(hold, dtype=float)
@@ -339,6 +343,7 @@ class Rollout:
         for key in ("loop_s", "late_s", "frame_to_command_s"):
             self.stats[key] = _percentiles(t.get(key, []))
         self.stats["missed_updates"] = t.get("missed_updates", 0)
+        self.stats["late_updates"] = t.get("late_updates", 0)
         self.stats["policy_updates"] = t.get("policy_updates", 0)
         self.stats["rejected_fixes"] = self.localizer.rejected
         self.stats["slew_limited_updates"] = self.limiter.slew_limited_updates
@@ -396,8 +401,10 @@ class Rollout:
         sent = self.limiter.last.copy()
         last_sent_t = t0 - dt  # the first command may move one period's slew
         first = True
-        tick = missed = policy_updates = 0
+        tick = missed = policy_updates = late_updates = 0
         shift = 0.0  # the schedule's phase offset (s), moved by the frame lock
+        fixes: deque[bool] = deque(maxlen=max(1, int(round(cfg.control_hz))))  # the last second's updates
+        squared = 0.0  # running sum of the squared errors (m^2), for the status's RMSE
         while True:
             due = t0 + tick * dt + shift
             now = self.clock()
@@ -405,6 +412,7 @@ class Rollout:
                 time.sleep(due - now)
                 now = self.clock()
             late = now - due
+            late_updates += int(late > 0.5 * dt)
             if late > dt:  # fell behind by whole periods: skip them, keep the schedule
                 skip = int(late // dt)
                 missed += skip
@@ -449,6 +457,7 @@ class Rollout:
                 policy_updates += 1
                 if np.all(np.isfinite(last_meas)) and policy_t >= settle:
                     errors.append(float(np.linalg.norm(last_meas - ref)))
+                    squared += errors[-1] ** 2
             sent = self.limiter.apply(requested, now - last_sent_t)
             reply = self._send(sent)
             t_cmd = self.clock()
@@ -468,6 +477,21 @@ class Rollout:
             for r in results:
                 row += [math.nan] * 4 if r is None else [r.raw_u, r.raw_v, r.t - t0, r.index]
             self.telemetry.write(row)
-            self._timing.update(missed_updates=missed, policy_updates=policy_updates)
+            self._timing.update(missed_updates=missed, policy_updates=policy_updates, late_updates=late_updates)
+            fixes.append(bool(fix.new))
+            if self.on_update is not None:
+                self.on_update(
+                    RolloutStatus(
+                        t_s=now - t0,
+                        phase="hold" if handover is None else "policy",
+                        policy_t_s=policy_t,
+                        duration_s=self.duration,
+                        rmse_m=math.sqrt(squared / len(errors)) if errors else None,
+                        late_updates=late_updates,
+                        missed_updates=missed,
+                        fix_rate=sum(fixes) / len(fixes),
+                        rejected_fixes=self.localizer.rejected,
+                    )
+                )
             if handover is not None and policy_t >= self.duration - 1e-9:
                 return

@@ -20,6 +20,7 @@ from hardware_bridge.cameras import CameraError, CameraStream, stop_streams
 from hardware_bridge.driver import CoilDriver, DriverError
 from hardware_bridge.localization import Localizer
 from hardware_bridge.runner import RigSystem, Rollout, RolloutConfig, RolloutResult
+from hardware_bridge.status_line import RolloutStatus
 from hardware_bridge.telemetry_log import DetectionWriter, TelemetryWriter
 from hardware_bridge.transport import DriverAddress, TransportError, open_transport
 
@@ -43,10 +44,12 @@ def run_rollout(
     reply_timeout: float = 0.25,
     camera_timeout: float = 1.0,
     before_run: Callable[[Rollout], None] | None = None,
+    on_update: Callable[[RolloutStatus], object] | None = None,
 ) -> tuple[RolloutResult, Rollout]:
     """Run ``policy`` on the rig at ``driver`` with ``cameras``, logging to ``log`` (CSV).
 
     :param before_run: called with the ready :class:`Rollout` just before it runs (e.g. to write a sidecar)
+    :param on_update: called with a :class:`RolloutStatus` after every control update (a status line)
     :raises StartError: the driver or a camera could not be opened
     :raises ValueError: ``config`` does not fit the system (its hold currents); nothing was armed
     """
@@ -76,6 +79,7 @@ def run_rollout(
             config,
             stop_requested,
             detections,
+            on_update=on_update,
         )
         if before_run is not None:
             before_run(rollout)

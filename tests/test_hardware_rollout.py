@@ -6,6 +6,7 @@ Each test starts its own emulator (the plant runs from the first ``arm``) and st
 
 from __future__ import annotations
 
+import io
 import threading
 import time
 from pathlib import Path
@@ -337,3 +338,52 @@ def test_identify_reads_back_the_emulators_plant_from_a_30_s_rollout_log(plant: 
     assert ident.force_scale.value == pytest.approx(truth["force_gain"], rel=0.15)
     assert ident.weight_N.value == pytest.approx(truth["weight_N"], rel=0.15)
     assert ident.lag_s.value == pytest.approx(truth["lag_s"], rel=0.2)
+
+
+class _Terminal(io.StringIO):
+    """A text stream that says it is a terminal."""
+
+    def isatty(self) -> bool:
+        return True
+
+
+def test_the_status_line_draws_only_on_a_terminal_and_at_most_twice_a_second() -> None:
+    from hardware_bridge.status_line import StatusLine
+
+    now = [0.0]
+    term = _Terminal()
+    line = StatusLine(term, clock=lambda: now[0])
+    assert line.show("first, longer") and not line.show("too soon")  # 0 s after: not redrawn
+    now[0] = 0.6
+    assert line.show("second")
+    line.close()
+    assert term.getvalue() == "\rfirst, longer\rsecond       \n"  # padded over the longer line, then ended
+    for stream, enabled in ((io.StringIO(), True), (_Terminal(), False)):  # a pipe, or --no-progress
+        off = StatusLine(stream, enabled=enabled)
+        assert not off.active and not off.show("x", force=True)
+        off.close()
+        assert stream.getvalue() == ""
+
+
+def test_a_rollout_reports_its_status_after_every_update(emulator, pid, hold_currents, tmp_path) -> None:
+    from hardware_bridge.status_line import format_rollout_status
+
+    seen: list[Any] = []
+    cams = load_cameras(tmp_path / "cams.yaml")
+    result, _ = run_rollout(
+        pid, SPEC, RIG, HOLD, emulator.driver_url, cams, tmp_path / "run.csv",
+        RolloutConfig(duration=3.0, hold_currents=hold_currents), on_update=seen.append,
+    )  # fmt: skip
+    assert result.completed, result.reason
+    assert len(seen) == result.rows  # one status per logged update
+    phases = [s.phase for s in seen]
+    assert phases[0] == "hold" and phases[-1] == "policy" and phases == sorted(phases)  # hold, then policy
+    assert [s.t_s for s in seen] == sorted(s.t_s for s in seen)
+    last = seen[-1]
+    assert last.policy_t_s == pytest.approx(3.0, abs=0.05) and last.duration_s == 3.0
+    assert last.rmse_m == pytest.approx(result.stats["rmse_measured_mm"] * 1e-3, rel=1e-9)
+    assert last.late_updates == result.stats["late_updates"] and last.missed_updates == result.stats["missed_updates"]
+    assert 0.8 <= last.fix_rate <= 1.0  # cameras and updates both at 30 Hz
+    text = format_rollout_status(last)
+    assert "policy" in text and f"{last.rmse_m * 1e3:.3f} mm" in text and "fixes" in text
+    assert "hold" in format_rollout_status(seen[0]) and "RMSE -" in format_rollout_status(seen[0])

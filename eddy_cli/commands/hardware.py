@@ -12,6 +12,7 @@ import argparse
 import csv
 import dataclasses
 import importlib
+import math
 import sys
 import time
 from pathlib import Path
@@ -102,6 +103,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     from hardware_bridge.runner import RigSystem, RolloutConfig
     from hardware_bridge.safety import SafetyLimits
     from hardware_bridge.session import StartError, run_rollout
+    from hardware_bridge.status_line import StatusLine, format_rollout_status
     from hardware_bridge.transport import parse_driver_url
 
     system = load_system(args.system)
@@ -152,17 +154,22 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         sidecar["startup_s"] = time.perf_counter() - t_start
         rollout.telemetry.write_sidecar(sidecar)
 
+    status = StatusLine(sys.stderr, enabled=not args.no_progress)
     with stop_on_signals() as stop:
         try:
             result, rollout = run_rollout(
                 policy, spec, rig, traj, address, cameras, log, config, lambda: stop.signum,
                 reply_timeout=args.reply_timeout, camera_timeout=args.camera_timeout, before_run=before_run,
+                on_update=(lambda st: status.show(format_rollout_status(st))) if status.active else None,
             )  # fmt: skip
         except StartError as exc:
+            status.close()
             print(f"eddy-gym rollout: {terminal_safe(exc)}", file=sys.stderr)
             return EXIT_FAULT
         except ValueError as exc:  # the configuration does not fit the system; nothing was armed
+            status.close()
             raise CliError(str(exc)) from None
+        status.close()
     sidecar.update(
         device=rollout.device, reason=result.reason, exit_code=result.exit_code, rows=result.rows, stats=result.stats
     )
@@ -191,6 +198,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
 def cmd_emulate(args: argparse.Namespace) -> int:
     """Serve an emulated coil driver and cameras on 127.0.0.1 until SIGINT/SIGTERM or ``--duration``."""
     from hardware_bridge.emulator import Emulator
+    from hardware_bridge.status_line import STATUS_INTERVAL_S, StatusLine, format_emulator_status
 
     out = Path(args.cameras_out)
     if out.exists():
@@ -225,7 +233,14 @@ def cmd_emulate(args: argparse.Namespace) -> int:
                 f"{[c.source for c in emu.served_cameras()]}; camera file {out}",
                 flush=True,
             )
-            stop.wait(args.duration if args.duration else None)
+            status = StatusLine(sys.stderr, enabled=not args.no_progress)
+            t0 = time.monotonic()
+            end = t0 + args.duration if args.duration else math.inf
+            while not stop.wait(min(STATUS_INTERVAL_S, max(end - time.monotonic(), 0.0))):
+                if time.monotonic() >= end:
+                    break
+                status.show(format_emulator_status(emu.device.truth(), emu.device.counters, time.monotonic() - t0))
+            status.close()
         finally:
             emu.stop()
             if out.exists():
@@ -297,6 +312,11 @@ def _rollout_flags(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     p.add_argument("--trajectory", default="cube", choices=TRAJECTORY_CHOICES, help="reference trajectory")
     p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no live status line (time, phase, RMSE so far, late/missed updates, fix rate; only on a terminal)",
+    )
+    p.add_argument(
         "--duration", type=pos, default=RolloutConfig.duration, help="policy run time (s; default: the trajectory's)"
     )
     p.add_argument("--driver", required=True, help="tcp://host:port or serial:///dev/ttyUSB0?baud=115200")
@@ -357,6 +377,9 @@ def _emulate_flags(p: argparse.ArgumentParser) -> None:
         help="HTTP port of the camera streams (0: any)",
     )  # fmt: skip
     p.add_argument("--cameras-out", required=True, help="camera file to write once everything serves")
+    p.add_argument(
+        "--no-progress", action="store_true", help="no live status line (there is none unless stderr is a terminal)"
+    )
     p.add_argument(
         "--trajectory", default=default_of(Emulator, "trajectory"), choices=TRAJECTORY_CHOICES,
         help="the sample starts at its start point",
