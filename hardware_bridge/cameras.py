@@ -6,6 +6,11 @@ frames as fast as they come, stamps each with the bridge's monotonic clock at ar
 its :class:`~hardware_bridge.detection.BlobDetector` on it, and keeps only the newest
 result, so the control loop never waits for a camera and never works on a stale backlog.
 A stream that fails to read, or delivers nothing for ``timeout`` s, reports itself lost.
+
+A video *file* is paced at its own frame rate (``CAP_PROP_FPS``; :data:`DEFAULT_FILE_FPS` where
+the file does not say): frame k is read no earlier than k / fps after the stream started, as a
+camera would deliver it, so a recorded run replays in real time rather than as fast as it
+decodes.  Indices and URLs are live and read as they come.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -21,7 +27,25 @@ import cv2
 from eddy_gym.sensing.cameras import PinholeCamera
 from hardware_bridge.detection import BlobDetector, Detection, DetectorSettings, intrinsics_of, undistort_pixels
 
-__all__ = ["CameraStream", "FrameResult", "CameraError", "open_capture", "stop_streams"]
+__all__ = [
+    "CameraStream",
+    "FrameResult",
+    "CameraError",
+    "open_capture",
+    "stop_streams",
+    "is_video_file",
+    "DEFAULT_FILE_FPS",
+]
+
+DEFAULT_FILE_FPS = 30.0
+"""Frame rate a video file is paced at when it does not state one (Hz)."""
+
+
+def is_video_file(source: str | int) -> bool:
+    """Whether a camera ``source`` names a file on disk (not a device index, not a URL)."""
+    if isinstance(source, int) or (isinstance(source, str) and source.isdigit()) or "://" in str(source):
+        return False
+    return Path(source).is_file()
 
 
 class CameraError(RuntimeError):
@@ -80,9 +104,14 @@ class CameraStream:
         self._thread: threading.Thread | None = None
         self.frames = 0
         self.started_at = 0.0
+        self.fps: float | None = None
+        """A video file's pace (Hz); None for a live source, read as its frames come."""
 
     def start(self) -> CameraStream:
         self._cap = open_capture(self.camera.source)
+        if is_video_file(self.camera.source):
+            stated = float(self._cap.get(cv2.CAP_PROP_FPS) or 0.0)
+            self.fps = stated if 0.0 < stated <= 1000.0 else DEFAULT_FILE_FPS
         self.started_at = time.monotonic()
         self._thread = threading.Thread(target=self._run, name=f"camera-{self.camera.name}", daemon=True)
         self._thread.start()
@@ -98,6 +127,10 @@ class CameraStream:
     def _capture(self) -> None:
         count = 0
         while not self._stop.is_set():
+            if self.fps is not None:  # a file: frame count + 1 is due at count / fps after the start
+                wait = self.started_at + count / self.fps - time.monotonic()
+                if wait > 0 and self._stop.wait(wait):
+                    return
             try:
                 ok, frame = self._cap.read()
             except cv2.error as exc:  # pragma: no cover - backend failure

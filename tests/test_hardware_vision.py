@@ -139,3 +139,37 @@ def test_camera_file_keeps_distortion(tmp_path) -> None:
     (tmp_path / "bad.yaml").write_text(path.read_text().replace("- -0.2", "- nope"))
     with pytest.raises(ValueError, match="distortion"):
         load_cameras(tmp_path / "bad.yaml")
+
+
+def test_a_video_file_is_paced_at_its_frame_rate(tmp_path) -> None:
+    """A recorded camera replays as a camera delivers (20 Hz here), not as fast as it decodes; a
+    live source (an index or a URL) is not paced."""
+    import time
+
+    from hardware_bridge.cameras import CameraStream, is_video_file
+
+    path = tmp_path / "cam0.avi"
+    rng = np.random.default_rng(0)
+    renderer = SphereRenderer(CAMS[0], rng)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 20.0, (CAMS[0].width, CAMS[0].height))
+    assert writer.isOpened()
+    for _ in range(12):
+        writer.write(cv2.cvtColor(renderer.render(np.array([0.0, 0.0, 0.025]), 0.01), cv2.COLOR_GRAY2BGR))
+    writer.release()
+    assert is_video_file(str(path)) and not is_video_file("0") and not is_video_file("http://127.0.0.1:1/c.mjpg")
+    cam = PinholeCamera("c", CAMS[0].projection, CAMS[0].width, CAMS[0].height, str(path))
+    stream = CameraStream(cam, timeout=5.0).start()
+    try:
+        assert stream.fps == pytest.approx(20.0)
+        time.sleep(0.3)
+        early = stream.frames
+        deadline = time.monotonic() + 5.0
+        while stream.frames < 12 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        frames = stream.drain()
+    finally:
+        stream.stop()
+    assert 3 <= early <= 9, early  # about 0.3 s x 20 Hz (+1 for the first frame), far from all 12
+    assert len(frames) == 12 and all(f.detection.found for f in frames)
+    gaps = np.diff([f.t for f in frames])
+    assert abs(np.median(gaps) - 0.05) < 0.01, gaps  # 1 / 20 Hz

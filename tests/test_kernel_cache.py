@@ -74,3 +74,34 @@ def test_the_project_itself_is_stamped() -> None:
     }  # SOLVER_UNITS_PER_NEWTON, frozen in
     kernel_cache.refresh(root)
     assert kernel_cache.refresh(root) == []  # a second refresh with the same sources deletes nothing
+
+
+def test_concurrent_cache_saves_of_one_kernel_keep_each_specialisation_apart(tmp_path: Path) -> None:
+    """numba saves a new specialisation by reading the index, taking the first free file number and
+    writing both; racing savers could both take number 1, one index entry then naming the other's code.
+    With the lock that ``import eddy_gym`` installs, 12 threads saving 12 keys at once (each with its
+    own file handle, as separate processes have) leave 12 entries, each naming its own data (without
+    the lock, 20 of 20 such runs lost entries or mixed up data)."""
+    import threading
+
+    from numba.core import caching
+
+    import eddy_gym  # noqa: F401  (installs the lock)
+
+    assert getattr(caching.IndexDataCacheFile.save, "_eddy_gym_locked", False)
+    files = [caching.IndexDataCacheFile(str(tmp_path), "kernel-1.py311", ("stamp", 1)) for _ in range(12)]
+    start = threading.Barrier(12)
+
+    def save(k: int) -> None:
+        start.wait()
+        files[k].save(("signature", k), {"code for": k})
+
+    threads = [threading.Thread(target=save, args=(k,)) for k in range(12)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(10)
+    reader = caching.IndexDataCacheFile(str(tmp_path), "kernel-1.py311", ("stamp", 1))
+    for k in range(12):
+        assert reader.load(("signature", k)) == {"code for": k}
+    assert len(set(reader._load_index().values())) == 12

@@ -7,16 +7,31 @@ callees (or of the constants it froze in): other numbers for the same seed.  :fu
 every cache folder of the project's kernel modules (those that use ``njit``) with one hash of all
 the sources of ``eddy_gym``, ``baselines`` and ``agents``, and deletes numba's files of those
 modules there when the hash has changed, so they compile afresh once.  ``import eddy_gym`` calls it.
+
+:func:`lock_cache_saves` closes a race in numba's cache when several processes compile at once (the
+test suite's two warm-up processes, parallel sweep trials, two commands on a fresh install).
+numba saves a new specialisation by reading the function's index, taking the first free data-file
+number and writing index and data; two processes saving different specialisations of one kernel at
+the same moment can both take number 1, and one index entry then names the other's machine code (a
+kernel compiled for another record layout: wrong numbers, no error). It wraps that save in an
+exclusive lock on a file beside the index (POSIX ``flock``; elsewhere it does nothing), and
+``import eddy_gym`` installs it without importing numba: the wrapper goes in when numba's caching
+module is first imported.
 """
 
 from __future__ import annotations
 
 import hashlib
+import importlib.abc
+import importlib.machinery
 import os
+import sys
 from collections.abc import Sequence
 from pathlib import Path
+from types import ModuleType
+from typing import Any
 
-__all__ = ["refresh", "kernel_sources", "kernel_modules", "KERNEL_PACKAGES", "STAMP_NAME"]
+__all__ = ["refresh", "kernel_sources", "kernel_modules", "lock_cache_saves", "KERNEL_PACKAGES", "STAMP_NAME"]
 
 KERNEL_PACKAGES = ("eddy_gym", "baselines", "agents")
 """The packages (beside ``eddy_gym`` on disk) whose numba kernels call one another."""
@@ -103,3 +118,66 @@ def refresh(root: Path | None = None, packages: Sequence[str] = KERNEL_PACKAGES)
         except OSError:
             continue
     return deleted
+
+
+_CACHING = "numba.core.caching"
+
+
+def _wrap_save(caching: ModuleType) -> None:
+    """Make ``IndexDataCacheFile.save`` (read index, pick a number, write index and data) exclusive."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: numba's own behaviour
+        return
+    cls = caching.IndexDataCacheFile
+    if getattr(cls.save, "_eddy_gym_locked", False):
+        return
+    save = cls.save
+
+    def locked_save(self: Any, key: Any, data: Any) -> None:
+        try:
+            os.makedirs(self._cache_path, exist_ok=True)
+            lock = open(self._index_path + ".lock", "a")  # noqa: SIM115 - held for the save below
+        except OSError:  # a cache folder we cannot write: numba handles (and reports) that itself
+            return save(self, key, data)
+        with lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                return save(self, key, data)
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
+
+    locked_save._eddy_gym_locked = True  # type: ignore[attr-defined]
+    cls.save = locked_save
+
+
+class _PatchOnImport(importlib.abc.MetaPathFinder):
+    """Finds nothing itself: lets the normal finders find numba's caching module, then wraps its save."""
+
+    def find_spec(self, name: str, path: Any, target: Any = None) -> importlib.machinery.ModuleSpec | None:
+        if name != _CACHING:
+            return None
+        for finder in sys.meta_path:
+            if finder is self or not hasattr(finder, "find_spec"):
+                continue
+            spec = finder.find_spec(name, path, target)
+            if spec is not None and spec.loader is not None:
+                loader = spec.loader
+                exec_module = loader.exec_module
+
+                def exec_and_patch(module: ModuleType) -> None:
+                    exec_module(module)
+                    _wrap_save(module)
+
+                spec.loader.exec_module = exec_and_patch  # type: ignore[method-assign]
+                return spec
+        return None
+
+
+def lock_cache_saves() -> None:
+    """Serialise numba's cache saves across processes (see the module docstring); idempotent."""
+    module = sys.modules.get(_CACHING)
+    if module is not None:
+        _wrap_save(module)
+    elif not any(isinstance(f, _PatchOnImport) for f in sys.meta_path):
+        sys.meta_path.insert(0, _PatchOnImport())
