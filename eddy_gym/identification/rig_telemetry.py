@@ -48,7 +48,8 @@ def load_rig_telemetry(path: str | Path) -> dict[str, NDArray[np.float64]]:
     ``weight``, plus ``has_ref`` and ``has_latency`` flags (0-d arrays) and, for a hardware-bridge log
     (its ``loop_s`` column), ``fix_t``: the time of the camera fix each row's ``meas_*`` holds, on the
     log's clock (s: ``t + loop_s - latency_s``, the command's time less the fix's age; NaN before the
-    first fix). A row carries a new fix where it advances.
+    first fix). A row carries a new fix where it advances. In a bridge log the commands are moved one
+    row later, to the row whose current they drove (as a simulated trial records them).
     :raises ValueError: (one line) not a telemetry CSV, columns missing, cells that are not numbers
     :raises OSError: the file cannot be read
     """
@@ -99,6 +100,11 @@ def load_rig_telemetry(path: str | Path) -> dict[str, NDArray[np.float64]]:
     if loop_col is not None and "latency_s" in names:  # the cells parsed as numbers above (read_telemetry)
         loop = np.array([float(v) if v != "" else np.nan for v in loop_cells], dtype=float)
         tel["fix_t"] = tel["t"] + loop - tel["latency"]
+    if loop_col is not None:
+        # a bridge row holds the command it sends (acting until the next row) and the current the driver
+        # measured as it arrived (the previous command's result); a simulated row holds the command that
+        # acted until its time and the current then. One row's shift puts the bridge's log in that form
+        tel["i_cmd"] = np.vstack([tel["i_cmd"][:1], tel["i_cmd"][:-1]])
     return tel
 
 
