@@ -39,7 +39,15 @@ from eddy_gym.plant.randomization import (
     reset_draws,
     sample_episodes,
 )
-from eddy_gym.plant.rig import FOUR_COIL_RIG, PLANTS, RigPlant, n_reset_uniforms, near_field_position, sample_rig
+from eddy_gym.plant.rig import (
+    FOUR_COIL_RIG,
+    PLANTS,
+    RigPlant,
+    last_coil_strength,
+    n_reset_uniforms,
+    near_field_position,
+    sample_rig,
+)
 from eddy_gym.plant.sample import SphereSample
 from eddy_gym.plant.settings import check_plant_set, latency_frames_of
 from eddy_gym.policy import actions_to_currents
@@ -307,7 +315,7 @@ class EddySimulation:
             if self.rig is not None and self.rig.near_field_strength > 0
             else self.system.source_positions[last][0].copy()
         )
-        self._near_field_scale = float(np.sum(np.linalg.norm(self.system.source_moments[last], axis=1)))
+        self._near_field_scale = last_coil_strength(self.system.source_moments, self.system.source_coil)
         self._calibrated_moments = np.vstack([self.system.source_moments, np.zeros((1, 3))])
         lmax = self.camera_noise.latency_frames if self.domain is None else self.domain.latency_frames[1]
         if self._latency_set is not None:

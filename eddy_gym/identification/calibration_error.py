@@ -114,13 +114,13 @@ def near_field_source(system: CoilSystem) -> tuple[NDArray[np.float64], float]:
     """The near-field source's position (m) and its moment prior's scale (A m^2/A per component):
     :data:`NEAR_FIELD_DEPTH_M` outside the workspace face nearest the last coil's dipoles, and
     :data:`NEAR_FIELD_PRIOR` of that coil's moment."""
-    from eddy_gym.plant.rig import near_field_position  # one placement rule for the plant and the fit
+    from eddy_gym.plant.rig import last_coil_strength, near_field_position  # one rule for the plant and the fit
 
     if system.workspace is None:
         raise ValueError(f"system {system.name!r} has no workspace: the near-field source cannot be placed")
     last = system.source_coil == system.n_coils - 1
     position = near_field_position(system.source_positions[last], system.workspace, NEAR_FIELD_DEPTH_M)
-    return position, NEAR_FIELD_PRIOR * float(np.sum(np.linalg.norm(system.source_moments[last], axis=1)))
+    return position, NEAR_FIELD_PRIOR * last_coil_strength(system.source_moments, system.source_coil)
 
 
 def calibration_columns(

@@ -334,6 +334,7 @@ def identify(
             nw,
             keep0,
             calibration == "fit",
+            win,
         )
     std = np.sqrt(np.maximum(np.diag(fit.cov), 0.0))
     keep = fit.keep
@@ -393,6 +394,7 @@ def _fit_calibration_error(
     n_windows: int,
     keep0: NDArray[np.bool_],
     near_field: bool,
+    smooth_window: int,
 ) -> tuple[RegressionFit, dict[str, Any]]:
     """Refit with the calibration-error columns beside the base fit's (ridge prior ``N(0, 1)`` on
     each, in units of its prior standard deviation); returns the fit and a record of it. The
@@ -402,8 +404,7 @@ def _fit_calibration_error(
     n = len(t)
     # the error is a smooth function of position: evaluated on smoothed positions, the camera noise
     # does not enter the columns (the errors-in-variables bias of noisy regressors)
-    win = max(5, int(round(SMOOTH_S / float(np.median(np.diff(t))))) | 1)
-    ps = savgol_filter(p, win, 2, axis=0, mode="interp")
+    ps = savgol_filter(p, smooth_window, 2, axis=0, mode="interp")
     cols = calibration_columns(system, np.vstack([ps, 0.5 * (ps[:-1] + ps[1:])]), currents, 1.0, near_field)
     cols *= alpha_per_mass
     extra = []

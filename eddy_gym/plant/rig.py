@@ -57,6 +57,7 @@ __all__ = [
     "sample_rig",
     "calibration_r2",
     "near_field_position",
+    "last_coil_strength",
     "FOUR_COIL_RIG",
 ]
 
@@ -227,6 +228,13 @@ def sample_rig(u: NDArray[np.float64], rig: RigPlant, n_cameras: int) -> RigDraw
         flow=flow,
         near_field=near,
     )
+
+
+def last_coil_strength(source_moments: NDArray[np.float64], source_coil: NDArray[np.int64]) -> float:
+    """The summed moment strength of the last coil's dipoles (A m^2/A): what the near-field
+    source's moment is a fraction of."""
+    last = source_coil == int(np.max(source_coil))
+    return float(np.sum(np.linalg.norm(source_moments[last], axis=1)))
 
 
 def near_field_position(
