@@ -42,6 +42,7 @@ _install_moved_paths()  # the old flat module paths, with a DeprecationWarning
 register_envs()
 _kernel_cache.refresh()  # before any kernel loads from numba's cache: drop caches older than the sources
 _kernel_cache.lock_cache_saves()  # several processes may compile at once: one save at a time
+_kernel_cache.tag_symbol_names()  # specialisations compiled in different processes never share a symbol
 
 
 def __getattr__(name: str) -> Any:

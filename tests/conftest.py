@@ -71,8 +71,8 @@ def _warmed_up() -> bool:
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
-    """For the whole suite with parallel workers, compile each kernel once, in two processes one after
-    the other (:mod:`tests.kernel_warmup`), before the workers start (each would compile them all),
+    """For the whole suite with parallel workers, compile each kernel once, in two processes side by
+    side (:mod:`tests.kernel_warmup`), before the workers start (each would compile them all),
     unless a warm-up already ran for the kernels' current sources (:data:`WARMUP_STAMP`; the kernel
     cache drops compiled kernels when any source changes).  ``EDDY_GYM_TEST_WARMUP=0`` skips it; a
     failed warm-up only costs the time it took."""
@@ -89,18 +89,19 @@ def pytest_sessionstart(session: pytest.Session) -> None:
         return
     from tests.kernel_warmup import GROUPS
 
-    # one group after the other: compiled side by side, the two processes were seen to leave kernels in
-    # the cache that ran another layout's code (4-coil trials lost, a ZeroDivisionError in a step)
     t0 = time.monotonic()
+    procs = [
+        subprocess.Popen([sys.executable, "-m", "tests.kernel_warmup", g], cwd=ROOT, stdout=subprocess.DEVNULL)
+        for g in GROUPS
+    ]
     finished: dict[str, str] = {}
-    for group in GROUPS:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "tests.kernel_warmup", group], cwd=ROOT, stdout=subprocess.DEVNULL
-        )
-        try:
-            proc.wait(timeout=max(900 - (time.monotonic() - t0), 1))
-            finished[group] = f"{group} {time.monotonic() - t0:.0f} s (exit {proc.returncode})"
-        except subprocess.TimeoutExpired:
+    while len(finished) < len(procs) and time.monotonic() - t0 < 900:
+        for group, proc in zip(GROUPS, procs):
+            if group not in finished and proc.poll() is not None:
+                finished[group] = f"{group} {time.monotonic() - t0:.0f} s (exit {proc.returncode})"
+        time.sleep(0.5)
+    for group, proc in zip(GROUPS, procs):
+        if group not in finished:
             proc.kill()
             finished[group] = f"{group} stopped at 900 s"
     done = [finished[g] for g in GROUPS]

@@ -1,7 +1,7 @@
 """Compile the project's numba kernels into the on-disk cache before the test workers start.
 
 Every pytest-xdist worker would otherwise compile the same kernels itself (about two minutes of
-one core each on an empty cache).  ``tests/conftest.py`` runs the two groups below one after the other,
+one core each on an empty cache).  ``tests/conftest.py`` runs the two groups below side by side,
 one process each, when the cache is empty; the workers then load each kernel from the cache: one
 compile per kernel.  The groups split the specialisations about evenly (the kernels specialise on
 the coil count, the filter and the record layouts):

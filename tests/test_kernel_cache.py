@@ -1,13 +1,18 @@
 """numba's cached kernels are dropped when any kernel source changes (a cached caller links its
-callees' old code otherwise)."""
+callees' old code otherwise), saved one at a time, and named apart per specialisation."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from eddy_gym.kernels import cache as kernel_cache
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _project(root: Path) -> tuple[Path, Path]:
@@ -105,3 +110,96 @@ def test_concurrent_cache_saves_of_one_kernel_keep_each_specialisation_apart(tmp
     for k in range(12):
         assert reader.load(("signature", k)) == {"code for": k}
     assert len(set(reader._load_index().values())) == 12
+
+
+_LAYOUT_KERNELS = """
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def inner(r, k):
+    s = 0.0
+    for i in range(r["x"].size):
+        for j in range(k):
+            s += np.sin(r["x"][i] * j) ** 2 + np.cos(r["x"][i] + j) ** 2
+    return s / k + r["x"].size * 1000.0
+
+
+@njit(cache=True)
+def outer(a):
+    t = 0.0
+    for q in range(a.size):
+        t += inner(a[q], 3) + inner(a[q], 5)
+    return t
+"""
+
+_LAYOUT_RUN = """
+import sys
+import numpy as np
+import eddy_gym  # noqa: F401  (names specialisations apart)
+sys.path.insert(0, sys.argv[1])
+import layout_kernels
+for n in map(int, sys.argv[2:]):
+    a = np.zeros(2, dtype=np.dtype([("x", np.float64, (n,))]))
+    a[0]["x"][:] = np.arange(n)
+    print(n, repr(layout_kernels.outer(a)), repr(layout_kernels.outer.py_func(a)))
+"""
+
+
+def test_layouts_compiled_in_two_processes_load_apart_in_a_third(tmp_path: Path) -> None:
+    """A record layout enters numba's symbol names only as a number each process assigns in its own
+    order: one kernel compiled for a 5-wide record in one process and for a 4-wide one in another
+    carried the same names, and a third process loading both from the cache ran the first one's
+    callee for the second (16010.36 became 20012.49 on numba 0.68).  With the tag that ``import
+    eddy_gym`` adds, each layout loads its own code."""
+    (tmp_path / "layout_kernels.py").write_text(_LAYOUT_KERNELS)
+    script = tmp_path / "run.py"
+    script.write_text(_LAYOUT_RUN)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+
+    def run(*widths: int) -> list[tuple[int, float, float]]:
+        out = subprocess.run(
+            [sys.executable, str(script), str(tmp_path), *map(str, widths)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=240,
+            check=True,
+            cwd=ROOT,
+        ).stdout
+        return [(int(n), float(got), float(want)) for n, got, want in (line.split() for line in out.splitlines())]
+
+    run(5)  # compiles the 5-wide layout, its own process
+    run(4)  # and the 4-wide one in another
+    compiled = sorted((tmp_path / "cache").rglob("*.nbc"))
+    for widths in ((5, 4), (4, 5)):
+        for n, got, want in run(*widths):
+            assert got == want, f"width {n}: compiled {got}, Python {want}"
+    assert sorted((tmp_path / "cache").rglob("*.nbc")) == compiled  # both loaded from the cache, none compiled
+
+
+def test_symbol_names_tell_layouts_and_shapes_apart() -> None:
+    """The tag depends on the full types (a record's fields and offsets, a nested array's shape) and
+    on nothing a process assigns: the same types give the same name in every process."""
+    import numpy as np
+    from numba.core import types
+    from numba.core.cpu import CPUContext
+    from numba.np.numpy_support import from_dtype
+
+    import eddy_gym  # noqa: F401
+
+    mangle = CPUContext.mangler
+    five, four = types.NestedArray(types.float64, (5, 3)), types.NestedArray(types.float64, (4, 3))
+    assert mangle(None, "f", [five], uid=1) != mangle(None, "f", [four], uid=1)
+    r6 = from_dtype(np.dtype([("x", np.float64, (6,))]))
+    r7 = from_dtype(np.dtype([("x", np.float64, (7,))]))
+    assert mangle(None, "f", [r6], uid=1) != mangle(None, "f", [r7], uid=1)
+    assert kernel_cache.type_tag([five, r6]) == kernel_cache.type_tag(
+        [types.NestedArray(types.float64, (5, 3)), from_dtype(np.dtype([("x", np.float64, (6,))]))]
+    )
+    code = "import eddy_gym.kernels.cache as c; from numba.core import types; print(c.type_tag([types.NestedArray(types.float64, (5, 3))]))"
+    other = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True, cwd=ROOT
+    )
+    assert other.stdout.strip() == kernel_cache.type_tag([five])

@@ -17,6 +17,16 @@ kernel compiled for another record layout: wrong numbers, no error). It wraps th
 exclusive lock on a file beside the index (POSIX ``flock``; elsewhere it does nothing), and
 ``import eddy_gym`` installs it without importing numba: the wrapper goes in when numba's caching
 module is first imported.
+
+:func:`tag_symbol_names` closes a second, worse hole: numba names a compiled specialisation's machine
+symbol after its argument types, but a record type enters the name only as a number each process
+hands out in its own order, and a nested array (a record field of fixed shape) without its shape.
+Two specialisations of one kernel compiled in two processes (the 5-coil layout in one command, the
+4-coil layout in another) can therefore carry the same symbol names; a third process that loads
+both from the cache links the second one's calls to the first one's callees: another layout's code,
+wrong numbers, no error.  It adds a tag to every symbol name numba makes, a hash of the argument
+types' full descriptions (field names, offsets, shapes), so that different specialisations never
+share a name.  ``import eddy_gym`` installs it, again without importing numba.
 """
 
 from __future__ import annotations
@@ -31,7 +41,16 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-__all__ = ["refresh", "kernel_sources", "kernel_modules", "lock_cache_saves", "KERNEL_PACKAGES", "STAMP_NAME"]
+__all__ = [
+    "refresh",
+    "kernel_sources",
+    "kernel_modules",
+    "lock_cache_saves",
+    "tag_symbol_names",
+    "type_tag",
+    "KERNEL_PACKAGES",
+    "STAMP_NAME",
+]
 
 KERNEL_PACKAGES = ("eddy_gym", "baselines", "agents")
 """The packages (beside ``eddy_gym`` on disk) whose numba kernels call one another."""
@@ -121,6 +140,28 @@ def refresh(root: Path | None = None, packages: Sequence[str] = KERNEL_PACKAGES)
 
 
 _CACHING = "numba.core.caching"
+_BASE = "numba.core.base"
+
+
+def type_tag(argtypes: Sequence[Any]) -> str:
+    """A short hash of numba argument types' full descriptions (a record's fields, offsets and shapes,
+    a nested array's shape): the same in every process for the same types."""
+    text = "\0".join(str(t) for t in argtypes)
+    return "t" + hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _tag_mangler(base: ModuleType) -> None:
+    """Make numba's target contexts add :func:`type_tag` to every symbol name they mangle."""
+    cls = base.BaseContext
+    if getattr(cls.mangler, "_eddy_gym_tagged", False):
+        return
+    mangler = cls.mangler
+
+    def tagged_mangler(self: Any, name: str, types: Any, *, abi_tags: Any = (), uid: Any = None) -> str:
+        return mangler(self, name, types, abi_tags=(*abi_tags, type_tag(types)), uid=uid)
+
+    tagged_mangler._eddy_gym_tagged = True  # type: ignore[attr-defined]
+    cls.mangler = tagged_mangler
 
 
 def _wrap_save(caching: ModuleType) -> None:
@@ -151,11 +192,19 @@ def _wrap_save(caching: ModuleType) -> None:
     cls.save = locked_save
 
 
+_PATCHES = {_CACHING: _wrap_save, _BASE: _tag_mangler}
+"""numba modules to patch when they are first imported, and the patch for each."""
+
+
 class _PatchOnImport(importlib.abc.MetaPathFinder):
-    """Finds nothing itself: lets the normal finders find numba's caching module, then wraps its save."""
+    """Finds nothing itself: lets the normal finders find the numba modules of :data:`_PATCHES`, then
+    patches each as it loads."""
+
+    def __init__(self) -> None:
+        self.wanted: set[str] = set()
 
     def find_spec(self, name: str, path: Any, target: Any = None) -> importlib.machinery.ModuleSpec | None:
-        if name != _CACHING:
+        if name not in self.wanted:
             return None
         for finder in sys.meta_path:
             if finder is self or not hasattr(finder, "find_spec"):
@@ -164,20 +213,37 @@ class _PatchOnImport(importlib.abc.MetaPathFinder):
             if spec is not None and spec.loader is not None:
                 loader = spec.loader
                 exec_module = loader.exec_module
+                patch = _PATCHES[name]
 
                 def exec_and_patch(module: ModuleType) -> None:
                     exec_module(module)
-                    _wrap_save(module)
+                    patch(module)
 
                 spec.loader.exec_module = exec_and_patch  # type: ignore[method-assign]
                 return spec
         return None
 
 
+def _patch(name: str) -> None:
+    """Patch numba module ``name`` now if it is loaded, else when it first loads; idempotent."""
+    module = sys.modules.get(name)
+    if module is not None:
+        _PATCHES[name](module)
+        return
+    hook = next((f for f in sys.meta_path if isinstance(f, _PatchOnImport)), None)
+    if hook is None:
+        hook = _PatchOnImport()
+        sys.meta_path.insert(0, hook)
+    hook.wanted.add(name)
+
+
 def lock_cache_saves() -> None:
     """Serialise numba's cache saves across processes (see the module docstring); idempotent."""
-    module = sys.modules.get(_CACHING)
-    if module is not None:
-        _wrap_save(module)
-    elif not any(isinstance(f, _PatchOnImport) for f in sys.meta_path):
-        sys.meta_path.insert(0, _PatchOnImport())
+    _patch(_CACHING)
+
+
+def tag_symbol_names() -> None:
+    """Give every numba specialisation symbol names of its own (see the module docstring); idempotent.
+
+    It must be in place before the first compile of a process: ``import eddy_gym`` installs it."""
+    _patch(_BASE)
