@@ -38,7 +38,7 @@ from eddy_gym.envs.simulation import MAX_DURATION, EddySimulation
 from eddy_gym.tasks.trajectories import Trajectory, hold, make_trajectory
 from hardware_bridge.protocol import MAX_LINE_BYTES, ProtocolError, Request, encode, error_reply, parse_request
 
-__all__ = ["EmulatedDevice", "DeviceServer", "DEFAULT_WATCHDOG_S", "DEVICE_NAME"]
+__all__ = ["EmulatedDevice", "DeviceServer", "LineHandler", "DEFAULT_WATCHDOG_S", "DEVICE_NAME"]
 
 DEFAULT_WATCHDOG_S = 0.25
 DEVICE_NAME = "eddy-gym emulator"
@@ -259,7 +259,9 @@ class EmulatedDevice:
             self._thread.join(2.0)
 
 
-class _Handler(socketserver.StreamRequestHandler):
+class LineHandler(socketserver.StreamRequestHandler):
+    """Serves one connection: a reply line to each request line, an error reply to an over-long one."""
+
     server: DeviceServer
 
     def handle(self) -> None:
@@ -268,6 +270,14 @@ class _Handler(socketserver.StreamRequestHandler):
             self._serve()
         finally:
             self.server.open_sockets.discard(self.connection)
+
+    def reply_to(self, line: bytes, conn: _Connection) -> bytes | None:
+        """The reply to one request line (None: close the connection instead)."""
+        return self.server.device.handle(line, conn)
+
+    def reply_to_overlong(self) -> bytes | None:
+        """The reply to a line over :data:`MAX_LINE_BYTES` (None: close the connection instead)."""
+        return error_reply(f"line longer than {MAX_LINE_BYTES} bytes")
 
     def _serve(self) -> None:
         device = self.server.device
@@ -281,9 +291,10 @@ class _Handler(socketserver.StreamRequestHandler):
                 return
             if not line:
                 return
+            reply: bytes | None
             if not line.endswith(b"\n") and len(line) > MAX_LINE_BYTES:
-                reply = error_reply(f"line longer than {MAX_LINE_BYTES} bytes")
-                while line and not line.endswith(b"\n"):  # discard the rest of the long line
+                reply = self.reply_to_overlong()
+                while reply is not None and line and not line.endswith(b"\n"):  # discard the rest of the long line
                     try:
                         line = self.rfile.readline(MAX_LINE_BYTES + 2)
                     except OSError:
@@ -291,7 +302,9 @@ class _Handler(socketserver.StreamRequestHandler):
             elif not line.strip():
                 continue
             else:
-                reply = device.handle(line, conn)
+                reply = self.reply_to(line, conn)
+            if reply is None:
+                return
             try:
                 self.wfile.write(reply)
                 self.wfile.flush()
@@ -304,12 +317,14 @@ class DeviceServer(socketserver.ThreadingTCPServer):
 
     daemon_threads = True
     allow_reuse_address = True
+    handler_class: type[socketserver.StreamRequestHandler] = LineHandler
+    """Serves each connection (a subclass may serve the lines otherwise, e.g. a faulty device in a test)."""
 
     def __init__(self, device: EmulatedDevice, port: int = 0) -> None:
         self.device = device
         self.stopping = False
         self.open_sockets: set[Any] = set()
-        super().__init__(("127.0.0.1", port), _Handler)
+        super().__init__(("127.0.0.1", port), self.handler_class)
         self._thread: threading.Thread | None = None
 
     @property

@@ -46,7 +46,7 @@ from eddy_gym.policy import EnvSpec, check_spec
 from eddy_gym.sensing.cameras import PinholeCamera, load_cameras, save_cameras
 from eddy_gym.tasks.trajectories import make_trajectory
 
-__all__ = ["ROLLOUT", "EMULATE", "CALIBRATE_CAMERA", "EXIT_FAULT"]
+__all__ = ["ROLLOUT", "EMULATE", "CALIBRATE_CAMERA", "EXIT_FAULT", "import_bridge"]
 
 EXIT_FAULT = 1
 """A rollout stopped by a fault (the runner's ``EXIT_FAULT``; tested equal)."""
@@ -54,7 +54,7 @@ TRAJECTORY_CHOICES = ("cube", "hold")
 """The trajectories a rig runs (``random`` draws a path per trial: a simulation's)."""
 
 
-def _import_bridge(p: argparse.ArgumentParser) -> None:
+def import_bridge(p: argparse.ArgumentParser) -> None:
     """Import the bridge (its OpenCV settings precede the first ``cv2`` import); exit 2 with one line without it."""
     try:
         importlib.import_module("hardware_bridge")
@@ -295,7 +295,7 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> int:
 
 
 def _rollout_flags(p: argparse.ArgumentParser) -> None:
-    _import_bridge(p)
+    import_bridge(p)
     from hardware_bridge.runner import RolloutConfig
     from hardware_bridge.safety import SafetyLimits
     from hardware_bridge.session import run_rollout
@@ -364,7 +364,7 @@ def _rollout_flags(p: argparse.ArgumentParser) -> None:
 
 
 def _emulate_flags(p: argparse.ArgumentParser) -> None:
-    _import_bridge(p)
+    import_bridge(p)
     from hardware_bridge.emulator import Emulator
 
     p.add_argument("--system", default=default_of(Emulator, "system"))
