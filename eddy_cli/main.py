@@ -22,7 +22,7 @@ from typing import Any, cast
 
 import eddy_gym
 from eddy_cli import common
-from eddy_cli.commands import agents, driver_check, evaluate, hardware, identify, physics
+from eddy_cli.commands import agents, driver_check, evaluate, hardware, identify, physics, replay
 from eddy_cli.common import (
     EXIT_BROKEN_PIPE,
     EXIT_INTERRUPTED,
@@ -49,6 +49,7 @@ COMMANDS: tuple[Command, ...] = (
     hardware.EMULATE,
     hardware.CALIBRATE_CAMERA,
     driver_check.DRIVER_CHECK,
+    replay.REPLAY,
     identify.IDENTIFY,
     agents.SWEEP,
     evaluate.BENCHMARK,

@@ -289,16 +289,27 @@ class MeasurementTracker:
         self.fresh[mask] = valid
 
     def update(
-        self, t: float | NDArray[np.float64], measured: NDArray[np.float64], valid: NDArray[np.bool_]
+        self,
+        t: float | NDArray[np.float64],
+        measured: NDArray[np.float64],
+        valid: NDArray[np.bool_],
+        measured_at: float | NDArray[np.float64] | None = None,
     ) -> NDArray[np.bool_]:
-        """Record this update's measurements (N, 3) arriving at time ``t`` (s); returns ``fresh``."""
+        """Record this update's measurements (N, 3) at update time ``t`` (s); returns ``fresh``.
+
+        :param measured_at: the time each measurement stands for (s; default ``t``). The velocity is
+            the change of position over the change of these times, the age ``t`` minus the last one.
+            The environment's measurements stand for their update (its latency is the delivery's);
+            the rig's for their frames' arrival, between two updates.
+        """
         t = np.broadcast_to(np.asarray(t, dtype=float), valid.shape)
-        fresh = valid & np.all(np.isfinite(measured), axis=1)
-        dt = t - self.last_t
+        at = t if measured_at is None else np.broadcast_to(np.asarray(measured_at, dtype=float), valid.shape)
+        fresh = valid & np.all(np.isfinite(measured), axis=1) & np.isfinite(at)
+        dt = at - self.last_t
         vel = (measured - self.last) / np.where(dt > 0, dt, 1.0)[:, None]
         self.vel = np.where(fresh[:, None], np.where((dt > 0)[:, None], vel, 0.0), self.vel)
         self.last = np.where(fresh[:, None], measured, self.last)
-        self.last_t = np.where(fresh, t, self.last_t)
+        self.last_t = np.where(fresh, at, self.last_t)
         self.age = t - self.last_t
         self.fresh = fresh
         return fresh
@@ -338,6 +349,7 @@ class Observer:
         ref_vel: ArrayLike,
         commanded: ArrayLike,
         extras: Mapping[str, ArrayLike] | None = None,
+        measured_at: float | None = None,
     ) -> NDArray[np.float32]:
         """The observation (layout.size,) float32 at time ``t`` (s).
 
@@ -345,12 +357,16 @@ class Observer:
         :param ref_pos, ref_vel: the reference (m, m/s)
         :param commanded: the last commanded currents (A)
         :param extras: SI values of the layout's extra fields
+        :param measured_at: the time the measurement stands for (s, on ``t``'s clock; default ``t``): on
+            the rig, its frames' arrival. The velocity is taken over these times, the age from them.
         """
         if not self._started:
             raise RuntimeError("call Observer.reset(t, position) before observe()")
+        if measured_at is not None and not (np.isfinite(measured_at) and measured_at <= t):
+            raise ValueError(f"measured_at must be finite and not after t = {t!r} s, got {measured_at!r}")
         m = np.asarray(measurement, dtype=float).reshape(1, 3)
         tr = self._tracker
-        tr.update(float(t), m, np.isfinite(m).all(axis=1))
+        tr.update(float(t), m, np.isfinite(m).all(axis=1), None if measured_at is None else float(measured_at))
         cmd = np.asarray(commanded, dtype=float).reshape(1, self.layout.n_coils)
         return self.layout.build(
             tr.last,
@@ -368,6 +384,16 @@ class Observer:
     def measured_position(self) -> NDArray[np.float64]:
         """The last valid measurement (m)."""
         return self._tracker.last[0].copy()
+
+    @property
+    def measured_velocity(self) -> NDArray[np.float64]:
+        """The velocity (m/s) between the last two valid measurements."""
+        return self._tracker.vel[0].copy()
+
+    @property
+    def measured_at(self) -> float:
+        """The time (s) the last valid measurement stands for."""
+        return float(self._tracker.last_t[0])
 
     @property
     def measurement_age(self) -> float:

@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from eddy_gym.sensing import FRAME_RATE_HZ
 from eddy_gym.sensing.cameras import PinholeCamera
+from hardware_bridge.image_effects import ImageEffects
 from hardware_bridge.rendering import SphereRenderer
 
 __all__ = ["CameraServer"]
@@ -70,6 +71,7 @@ class CameraServer:
     :param cameras: the emulated cameras (their projections and sizes)
     :param sphere: returns the sphere's true position (m) and radius (m) now
     :param fps: frame rate (Hz); :param seed: seeds backgrounds and noise; :param quality: JPEG quality
+    :param effects: lens distortion, motion blur and bubbles (:class:`~hardware_bridge.image_effects.ImageEffects`)
     """
 
     def __init__(
@@ -80,9 +82,11 @@ class CameraServer:
         seed: int = 0,
         quality: int = 90,
         port: int = 0,
+        effects: ImageEffects | None = None,
     ) -> None:
         rngs = np.random.default_rng(seed).spawn(len(cameras))
-        self.renderers = [SphereRenderer(c, r) for c, r in zip(cameras, rngs)]
+        self.renderers = [SphereRenderer(c, r, effects=effects) for c, r in zip(cameras, rngs)]
+        self._last: tuple[float, NDArray[np.float64]] | None = None  # the previous frame's time and position
         self.names = [c.name for c in cameras]
         self.sphere = sphere
         self.period = 1.0 / float(fps)
@@ -110,9 +114,14 @@ class CameraServer:
             return (self._frames[k], self.index) if self.index > seen else (None, seen)
 
     def render_once(self) -> list[NDArray[np.uint8]]:
-        """Every camera's image of the sphere as it is now."""
+        """Every camera's image of the sphere as it is now (moving as since the previous frame, for the blur)."""
         pos, radius = self.sphere()
-        return [r.render(pos, radius) for r in self.renderers]
+        now = time.monotonic()
+        vel = None
+        if self._last is not None and now > self._last[0]:
+            vel = (pos - self._last[1]) / (now - self._last[0])
+        self._last = (now, np.asarray(pos, dtype=float).copy())
+        return [r.render(pos, radius, vel) for r in self.renderers]
 
     def _render_loop(self) -> None:
         params = [cv2.IMWRITE_JPEG_QUALITY, self.quality]

@@ -19,6 +19,7 @@ from eddy_gym.sensing.cameras import PinholeCamera, rig_cameras, save_cameras
 from eddy_gym.tasks.trajectories import Trajectory
 from hardware_bridge.camera_server import CameraServer
 from hardware_bridge.device_emulator import DEFAULT_WATCHDOG_S, DeviceServer, EmulatedDevice
+from hardware_bridge.image_effects import ImageEffects
 
 __all__ = ["Emulator"]
 
@@ -32,6 +33,8 @@ class Emulator:
     :param cameras: emulated cameras (default: the simulator's three rig cameras)
     :param fps: camera frame rate (Hz); :param camera_port: HTTP port of the streams (0: any)
     :param plant: ``"nominal"`` or ``"rig"``; :param plant_set: fixed plant parameters (as in the env)
+    :param effects: what the cameras' images add (lens distortion, motion blur, bubbles); the camera
+        file then carries the lens's distortion coefficients
     """
 
     def __init__(
@@ -47,13 +50,17 @@ class Emulator:
         camera_port: int = 0,
         plant: str = "nominal",
         plant_set: dict[str, float] | None = None,
+        effects: ImageEffects | None = None,
     ) -> None:
         self.device = EmulatedDevice(system, trajectory, seed, randomize, watchdog_s, plant=plant, plant_set=plant_set)
         ws = self.device.system.workspace
         assert ws is not None  # EmulatedDevice refuses a system without one
         self.cameras = cameras if cameras is not None else rig_cameras(ws)
         self.server = DeviceServer(self.device, port)
-        self.camera_server = CameraServer(self.cameras, self.device.snapshot, fps=fps, seed=seed + 1, port=camera_port)
+        self.effects = effects or ImageEffects()
+        self.camera_server = CameraServer(
+            self.cameras, self.device.snapshot, fps=fps, seed=seed + 1, port=camera_port, effects=self.effects
+        )
         self._started = False
 
     @property
@@ -62,8 +69,9 @@ class Emulator:
 
     def served_cameras(self) -> list[PinholeCamera]:
         """The cameras with their stream URLs as sources."""
+        lens = self.effects.distortion
         return [
-            PinholeCamera(c.name, c.projection, c.width, c.height, self.camera_server.url(k), c.distortion)
+            PinholeCamera(c.name, c.projection, c.width, c.height, self.camera_server.url(k), lens or c.distortion)
             for k, c in enumerate(self.cameras)
         ]
 

@@ -1,15 +1,27 @@
-"""From per-camera detections to one position: DLT triangulation with outlier rejection.
+"""From per-camera detections to one position: frames grouped by time, DLT triangulation, checks.
 
-Each control update takes every camera's newest detection that arrived within ``max_age``
-(s), triangulates them with :func:`eddy_gym.sensing.cameras.triangulate` (the simulator's code) and
-checks the result: every view must reproject within ``max_reprojection_px`` of its
-detection and the point must lie inside the workspace (with a margin).  With three or more
-views, one inconsistent view (a reflection, a bubble) is dropped and the rest retried; a fix
-needs at least two consistent views.
+Each control update groups one frame per camera by **when the frames arrived**: among the frames
+of the last ``max_age`` (s) that found the sample, it takes the group with the most cameras whose
+arrival stamps lie within ``sync_window`` (s) of each other and that ends at a frame new since the
+last update, the newest such group if several, so that unsynchronised cameras never combine frames
+of different moments (and old frames are never triangulated twice).  It triangulates the
+group with :func:`eddy_gym.sensing.cameras.triangulate` (the simulator's code) and checks the
+result: every view must reproject within ``max_reprojection_px`` of its detection and the point
+must lie inside the workspace (with a margin).  With three or more views, one inconsistent view
+(a reflection, a bubble) is dropped and the rest retried.
+
+**Two views are not trusted alone.**  Two views always nearly agree on some point (four equations,
+three unknowns), also when one of them is miscalibrated.  A two-view fix is accepted only within
+``two_view_radius`` + ``max_speed`` x (time since) of the last fix of three or more views; before
+the first such fix, or farther from it, it is rejected and counted (:attr:`Localizer.rejected_two_view`).
+(A rig with only two cameras trusts its two views: there is nothing to check them against.)
+A fix carries its frames' arrival times (per camera) and their mean, the time the measurement
+stands for (:attr:`Fix.t`).
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -19,14 +31,34 @@ from numpy.typing import ArrayLike, NDArray
 from eddy_gym.sensing.cameras import PinholeCamera, project, triangulate
 from hardware_bridge.cameras import FrameResult
 
-__all__ = ["Localizer", "Fix"]
+__all__ = [
+    "Localizer",
+    "Fix",
+    "NOT_REJECTED",
+    "REJECTED_CHECKS",
+    "REJECTED_TWO_VIEW",
+    "REJECTED_PREDICTION",
+]
+
+NOT_REJECTED = 0
+"""A fix, or no new frames (nothing to judge)."""
+REJECTED_CHECKS = 1
+"""Two or more views, but no subset reprojected within the limit inside the workspace."""
+REJECTED_TWO_VIEW = 2
+"""A two-view fix with no fix of three or more views near enough (in space and time)."""
+REJECTED_PREDICTION = 3
+"""A fix too far from where the policy's estimate (or the measurement history) predicts the sample."""
+
+_RECENT = 8
+"""Frames kept per camera for grouping (at 60 fps, 130 ms: more than ``max_age``)."""
 
 
 @dataclass(frozen=True)
 class Fix:
     """One update's measurement: ``position`` (m, NaN if none), whether it is ``new`` (a camera
-    delivered a frame since the last update), ``used`` views, the mean arrival time (s,
-    monotonic) of the frames used, and the largest reprojection error (px)."""
+    delivered a frame since the last update), ``used`` views, ``t`` the mean arrival time (s,
+    monotonic) of the frames used (the time the position stands for), the largest reprojection
+    error (px), and ``frame_times``, each camera's frame of the group (arrival, s; NaN: none)."""
 
     position: NDArray[np.float64]
     ok: bool
@@ -34,6 +66,17 @@ class Fix:
     used: NDArray[np.bool_]
     t: float
     reprojection_px: float
+    frame_times: NDArray[np.float64] | None = None
+    frames: tuple[FrameResult | None, ...] = ()
+    """Each camera's frame of the group (None: that camera had none)."""
+    rejected: int = NOT_REJECTED
+    """Why new frames gave no fix: :data:`NOT_REJECTED`, :data:`REJECTED_CHECKS`, :data:`REJECTED_TWO_VIEW`
+    (the runner adds :data:`REJECTED_PREDICTION`)."""
+
+    @property
+    def views(self) -> int:
+        """How many cameras the fix used."""
+        return int(np.count_nonzero(self.used))
 
 
 class Localizer:
@@ -41,6 +84,11 @@ class Localizer:
 
     :param cameras: calibrated cameras, in the order their results are given
     :param workspace: (3, 2) box (m); fixes outside it by more than ``margin`` (m) are rejected
+    :param max_reprojection_px: largest reprojection error of a view kept (px)
+    :param max_age: frames older than this at the update are not used (s)
+    :param sync_window: the frames of one fix arrived within this of each other (s)
+    :param two_view_radius: a two-view fix must lie this close to the last fix of three or more views (m) ...
+    :param max_speed: ... plus this speed (m/s) times the time since it
     """
 
     def __init__(
@@ -50,14 +98,31 @@ class Localizer:
         max_reprojection_px: float = 4.0,
         max_age: float = 0.1,
         margin: float = 0.01,
+        sync_window: float = 0.02,
+        two_view_radius: float = 0.002,
+        max_speed: float = 0.05,
     ) -> None:
         self.projections = np.stack([c.projection for c in cameras])
         self.workspace = np.asarray(workspace, dtype=float)
         self.max_reprojection_px = float(max_reprojection_px)
         self.max_age = float(max_age)
         self.margin = float(margin)
+        for name, v in (("sync_window", sync_window), ("two_view_radius", two_view_radius), ("max_speed", max_speed)):
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        self.sync_window = float(sync_window)
+        self.two_view_radius = float(two_view_radius)
+        self.max_speed = float(max_speed)
         self._seen = np.zeros(len(cameras), dtype=np.int64)
+        self._recent: list[deque[FrameResult]] = [deque(maxlen=_RECENT) for _ in cameras]
         self.rejected = 0
+        """Updates with two or more fresh views whose triangulation failed its checks."""
+        self.rejected_two_view = 0
+        """Two-view fixes refused: no fix of three or more views yet, or too far from the last one."""
+        self.last_full: tuple[NDArray[np.float64], float] | None = None
+        """The last fix of three or more views: position (m) and time (s)."""
+        self.full_views = min(3, len(cameras))
+        """Views a fix needs to be trusted alone: three, or every camera of a rig with fewer."""
 
     def locate_pixels(
         self, pixels: ArrayLike, valid: ArrayLike
@@ -84,31 +149,76 @@ class Localizer:
     def _inside(self, p: NDArray[np.float64]) -> bool:
         return bool(np.all(p >= self.workspace[:, 0] - self.margin) and np.all(p <= self.workspace[:, 1] + self.margin))
 
-    def update(self, results: Sequence[FrameResult | None], now: float) -> Fix:
-        """This update's fix from each camera's newest result (None: no frame yet)."""
-        n = len(results)
+    def _group(
+        self, now: float, anchors: set[float]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[FrameResult | None]]:
+        """Each camera's frame of the chosen group: pixels (C, 2), arrival times (C,) (NaN where none), the
+        frames.  A group ends at one of ``anchors`` (the frames new at this update: never only old ones)."""
+        n = len(self._recent)
+        frames = [[r for r in q if r.detection.found and now - r.t <= self.max_age] for q in self._recent]
         px = np.full((n, 2), np.nan)
-        fresh = np.zeros(n, dtype=bool)
         times = np.full(n, np.nan)
-        new = False
-        for k, r in enumerate(results):
-            if r is None:
-                continue
-            if r.index > self._seen[k]:
-                new = True
-                self._seen[k] = r.index
-            if r.detection.found and now - r.t <= self.max_age:
+        best: list[FrameResult | None] = [None] * n
+        best_count = 0
+        for anchor in sorted(anchors, reverse=True):
+            group: list[FrameResult | None] = []
+            for f in frames:
+                inside = [r for r in f if anchor - self.sync_window <= r.t <= anchor]
+                group.append(max(inside, key=lambda r: r.t) if inside else None)
+            count = sum(g is not None for g in group)
+            if count > best_count:  # newest first: a later anchor wins only with more cameras
+                best, best_count = group, count
+            if best_count == sum(bool(f) for f in frames):
+                break
+        for k, r in enumerate(best):
+            if r is not None:
                 px[k] = (r.detection.u, r.detection.v)
-                fresh[k] = True
                 times[k] = r.t
+        return px, times, best
+
+    def update(self, results: Sequence[FrameResult | Sequence[FrameResult] | None], now: float) -> Fix:
+        """This update's fix from each camera's frames since the last update: its newest result, or
+        every result since the last call (oldest first), or None (nothing yet)."""
+        n = len(results)
+        new = False
+        anchors: set[float] = set()
+        for k, r in enumerate(results):
+            for frame in () if r is None else (r,) if isinstance(r, FrameResult) else r:
+                if frame.index > self._seen[k]:
+                    new = True
+                    self._seen[k] = frame.index
+                    self._recent[k].append(frame)
+                    if frame.detection.found and now - frame.t <= self.max_age:
+                        anchors.add(frame.t)
         if not new:
             return Fix(np.full(3, np.nan), False, False, np.zeros(n, dtype=bool), float("nan"), float("nan"))
+        px, times, frames = self._group(now, anchors)
+        fresh = np.isfinite(times)
         point, used, worst = self.locate_pixels(px, fresh)
         ok = bool(used.sum() >= 2)
+        rejected = NOT_REJECTED
         if not ok and fresh.sum() >= 2:
             self.rejected += 1
+            rejected = REJECTED_CHECKS
         t = float(np.mean(times[used])) if ok else float("nan")
-        return Fix(point if ok else np.full(3, np.nan), ok, True, used, t, worst if ok else float("nan"))
+        if ok and used.sum() >= self.full_views:
+            self.last_full = (point, t)
+        elif ok and not self._near_last_full(point, t):
+            ok, rejected = False, REJECTED_TWO_VIEW
+            self.rejected_two_view += 1
+        if not ok:
+            return Fix(
+                np.full(3, np.nan), False, True, np.zeros(n, dtype=bool), float("nan"), float("nan"),
+                np.full(n, np.nan), tuple(frames), rejected,
+            )  # fmt: skip
+        return Fix(point, True, True, used, t, worst, np.where(used, times, np.nan), tuple(frames))
+
+    def _near_last_full(self, point: NDArray[np.float64], t: float) -> bool:
+        if self.last_full is None:
+            return False
+        where, when = self.last_full
+        reach = self.two_view_radius + self.max_speed * max(t - when, 0.0)
+        return bool(np.linalg.norm(point - where) <= reach)
 
 
 def _subsets(use: NDArray[np.bool_]) -> list[NDArray[np.bool_]]:

@@ -32,7 +32,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -46,12 +46,12 @@ from eddy_gym.tasks.metrics import SWING_WINDOW, switch_flags
 from eddy_gym.tasks.trajectories import Trajectory
 from hardware_bridge.cameras import CameraError, CameraStream
 from hardware_bridge.driver import CoilDriver, DriverError
-from hardware_bridge.localization import Fix, Localizer
+from hardware_bridge.localization import REJECTED_PREDICTION, Fix, Localizer
 from hardware_bridge.safety import CurrentLimiter, SafetyLimits
 from hardware_bridge.status_line import RolloutStatus
 from hardware_bridge.telemetry_log import DetectionWriter, TelemetryWriter
 
-__all__ = ["Rollout", "RolloutConfig", "RolloutResult", "RigSystem", "EXIT_FAULT", "ACTION_TOLERANCE"]
+__all__ = ["Rollout", "RolloutConfig", "RolloutResult", "RigSystem", "EXIT_FAULT", "ACTION_TOLERANCE", "gate_fix"]
 
 EXIT_FAULT = 1
 """Exit status of a run stopped by a fault (a signal gives 128 + its number)."""
@@ -89,7 +89,9 @@ class RolloutConfig:
 
     :param control_hz: update rate (Hz); :param duration: policy time (s; None: the trajectory's)
     :param hold_currents: open-loop start currents (A); None holds zero (then hand-over needs a supported sample)
-    :param steady_updates: consecutive fixes that start the policy; :param steady_tolerance: their spread (m)
+    :param steady_updates: consecutive fixes of three views (every view of a rig with fewer cameras) that start
+        the policy (a failed fix breaks the run, an accepted two-view one neither counts nor breaks it);
+        :param steady_tolerance: their spread (m)
     :param hold_timeout: longest wait for a steady fix after arming (s)
     :param lost_timeout: longest time without a fix once the policy runs (s)
     :param sample_radius: the sphere's radius (m), for the workspace-boundary check
@@ -98,6 +100,11 @@ class RolloutConfig:
     :param frame_lock: shift the loop's phase (never its rate) so each update runs
         ``frame_lock_margin`` s after the cameras' newest frame arrives, instead of at a random
         phase against the cameras' clock (up to a period of extra latency)
+    :param sync_window: the frames of one fix arrived within this of each other (s; see
+        :class:`~hardware_bridge.localization.Localizer`)
+    :param prediction_gate: once the policy runs, a fix farther than this (m) from where the sample is
+        predicted (the policy's estimate and velocity if it keeps one, else the measurement history)
+        is rejected and counted
     """
 
     control_hz: float = CONTROL_HZ
@@ -112,13 +119,22 @@ class RolloutConfig:
     safety: SafetyLimits | None = None
     frame_lock: bool = True
     frame_lock_margin: float = 0.004
+    prediction_gate: float = 0.005
+    sync_window: float = 0.02
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.control_hz) and 0 < self.control_hz <= 1000):
             raise ValueError(f"control_hz must be in (0, 1000] Hz, got {self.control_hz!r}")
         if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
             raise ValueError(f"duration must be finite and > 0 s, got {self.duration!r}")
-        for name in ("steady_tolerance", "hold_timeout", "lost_timeout", "sample_radius"):
+        for name in (
+            "steady_tolerance",
+            "hold_timeout",
+            "lost_timeout",
+            "sample_radius",
+            "prediction_gate",
+            "sync_window",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
@@ -165,6 +181,35 @@ def _phase_step(waited: float, margin: float, dt: float, gain: float = 0.2, most
     """
     err = (waited - margin + dt / 2) % dt - dt / 2
     return float(np.clip(-gain * err, -most, most))
+
+
+def gate_fix(
+    fix: Fix, policy: Any, observer: Observer, gate: float, handover_at: float, last_policy_t: float | None
+) -> tuple[Fix, float]:
+    """``fix`` and 0.0, or no fix and the miss (m) if it lies farther than ``gate`` (m) from the
+    prediction at its time: the policy's estimate and velocity (``state_estimate``) after its last
+    update at policy time ``last_policy_t``, else the observer's last measured position and velocity.
+
+    :param handover_at: the hand-over's time on the fix's clock (s): policy time is the fix's time minus it
+    """
+    if not fix.ok or last_policy_t is None:
+        return fix, 0.0
+    at = fix.t - handover_at
+    state = getattr(policy, "state_estimate", None)
+    x = np.asarray(state(), dtype=float).reshape(-1)[:6] if callable(state) else np.empty(0)
+    if x.size == 6 and np.all(np.isfinite(x)):
+        predicted = x[:3] + x[3:] * (at - last_policy_t)
+    else:
+        predicted = observer.measured_position + observer.measured_velocity * (at - observer.measured_at)
+    miss = float(np.linalg.norm(fix.position - predicted))
+    if miss <= gate:
+        return fix, 0.0
+    n = fix.used.size
+    rejected = replace(
+        fix, position=np.full(3, np.nan), ok=False, used=np.zeros(n, dtype=bool), t=math.nan,
+        frame_times=np.full(n, np.nan), rejected=REJECTED_PREDICTION,
+    )  # fmt: skip
+    return rejected, miss
 
 
 class Rollout:
@@ -233,6 +278,10 @@ class Rollout:
         self.device: dict[str, Any] = {}
         self._t0 = 0.0
         self._timing: dict[str, Any] = {}
+        self._handover_at = 0.0  # the hand-over's time on the loop clock (s)
+        self._last_policy_t: float | None = None  # policy time of the last policy update (s)
+        self._gated = 0
+        self._gate_miss = 0.0
 
     # ------------------------------------------------------------------ checks
     def _bind(self) -> None:
@@ -284,6 +333,15 @@ class Rollout:
         if np.any(fix.position - r <= ws[:, 0]) or np.any(fix.position + r >= ws[:, 1]):
             at = np.round(fix.position * 1e3, 1).tolist()
             raise _Stop(f"sample lost: measured at {at} mm, within one radius of the workspace boundary")
+
+    def _gate(self, fix: Fix) -> Fix:
+        fix, rejected = gate_fix(
+            fix, self.policy, self.observer, self.config.prediction_gate, self._handover_at, self._last_policy_t
+        )
+        if rejected:
+            self._gated += 1
+            self._gate_miss = max(self._gate_miss, rejected)
+        return fix
 
     # ------------------------------------------------------------------ the run
     def run(self) -> RolloutResult:
@@ -346,6 +404,9 @@ class Rollout:
         self.stats["late_updates"] = t.get("late_updates", 0)
         self.stats["policy_updates"] = t.get("policy_updates", 0)
         self.stats["rejected_fixes"] = self.localizer.rejected
+        self.stats["rejected_two_view_fixes"] = self.localizer.rejected_two_view
+        self.stats["rejected_by_prediction"] = self._gated
+        self.stats["largest_prediction_miss_mm"] = round(self._gate_miss * 1e3, 3) if self._gated else None
         self.stats["slew_limited_updates"] = self.limiter.slew_limited_updates
         self.stats["thermally_derated_updates"] = self.limiter.derated_updates
         errors = t.get("errors", [])
@@ -363,7 +424,8 @@ class Rollout:
         pos, vel = self.trajectory.sample(np.array([t]))
         ref = pos[0]
         meas = fix.position if fix.ok else np.full(3, np.nan)
-        obs = self.observer.observe(t, meas, ref, vel[0], sent)
+        measured_at = fix.t - self._handover_at if fix.ok else None
+        obs = self.observer.observe(t, meas, ref, vel[0], sent, measured_at=measured_at)
         action, _ = self.policy.predict(obs, episode_start=np.array([first]), deterministic=True)
         a = np.asarray(action, dtype=float)
         if a.size != n or not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1.0 + ACTION_TOLERANCE):
@@ -422,26 +484,36 @@ class Rollout:
             self._check_stop()
             for s in self.streams:
                 s.check(now)
-            results = [s.latest() for s in self.streams]
+            arrived = [s.drain() for s in self.streams]
             if self.detections is not None:
-                for k, s in enumerate(self.streams):
-                    self.detections.write(k, s.drain(), t0)
-            fix = self.localizer.update(results, now)
+                for k, frames in enumerate(arrived):
+                    self.detections.write(k, frames, t0)
+            results = [s.latest() for s in self.streams]
+            fix = self.localizer.update(arrived, now)
+            if handover is not None:
+                fix = self._gate(fix)
             self._check_fix(fix)
             if fix.ok:
                 last_fix_t = now
                 last_meas, last_meas_t = fix.position, fix.t
             if handover is None:
                 if now - t0 > cfg.hold_timeout:
-                    raise _Stop(f"the sample was not detected steadily within {cfg.hold_timeout:g} s of the start")
-                if fix.ok:
+                    loc = self.localizer
+                    raise _Stop(
+                        f"the sample was not detected steadily within {cfg.hold_timeout:g} s of the start "
+                        f"(the hand-over needs {cfg.steady_updates} consecutive fixes of {loc.full_views} views; "
+                        f"rejected: {loc.rejected} inconsistent, {loc.rejected_two_view} two-view)"
+                    )
+                if fix.ok and fix.views >= self.localizer.full_views:  # two views alone never hand over
                     steady.append(fix.position)
-                elif fix.new:
+                elif (
+                    fix.new and not fix.ok
+                ):  # an accepted two-view fix (a frame late) neither counts nor breaks the run
                     steady.clear()
                 if len(steady) == cfg.steady_updates:
                     spread = np.linalg.norm(np.array(steady) - np.mean(steady, axis=0), axis=1).max()
                     if spread <= cfg.steady_tolerance:
-                        handover = now
+                        handover = self._handover_at = now
                         self.observer.reset(0.0, fix.position)
                         self.policy.reset()
                         self.stats["handover_after_s"] = now - t0
@@ -451,8 +523,12 @@ class Rollout:
             else:
                 policy_t = now - handover
                 if now - last_fix_t > cfg.lost_timeout:
-                    raise _Stop(f"sample lost: no position for {now - last_fix_t:.2f} s (limit {cfg.lost_timeout:g} s)")
+                    raise _Stop(
+                        f"sample lost: no position for {now - last_fix_t:.2f} s (limit {cfg.lost_timeout:g} s; "
+                        f"{self._gated} fixes rejected as inconsistent with the prediction)"
+                    )
                 ref, requested, est = self._policy_step(policy_t, fix, sent, first)
+                self._last_policy_t = policy_t
                 first = False
                 policy_updates += 1
                 if np.all(np.isfinite(last_meas)) and policy_t >= settle:
@@ -474,8 +550,10 @@ class Rollout:
             row: list[Any] = [now - t0, *ref, *last_meas, *est, *sent, *reply.currents]
             row += [t_cmd - last_meas_t if math.isfinite(last_meas_t) else math.nan, float(switch)]
             row += [policy_t, 0 if handover is None else 1, t_cmd - now, late]
-            for r in results:
+            for k, r in enumerate(results):
+                r = fix.frames[k] if fix.frames and fix.frames[k] is not None else r
                 row += [math.nan] * 4 if r is None else [r.raw_u, r.raw_v, r.t - t0, r.index]
+            row += [fix.t - t0 if fix.ok else math.nan, fix.views, fix.rejected]
             self.telemetry.write(row)
             self._timing.update(missed_updates=missed, policy_updates=policy_updates, late_updates=late_updates)
             fixes.append(bool(fix.new))
@@ -490,7 +568,7 @@ class Rollout:
                         late_updates=late_updates,
                         missed_updates=missed,
                         fix_rate=sum(fixes) / len(fixes),
-                        rejected_fixes=self.localizer.rejected,
+                        rejected_fixes=self.localizer.rejected + self.localizer.rejected_two_view + self._gated,
                     )
                 )
             if handover is not None and policy_t >= self.duration - 1e-9:

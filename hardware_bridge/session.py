@@ -74,7 +74,7 @@ def run_rollout(
             trajectory,
             coil_driver,
             streams,
-            Localizer(cameras, system.workspace),
+            Localizer(cameras, system.workspace, sync_window=config.sync_window),
             telemetry,
             config,
             stop_requested,

@@ -12,7 +12,12 @@ switch``; SI units), so :func:`eddy_gym.evaluation.telemetry.read_telemetry` and
   ``late_s``: how late the tick started against its schedule (s);
 * per camera ``k``: ``cam{k}_u, cam{k}_v`` (the raw detected pixel, before undistortion, px;
   empty if none), ``cam{k}_t`` (its arrival time on the run's clock, s) and ``cam{k}_frame``
-  (the camera's frame counter): the frames this update used.
+  (the camera's frame counter): each camera's frame of the group this update triangulated (frames
+  grouped by arrival time), else its newest frame;
+* ``meas_t``: the time the update's fix stands for, the mean arrival time of its frames (s, the
+  run's clock; empty without a fix); ``fix_views``: how many cameras it used (0: no fix);
+  ``fix_rejected``: why new frames gave no fix: 0 not rejected, 1 no consistent views, 2 a two-view
+  fix away from the last fix of three views, 3 a fix inconsistent with the estimate's prediction.
 
 :class:`DetectionWriter` logs **every** frame's detection (``<log>-detections.csv``), also the
 frames that arrived between two updates, so a run can be re-triangulated and its latency
@@ -43,7 +48,7 @@ def bridge_columns(n_coils: int, n_cameras: int) -> list[str]:
     cols += ["policy_t", "phase", "loop_s", "late_s"]
     for k in range(n_cameras):
         cols += [f"cam{k}_u", f"cam{k}_v", f"cam{k}_t", f"cam{k}_frame"]
-    return cols
+    return cols + ["meas_t", "fix_views", "fix_rejected"]
 
 
 def _cell(v: Any) -> str:

@@ -387,3 +387,124 @@ def test_a_rollout_reports_its_status_after_every_update(emulator, pid, hold_cur
     text = format_rollout_status(last)
     assert "policy" in text and f"{last.rmse_m * 1e3:.3f} mm" in text and "fixes" in text
     assert "hold" in format_rollout_status(seen[0]) and "RMSE -" in format_rollout_status(seen[0])
+
+
+def _shifted(camera: Any, offset: np.ndarray) -> Any:
+    """``camera`` with a calibration that places every point ``offset`` (m) away: P' = P [I d; 0 1]."""
+    import dataclasses
+
+    shift = np.eye(4)
+    shift[:3, 3] = offset
+    return dataclasses.replace(camera, projection=camera.projection @ shift)
+
+
+def test_a_miscalibrated_camera_never_hands_over(emulator, pid, hold_currents, tmp_path) -> None:
+    """Camera 2's calibration is 15 mm off (in the sense of the issue's bad pair): three views never
+    agree, and each pair with camera 2 is self-consistent at a wrong point.  Two-view fixes alone do not
+    hand over, and none lies near a fix of three views, so the run times out in the hold, saying why."""
+    from eddy_gym.sensing.cameras import save_cameras
+
+    cams = load_cameras(tmp_path / "cams.yaml")
+    cams[2] = _shifted(cams[2], np.array([0.015, 0.0, 0.0]))
+    save_cameras(cams, tmp_path / "cams.yaml", extra={"driver": emulator.driver_url})
+    result, log = run(emulator, pid, tmp_path, hold_currents, duration=3.0, hold_timeout=2.0)
+    assert result.exit_code == 1 and "not detected steadily within 2 s" in result.reason, result.reason
+    assert "consecutive fixes of 3 views" in result.reason
+    cols = csv_columns(log)
+    assert np.all(cols["phase"] == 0)
+    assert np.all(cols["fix_views"] < 3)
+    rejected = cols["fix_rejected"]
+    assert np.isin(rejected, [0, 1, 2]).all() and (rejected > 0).mean() > 0.5
+    assert emulator.device.truth()["state"] == "disarmed"
+
+
+def test_fix_times_and_views_are_logged_and_fixes_inconsistent_with_the_estimate_are_dropped(
+    emulator, pid, hold_currents, tmp_path
+) -> None:
+    """Each row logs its fix's time (the mean arrival of its frames, before the update) and views; with
+    a prediction gate tighter than the sample's own jitter, fixes are rejected as inconsistent and
+    counted, with code 3 in the log."""
+    result, log = run(emulator, pid, tmp_path, hold_currents, duration=2.0)
+    assert result.completed, result.reason
+    cols = csv_columns(log)
+    ok = np.isfinite(cols["meas_t"])
+    views = cols["fix_views"][ok]
+    # a camera's frame late for its update gives two views (11% of the updates beside the full suite)
+    assert ok.mean() > 0.8 and np.all(views >= 2) and (views == 3).mean() > 0.7
+    assert np.all(cols["meas_t"][ok] <= cols["t"][ok] + 1e-9) and np.all(cols["t"][ok] - cols["meas_t"][ok] < 0.1)
+    for k in range(3):  # the fix stands for its frames: their mean arrival time
+        three = ok & (cols["fix_views"] == 3)
+        assert np.all(np.abs(cols[f"cam{k}_t"][three] - cols["meas_t"][three]) < 0.02)
+    assert result.stats["rejected_by_prediction"] == 0
+    result, log = run(emulator, pid, tmp_path, hold_currents, duration=2.0, prediction_gate=1e-6, lost_timeout=5.0)
+    cols = csv_columns(log)
+    gated = result.stats["rejected_by_prediction"]
+    assert gated > 20 and np.count_nonzero(cols["fix_rejected"] == 3) == gated
+    assert result.stats["largest_prediction_miss_mm"] > 1e-3
+
+
+def test_replay_reproduces_the_runs_fixes_and_commands_offline(emulator, pid, hold_currents, tmp_path) -> None:
+    """The run's own policy and settings on its recorded frames, at its update times: the same fixes and
+    the same commands (a frame that arrived between an update's start and its drain is the only way
+    to differ); another calibration of camera 2 changes what is measured."""
+    from hardware_bridge.replay import replay, telemetry_path_of, write_replay
+
+    result, log = run(emulator, pid, tmp_path, hold_currents, duration=3.0)
+    assert result.completed, result.reason
+    det = detection_log_path(log)
+    assert telemetry_path_of(det) == log
+    cams = load_cameras(tmp_path / "cams.yaml")
+    policy = PidSqpPolicy(SYSTEM, strategy="min-delta", trajectory=HOLD)
+    rep = replay(det, cams, policy, SPEC, RIG, HOLD)
+    cols = csv_columns(log)
+    assert rep.updates == len(cols["t"]) and rep.policy_updates == int(np.sum(cols["phase"] == 1))
+    assert rep.fixes_matching_the_run >= 0.95 * rep.fixes > 0, rep.summary()
+    assert rep.command_difference_A["median"] < 1e-6, rep.summary()
+    assert abs(rep.rmse_measured_mm - result.stats["rmse_measured_mm"]) < 0.02, (rep.summary(), result.stats)
+    out = write_replay(rep, tmp_path / "replay.csv", 5)
+    back = csv_columns(out)
+    np.testing.assert_allclose(back["i_cmd_recorded_0"], cols["i_cmd_0"], atol=1e-9)
+    cams[2] = _shifted(cams[2], np.array([0.015, 0.0, 0.0]))
+    shifted = replay(det, cams, PidSqpPolicy(SYSTEM, strategy="min-delta", trajectory=HOLD), SPEC, RIG, HOLD)
+    assert shifted.fixes_matching_the_run == 0 and shifted.rejected["two-view"] + shifted.rejected["inconsistent"] > 0
+
+
+def test_replay_cli_and_its_errors(emulator, pid, hold_currents, tmp_path, capsys) -> None:
+    from eddy_cli.main import main
+
+    result, log = run(emulator, pid, tmp_path, hold_currents, duration=1.0)
+    det = detection_log_path(log)
+    code = main(["replay", str(det), "--cameras", str(tmp_path / "cams.yaml"), "--system", "5coil",
+                 "--trajectory", "hold", "--out", str(tmp_path / "replay.csv")])  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == 0 and "equal to the run's" in out and (tmp_path / "replay.csv").is_file()
+    bad = tmp_path / "bad-detections.csv"
+    bad.write_text("camera,frame\n0,1\n")
+    assert main(["replay", str(bad), "--cameras", str(tmp_path / "cams.yaml"), "--log", str(log)]) == 2
+    assert "lacks the columns" in capsys.readouterr().err
+    assert main(["replay", str(tmp_path / "run.csv"), "--cameras", str(tmp_path / "cams.yaml")]) == 2
+    assert "<log>-detections.csv" in capsys.readouterr().err
+
+
+def test_the_baseline_holds_through_a_lens_blur_and_bubbles(pid, hold_currents, tmp_path) -> None:
+    """The emulator's cameras through a distorting lens (its coefficients in the camera file), with a
+    10 ms exposure and a bubble on 5% of the frames: the run hands over on three-view fixes, the
+    bubbles' views are dropped, and the sphere is held within 2 mm as without them."""
+    from hardware_bridge.image_effects import ImageEffects
+
+    effects = ImageEffects(distortion=(-0.25, 0.08, 0.0008, -0.0005, 0.0), exposure_s=0.01, bubble_rate=0.05)
+    with Emulator(SYSTEM, trajectory=HOLD, seed=11, effects=effects) as emu:
+        emu.write_camera_file(tmp_path / "cams.yaml")
+        assert load_cameras(tmp_path / "cams.yaml")[0].distortion == effects.distortion
+        result, log = run(emu, pid, tmp_path, hold_currents, duration=4.0)
+        bubbles = sum(r.bubbles for r in emu.camera_server.renderers)
+        truth = emu.device.truth()
+    assert result.completed, result.reason
+    cols = csv_columns(log)
+    tel = read_telemetry(log)
+    policy_rows = cols["phase"] == 1
+    assert rmse_mm(tel["t"][policy_rows], tel["meas"][policy_rows], tel["ref"][policy_rows], settle=0.0) < 2.0
+    assert np.linalg.norm(truth["position"] - HOLD.start) < 2e-3
+    assert bubbles > 5
+    dropped = np.count_nonzero((cols["fix_views"] == 2) | (cols["fix_rejected"] > 0))
+    assert dropped > 0  # some bubble frames cost a view or the fix

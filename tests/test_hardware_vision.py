@@ -15,7 +15,8 @@ from eddy_gym.sensing.cameras import PinholeCamera, load_cameras, project, rig_c
 from hardware_bridge.camera_calibration import fit_projection
 from hardware_bridge.cameras import FrameResult
 from hardware_bridge.detection import BlobDetector, Detection, intrinsics_of, undistort_pixels
-from hardware_bridge.localization import Localizer
+from hardware_bridge.image_effects import ImageEffects
+from hardware_bridge.localization import REJECTED_TWO_VIEW, Localizer
 from hardware_bridge.rendering import SphereRenderer
 
 WS = eddy_gym.load_system("5coil").workspace
@@ -173,3 +174,132 @@ def test_a_video_file_is_paced_at_its_frame_rate(tmp_path) -> None:
     assert len(frames) == 12 and all(f.detection.found for f in frames)
     gaps = np.diff([f.t for f in frames])
     assert abs(np.median(gaps) - 0.05) < 0.01, gaps  # 1 / 20 Hz
+
+
+def _frame(index: int, t: float, uv: np.ndarray) -> FrameResult:
+    return FrameResult(index, t, Detection(float(uv[0]), float(uv[1]), 3000.0, True), float(uv[0]), float(uv[1]), 0.0)
+
+
+def test_frames_are_grouped_by_arrival_time_not_taken_newest_per_camera() -> None:
+    """Unsynchronised cameras: camera 2's newest frame is 25 ms younger than the others'. The moving
+    sample is triangulated from the three frames within the sync window (the older frame of camera 2),
+    and the fix carries their arrival times and their mean."""
+    loc = Localizer(CAMS, WS, sync_window=0.01)
+    v = np.array([0.02, 0.0, 0.0])  # 20 mm/s
+    p0 = np.array([0.0, 0.0, 0.025])
+
+    def px(k: int, t: float) -> np.ndarray:
+        return project(CAMS[k].projection, (p0 + v * t)[None, :])[0][0]
+
+    frames = [
+        [_frame(1, 0.100, px(0, 0.100))],
+        [_frame(1, 0.103, px(1, 0.103))],
+        [_frame(1, 0.105, px(2, 0.105)), _frame(2, 0.130, px(2, 0.130))],
+    ]
+    fix = loc.update(frames, now=0.135)
+    assert fix.ok and fix.views == 3
+    np.testing.assert_allclose(fix.frame_times, [0.100, 0.103, 0.105])
+    assert fix.t == pytest.approx(np.mean([0.100, 0.103, 0.105]))
+    assert fix.frames[2] is not None and fix.frames[2].index == 1
+    assert np.linalg.norm(fix.position - (p0 + v * fix.t)) < 5e-5  # within 0.05 mm of where it was then
+    newest = Localizer(CAMS, WS, sync_window=0.05).update(frames, now=0.135)  # a window that takes the newest
+    assert newest.frame_times[2] == pytest.approx(0.130)
+
+
+def test_a_two_view_fix_needs_a_recent_three_view_fix_nearby() -> None:
+    loc = Localizer(CAMS, WS, two_view_radius=0.002, max_speed=0.05)
+    p = np.array([0.004, -0.006, 0.027])
+    px = np.stack([project(c.projection, p[None, :])[0][0] for c in CAMS])
+    only_two = [_frame(1, 0.0, px[0]), _frame(1, 0.0, px[1]), None]
+    fix = loc.update(only_two, now=0.0)
+    assert not fix.ok and fix.rejected == REJECTED_TWO_VIEW and loc.rejected_two_view == 1  # nothing to check against
+    full = loc.update([_frame(2, 0.1, px[0]), _frame(2, 0.1, px[1]), _frame(1, 0.1, px[2])], now=0.1)
+    assert full.ok and full.views == 3 and loc.last_full is not None
+    near = p + [0.001, 0, 0]
+    pxn = np.stack([project(c.projection, near[None, :])[0][0] for c in CAMS])
+    fix = loc.update([_frame(3, 0.133, pxn[0]), _frame(3, 0.133, pxn[1]), None], now=0.133)
+    assert fix.ok and fix.views == 2  # 1 mm from a three-view fix 33 ms ago: within 2 mm + 1.7 mm
+    far = p + [0.015, 0, 0]  # a miscalibrated pair's self-consistent point, 15 mm off
+    pxf = np.stack([project(c.projection, far[None, :])[0][0] for c in CAMS])
+    fix = loc.update([_frame(4, 0.166, pxf[0]), _frame(4, 0.166, pxf[1]), None], now=0.166)
+    assert not fix.ok and fix.rejected == REJECTED_TWO_VIEW and loc.rejected_two_view == 2
+
+
+def test_a_two_camera_rig_trusts_its_two_views() -> None:
+    loc = Localizer(CAMS[:2], WS)
+    p = WS.mean(axis=1)
+    px = np.stack([project(c.projection, p[None, :])[0][0] for c in CAMS[:2]])
+    fix = loc.update([_frame(1, 0.0, px[0]), _frame(1, 0.0, px[1])], now=0.0)
+    assert fix.ok and loc.full_views == 2
+
+
+# ------------------------------------------------------------------ the emulator's image effects
+LENS = (-0.25, 0.08, 0.0008, -0.0005, 0.0)
+
+
+def _detected(renderer: SphereRenderer, p: np.ndarray, v: np.ndarray | None = None) -> np.ndarray:
+    d = BlobDetector().detect(_jpeg(renderer.render(p, 0.01, v)))
+    assert d.found
+    return np.array([d.u, d.v])
+
+
+def test_a_distorting_lens_is_undone_by_the_camera_files_coefficients() -> None:
+    """Rendered through a lens (k1 = -0.25), spheres up to 35 mm from the centre are detected where the
+    lens puts them (up to 3.4 px off the ideal projection); undistorted with the lens's coefficients
+    they fall within 0.5 px of it.  What remains is the lens's own bias: the centroid of a distorted
+    disc of 20-40 px is not the distorted image of its centre."""
+    cam = CAMS[0]
+    k = intrinsics_of(cam.projection)
+    renderer = SphereRenderer(cam, np.random.default_rng(5), effects=ImageEffects(distortion=LENS))
+    rng = np.random.default_rng(6)
+    kept, raw = [], []
+    for p in WS.mean(axis=1) + rng.uniform(-0.035, 0.035, (30, 3)):
+        ideal = project(cam.projection, p)[0]
+        d = _detected(renderer, p)
+        kept.append(np.linalg.norm(undistort_pixels(d, k, np.array(LENS)) - ideal))
+        raw.append(np.linalg.norm(d - ideal))
+    assert np.max(kept) < 0.5, np.max(kept)
+    assert np.max(raw) > 3.0, np.max(raw)
+    assert np.median(kept) < 0.25 * np.median(raw)
+
+
+def test_motion_blur_puts_the_centroid_at_mid_exposure() -> None:
+    cam = CAMS[1]
+    v = np.array([0.1, 0.0, 0.0])  # 100 mm/s: a 2 mm streak in 20 ms
+    renderer = SphereRenderer(cam, np.random.default_rng(7), effects=ImageEffects(exposure_s=0.02))
+    p = WS.mean(axis=1)
+    d = _detected(renderer, p, v)
+    mid = project(cam.projection, p - v * 0.01)[0]
+    end = project(cam.projection, p)[0]
+    assert np.linalg.norm(d - mid) < 0.3, np.linalg.norm(d - mid)
+    assert np.linalg.norm(d - end) > 1.0  # the blur moved it by more than the detection's error
+    sharp = _detected(SphereRenderer(cam, np.random.default_rng(7)), p, v)  # no exposure: where it is
+    assert np.linalg.norm(sharp - end) < 0.2
+
+
+def test_bubbles_pull_detections_off_and_triangulation_drops_the_view() -> None:
+    """A bubble on the sphere in camera 1 moves its detection by pixels; the two clean views outvote it
+    (near the last three-view fix, a frame earlier) and the fix stays within 0.05 mm of the truth."""
+    p = np.array([0.003, -0.004, 0.026])
+    renderers = [
+        SphereRenderer(c, np.random.default_rng(10 + k), effects=ImageEffects(bubble_rate=1.0 if k == 1 else 0.0))
+        for k, c in enumerate(CAMS)
+    ]
+    px = np.stack([_detected(r, p) for r in renderers])
+    ideal = np.stack([project(c.projection, p)[0] for c in CAMS])
+    off = np.linalg.norm(px - ideal, axis=1)
+    assert off[1] > 1.0 and off[[0, 2]].max() < 0.2 and renderers[1].bubbles == 1
+    loc = Localizer(CAMS, WS, max_reprojection_px=1.0)
+    assert loc.update([_frame(1, -0.033, ideal[k]) for k in range(3)], now=-0.033).views == 3
+    fix = loc.update([_frame(2, 0.0, px[k]) for k in range(3)], now=0.0)
+    assert fix.ok and fix.used.tolist() == [True, False, True]
+    assert np.linalg.norm(fix.position - p) < 5e-5
+
+
+def test_image_effects_refuse_bad_settings() -> None:
+    with pytest.raises(ValueError, match="lens distortion"):
+        ImageEffects(distortion=(0.1, 0.2))
+    with pytest.raises(ValueError, match="exposure"):
+        ImageEffects(exposure_s=-0.01)
+    with pytest.raises(ValueError, match="bubble rate"):
+        ImageEffects(bubble_rate=1.5)

@@ -119,7 +119,7 @@ def rebuild_with_observer(env_obs: list, infos: list, layout: ObservationLayout,
     for k, info in enumerate(infos):
         got = obs.observe(
             info["time"], info["camera_measurement"], info["reference"], info["reference_velocity"],
-            info["currents_commanded"],
+            info["currents_commanded"], measured_at=info["measurement_time"],
         )  # fmt: skip
         np.testing.assert_array_equal(got, env_obs[k], err_msg=f"update {k + 1}")
 
@@ -191,6 +191,7 @@ def test_the_observer_rebuilds_every_batched_observation_through_autoresets(rand
             got = observers[i].observe(
                 info["time"][i], info["camera_measurement"][i], info["reference"][i],
                 info["reference_velocity"][i], info["currents_commanded"][i],
+                measured_at=info["measurement_time"][i],
             )  # fmt: skip
             np.testing.assert_array_equal(got, obs[i])
         restarted = terminated | truncated
@@ -204,3 +205,27 @@ def test_the_observer_refuses_use_before_reset_and_bad_positions() -> None:
         obs.observe(0.0, [0, 0, 0.025], [0, 0, 0.025], [0, 0, 0], np.zeros(5))
     with pytest.raises(ValueError, match="finite"):
         obs.reset(0.0, [np.nan, 0, 0])
+
+
+def test_measured_at_stamps_the_velocity_and_age_by_when_the_measurement_was_taken() -> None:
+    """On a rig a fix stands for its frames' arrival, between two updates: the velocity is the change of
+    position over the change of those times (not of the update times), the age the update time minus it."""
+    s = eddy_gym.load_system("5coil")
+    layout = ObservationLayout(s.n_coils, s.workspace_center, s.current_limit)
+    ref, zero = np.array([0, 0, 0.025]), np.zeros(3)
+    stamped, plain = Observer(layout), Observer(layout)
+    for o in (stamped, plain):
+        o.reset(0.0, ref)
+    # the sample moves at 10 mm/s in x; frames arrive 10 ms and 2 ms before updates 1/30 s apart
+    t1, t2 = 1 / 30, 2 / 30
+    a1, a2 = t1 - 0.010, t2 - 0.002
+    for t, at in ((t1, a1), (t2, a2)):
+        meas = ref + [0.01 * at, 0, 0]
+        stamped.observe(t, meas, ref, zero, np.zeros(5), measured_at=at)
+        plain.observe(t, meas, ref, zero, np.zeros(5))
+    assert stamped.measured_velocity[0] == pytest.approx(0.01, rel=1e-9)
+    assert plain.measured_velocity[0] == pytest.approx(0.01 * (a2 - a1) / (t2 - t1), rel=1e-9)  # 24% high
+    assert stamped.measurement_age == pytest.approx(0.002) and plain.measurement_age == 0.0
+    assert stamped.measured_at == pytest.approx(a2)
+    with pytest.raises(ValueError, match="measured_at"):
+        stamped.observe(t2 + 0.01, ref, ref, zero, np.zeros(5), measured_at=t2 + 0.02)

@@ -5,6 +5,7 @@
 * :mod:`~eddy_cli.commands.agents`: ``train``, ``sweep``, ``export-policy``
 * :mod:`~eddy_cli.commands.hardware`: ``rollout``, ``emulate``, ``calibrate-camera``
 * :mod:`~eddy_cli.commands.driver_check`: ``driver-check``
+* :mod:`~eddy_cli.commands.replay`: ``replay``
 * :mod:`~eddy_cli.commands.identify`: ``identify``
 
 Each command is a :class:`~eddy_cli.common.Command`: its name, its help line and the function

@@ -46,7 +46,15 @@ from eddy_gym.policy import EnvSpec, check_spec
 from eddy_gym.sensing.cameras import PinholeCamera, load_cameras, save_cameras
 from eddy_gym.tasks.trajectories import make_trajectory
 
-__all__ = ["ROLLOUT", "EMULATE", "CALIBRATE_CAMERA", "EXIT_FAULT", "import_bridge"]
+__all__ = [
+    "ROLLOUT",
+    "EMULATE",
+    "CALIBRATE_CAMERA",
+    "EXIT_FAULT",
+    "TRAJECTORY_CHOICES",
+    "add_fix_check_flags",
+    "import_bridge",
+]
 
 EXIT_FAULT = 1
 """A rollout stopped by a fault (the runner's ``EXIT_FAULT``; tested equal)."""
@@ -61,6 +69,17 @@ def import_bridge(p: argparse.ArgumentParser) -> None:
         importlib.import_module("cv2")
     except ImportError as exc:
         exit_missing_extra(p, "the hardware bridge needs the 'hardware' extra", "hardware", exc)
+
+
+def _coefficients(text: str) -> tuple[float, ...]:
+    """Comma-separated lens coefficients (OpenCV's k1, k2, p1, p2[, k3, ...])."""
+    try:
+        values = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated numbers, e.g. -0.25,0.08,0,0,0") from None
+    if len(values) not in (4, 5, 8, 12, 14) or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected 4, 5, 8, 12 or 14 finite coefficients")
+    return values
 
 
 def _trajectory(system: Any, name: str) -> Any:
@@ -134,6 +153,8 @@ def cmd_rollout(args: argparse.Namespace) -> int:
             dry_run=args.dry_run,
             safety=safety,
             frame_lock=not args.no_frame_lock,
+            sync_window=args.sync_window,
+            prediction_gate=args.prediction_gate,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -198,6 +219,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
 def cmd_emulate(args: argparse.Namespace) -> int:
     """Serve an emulated coil driver and cameras on 127.0.0.1 until SIGINT/SIGTERM or ``--duration``."""
     from hardware_bridge.emulator import Emulator
+    from hardware_bridge.image_effects import ImageEffects
     from hardware_bridge.status_line import STATUS_INTERVAL_S, StatusLine, format_emulator_status
 
     out = Path(args.cameras_out)
@@ -219,6 +241,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
             camera_port=args.camera_port,
             plant=plant.get("plant", "nominal"),
             plant_set=plant.get("plant_set"),
+            effects=ImageEffects(args.lens_distortion, args.exposure, args.bubbles),
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -294,6 +317,20 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_fix_check_flags(p: argparse.ArgumentParser) -> None:
+    """``--sync-window`` and ``--prediction-gate``: how fixes are grouped and checked (rollout, replay)."""
+    from hardware_bridge.runner import RolloutConfig
+
+    p.add_argument(
+        "--sync-window", type=positive_float, default=RolloutConfig.sync_window,
+        help="the frames of one fix arrived within this of each other (s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--prediction-gate", type=positive_float, default=RolloutConfig.prediction_gate,
+        help="reject a fix farther than this from the estimate's prediction (m)",
+    )  # fmt: skip
+
+
 def _rollout_flags(p: argparse.ArgumentParser) -> None:
     import_bridge(p)
     from hardware_bridge.runner import RolloutConfig
@@ -347,6 +384,7 @@ def _rollout_flags(p: argparse.ArgumentParser) -> None:
         "--no-frame-lock", action="store_true",
         help="keep the loop's phase fixed instead of running each update just after the newest frame",
     )  # fmt: skip
+    add_fix_check_flags(p)
     p.add_argument("--slew-limit", type=pos, default=SafetyLimits.slew, help="largest commanded |dI/dt| (A/s)")
     p.add_argument(
         "--thermal-continuous",
@@ -393,6 +431,17 @@ def _emulate_flags(p: argparse.ArgumentParser) -> None:
         "--watchdog", type=positive_float, default=default_of(Emulator, "watchdog_s"), help="watchdog period (s)"
     )
     p.add_argument("--fps", type=positive_float, default=default_of(Emulator, "fps"), help="camera frame rate (Hz)")
+    p.add_argument(
+        "--lens-distortion", type=_coefficients, default=(),
+        help="render through a lens with these OpenCV coefficients, e.g. --lens-distortion=-0.25,0.08,0,0,0 (the camera file carries them)",
+    )  # fmt: skip
+    p.add_argument(
+        "--exposure", type=nonneg_float, default=0.0, help="exposure time (s): a moving sphere blurs (0: sharp)"
+    )
+    p.add_argument(
+        "--bubbles", type=nonneg_float, default=0.0,
+        help="probability per camera and frame of a bubble on the sphere, an outlier (0-1)",
+    )  # fmt: skip
     p.add_argument(
         "--duration", type=positive_float, default=None, help="stop after this long (s; default: until SIGINT/SIGTERM)"
     )

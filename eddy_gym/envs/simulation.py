@@ -75,6 +75,7 @@ INFO_KEYS = (
     "weight",
     "measurement",
     "camera_measurement",
+    "measurement_time",
     "measurement_latency",
     "plant",
 )
@@ -660,6 +661,7 @@ class EddySimulation:
             "weight": pl["weight"],
             "measurement": s["last"],
             "camera_measurement": s["delivered"],
+            "measurement_time": s["last_t"],
             "measurement_latency": s["age"] + self.episode["latency_frames"] * self.dt,
         }
         return {key: views[key] for key in INFO_KEYS if key != "plant"}
@@ -676,7 +678,9 @@ class EddySimulation:
         velocity (m/s), reference (m, m/s), actual and commanded currents (A), magnetic force (N),
         power I.I (A^2), coil-switch flag, lost flag, true weight (N), the last valid measurement
         (m), ``camera_measurement``, the triangulated position delivered at this update (m,
-        NaN where none arrived), and ``measurement_latency``, the age of the last valid measurement
+        NaN where none arrived), ``measurement_time``, the time the last valid measurement stands
+        for (s: the update that delivered it, as :meth:`eddy_gym.observation.Observer.observe`'s
+        ``measured_at``), ``measurement_latency``, the age of the last valid measurement
         since its capture (s: the time since it arrived plus the camera latency), and ``plant``, the
         trial's true plant parameters (a dict of floats: :mod:`eddy_gym.envs.plant_info`)."""
         out: dict[str, Any] = {

@@ -1,0 +1,105 @@
+"""``eddy-gym replay``: a rig run's recorded frames through the localizer, the observer and a policy, offline.
+
+``eddy-gym replay run-detections.csv --cameras cams.yaml --policy P`` reads the detection log and
+the rollout log beside it (``run.csv``; ``--log`` to name another), takes the system and the
+trajectory from the run's sidecar (``run.json``) unless given, and prints what the replay measured
+and commanded against the run. ``--out replay.csv`` writes every update (SI units). Exit 0, or 2
+for bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from eddy_cli.commands.hardware import TRAJECTORY_CHOICES, add_fix_check_flags, import_bridge
+from eddy_cli.common import (
+    OBSERVER_CHOICES,
+    STRATEGY_CHOICES,
+    CliError,
+    Command,
+    compile_notice,
+    load_system,
+)
+from eddy_cli.evaluation_run import PolicyChoice
+from eddy_gym.policy import EnvSpec
+from eddy_gym.sensing.cameras import load_cameras
+from eddy_gym.tasks.trajectories import make_trajectory
+
+__all__ = ["REPLAY", "cmd_replay"]
+
+
+def _sidecar_of(log: Path) -> dict[str, Any]:
+    try:
+        doc = json.loads(log.with_suffix(".json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return doc if isinstance(doc, dict) else {}
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Replay ``detections`` with ``--policy`` and print the comparison with the run."""
+    from eddy_cli.policies import resolve_policy
+    from hardware_bridge.replay import replay, telemetry_path_of, write_replay
+    from hardware_bridge.runner import RigSystem, RolloutConfig
+
+    detections = Path(args.detections)
+    if not detections.is_file():
+        raise CliError(f"detection log {str(detections)!r} does not exist")
+    try:
+        log = Path(args.log) if args.log else telemetry_path_of(detections)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    sidecar = _sidecar_of(log)
+    system_name = args.system or sidecar.get("system") or "5coil"
+    trajectory_name = args.trajectory or sidecar.get("trajectory") or "cube"
+    if trajectory_name not in TRAJECTORY_CHOICES:
+        raise CliError(f"trajectory {trajectory_name!r} (from the run's sidecar); allowed: {list(TRAJECTORY_CHOICES)}")
+    system = load_system(system_name)
+    if system.workspace is None:
+        raise CliError(f"system {system.name!r} has no workspace")
+    try:
+        cameras = load_cameras(args.cameras)
+        config = RolloutConfig(sync_window=args.sync_window, prediction_gate=args.prediction_gate)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    compile_notice()
+    rig = RigSystem.of(system)
+    spec = EnvSpec.from_parts(system.name, rig.layout, config.control_hz)
+    trajectory = make_trajectory(trajectory_name, system.workspace)
+    try:
+        policy = resolve_policy(args.policy, system, args.strategy, trajectory_name, args.observer)
+        result = replay(detections, cameras, policy, spec, rig, trajectory, telemetry=log, config=config)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    print(f"replay of {log.name} with {args.policy} ({system.name}, {trajectory_name}): {result.summary()}")
+    if args.out:
+        out = write_replay(result, args.out, system.n_coils)
+        print(f"wrote {out} ({len(result.rows)} updates)")
+    return 0
+
+
+def _replay_flags(p: argparse.ArgumentParser) -> None:
+    import_bridge(p)
+    p.add_argument("detections", help="the run's detection log (<log>-detections.csv)")
+    p.add_argument("--cameras", required=True, help="camera file (YAML): the run's, or another calibration to try")
+    p.add_argument("--log", help="the run's telemetry CSV (default: beside the detection log)")
+    p.add_argument("--policy", default="pid-sqp", help="pid-sqp, open-loop, or a trained model path (.zip, .onnx)")
+    p.add_argument(
+        "--strategy", default=PolicyChoice.strategy, choices=STRATEGY_CHOICES, help="current reference (pid-sqp)"
+    )
+    p.add_argument("--observer", default=PolicyChoice.observer, choices=OBSERVER_CHOICES, help="pid-sqp's observer")
+    p.add_argument("--system", help="bundled name or mpem YAML path (default: the run's, from its sidecar)")
+    p.add_argument("--trajectory", choices=TRAJECTORY_CHOICES, help="reference (default: the run's)")
+    add_fix_check_flags(p)
+    p.add_argument("--out", help="write every replayed update to this CSV")
+    p.set_defaults(run=cmd_replay)
+
+
+REPLAY = Command(
+    "replay",
+    "re-run a rig run's recorded frames through the localizer, the observer and a policy, offline",
+    _replay_flags,
+)
