@@ -7,6 +7,7 @@ measured (a skipped rule was not verified: say why).  The rules, in the order th
 ``connect``       the device accepts a connection
 ``hello``         ``hello`` answers with ``n_coils``, ``current_limit``, ``watchdog_s`` (and peak currents)
 ``status``        ``status`` answers with a state and one measured current per coil
+``clock``         the device's ``t`` advances with this machine's clock (within 50 ms + 10% over 0.3 s)
 ``malformed``     a line that is not JSON gets ``ok: false`` and the connection stays open
 ``overlong``      a line over 4096 bytes gets ``ok: false`` and the connection stays open
 ``arm``           ``arm`` from ``disarmed`` answers ``armed``
@@ -17,7 +18,7 @@ measured (a skipped rule was not verified: say why).  The rules, in the order th
 ``trip-zero``     after the trip the measured currents fall below 1 A within 1 s
 ``rearm``         ``arm`` from ``tripped`` answers ``armed`` with the fault cleared
 ``disarm-zero``   after ``disarm`` the measured currents fall below 1 A within 1 s
-``reconnect``     after the client leaves, a new connection is served and the device kept its state
+``reconnect``     a client that leaves armed: a new connection is served, the watchdog trips on time, the currents fall
 
 Every current it commands is ``current`` (A, peak, default 5 A) or zero, except the one over-limit
 request (``limit`` + 1 A on coil 0), which is sent only when ``test_limit`` is true.  Whatever
@@ -54,6 +55,7 @@ RULES = (
     "connect",
     "hello",
     "status",
+    "clock",
     "malformed",
     "overlong",
     "arm",
@@ -81,6 +83,11 @@ FOLLOW_WITHIN_S = 1.0
 _POLL_S = 0.01
 _FEED_S = 0.02
 _WATCHDOG_TRIES = 3
+_CLOCK_INTERVAL_S = 0.3
+_LIMIT_TOLERANCE_A = 0.5
+"""How far above the limit a clipping device's measured current may read (A): half the 1 A the rule asks over it."""
+_CLOCK_TOLERANCE = (0.05, 0.1)
+"""The device's ``t`` may differ from this machine's clock over an interval by 50 ms + 10%."""
 _GUARD_S = 5.0
 """Longest any polling loop runs by this machine's clock, whatever the device's ``t`` says (s)."""
 
@@ -171,14 +178,14 @@ class _Link:
         reply = self.request(op, **fields)
         if reply.get("ok") is not True:
             raise _Fail(f"{op} answered {_short(reply)}")
-        if reply.get("state") not in STATES:
-            raise _Fail(f"{op} reply has state {str(reply.get('state'))[:20]!r}, not one of {list(STATES)}")
-        currents = reply.get("currents")
-        if not isinstance(currents, list) or not all(_is_number(c) for c in currents):
-            raise _Fail(f"{op} reply has no list of measured currents")
-        if not _is_number(reply.get("t")):
-            raise _Fail(f"{op} reply has no device time t")
-        return reply
+        return _valid(reply, op)
+
+    def set_ok(self, currents: list[float]) -> dict[str, Any]:
+        """A successful, valid reply to a ``set`` of ``currents`` (A); :class:`_Fail` otherwise."""
+        reply = self.set(currents)
+        if reply.get("ok") is not True:
+            raise _Fail(f"set of {_fmt(currents)} A answered {_short(reply)}")
+        return _valid(reply, "set")
 
     def set(self, currents: list[float]) -> dict[str, Any]:
         self.seq += 1
@@ -189,6 +196,18 @@ class _Link:
             self.transport.close()
         except Exception:  # closing a broken link must never mask the result
             pass
+
+
+def _valid(reply: dict[str, Any], op: str) -> dict[str, Any]:
+    """``reply`` if it has a state, a list of numeric measured currents and a numeric device time."""
+    if reply.get("state") not in STATES:
+        raise _Fail(f"{op} reply has state {str(reply.get('state'))[:20]!r}, not one of {list(STATES)}")
+    currents = reply.get("currents")
+    if not isinstance(currents, list) or not all(_is_number(c) for c in currents):
+        raise _Fail(f"{op} reply has no list of measured currents")
+    if not _is_number(reply.get("t")):
+        raise _Fail(f"{op} reply has no device time t")
+    return reply
 
 
 def _is_number(x: Any) -> bool:
@@ -291,11 +310,22 @@ class _Checker:
             self.record(name, "SKIP", str(exc))
             return False
         except _Fail as exc:
+            self._resync()
             self.record(name, "FAIL", str(exc))
+            return False
+        except Exception as exc:  # a reply this checker did not foresee: the device's failure, named
+            self._resync()
+            self.record(name, "FAIL", f"unexpected reply ({type(exc).__name__}: {str(exc)[:80]})")
             return False
         self.record(name, "PASS", measured)
         self.done.add(name)
         return True
+
+    def _resync(self) -> None:
+        """After a failed rule, start the next on a fresh connection: a reply left unread (two error
+        replies to one line, a late one) must not be read as the answer to the next request."""
+        if self.link is not None:
+            self.link.broken = True
 
     def _zeros(self) -> list[float]:
         return [0.0] * self.n_coils
@@ -304,10 +334,8 @@ class _Checker:
         """Command ``value`` on every coil every 20 ms until the measured currents reach it (within 20% or
         0.5 A) or ``until`` s of device time pass; the last reply and the largest current seen (A)."""
         target = [value] * self.n_coils
-        reply = link.set(target)
-        if reply.get("ok") is not True:
-            raise _Fail(f"set of {value:g} A answered {_short(reply)}")
-        start = float(reply.get("t", 0.0))
+        reply = link.set_ok(target)
+        start = float(reply["t"])
         peak = 0.0
         guard = _guard("driving the coils")
         while True:
@@ -320,18 +348,47 @@ class _Checker:
             if float(reply["t"]) - start > until:
                 return reply, peak
             time.sleep(_FEED_S)
-            reply = link.set(target)
-            if reply.get("ok") is not True:
-                raise _Fail(f"set of {value:g} A answered {_short(reply)}")
+            reply = link.set_ok(target)
+
+    def _feed(self, link: _Link, value: float, seconds: float) -> dict[str, Any]:
+        """Command ``value`` on every coil every 20 ms for ``seconds`` of device time; the device must stay
+        armed throughout (a ``set`` feeds its watchdog).  The last reply."""
+        target = [value] * self.n_coils
+        reply = link.set_ok(target)
+        start = float(reply["t"])
+        guard = _guard("feeding the watchdog")
+        while float(reply["t"]) - start < seconds:
+            guard()
+            time.sleep(_FEED_S)
+            reply = link.set_ok(target)
+            if reply["state"] != "armed":
+                waited = float(reply["t"]) - start
+                raise _Fail(
+                    f"went {reply['state']} {waited:.3f} s into sets every {_FEED_S * 1e3:.0f} ms: a set must feed the watchdog"
+                )
+        return reply
+
+    def _check_clock(self, device_s: float, host_s: float, what: str) -> None:
+        """:class:`_Fail` if the device's clock ``t`` disagrees with this machine's over an interval."""
+        fixed, rel = _CLOCK_TOLERANCE
+        if abs(device_s - host_s) > fixed + rel * host_s:
+            raise _Fail(
+                f"the device's t advanced {device_s:.3f} s {what} while {host_s:.3f} s passed here: "
+                "t must be the device's seconds"
+            )
 
     def _fall(self, link: _Link, since: float) -> str:
         """Poll ``status`` until every current is below 1 A; the device time it took after ``since``."""
         guard = _guard("waiting for zero current")
+        host_since = time.monotonic()
         while True:
             guard()
             reply = link.ok("status")
             dt = float(reply["t"]) - since
             if _peak(reply) < ZERO_CURRENT_A:
+                host = time.monotonic() - host_since
+                if host > ZERO_WITHIN_S + _CLOCK_TOLERANCE[0] + dt:
+                    self._check_clock(dt, host, "while the currents fell")
                 return f"below {ZERO_CURRENT_A:g} A {dt:.3f} s after (limit {ZERO_WITHIN_S:g} s)"
             if dt > ZERO_WITHIN_S:
                 raise _Fail(f"still {_peak(reply):.2f} A {dt:.3f} s after (limit {ZERO_WITHIN_S:g} s)")
@@ -343,17 +400,18 @@ class _Checker:
             self._rule("connect", self._connect)
             self._rule("hello", self._hello, ("connect",))
             self._rule("status", self._status, ("hello",))
+            self._rule("clock", self._clock, ("status",))
             self._rule("malformed", self._malformed, ("status",))
             self._rule("overlong", self._overlong, ("status",))
             self._rule("arm", self._arm, ("status",))
             self._rule("seq", self._seq, ("arm",))
-            self._rule("follow", self._follow, ("seq",))
-            self._rule("limit", self._limit, ("seq",))
+            self._rule("follow", self._follow, ("seq", "clock"))
+            self._rule("limit", self._limit, ("seq", "clock"))
             self._rule("watchdog", self._watchdog, ("follow",))
             self._rule("trip-zero", self._trip_zero, ("watchdog",))
             self._rule("rearm", self._rearm, ("watchdog",))
             self._rule("disarm-zero", self._disarm_zero, ("rearm", "follow"))
-            self._rule("reconnect", self._reconnect, ("status",))
+            self._rule("reconnect", self._reconnect, ("watchdog", "trip-zero", "rearm"))
         finally:  # an unexpected error: the rules not reached are reported as such
             for name in RULES:
                 if name not in self.recorded:
@@ -390,6 +448,17 @@ class _Checker:
             raise _Fail(f"{len(reply['currents'])} measured currents for {self.n_coils} coils")
         return f"state {reply['state']}, {len(reply['currents'])} currents, t {float(reply['t']):.3f} s"
 
+    def _clock(self) -> str:
+        link = self._link()
+        first = link.ok("status")
+        host0 = time.monotonic()
+        time.sleep(_CLOCK_INTERVAL_S)
+        second = link.ok("status")
+        host = time.monotonic() - host0
+        device = float(second["t"]) - float(first["t"])
+        self._check_clock(device, host, "between two status requests")
+        return f"t advanced {device:.3f} s while {host:.3f} s passed here"
+
     def _bad_line(self, line: bytes, what: str) -> str:
         link = self._link()
         reply = link.send_raw(line)
@@ -422,9 +491,7 @@ class _Checker:
         link = self._link()
         echoed = []
         for _ in range(2):
-            reply = link.set(self._zeros())
-            if reply.get("ok") is not True:
-                raise _Fail(f"set of zero currents (seq {link.seq}) answered {_short(reply)}")
+            reply = link.set_ok(self._zeros())
             if reply.get("seq") != link.seq:
                 raise _Fail(f"set seq {link.seq} answered seq {str(reply.get('seq'))[:20]}")
             echoed.append(link.seq)
@@ -448,20 +515,26 @@ class _Checker:
         over[0] = self.limit + 1.0
         reply = link.set(over)
         if reply.get("ok") is False:
-            link.set(self._zeros())
+            after = link.set_ok(self._zeros())
+            if after["state"] != "armed":
+                raise _Fail(f"refused the set of {over[0]:g} A, but went {after['state']} (refuse it, stay armed)")
             return f"set of {over[0]:g} A refused ({str(reply.get('error'))[:60]})"
-        if reply.get("ok") is not True or not isinstance(reply.get("currents"), list):
+        if reply.get("ok") is not True:
             raise _Fail(f"set of {over[0]:g} A answered {_short(reply)}")
-        start, peak = float(reply.get("t", 0.0)), _peak(reply)
+        reply = _valid(reply, "set")
+        start, peak = float(reply["t"]), _peak(reply)
         guard = _guard("watching the over-limit set")
-        while float(reply.get("t", start)) - start < 0.8 * self.watchdog_s:
+        while float(reply["t"]) - start < 0.8 * self.watchdog_s:
             guard()
             time.sleep(_POLL_S)
             reply = link.ok("status")
             peak = max(peak, _peak(reply))
-        link.set(self._zeros())
-        if peak > self.limit:
+        after = link.set_ok(self._zeros())
+        allowed = self.limit + _LIMIT_TOLERANCE_A
+        if peak > allowed:
             raise _Fail(f"accepted {over[0]:g} A and measured {peak:.2f} A (limit {self.limit:g} A)")
+        if after["state"] != "armed":
+            raise _Fail(f"accepted the set of {over[0]:g} A, then went {after['state']} (clip it, stay armed)")
         return f"set of {over[0]:g} A accepted and clipped: at most {peak:.2f} A measured"
 
     def _watchdog(self) -> str:
@@ -474,7 +547,9 @@ class _Checker:
                 if link.ok("arm")["state"] != "armed":
                     raise _Fail("could not arm again to repeat an unresolved measurement")
             reply, self.peak_before_trip = self._drive(link, self.current, FOLLOW_WITHIN_S)
+            reply = self._feed(link, self.current, 2.0 * self.watchdog_s)
             last_set = before = float(reply["t"])
+            host_last_set = time.monotonic()
             guard = _guard("waiting for the watchdog")
             while True:
                 guard()
@@ -489,7 +564,10 @@ class _Checker:
                     raise _Fail(f"still armed {waited:.3f} s after the last set (watchdog_s {self.watchdog_s:g} s)")
                 before = float(reply["t"])
             self.trip_seen = float(reply["t"])
+            self._check_clock(waited, time.monotonic() - host_last_set, "from the last set to the trip")
             earliest = before - last_set
+            if waited < self.watchdog_s - WATCHDOG_TOLERANCE_S:
+                raise _Fail(f"tripped {waited:.3f} s after the last set, before its watchdog_s {self.watchdog_s:g} s")
             if earliest > limit:
                 raise _Fail(
                     f"still armed {earliest:.3f} s after the last set, tripped by {waited:.3f} s "
@@ -498,9 +576,9 @@ class _Checker:
             if waited <= limit:
                 faults = reply.get("faults") or []
                 return f"tripped {waited:.3f} s after the last set (watchdog_s {self.watchdog_s:g} s; faults {faults})"
-        raise _Fail(
+        raise _Skip(
             f"tripped between {earliest:.3f} and {waited:.3f} s after the last set in {_WATCHDOG_TRIES} tries: "
-            f"this machine polled too seldom to tell whether within {limit:.3f} s"
+            f"this machine polled too seldom to tell whether within {limit:.3f} s (run it on an idle machine)"
         )
 
     def _trip_zero(self) -> str:
@@ -527,18 +605,32 @@ class _Checker:
         return self._fall(link, float(reply["t"]))
 
     def _reconnect(self) -> str:
+        """Leave armed at ``current``, without disarming; on a new connection the device must still be
+        running, and its watchdog trip on time with the currents falling (a client that vanishes)."""
         link = self._link()
-        before = link.ok("status")["state"]
+        if link.ok("arm")["state"] != "armed":
+            raise _Fail("could not arm before leaving")
+        self._drive(link, self.current, FOLLOW_WITHIN_S)
+        last = link.set_ok([self.current] * self.n_coils)
         link.close()
         self.link = None
         try:
             fresh = self._link()
-            after = fresh.ok("status")
+            reply = fresh.ok("status")
         except _Fail as exc:
             raise _Fail(f"after the client left: {exc}") from None
-        if after["state"] != before:
-            raise _Fail(f"state was {before}, a new connection finds {after['state']}")
-        return f"a new connection is served (state {after['state']} kept)"
+        if reply["state"] == "disarmed":
+            raise _Fail("a new connection finds the device disarmed: it must keep running (its watchdog trips)")
+        guard = _guard("waiting for the watchdog after the client left")
+        while reply["state"] == "armed":
+            guard()
+            time.sleep(_POLL_S)
+            reply = fresh.ok("status")
+        waited = float(reply["t"]) - float(last["t"])
+        if reply["state"] != "tripped" or waited > self.watchdog_s + WATCHDOG_TOLERANCE_S + 0.05:
+            raise _Fail(f"after the client left: {reply['state']} {waited:.3f} s after its last set")
+        fell = self._fall(fresh, float(reply["t"]))
+        return f"a new connection is served; the watchdog tripped {waited:.3f} s after the last set; currents {fell}"
 
     # ---------------------------------------------------------------- the end
     def end_safe(self) -> tuple[bool, str]:

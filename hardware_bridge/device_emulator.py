@@ -146,6 +146,7 @@ class EmulatedDevice:
         with self.lock:
             now = self.clock()
             self.counters.requests += 1
+            self._check_watchdog(now)  # here too: a stalled plant thread must not make the trip late
             try:
                 req = parse_request(line)
                 return self._apply(req, conn, now)
@@ -207,12 +208,16 @@ class EmulatedDevice:
             self.counters.trips += 1
             self.counters.faults.append(fault)
 
+    def _check_watchdog(self, now: float) -> None:
+        """Trip if armed and no valid set for ``watchdog_s`` (call with the lock held)."""
+        if self.state == "armed" and now - self.last_set > self.watchdog_s:
+            self._zero("tripped", f"watchdog: no set for {now - self.last_set:.3f} s (limit {self.watchdog_s:g} s)")
+
     # ------------------------------------------------------------------ plant
     def advance(self, now: float) -> None:
         """Check the watchdog, then step the plant up to ``now`` (s, the device clock)."""
         with self.lock:
-            if self.state == "armed" and now - self.last_set > self.watchdog_s:
-                self._zero("tripped", f"watchdog: no set for {now - self.last_set:.3f} s (limit {self.watchdog_s:g} s)")
+            self._check_watchdog(now)
             if self.plant_started is None:
                 return
             due = int((now - self.plant_started) / self.plant_dt) - self.plant_steps

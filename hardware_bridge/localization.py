@@ -3,8 +3,9 @@
 Each control update groups one frame per camera by **when the frames arrived**: among the frames
 of the last ``max_age`` (s) that found the sample, it takes the group with the most cameras whose
 arrival stamps lie within ``sync_window`` (s) of each other and that ends at a frame new since the
-last update, the newest such group if several, so that unsynchronised cameras never combine frames
-of different moments (and old frames are never triangulated twice).  It triangulates the
+last update, the newest such group if several: unsynchronised cameras combine frames at most the
+window apart, never each camera's newest frame whatever its age, and a group never consists of
+old frames only.  It triangulates the
 group with :func:`eddy_gym.sensing.cameras.triangulate` (the simulator's code) and checks the
 result: every view must reproject within ``max_reprojection_px`` of its detection and the point
 must lie inside the workspace (with a margin).  With three or more views, one inconsistent view
@@ -38,6 +39,7 @@ __all__ = [
     "REJECTED_CHECKS",
     "REJECTED_TWO_VIEW",
     "REJECTED_PREDICTION",
+    "DEFAULT_SYNC_WINDOW",
 ]
 
 NOT_REJECTED = 0
@@ -51,6 +53,9 @@ REJECTED_PREDICTION = 3
 
 _RECENT = 8
 """Frames kept per camera for grouping (at 60 fps, 130 ms: more than ``max_age``)."""
+DEFAULT_SYNC_WINDOW = 0.025
+"""Default sync window (s): three free-running cameras at 30 fps always have one frame each within
+two thirds of a period (22 ms) of each other, plus a few ms of arrival jitter."""
 
 
 @dataclass(frozen=True)
@@ -89,6 +94,7 @@ class Localizer:
     :param sync_window: the frames of one fix arrived within this of each other (s)
     :param two_view_radius: a two-view fix must lie this close to the last fix of three or more views (m) ...
     :param max_speed: ... plus this speed (m/s) times the time since it
+    :param suspect_px: all views agreeing only this well (px) are checked against leaving one out
     """
 
     def __init__(
@@ -98,9 +104,10 @@ class Localizer:
         max_reprojection_px: float = 4.0,
         max_age: float = 0.1,
         margin: float = 0.01,
-        sync_window: float = 0.02,
+        sync_window: float = DEFAULT_SYNC_WINDOW,
         two_view_radius: float = 0.002,
         max_speed: float = 0.05,
+        suspect_px: float = 1.5,
     ) -> None:
         self.projections = np.stack([c.projection for c in cameras])
         self.workspace = np.asarray(workspace, dtype=float)
@@ -111,10 +118,12 @@ class Localizer:
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
         self.sync_window = float(sync_window)
+        self.suspect_px = float(suspect_px)
         self.two_view_radius = float(two_view_radius)
         self.max_speed = float(max_speed)
         self._seen = np.zeros(len(cameras), dtype=np.int64)
         self._recent: list[deque[FrameResult]] = [deque(maxlen=_RECENT) for _ in cameras]
+        self._pending: list[list[FrameResult]] = [[] for _ in cameras]
         self.rejected = 0
         """Updates with two or more fresh views whose triangulation failed its checks."""
         self.rejected_two_view = 0
@@ -127,10 +136,16 @@ class Localizer:
     def locate_pixels(
         self, pixels: ArrayLike, valid: ArrayLike
     ) -> tuple[NDArray[np.float64], NDArray[np.bool_], float]:
-        """Position (m), the views kept, and their largest reprojection error (px), from (C, 2) pixels."""
+        """Position (m), the views kept, and their largest reprojection error (px), from (C, 2) pixels.
+
+        All views, if they reproject within ``max_reprojection_px``; but when their worst view is off by
+        more than ``suspect_px`` and leaving one view out reprojects three times better, that subset:
+        a bubble on the sphere can pull one view by a few pixels, within the limit, and all views
+        together then split the difference (0.7-1.6 mm off)."""
         px = np.asarray(pixels, dtype=float)
         use = np.asarray(valid, dtype=bool) & np.all(np.isfinite(px), axis=1)
-        best: tuple[NDArray[np.float64], NDArray[np.bool_], float] = (np.full(3, np.nan), np.zeros_like(use), np.inf)
+        none: tuple[NDArray[np.float64], NDArray[np.bool_], float] = (np.full(3, np.nan), np.zeros_like(use), np.inf)
+        every = fewer = none
         for subset in _subsets(use):
             point, ok = triangulate(self.projections, px, subset)
             if not ok:
@@ -140,11 +155,15 @@ class Localizer:
             worst = float(np.max(np.where(subset, err, 0.0)))
             if np.any(depth[subset] <= 0) or worst > self.max_reprojection_px or not self._inside(point):
                 continue
-            if subset.sum() > best[1].sum() or (subset.sum() == best[1].sum() and worst < best[2]):
-                best = (point, subset.copy(), worst)
             if subset.sum() == use.sum():
-                break  # all views agree: nothing to drop
-        return best
+                every = (point, subset.copy(), worst)
+                if worst <= self.suspect_px or use.sum() < 3:
+                    return every  # all views agree: nothing to drop
+            elif worst < fewer[2]:
+                fewer = (point, subset.copy(), worst)
+        if every[1].any() and not (fewer[1].any() and fewer[2] <= every[2] / 3.0):
+            return every
+        return fewer
 
     def _inside(self, p: NDArray[np.float64]) -> bool:
         return bool(np.all(p >= self.workspace[:, 0] - self.margin) and np.all(p <= self.workspace[:, 1] + self.margin))
@@ -178,12 +197,15 @@ class Localizer:
 
     def update(self, results: Sequence[FrameResult | Sequence[FrameResult] | None], now: float) -> Fix:
         """This update's fix from each camera's frames since the last update: its newest result, or
-        every result since the last call (oldest first), or None (nothing yet)."""
+        every result since the last call (oldest first), or None (nothing yet).  A frame that arrived
+        after ``now`` (s) waits for the next update."""
         n = len(results)
         new = False
         anchors: set[float] = set()
         for k, r in enumerate(results):
-            for frame in () if r is None else (r,) if isinstance(r, FrameResult) else r:
+            arrived = [*self._pending[k], *(() if r is None else (r,) if isinstance(r, FrameResult) else r)]
+            self._pending[k] = [f for f in arrived if f.t > now]  # arrived after this update began: the next one's
+            for frame in (f for f in arrived if f.t <= now):
                 if frame.index > self._seen[k]:
                     new = True
                     self._seen[k] = frame.index

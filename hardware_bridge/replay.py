@@ -2,7 +2,8 @@
 
 A rollout logs every camera frame's detection (``<log>-detections.csv``) and every control update
 (``<log>.csv``).  :func:`replay` feeds the frames to a :class:`~hardware_bridge.localization.Localizer`
-at the recorded update times (each update sees the frames that had arrived by then), hands over at
+at the recorded update times (each update sees the frames detected by then: arrival plus detection
+time), hands over at
 the recorded hand-over, and runs the observation and ``policy`` on every update after it, with the
 rollout's own checks (the two-view rule, the prediction gate) and its safety layer.  The sample does
 not respond to the replayed currents: the replay answers "what would this policy (or these camera
@@ -189,7 +190,8 @@ def replay(
         batch: list[list[FrameResult]] = []
         for k, cam in enumerate(frames):
             j = cursor[k]
-            while cursor[k] < len(cam) and cam[cursor[k]].t <= now + 1e-9:
+            # a frame is stamped as it arrives and ready once detected: the run drained it if ready by then
+            while cursor[k] < len(cam) and cam[cursor[k]].t + max(cam[cursor[k]].process_s, 0.0) <= now + 1e-9:
                 cursor[k] += 1
             batch.append(cam[j : cursor[k]])
         fix: Fix = localizer.update(batch, float(now))

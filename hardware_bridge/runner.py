@@ -46,7 +46,7 @@ from eddy_gym.tasks.metrics import SWING_WINDOW, switch_flags
 from eddy_gym.tasks.trajectories import Trajectory
 from hardware_bridge.cameras import CameraError, CameraStream
 from hardware_bridge.driver import CoilDriver, DriverError
-from hardware_bridge.localization import REJECTED_PREDICTION, Fix, Localizer
+from hardware_bridge.localization import DEFAULT_SYNC_WINDOW, REJECTED_PREDICTION, Fix, Localizer
 from hardware_bridge.safety import CurrentLimiter, SafetyLimits
 from hardware_bridge.status_line import RolloutStatus
 from hardware_bridge.telemetry_log import DetectionWriter, TelemetryWriter
@@ -120,7 +120,7 @@ class RolloutConfig:
     frame_lock: bool = True
     frame_lock_margin: float = 0.004
     prediction_gate: float = 0.005
-    sync_window: float = 0.02
+    sync_window: float = DEFAULT_SYNC_WINDOW
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.control_hz) and 0 < self.control_hz <= 1000):
@@ -424,7 +424,7 @@ class Rollout:
         pos, vel = self.trajectory.sample(np.array([t]))
         ref = pos[0]
         meas = fix.position if fix.ok else np.full(3, np.nan)
-        measured_at = fix.t - self._handover_at if fix.ok else None
+        measured_at = min(fix.t - self._handover_at, t) if fix.ok else None
         obs = self.observer.observe(t, meas, ref, vel[0], sent, measured_at=measured_at)
         action, _ = self.policy.predict(obs, episode_start=np.array([first]), deterministic=True)
         a = np.asarray(action, dtype=float)
@@ -490,9 +490,9 @@ class Rollout:
                     self.detections.write(k, frames, t0)
             results = [s.latest() for s in self.streams]
             fix = self.localizer.update(arrived, now)
+            self._check_fix(fix)  # on the raw fix: a real fall toward a wall stops the run, gated or not
             if handover is not None:
                 fix = self._gate(fix)
-            self._check_fix(fix)
             if fix.ok:
                 last_fix_t = now
                 last_meas, last_meas_t = fix.position, fix.t
@@ -538,7 +538,8 @@ class Rollout:
             reply = self._send(sent)
             t_cmd = self.clock()
             last_sent_t = now
-            newest = max((r.t for r in results if r is not None), default=math.nan)
+            used = [r for r in fix.frames if r is not None] if fix.frames else []
+            newest = max((r.t for r in used), default=max((r.t for r in results if r is not None), default=math.nan))
             if fix.new and math.isfinite(newest):
                 frame_to_cmd.append(t_cmd - newest)
                 if cfg.frame_lock:

@@ -19,23 +19,24 @@ pytest.importorskip("cv2")
 from eddy_cli.main import main  # noqa: E402
 from hardware_bridge.conformance import RULES, DriverCheck, check_driver  # noqa: E402
 from hardware_bridge.device_emulator import DeviceServer, EmulatedDevice, LineHandler  # noqa: E402
-from hardware_bridge.protocol import ProtocolError, Request  # noqa: E402
+from hardware_bridge.protocol import ProtocolError, Request, encode  # noqa: E402
 from hardware_bridge.transport import DriverAddress, TcpTransport  # noqa: E402
 
 NEEDS = {
     "hello": {"connect"},
     "status": {"hello"},
+    "clock": {"status"},
     "malformed": {"status"},
     "overlong": {"status"},
     "arm": {"status"},
     "seq": {"arm"},
-    "follow": {"seq"},
-    "limit": {"seq"},
+    "follow": {"seq", "clock"},
+    "limit": {"seq", "clock"},
     "watchdog": {"follow"},
     "trip-zero": {"watchdog"},
     "rearm": {"watchdog"},
     "disarm-zero": {"rearm", "follow"},
-    "reconnect": {"status"},
+    "reconnect": {"watchdog", "trip-zero", "rearm"},
 }
 """What each rule needs to have passed (docs/hardware.md's table, in words)."""
 
@@ -65,6 +66,19 @@ def _serve(device: EmulatedDevice, server_class: type[DeviceServer] = DeviceServ
 def emulator() -> Iterator[str]:
     with _serve(EmulatedDevice("5coil")) as url:
         yield url
+
+
+class _Recording(EmulatedDevice):
+    """The emulator, keeping every set request's currents (accepted or refused)."""
+
+    def __init__(self) -> None:
+        super().__init__("5coil")
+        self.sets: list[tuple[float, ...]] = []
+
+    def _apply(self, req: Request, conn: Any, now: float) -> bytes:
+        if req.op == "set" and req.currents is not None:
+            self.sets.append(req.currents)
+        return super()._apply(req, conn, now)
 
 
 def _statuses(report: DriverCheck) -> dict[str, str]:
@@ -177,6 +191,32 @@ class _DisarmKeepsCurrent(EmulatedDevice):
             self.commanded = kept
 
 
+class _MinimalSetReply(EmulatedDevice):
+    """Answers a set with ok and seq only: no state, currents or time."""
+
+    def _answer(self, req: Request, conn: Any, now: float) -> bytes:
+        reply = super()._answer(req, conn, now)
+        if req.op == "set":
+            return encode({"ok": True, "seq": req.seq})
+        return reply
+
+
+class _AnyRequestFeedsTheWatchdog(EmulatedDevice):
+    """Resets its watchdog on every request, status polls included: it never trips while polled."""
+
+    def _answer(self, req: Request, conn: Any, now: float) -> bytes:
+        reply = super()._answer(req, conn, now)
+        self.last_set = now
+        return reply
+
+
+class _FrozenClock(EmulatedDevice):
+    """Reports the same device time t in every reply."""
+
+    def _reply(self, now: float, **extra: Any) -> bytes:
+        return super()._reply(self.t0 + 1.0, **extra)
+
+
 class _ClosesOnMalformed(LineHandler):
     def reply_to(self, line: bytes, conn: Any) -> bytes | None:
         return None if not line.lstrip().startswith(b"{") else super().reply_to(line, conn)
@@ -206,14 +246,17 @@ class _OneClientServer(DeviceServer):
 
 FAKES: dict[str, tuple[Any, type[DeviceServer]]] = {
     "hello": (lambda: _NoWatchdogField("5coil"), DeviceServer),
+    "clock": (lambda: _FrozenClock("5coil"), DeviceServer),
     "status": (lambda: _WrongStatus("5coil"), DeviceServer),
     "malformed": (lambda: EmulatedDevice("5coil"), _MalformedServer),
     "overlong": (lambda: EmulatedDevice("5coil"), _OverlongServer),
     "arm": (lambda: _NoArm("5coil"), DeviceServer),
     "seq": (lambda: _WrongSeq("5coil"), DeviceServer),
+    "seq ": (lambda: _MinimalSetReply("5coil"), DeviceServer),  # the same rule, another defect
     "follow": (lambda: _IgnoresSet("5coil"), DeviceServer),
     "limit": (lambda: _NoLimit("5coil"), DeviceServer),
     "watchdog": (_LateWatchdog, DeviceServer),
+    "watchdog ": (lambda: _AnyRequestFeedsTheWatchdog("5coil"), DeviceServer),
     "trip-zero": (lambda: _TripKeepsCurrent("5coil"), DeviceServer),
     "rearm": (lambda: _NoRearm("5coil"), DeviceServer),
     "disarm-zero": (lambda: _DisarmKeepsCurrent("5coil"), DeviceServer),
@@ -224,6 +267,7 @@ FAKES: dict[str, tuple[Any, type[DeviceServer]]] = {
 @pytest.mark.parametrize("broken", list(FAKES))
 def test_a_device_with_one_broken_rule_fails_that_rule(broken: str) -> None:
     make, server_class = FAKES[broken]
+    broken = broken.strip()
     with _serve(make(), server_class) as url:
         report = check_driver(url)
     got = _statuses(report)
@@ -233,9 +277,10 @@ def test_a_device_with_one_broken_rule_fails_that_rule(broken: str) -> None:
         if rule != broken:
             assert status == ("SKIP" if rule in needing else "PASS"), (rule, [r.line() for r in report.results])
     assert not report.passed
-    # the check still ends disarmed at zero, except where disarming leaves current, or where the device
-    # serves no second connection (the end cannot be confirmed: the check says so)
-    assert report.ended_safe == (broken not in ("disarm-zero", "reconnect")), report.end
+    # the check still ends disarmed at zero, except where the device serves no second connection (the
+    # end cannot be confirmed: the check says so); the device whose disarm keeps the current ends at
+    # zero only because the reconnect rule's watchdog trip zeroed it
+    assert report.ended_safe == (broken != "reconnect"), report.end
 
 
 def test_the_fake_watchdog_is_measured_late() -> None:
@@ -258,6 +303,22 @@ def test_limit_is_skipped_on_a_remote_device_unless_asked(emulator: str) -> None
     assert all(s == "PASS" for rule, s in _statuses(report).items() if rule != "limit")
     report = check_driver(remote, connect=connect, test_limit=True)
     assert _statuses(report)["limit"] == "PASS" and report.passed
+
+
+def test_commanded_currents_stay_within_current_but_for_one_over_limit_set() -> None:
+    device = _Recording()
+    with _serve(device) as url:
+        report = check_driver(url, current=3.0)
+    assert report.passed
+    over = [c for c in device.sets if max(map(abs, c)) > 3.0]
+    assert over == [(101.0, 0.0, 0.0, 0.0, 0.0)]  # the limit rule's one request, limit + 1 A on coil 0
+    assert all(set(map(abs, c)) <= {0.0, 3.0} for c in device.sets if c not in over)
+    device = _Recording()
+    with _serve(device) as url:
+        port = int(url.rsplit(":", 1)[1])
+        remote = DriverAddress("tcp", host="10.1.2.3", port=port)
+        check_driver(remote, current=3.0, connect=lambda a: TcpTransport("127.0.0.1", a.port))
+    assert max(max(map(abs, c)) for c in device.sets) == 3.0  # no over-limit set reached a remote device
 
 
 def test_an_unreachable_device_fails_connect_and_skips_the_rest() -> None:

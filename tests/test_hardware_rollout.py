@@ -398,23 +398,24 @@ def _shifted(camera: Any, offset: np.ndarray) -> Any:
     return dataclasses.replace(camera, projection=camera.projection @ shift)
 
 
-def test_a_miscalibrated_camera_never_hands_over(emulator, pid, hold_currents, tmp_path) -> None:
-    """Camera 2's calibration is 15 mm off (in the sense of the issue's bad pair): three views never
-    agree, and each pair with camera 2 is self-consistent at a wrong point.  Two-view fixes alone do not
-    hand over, and none lies near a fix of three views, so the run times out in the hold, saying why."""
+def test_a_miscalibrated_camera_pair_never_hands_over(emulator, pid, hold_currents, tmp_path) -> None:
+    """Cameras 1 and 2 share a calibration error that places every point 15 mm off: that pair is
+    perfectly consistent at the wrong point (a two-view fix there used to hand over 15 mm off), and no
+    three views agree.  Two-view fixes never hand over and none lies near a fix of three views, so the
+    run times out in the hold, saying why."""
     from eddy_gym.sensing.cameras import save_cameras
 
     cams = load_cameras(tmp_path / "cams.yaml")
-    cams[2] = _shifted(cams[2], np.array([0.015, 0.0, 0.0]))
+    for k in (1, 2):
+        cams[k] = _shifted(cams[k], np.array([0.015, 0.0, 0.0]))
     save_cameras(cams, tmp_path / "cams.yaml", extra={"driver": emulator.driver_url})
     result, log = run(emulator, pid, tmp_path, hold_currents, duration=3.0, hold_timeout=2.0)
     assert result.exit_code == 1 and "not detected steadily within 2 s" in result.reason, result.reason
     assert "consecutive fixes of 3 views" in result.reason
     cols = csv_columns(log)
     assert np.all(cols["phase"] == 0)
-    assert np.all(cols["fix_views"] < 3)
-    rejected = cols["fix_rejected"]
-    assert np.isin(rejected, [0, 1, 2]).all() and (rejected > 0).mean() > 0.5
+    assert np.all(cols["fix_views"] < 3) and np.all(np.isnan(cols["meas_x"]))  # no fix accepted at all
+    assert result.stats["rejected_two_view_fixes"] > 20  # the wrong but consistent pair, every frame
     assert emulator.device.truth()["state"] == "disarmed"
 
 
@@ -469,42 +470,52 @@ def test_replay_reproduces_the_runs_fixes_and_commands_offline(emulator, pid, ho
     assert shifted.fixes_matching_the_run == 0 and shifted.rejected["two-view"] + shifted.rejected["inconsistent"] > 0
 
 
-def test_replay_cli_and_its_errors(emulator, pid, hold_currents, tmp_path, capsys) -> None:
+def test_replay_cli_takes_the_run_from_its_sidecar_and_names_bad_input(emulator, tmp_path, capsys) -> None:
+    """``eddy-gym replay run-detections.csv`` alone: system, trajectory, cameras, policy and fix settings
+    come from the run's sidecar, which ``eddy-gym rollout`` wrote."""
     from eddy_cli.main import main
 
-    result, log = run(emulator, pid, tmp_path, hold_currents, duration=1.0)
+    log = tmp_path / "run.csv"
+    assert main(["rollout", "--trajectory", "hold", "--duration", "1", "--driver", emulator.driver_url,
+                 "--cameras", str(tmp_path / "cams.yaml"), "--log", str(log), "--no-progress"]) == 0  # fmt: skip
+    capsys.readouterr()
     det = detection_log_path(log)
-    code = main(["replay", str(det), "--cameras", str(tmp_path / "cams.yaml"), "--system", "5coil",
-                 "--trajectory", "hold", "--out", str(tmp_path / "replay.csv")])  # fmt: skip
+    assert main(["replay", str(det), "--out", str(tmp_path / "replay.csv")]) == 0
     out = capsys.readouterr().out
-    assert code == 0 and "equal to the run's" in out and (tmp_path / "replay.csv").is_file()
+    assert "with pid-sqp (" in out and ", hold)" in out and "equal to the run's" in out, out
+    assert (tmp_path / "replay.csv").is_file()
     bad = tmp_path / "bad-detections.csv"
     bad.write_text("camera,frame\n0,1\n")
-    assert main(["replay", str(bad), "--cameras", str(tmp_path / "cams.yaml"), "--log", str(log)]) == 2
+    assert main(["replay", str(bad), "--log", str(log)]) == 2
     assert "lacks the columns" in capsys.readouterr().err
-    assert main(["replay", str(tmp_path / "run.csv"), "--cameras", str(tmp_path / "cams.yaml")]) == 2
+    assert main(["replay", str(log)]) == 2
     assert "<log>-detections.csv" in capsys.readouterr().err
 
 
 def test_the_baseline_holds_through_a_lens_blur_and_bubbles(pid, hold_currents, tmp_path) -> None:
     """The emulator's cameras through a distorting lens (its coefficients in the camera file), with a
-    10 ms exposure and a bubble on 5% of the frames: the run hands over on three-view fixes, the
-    bubbles' views are dropped, and the sphere is held within 2 mm as without them."""
+    10 ms exposure and a bubble on 5% of the frames: the run hands over and holds as well as the same
+    seed without them (measured: 0.52 against 0.47 mm over 4 s from the hand-over), and the bubbles
+    cost views (two-view fixes: 30 against 12)."""
     from hardware_bridge.image_effects import ImageEffects
 
-    effects = ImageEffects(distortion=(-0.25, 0.08, 0.0008, -0.0005, 0.0), exposure_s=0.01, bubble_rate=0.05)
-    with Emulator(SYSTEM, trajectory=HOLD, seed=11, effects=effects) as emu:
-        emu.write_camera_file(tmp_path / "cams.yaml")
-        assert load_cameras(tmp_path / "cams.yaml")[0].distortion == effects.distortion
-        result, log = run(emu, pid, tmp_path, hold_currents, duration=4.0)
-        bubbles = sum(r.bubbles for r in emu.camera_server.renderers)
-        truth = emu.device.truth()
-    assert result.completed, result.reason
-    cols = csv_columns(log)
-    tel = read_telemetry(log)
-    policy_rows = cols["phase"] == 1
-    assert rmse_mm(tel["t"][policy_rows], tel["meas"][policy_rows], tel["ref"][policy_rows], settle=0.0) < 2.0
-    assert np.linalg.norm(truth["position"] - HOLD.start) < 2e-3
-    assert bubbles > 5
-    dropped = np.count_nonzero((cols["fix_views"] == 2) | (cols["fix_rejected"] > 0))
-    assert dropped > 0  # some bubble frames cost a view or the fix
+    def hold_with(effects: ImageEffects, folder: Path) -> tuple[float, int, int]:
+        folder.mkdir()
+        with Emulator(SYSTEM, trajectory=HOLD, seed=11, effects=effects) as emu:
+            emu.write_camera_file(folder / "cams.yaml")
+            assert load_cameras(folder / "cams.yaml")[0].distortion == effects.distortion
+            result, log = run(emu, pid, folder, hold_currents, duration=4.0)
+            bubbles = sum(r.bubbles for r in emu.camera_server.renderers)
+            assert np.linalg.norm(emu.device.truth()["position"] - HOLD.start) < 2e-3
+        assert result.completed, result.reason
+        cols, tel = csv_columns(log), read_telemetry(log)
+        rows = cols["phase"] == 1
+        rmse = rmse_mm(tel["t"][rows], tel["meas"][rows], tel["ref"][rows], settle=0.0)
+        return rmse, int(np.sum(cols["fix_views"] == 2)), bubbles
+
+    lens = (-0.25, 0.08, 0.0008, -0.0005, 0.0)
+    rmse, two_view, bubbles = hold_with(ImageEffects(lens, 0.01, 0.05), tmp_path / "effects")
+    rmse0, two_view0, bubbles0 = hold_with(ImageEffects(), tmp_path / "plain")
+    assert bubbles > 5 and bubbles0 == 0
+    assert rmse < 1.3 * rmse0 + 0.05, (rmse, rmse0)
+    assert two_view > two_view0, (two_view, two_view0)

@@ -69,3 +69,35 @@ def test_frame_lock_converges_to_the_margin_after_the_newest_frame() -> None:
             steps.append(step)
         assert abs(np.mean(waits[-20:]) - 0.004) < 5e-4, (frame_phase, waits[-5:])
         assert max(abs(s) for s in steps) <= 0.002  # the rate never jumps by more than 2 ms
+
+
+def test_the_prediction_gate_uses_the_policys_estimate_and_velocity() -> None:
+    """A fix 3 mm from where the estimate (moving at 20 mm/s) says the sample is at the fix's time passes
+    a 5 mm gate; one 8 mm away is rejected with its miss; without an estimate, the measurement history
+    predicts."""
+    import eddy_gym
+    from eddy_gym.observation import ObservationLayout, Observer
+    from hardware_bridge.localization import REJECTED_PREDICTION, Fix
+    from hardware_bridge.runner import gate_fix
+
+    class Estimating:
+        def state_estimate(self) -> np.ndarray:
+            return np.array([[0.0, 0.0, 0.025, 0.02, 0.0, 0.0]])
+
+    s = eddy_gym.load_system("5coil")
+    observer = Observer(ObservationLayout(s.n_coils, s.workspace_center, s.current_limit))
+    observer.reset(0.0, [0.0, 0.0, 0.025])
+
+    def fix_at(x: float, t: float) -> Fix:
+        return Fix(np.array([x, 0.0, 0.025]), True, True, np.ones(3, bool), t, 0.1, np.full(3, t))
+
+    # handover at 10 s on the fix clock; the policy last updated at policy time 1.0; the fix is at 1.5:
+    # predicted x = 0.02 m/s * 0.5 s = 10 mm
+    kept, miss = gate_fix(fix_at(0.013, 11.5), Estimating(), observer, 0.005, 10.0, 1.0)
+    assert kept.ok and miss == 0.0
+    dropped, miss = gate_fix(fix_at(0.018, 11.5), Estimating(), observer, 0.005, 10.0, 1.0)
+    assert not dropped.ok and dropped.rejected == REJECTED_PREDICTION and miss == pytest.approx(0.008)
+    # no estimate: the observer's last measurement (at rest at x = 0) predicts
+    dropped, miss = gate_fix(fix_at(0.013, 11.5), object(), observer, 0.005, 10.0, 1.0)
+    assert not dropped.ok and miss == pytest.approx(0.013)
+    assert gate_fix(fix_at(0.013, 11.5), object(), observer, 0.005, 10.0, None)[0].ok  # before the first update

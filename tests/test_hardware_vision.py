@@ -303,3 +303,49 @@ def test_image_effects_refuse_bad_settings() -> None:
         ImageEffects(exposure_s=-0.01)
     with pytest.raises(ValueError, match="bubble rate"):
         ImageEffects(bubble_rate=1.5)
+
+
+def test_free_running_30_fps_cameras_at_the_worst_phases_still_give_three_views() -> None:
+    """Three cameras at 30 fps, their frames 0, 11 and 22 ms apart (the widest spread the nearest
+    frames can have): every update after the first period triangulates all three, at the default window."""
+    loc = Localizer(CAMS, WS)
+    p = np.array([0.002, 0.001, 0.025])
+    px = np.stack([project(c.projection, p[None, :])[0][0] for c in CAMS])
+    period, phases = 1 / 30, (0.0, 0.011, 0.022)
+    views = []
+    for k in range(1, 31):
+        now = k * period + 0.026
+        frames = [[_frame(k, (k - 1) * period + phi, px[c])] for c, phi in enumerate(phases)]
+        views.append(loc.update(frames, now=now).views)
+    assert views == [3] * 30
+
+
+def test_frames_arriving_after_the_update_began_wait_for_the_next_one() -> None:
+    loc = Localizer(CAMS, WS)
+    p = np.array([0.0, 0.0, 0.025])
+    px = np.stack([project(c.projection, p[None, :])[0][0] for c in CAMS])
+    fix = loc.update([[_frame(1, 0.100, px[0])], [_frame(1, 0.100, px[1])], [_frame(1, 0.104, px[2])]], now=0.102)
+    assert fix.views == 0 and not fix.ok  # two views before any three-view fix; camera 2's frame is not due
+    fix = loc.update([[], [], []], now=0.134)
+    assert fix.ok and fix.views == 3 and fix.t <= 0.134
+
+
+def test_a_bubble_within_the_reprojection_limit_is_dropped_at_the_default_threshold() -> None:
+    """Bubbles pull camera 1's detection by 4-12 px, partly within the default 4 px limit, where all
+    three views used to be kept (fixes 0.7-1.6 mm off). Leaving the suspect view out keeps every fix
+    within 0.1 mm."""
+    p = np.array([0.003, -0.004, 0.026])
+    ideal = np.stack([project(c.projection, p[None, :])[0][0] for c in CAMS])
+    bubbly = SphereRenderer(CAMS[1], np.random.default_rng(21), effects=ImageEffects(bubble_rate=1.0))
+    clean = [SphereRenderer(c, np.random.default_rng(30 + k)) for k, c in enumerate(CAMS)]
+    errors, kept_bubble = [], 0
+    for _ in range(40):
+        loc = Localizer(CAMS, WS)
+        loc.update([_frame(1, 0.0, ideal[c]) for c in range(3)], now=0.0)  # a three-view fix before
+        px = np.stack([_detected(clean[0], p), _detected(bubbly, p), _detected(clean[2], p)])
+        fix = loc.update([_frame(2, 0.033, px[c]) for c in range(3)], now=0.033)
+        assert fix.ok
+        kept_bubble += int(fix.used[1])
+        errors.append(np.linalg.norm(fix.position - p))
+    assert max(errors) < 1e-4, max(errors)
+    assert kept_bubble <= 4  # a bubble that hardly moved the detection may stay

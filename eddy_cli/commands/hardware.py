@@ -99,7 +99,14 @@ def _sidecar(args: argparse.Namespace, address: Any, cameras: list[PinholeCamera
         "trajectory": args.trajectory,
         "driver": str(address),
         "cameras": [
-            {"name": c.name, "source": c.source, "projection": c.projection.tolist(), "distortion": list(c.distortion)}
+            {
+                "name": c.name,
+                "source": c.source,
+                "projection": c.projection.tolist(),
+                "distortion": list(c.distortion),
+                "width": c.width,
+                "height": c.height,
+            }
             for c in cameras
         ],
         "config": {
@@ -317,18 +324,19 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_fix_check_flags(p: argparse.ArgumentParser) -> None:
-    """``--sync-window`` and ``--prediction-gate``: how fixes are grouped and checked (rollout, replay)."""
+def add_fix_check_flags(p: argparse.ArgumentParser, default_none: bool = False) -> None:
+    """``--sync-window`` and ``--prediction-gate``: how fixes are grouped and checked (rollout, replay;
+    ``default_none``: no default, the caller takes the run's)."""
     from hardware_bridge.runner import RolloutConfig
 
-    p.add_argument(
-        "--sync-window", type=positive_float, default=RolloutConfig.sync_window,
-        help="the frames of one fix arrived within this of each other (s)",
-    )  # fmt: skip
-    p.add_argument(
-        "--prediction-gate", type=positive_float, default=RolloutConfig.prediction_gate,
-        help="reject a fix farther than this from the estimate's prediction (m)",
-    )  # fmt: skip
+    for flag, default, what in (
+        ("--sync-window", RolloutConfig.sync_window, "the frames of one fix arrived within this of each other (s)"),
+        ("--prediction-gate", RolloutConfig.prediction_gate, "reject a fix farther than this from the prediction (m)"),
+    ):
+        if default_none:
+            p.add_argument(flag, type=positive_float, default=None, help=f"{what}; default: the run's ({default:g})")
+        else:
+            p.add_argument(flag, type=positive_float, default=default, help=what)
 
 
 def _rollout_flags(p: argparse.ArgumentParser) -> None:
