@@ -3,7 +3,9 @@
 Each control update groups one frame per camera by **when the frames arrived**: among the frames
 of the last ``max_age`` (s) that found the sample, it takes the group with the most cameras whose
 arrival stamps lie within ``sync_window`` (s) of each other and that ends at a frame new since the
-last update, the newest such group if several: unsynchronised cameras combine frames at most the
+last update, the newest such group if several; but the group ending at the newest new frame
+whenever it has two views (a camera late for one update must not make the update use the previous
+moment's three frames, a period older): unsynchronised cameras combine frames at most the
 window apart, never each camera's newest frame whatever its age, and a group never consists of
 old frames only.  It triangulates the
 group with :func:`eddy_gym.sensing.cameras.triangulate` (the simulator's code) and checks the
@@ -178,8 +180,10 @@ class Localizer:
         px = np.full((n, 2), np.nan)
         times = np.full(n, np.nan)
         best: list[FrameResult | None] = [None] * n
-        best_count = 0
-        for anchor in sorted(anchors, reverse=True):
+        fresh: list[FrameResult | None] = [None] * n
+        best_count = fresh_count = 0
+        ordered = sorted(anchors, reverse=True)
+        for anchor in ordered:
             group: list[FrameResult | None] = []
             for f in frames:
                 inside = [r for r in f if anchor - self.sync_window <= r.t <= anchor]
@@ -187,8 +191,10 @@ class Localizer:
             count = sum(g is not None for g in group)
             if count > best_count:  # newest first: a later anchor wins only with more cameras
                 best, best_count = group, count
-            if best_count == sum(bool(f) for f in frames):
-                break
+            if anchor == ordered[0]:
+                fresh, fresh_count = group, count
+        if fresh_count >= 2:  # the newest moment, if it gives a fix: never a frame older for one more view
+            best = fresh
         for k, r in enumerate(best):
             if r is not None:
                 px[k] = (r.detection.u, r.detection.v)

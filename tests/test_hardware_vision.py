@@ -349,3 +349,19 @@ def test_a_bubble_within_the_reprojection_limit_is_dropped_at_the_default_thresh
         errors.append(np.linalg.norm(fix.position - p))
     assert max(errors) < 1e-4, max(errors)
     assert kept_bubble <= 4  # a bubble that hardly moved the detection may stay
+
+
+def test_a_camera_late_for_one_update_costs_a_view_not_a_period() -> None:
+    """Camera 2's frame of one moment arrives after its update; at the next update the newest moment
+    (cameras 0 and 1) is triangulated from two views, not the previous moment from three."""
+    loc = Localizer(CAMS, WS)
+    p0, p1 = np.array([0.0, 0.0, 0.025]), np.array([0.0005, 0.0, 0.025])
+    px0 = np.stack([project(c.projection, p0[None, :])[0][0] for c in CAMS])
+    px1 = np.stack([project(c.projection, p1[None, :])[0][0] for c in CAMS])
+    assert loc.update([[_frame(1, 0.0, px0[k])] for k in range(3)], now=0.004).views == 3
+    fix = loc.update([[_frame(2, 0.0333, px0[0])], [_frame(2, 0.0333, px0[1])], []], now=0.0373)
+    assert fix.views == 2  # camera 2's frame of this moment is late
+    late = [[_frame(3, 0.0667, px1[0])], [_frame(3, 0.0667, px1[1])], [_frame(2, 0.0400, px0[2])]]
+    fix = loc.update(late, now=0.0707)
+    assert fix.ok and fix.views == 2 and fix.t == pytest.approx(0.0667)
+    assert np.linalg.norm(fix.position - p1) < 1e-6
