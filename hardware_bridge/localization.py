@@ -132,6 +132,7 @@ class Localizer:
         """Two-view fixes refused: no fix of three or more views yet, or too far from the last one."""
         self.last_full: tuple[NDArray[np.float64], float] | None = None
         """The last fix of three or more views: position (m) and time (s)."""
+        self._before_full: tuple[NDArray[np.float64], float] | None = None
         self.full_views = min(3, len(cameras))
         """Views a fix needs to be trusted alone: three, or every camera of a rig with fewer."""
 
@@ -230,7 +231,7 @@ class Localizer:
             rejected = REJECTED_CHECKS
         t = float(np.mean(times[used])) if ok else float("nan")
         if ok and used.sum() >= self.full_views:
-            self.last_full = (point, t)
+            self._before_full, self.last_full = self.last_full, (point, t)
         elif ok and not self._near_last_full(point, t):
             ok, rejected = False, REJECTED_TWO_VIEW
             self.rejected_two_view += 1
@@ -240,6 +241,12 @@ class Localizer:
                 np.full(n, np.nan), tuple(frames), rejected,
             )  # fmt: skip
         return Fix(point, True, True, used, t, worst, np.where(used, times, np.nan), tuple(frames))
+
+    def revoke(self, fix: Fix) -> None:
+        """The caller rejected ``fix`` (the prediction gate): if it was the last fix of three or more
+        views, the one before it anchors two-view fixes again."""
+        if fix.views >= self.full_views and self.last_full is not None and self.last_full[1] == fix.t:
+            self.last_full = self._before_full
 
     def _near_last_full(self, point: NDArray[np.float64], t: float) -> bool:
         if self.last_full is None:

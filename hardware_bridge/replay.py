@@ -197,8 +197,11 @@ def replay(
         fix: Fix = localizer.update(batch, float(now))
         in_policy = now >= handover - 1e-9
         if in_policy and started:
-            fix, rejected_here = gate_fix(fix, policy, observer, config.prediction_gate, handover, last_policy_t)
-            gated += int(rejected_here > 0)
+            kept, rejected_here = gate_fix(fix, policy, observer, config.prediction_gate, handover, last_policy_t)
+            if rejected_here > 0:
+                localizer.revoke(fix)
+                gated += 1
+            fix = kept
         policy_t = math.nan
         est = np.full(3, np.nan)
         if in_policy:

@@ -335,13 +335,14 @@ class Rollout:
             raise _Stop(f"sample lost: measured at {at} mm, within one radius of the workspace boundary")
 
     def _gate(self, fix: Fix) -> Fix:
-        fix, rejected = gate_fix(
+        gated, rejected = gate_fix(
             fix, self.policy, self.observer, self.config.prediction_gate, self._handover_at, self._last_policy_t
         )
         if rejected:
+            self.localizer.revoke(fix)  # a rejected three-view fix must not anchor two-view ones
             self._gated += 1
             self._gate_miss = max(self._gate_miss, rejected)
-        return fix
+        return gated
 
     # ------------------------------------------------------------------ the run
     def run(self) -> RolloutResult:

@@ -365,3 +365,22 @@ def test_a_camera_late_for_one_update_costs_a_view_not_a_period() -> None:
     fix = loc.update(late, now=0.0707)
     assert fix.ok and fix.views == 2 and fix.t == pytest.approx(0.0667)
     assert np.linalg.norm(fix.position - p1) < 1e-6
+
+
+def test_a_revoked_three_view_fix_does_not_anchor_two_view_fixes() -> None:
+    """A three-view fix the prediction gate rejected is revoked: the three-view fix before it anchors
+    two-view fixes again, so a wrong position cannot admit two-view fixes near itself."""
+    loc = Localizer(CAMS, WS)
+    a, b = np.array([0.0, 0.0, 0.025]), np.array([0.012, 0.0, 0.025])
+
+    def frames(p: np.ndarray, t: float, index: int, n: int = 3) -> list:
+        px = np.stack([project(c.projection, p[None, :])[0][0] for c in CAMS])
+        return [[_frame(index, t, px[k])] if k < n else [] for k in range(3)]
+
+    assert loc.update(frames(a, 0.0, 1), now=0.001).views == 3
+    wrong = loc.update(frames(b, 0.033, 2), now=0.034)
+    assert wrong.views == 3 and loc.last_full is not None and loc.last_full[1] == wrong.t
+    loc.revoke(wrong)
+    assert loc.last_full is not None and np.allclose(loc.last_full[0], a)
+    assert not loc.update(frames(b, 0.066, 3, n=2), now=0.067).ok  # 12 mm from the anchor
+    assert loc.update(frames(a, 0.1, 4, n=2), now=0.101).ok  # at the anchor
