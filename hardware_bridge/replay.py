@@ -25,13 +25,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from eddy_gym.observation import Observer
-from eddy_gym.policy import EnvSpec, actions_to_currents, check_spec
+from eddy_gym.policy import EnvSpec, check_spec
 from eddy_gym.sensing.cameras import PinholeCamera
 from eddy_gym.tasks.trajectories import Trajectory
 from hardware_bridge.cameras import FrameResult
 from hardware_bridge.detection import Detection
 from hardware_bridge.localization import Fix, Localizer
-from hardware_bridge.runner import RigSystem, RolloutConfig, gate_fix
+from hardware_bridge.runner import RigSystem, RolloutConfig, gate_fix, policy_update
 from hardware_bridge.safety import CurrentLimiter, SafetyLimits
 from hardware_bridge.telemetry_log import DETECTION_COLUMNS
 
@@ -213,20 +213,13 @@ def replay(
                 policy.reset()
                 started = True
             policy_t = float(now - handover)
-            ref_pos, ref_vel = trajectory.sample(np.array([policy_t]))
-            measured_at = fix.t - handover if fix.ok else None
-            meas = fix.position if fix.ok else np.full(3, np.nan)
-            obs = observer.observe(policy_t, meas, ref_pos[0], ref_vel[0], sent, measured_at=measured_at)
-            action, _ = policy.predict(obs, episode_start=np.array([result.policy_updates == 0]), deterministic=True)
-            requested = actions_to_currents(np.asarray(action, dtype=float).reshape(n), system.current_limit)
+            ref, requested, est = policy_update(
+                policy, observer, trajectory, system, policy_t, fix, handover, sent, result.policy_updates == 0
+            )
             last_policy_t = policy_t
             result.policy_updates += 1
-            estimate = getattr(policy, "position_estimate", None)
-            e = estimate() if callable(estimate) else None
-            if e is not None:
-                est = np.asarray(e, dtype=float).reshape(-1)[:3]
             if np.all(np.isfinite(observer.measured_position)) and policy_t >= settle:
-                errors.append(float(np.linalg.norm(observer.measured_position - ref_pos[0])))
+                errors.append(float(np.linalg.norm(observer.measured_position - ref)))
         else:
             requested = recorded_cmd[i] if np.all(np.isfinite(recorded_cmd[i])) else sent
         sent = limiter.apply(requested, float(now - last_t))

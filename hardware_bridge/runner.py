@@ -51,7 +51,17 @@ from hardware_bridge.safety import CurrentLimiter, SafetyLimits
 from hardware_bridge.status_line import RolloutStatus
 from hardware_bridge.telemetry_log import DetectionWriter, TelemetryWriter
 
-__all__ = ["Rollout", "RolloutConfig", "RolloutResult", "RigSystem", "EXIT_FAULT", "ACTION_TOLERANCE", "gate_fix"]
+__all__ = [
+    "Rollout",
+    "RolloutConfig",
+    "RolloutResult",
+    "RigSystem",
+    "EXIT_FAULT",
+    "ACTION_TOLERANCE",
+    "gate_fix",
+    "policy_update",
+    "PolicyOutputError",
+]
 
 EXIT_FAULT = 1
 """Exit status of a run stopped by a fault (a signal gives 128 + its number)."""
@@ -210,6 +220,45 @@ def gate_fix(
         frame_times=np.full(n, np.nan), rejected=REJECTED_PREDICTION,
     )  # fmt: skip
     return rejected, miss
+
+
+class PolicyOutputError(ValueError):
+    """The policy returned actions outside the action space; the message names them."""
+
+
+def policy_update(
+    policy: Any,
+    observer: Observer,
+    trajectory: Trajectory,
+    system: RigSystem,
+    t: float,
+    fix: Fix,
+    handover_at: float,
+    sent: NDArray[np.float64],
+    first: bool,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """One policy update at policy time ``t`` (s since the hand-over, at ``handover_at`` on the fix's
+    clock) with this update's ``fix`` and the last ``sent`` currents (A): the reference (m), the
+    requested currents (A) and the policy's position estimate (m; NaN if it has none).  The rollout
+    and :mod:`~hardware_bridge.replay` both run it.
+
+    :raises PolicyOutputError: actions that are not ``n_coils`` finite values in [-1, 1]
+    """
+    n = system.n_coils
+    pos, vel = trajectory.sample(np.array([t]))
+    ref = pos[0]
+    meas = fix.position if fix.ok else np.full(3, np.nan)
+    measured_at = min(fix.t - handover_at, t) if fix.ok else None
+    obs = observer.observe(t, meas, ref, vel[0], sent, measured_at=measured_at)
+    action, _ = policy.predict(obs, episode_start=np.array([first]), deterministic=True)
+    a = np.asarray(action, dtype=float)
+    if a.size != n or not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1.0 + ACTION_TOLERANCE):
+        raise PolicyOutputError(f"the policy returned {np.round(a, 4).tolist()}: need {n} finite actions in [-1, 1]")
+    requested = actions_to_currents(a.reshape(n), system.current_limit)
+    estimate = getattr(policy, "position_estimate", None)
+    e = estimate() if callable(estimate) else None
+    est = np.asarray(e, dtype=float).reshape(-1)[:3] if e is not None else np.full(3, np.nan)
+    return ref, requested, est
 
 
 class Rollout:
@@ -419,23 +468,13 @@ class Rollout:
     def _policy_step(
         self, t: float, fix: Fix, sent: NDArray[np.float64], first: bool
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """One policy update at ``t`` (s since the hand-over): the reference (m), the requested
-        currents (A) and the policy's position estimate (m; NaN if it has none)."""
-        n = self.system.n_coils
-        pos, vel = self.trajectory.sample(np.array([t]))
-        ref = pos[0]
-        meas = fix.position if fix.ok else np.full(3, np.nan)
-        measured_at = min(fix.t - self._handover_at, t) if fix.ok else None
-        obs = self.observer.observe(t, meas, ref, vel[0], sent, measured_at=measured_at)
-        action, _ = self.policy.predict(obs, episode_start=np.array([first]), deterministic=True)
-        a = np.asarray(action, dtype=float)
-        if a.size != n or not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1.0 + ACTION_TOLERANCE):
-            raise _Stop(f"the policy returned {np.round(a, 4).tolist()}: need {n} finite actions in [-1, 1]")
-        requested = actions_to_currents(a.reshape(n), self.system.current_limit)
-        estimate = getattr(self.policy, "position_estimate", None)
-        e = estimate() if callable(estimate) else None
-        est = np.asarray(e, dtype=float).reshape(-1)[:3] if e is not None else np.full(3, np.nan)
-        return ref, requested, est
+        """One policy update at ``t`` (s since the hand-over): see :func:`policy_update`."""
+        try:
+            return policy_update(
+                self.policy, self.observer, self.trajectory, self.system, t, fix, self._handover_at, sent, first
+            )
+        except PolicyOutputError as exc:
+            raise _Stop(str(exc)) from None
 
     def _send(self, currents: NDArray[np.float64]) -> Any:
         """Send (or, in a dry run, only check the driver is still disarmed) and return the reply."""
