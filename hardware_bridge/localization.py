@@ -18,6 +18,11 @@ three unknowns), also when one of them is miscalibrated.  A two-view fix is acce
 ``two_view_radius`` + ``max_speed`` x (time since) of the last fix of three or more views; before
 the first such fix, or farther from it, it is rejected and counted (:attr:`Localizer.rejected_two_view`).
 (A rig with only two cameras trusts its two views: there is nothing to check them against.)
+
+**Fixes never go back in time.**  A camera whose detection runs late delivers a frame that arrived
+before frames already used; a group ends only at a frame newer than the last fix's newest frame,
+and a fix whose frames' mean time is earlier than the last fix's is not made (both counted in
+:attr:`Localizer.stale`): the observer never receives a measurement older than one it has.
 A fix carries its frames' arrival times (per camera) and their mean, the time the measurement
 stands for (:attr:`Fix.t`).
 """
@@ -133,6 +138,11 @@ class Localizer:
         self.last_full: tuple[NDArray[np.float64], float] | None = None
         """The last fix of three or more views: position (m) and time (s)."""
         self._before_full: tuple[NDArray[np.float64], float] | None = None
+        self._last_end = -np.inf  # the newest frame the last fix's group held (s)
+        self._last_t = -np.inf  # the last fix's time (s)
+        self.stale = 0
+        """Updates whose only new frames were older than the last fix's (a camera's detection ran late):
+        a fix from them would stand for an earlier moment than the last one, so none is made."""
         self.full_views = min(3, len(cameras))
         """Views a fix needs to be trusted alone: three, or every camera of a rig with fewer."""
 
@@ -219,12 +229,20 @@ class Localizer:
                     self._recent[k].append(frame)
                     if frame.detection.found and now - frame.t <= self.max_age:
                         anchors.add(frame.t)
+        nothing = Fix(np.full(3, np.nan), False, False, np.zeros(n, dtype=bool), float("nan"), float("nan"))
         if not new:
-            return Fix(np.full(3, np.nan), False, False, np.zeros(n, dtype=bool), float("nan"), float("nan"))
-        px, times, frames = self._group(now, anchors)
+            return nothing
+        newer = {a for a in anchors if a > self._last_end}
+        if anchors and not newer:
+            self.stale += 1
+            return nothing
+        px, times, frames = self._group(now, newer)
         fresh = np.isfinite(times)
         point, used, worst = self.locate_pixels(px, fresh)
         ok = bool(used.sum() >= 2)
+        if ok and float(np.mean(times[used])) < self._last_t:  # the views kept are older than the last fix's
+            self.stale += 1
+            return nothing
         rejected = NOT_REJECTED
         if not ok and fresh.sum() >= 2:
             self.rejected += 1
@@ -240,6 +258,7 @@ class Localizer:
                 np.full(3, np.nan), False, True, np.zeros(n, dtype=bool), float("nan"), float("nan"),
                 np.full(n, np.nan), tuple(frames), rejected,
             )  # fmt: skip
+        self._last_end, self._last_t = float(np.nanmax(times)), t
         return Fix(point, True, True, used, t, worst, np.where(used, times, np.nan), tuple(frames))
 
     def revoke(self, fix: Fix) -> None:

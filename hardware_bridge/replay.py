@@ -240,6 +240,7 @@ def replay(
         "inconsistent": localizer.rejected,
         "two-view": localizer.rejected_two_view,
         "by prediction": gated,
+        "stale (older than the last fix)": localizer.stale,
     }
     if errors:
         result.rmse_measured_mm = float(np.sqrt(np.mean(np.square(errors))) * 1e3)

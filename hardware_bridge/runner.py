@@ -456,6 +456,7 @@ class Rollout:
         self.stats["rejected_fixes"] = self.localizer.rejected
         self.stats["rejected_two_view_fixes"] = self.localizer.rejected_two_view
         self.stats["rejected_by_prediction"] = self._gated
+        self.stats["stale_frame_updates"] = self.localizer.stale
         self.stats["largest_prediction_miss_mm"] = round(self._gate_miss * 1e3, 3) if self._gated else None
         self.stats["slew_limited_updates"] = self.limiter.slew_limited_updates
         self.stats["thermally_derated_updates"] = self.limiter.derated_updates

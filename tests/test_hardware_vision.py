@@ -384,3 +384,21 @@ def test_a_revoked_three_view_fix_does_not_anchor_two_view_fixes() -> None:
     assert loc.last_full is not None and np.allclose(loc.last_full[0], a)
     assert not loc.update(frames(b, 0.066, 3, n=2), now=0.067).ok  # 12 mm from the anchor
     assert loc.update(frames(a, 0.1, 4, n=2), now=0.101).ok  # at the anchor
+
+
+def test_a_frame_detected_late_never_makes_a_fix_older_than_the_last() -> None:
+    """Camera 2's detection runs late: its frame arrived (was stamped) before the frames of cameras 0
+    and 1 already triangulated, and is delivered an update later. It alone would make a fix of an
+    earlier moment; none is made, the update counts as stale, and fix times never go back."""
+    loc = Localizer(CAMS, WS)
+    p0, p1 = np.array([0.0, 0.0, 0.025]), np.array([0.0005, 0.0, 0.025])
+    px0 = np.stack([project(c.projection, p0[None, :])[0][0] for c in CAMS])
+    px1 = np.stack([project(c.projection, p1[None, :])[0][0] for c in CAMS])
+    first = loc.update([[_frame(1, 0.0, px0[k])] for k in range(3)], now=0.004)
+    assert first.views == 3
+    two = loc.update([[_frame(2, 0.0333, px1[0])], [_frame(2, 0.0334, px1[1])], []], now=0.0373)
+    assert two.ok and two.views == 2
+    late = loc.update([[], [], [_frame(2, 0.0300, px0[2])]], now=0.0707)  # stamped 3 ms before the others
+    assert not late.ok and not late.new and loc.stale == 1
+    later = loc.update([[_frame(3, 0.0667, px1[0])], [_frame(3, 0.0667, px1[1])], [_frame(3, 0.0667, px1[2])]], 0.0707)
+    assert later.ok and later.views == 3 and later.t > two.t > first.t
