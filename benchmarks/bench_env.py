@@ -1,7 +1,8 @@
 """Environment throughput against Gymnasium's Pendulum-v1, measured in the same run.
 
 * single env through ``gymnasium.make`` (all default wrappers) vs ``Pendulum-v1``
-  through ``gymnasium.make``: target >= 0.2x Pendulum's steps/s;
+  through ``gymnasium.make``, holding still and under uniform random actions with a reset
+  whenever an episode ends: target >= 0.4x Pendulum's steps/s (random actions, resets);
 * the batched vector env at 256 trials vs a ``SyncVectorEnv`` of 8 Pendulums
   (env-steps/s): target >= 3x, both with nothing ending (an open-loop hold) and
   driven by small random actions, where most episodes end within seconds and
@@ -50,6 +51,31 @@ def single(env_id: str, action: np.ndarray, options: dict | None = None, n: int 
     return steps_per_second(step, lambda: env.reset(options=options), n)
 
 
+def single_random(env_id: str, n: int = 20000, seed: int = 0) -> tuple[float, int]:
+    """Steps/s of one env under uniform random actions (its action space's), resetting whenever an
+    episode ends (the resets are part of the cost), and how many resets that took."""
+    env = gym.make(env_id)
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    actions = [env.action_space.sample() for _ in range(1000)]
+    resets = 0
+
+    def step() -> bool:
+        nonlocal resets
+        _, _, te, tr, _ = env.step(actions[step.k % 1000])  # type: ignore[attr-defined]
+        step.k += 1  # type: ignore[attr-defined]
+        return te or tr
+
+    def reset() -> None:
+        nonlocal resets
+        resets += 1
+        env.reset()
+
+    step.k = 0  # type: ignore[attr-defined]
+    rate = steps_per_second(step, reset, n)
+    return rate, resets
+
+
 def vector(env: gym.vector.VectorEnv, action: np.ndarray, options: dict | None = None, n: int = 1000) -> float:
     env.reset(seed=0, options=options)
     return steps_per_second(lambda: bool(env.step(action)[2].any() and False), lambda: None, n) * env.num_envs
@@ -62,7 +88,14 @@ def main() -> None:
     eddy = single("EddySphere-5coil-v0", HOLD, opts)
     print(
         f"single env via gymnasium.make: Pendulum-v1 {pend:,.0f} steps/s, EddySphere-5coil-v0 {eddy:,.0f} steps/s "
-        f"({1e6 / eddy:.1f} us/step): ratio {eddy / pend:.2f}x (target >= 0.2x)"
+        f"({1e6 / eddy:.1f} us/step): ratio {eddy / pend:.2f}x, holding still"
+    )
+    pend_r, pend_resets = single_random("Pendulum-v1")
+    eddy_r, eddy_resets = single_random("EddySphere-5coil-v0")
+    print(
+        f"single env under random actions, resetting at episode ends: Pendulum-v1 {pend_r:,.0f} steps/s "
+        f"({pend_resets} resets), EddySphere-5coil-v0 {eddy_r:,.0f} steps/s ({1e6 / eddy_r:.1f} us/step, "
+        f"{eddy_resets} resets): ratio {eddy_r / pend_r:.2f}x (target >= 0.4x)"
     )
     sync = gym.vector.SyncVectorEnv([lambda: gym.make("Pendulum-v1") for _ in range(8)])
     p8 = vector(sync, np.full((8, 1), 0.5, np.float32), n=3000)

@@ -91,6 +91,43 @@ def test_non_finite_action_raises(bad: float) -> None:
     action[2] = bad
     with pytest.raises(ValueError, match=r"actions must be finite.*allowed: \[-1, 1\]"):
         env.step(action)
+    # the compiled step checks every action before it changes anything: the refused step left no trace
+    ok = np.full(5, 0.2, np.float32)
+    after = env.step(ok)
+    fresh = gym.make("EddySphere-5coil-v0")
+    fresh.reset(seed=0)
+    again = fresh.step(ok)
+    np.testing.assert_array_equal(after[0], again[0])
+    assert after[4]["time"] == again[4]["time"] == pytest.approx(1 / 30)
+
+
+def test_each_steps_info_stays_valid_after_later_steps_and_resets() -> None:
+    """Wrappers keep infos (Monitor, an autoreset's final info): no later step or reset may change one,
+    and changing one (its arrays, its plant dict) changes no other."""
+    env = gym.make("EddySphere-5coil-v0", randomize="wide")
+    env.reset(seed=4)
+    rng = np.random.default_rng(0)
+    kept: list[tuple[dict, dict]] = []
+    for k in range(120):
+        _, _, te, tr, info = env.step(rng.uniform(-0.5, 0.5, 5).astype(np.float32))
+        snapshot = {key: (dict(v) if isinstance(v, dict) else np.copy(v)) for key, v in info.items()}
+        kept.append((info, snapshot))
+        if te or tr or k == 60:
+            env.reset()
+    for info, snapshot in kept:
+        for key, value in snapshot.items():
+            if isinstance(value, dict):
+                assert info[key] == value, key
+            else:
+                np.testing.assert_array_equal(info[key], value, err_msg=key)
+    first, second = kept[0][0], kept[1][0]
+    assert first["plant"] == second["plant"]  # one episode: the same parameters ...
+    first["plant"]["force_scale"] = -1.0
+    first["position"][:] = np.nan
+    assert second["plant"]["force_scale"] != -1.0  # ... in dicts of their own
+    _, _, _, _, info = env.step(np.zeros(5, np.float32))
+    assert info["plant"]["force_scale"] != -1.0 and np.all(np.isfinite(info["position"]))
+    assert kept[61][0]["plant"] != kept[0][0]["plant"]  # a reset drew new parameters
 
 
 def test_out_of_range_actions_are_clipped() -> None:

@@ -50,7 +50,6 @@ from eddy_gym.plant.rig import (
 )
 from eddy_gym.plant.sample import SphereSample
 from eddy_gym.plant.settings import check_plant_set, latency_frames_of
-from eddy_gym.policy import actions_to_currents
 from eddy_gym.sensing.cameras import MAX_LATENCY_FRAMES, CameraArrays, CameraNoise, PinholeCamera, rig_cameras
 from eddy_gym.tasks.metrics import SWING_FRACTION, SWING_WINDOW
 from eddy_gym.tasks.trajectories import TRAJECTORIES, Trajectory, make_trajectory
@@ -165,33 +164,32 @@ class StepResult:
 
 class _UniformBlocks:
     """Each trial's uniforms for the next updates, drawn ``RANDOM_BLOCK`` updates at a time
-    (one Generator call per block, not per update)."""
+    (one Generator call per block, not per update).  The compiled step reads ``block[e, pos[e]]``
+    and moves ``pos[e]`` on; :meth:`refill` draws a new block for the trials about to update
+    whose block is used up, right before that update (so the draws interleave with a trial's
+    reset draws exactly as they always have)."""
 
     def __init__(self, n: int, width: int) -> None:
         self.block = np.zeros((n, RANDOM_BLOCK, width))
         self.pos = np.full(n, RANDOM_BLOCK, dtype=np.int64)
-        self.rows = np.arange(n)
+        self.used_up = True
+        """Whether some trial's block may be used up (checked only then)."""
 
     def restart(self, rows: NDArray[np.int64]) -> None:
         """A new episode starts a new block."""
         self.pos[rows] = RANDOM_BLOCK
+        self.used_up = True
 
-    def next(self, active: NDArray[np.bool_] | None, rngs: list[np.random.Generator]) -> NDArray[np.float64]:
-        """This update's uniforms (N, width); only ``active`` trials (None: all) draw."""
-        pos = self.pos
-        empty = pos >= RANDOM_BLOCK
+    def refill(self, active: NDArray[np.bool_] | None, rngs: list[np.random.Generator]) -> None:
+        """New blocks for the trials in ``active`` (None: all) whose block is used up."""
+        if not self.used_up:
+            return
+        empty = self.pos >= RANDOM_BLOCK
         if active is not None:
             empty &= active
-        if empty.any():
-            for i in np.nonzero(empty)[0]:
-                self.block[i] = rngs[i].random(self.block.shape[1:])
-                pos[i] = 0
-        u = self.block[self.rows, np.minimum(pos, RANDOM_BLOCK - 1)]
-        if active is None:
-            pos += 1
-        else:
-            pos[active] += 1
-        return u
+        for i in np.nonzero(empty)[0]:
+            self.block[i] = rngs[i].random(self.block.shape[1:])
+            self.pos[i] = 0
 
 
 class EddySimulation:
@@ -341,6 +339,8 @@ class EddySimulation:
         self._alpha_nominal = float(sphere_alpha(self.sample.radius, self.sample.conductivity, self.system.frequency))
         self._obs = np.zeros((n, self.layout.size), dtype=np.float32)
         self._plant_table = np.zeros((n, len(plant_info.PLANT_KEYS)))
+        self._plant_dicts: list[dict[str, float] | None] = [None] * n
+        self._views = self._field_views()
         self._all = np.ones(n, dtype=bool)
         self._rows = np.arange(n)
         # a probe trajectory fixes the episode length (random paths all share the duration)
@@ -466,8 +466,11 @@ class EddySimulation:
             self._shared_table = None
             self._ref_pos = np.zeros((self.n, self.max_steps + 1, 3))
             self._ref_vel = np.zeros((self.n, self.max_steps + 1, 3))
+            self._ref_tables = (self._ref_pos, self._ref_vel)
         else:
             self._shared_table = self._table(probe)
+            pos, vel = self._shared_table
+            self._ref_tables = (np.ascontiguousarray(pos[None]), np.ascontiguousarray(vel[None]))
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -596,6 +599,8 @@ class EddySimulation:
             ep[rows], np.broadcast_to(alpha, (len(rows),)), self._alpha_nominal, self.force_factor, self.dt,
             self._calibrated_moments,
         )  # fmt: skip
+        for i in rows:
+            self._plant_dicts[i] = None
         if self.privileged:  # constant over the episode: the compiled steps fill only the core fields
             table = self._plant_table[rows]
             obs = self._obs[rows]
@@ -619,50 +624,49 @@ class EddySimulation:
         :param rngs: one Generator per trial
         :param active: trials to advance (the others keep their state and draw nothing)
         """
-        a = np.asarray(actions, dtype=float)
+        a = np.ascontiguousarray(actions, dtype=float)
         if a.shape != (self.n, self.system.n_coils):
             raise ValueError(f"actions must have shape ({self.n}, {self.system.n_coils}), got {a.shape}")
-        if not np.isfinite(a).all():
+        run = self._all if active is None else np.asarray(active, dtype=bool)
+        blocks = self._blocks
+        blocks.refill(None if active is None else run, rngs)
+        ref_pos, ref_vel = np.empty((self.n, 3)), np.empty((self.n, 3))
+        used_up = stages.step(
+            run, a, blocks.block, blocks.pos, *self._ref_tables, self.plant, self.episode, self.sensors, self.book,
+            self.const, self._obs, ref_pos, ref_vel,
+        )  # fmt: skip
+        if used_up < 0:
             bad = np.argwhere(~np.isfinite(a))[:3].tolist()
             raise ValueError(
                 f"actions must be finite; got {a[~np.isfinite(a)][:3].tolist()} at indices {bad}; allowed: [-1, 1] (clipped)"
             )
-        cmd = actions_to_currents(a, self.limit)
-        if active is None:
-            run, k_next = self._all, self.plant["k"] + 1
-        else:
-            run = np.asarray(active, dtype=bool)
-            k_next = self.plant["k"] + run
-        u = self._blocks.next(None if active is None else run, rngs)
-        ref_pos, ref_vel = self.reference(k_next)
-        stages.step(
-            run, cmd, u, ref_pos, ref_vel, self.plant, self.episode, self.sensors, self.book, self.const, self._obs
-        )
+        blocks.used_up = used_up > 0
         self.ref_pos, self.ref_vel = ref_pos, ref_vel
-        b = self.book
-        return StepResult(self._obs.copy(), b["reward"].copy(), b["terminated"].copy(), b["truncated"].copy())
+        v = self._views
+        return StepResult(self._obs.copy(), v["reward"].copy(), v["terminated"].copy(), v["truncated"].copy())
 
     # ------------------------------------------------------------------ info
+    def _field_views(self) -> dict[str, NDArray[Any]]:
+        """Views (N, ...) of the state fields that ``info`` reads (the state arrays never move)."""
+        pl, s, bk = self.plant, self.sensors, self.book
+        names = {
+            "time": pl["t"], "position": pl["pos"], "velocity": pl["vel"], "currents": pl["cur"],
+            "currents_commanded": pl["cmd"], "force": pl["force"], "coil_switch": bk["switch"], "lost": pl["lost"],
+            "weight": pl["weight"], "measurement": s["last"], "camera_measurement": s["delivered"],
+            "measurement_time": s["last_t"], "age": s["age"], "latency_frames": self.episode["latency_frames"],
+            "reward": bk["reward"], "terminated": bk["terminated"], "truncated": bk["truncated"],
+        }  # fmt: skip
+        return names
+
     def _info_views(self) -> dict[str, NDArray[Any]]:
-        pl, s = self.plant, self.sensors
-        cmd = pl["cmd"]
+        v = self._views
+        cmd = v["currents_commanded"]
         views = {
-            "time": pl["t"],
-            "position": pl["pos"],
-            "velocity": pl["vel"],
+            **v,
             "reference": self.ref_pos,
             "reference_velocity": self.ref_vel,
-            "currents": pl["cur"],
-            "currents_commanded": cmd,
-            "force": pl["force"],
             "power": np.einsum("ij,ij->i", cmd, cmd),
-            "coil_switch": self.book["switch"],
-            "lost": pl["lost"],
-            "weight": pl["weight"],
-            "measurement": s["last"],
-            "camera_measurement": s["delivered"],
-            "measurement_time": s["last_t"],
-            "measurement_latency": s["age"] + self.episode["latency_frames"] * self.dt,
+            "measurement_latency": v["age"] + v["latency_frames"] * self.dt,
         }
         return {key: views[key] for key in INFO_KEYS if key != "plant"}
 
@@ -683,10 +687,30 @@ class EddySimulation:
         ``measured_at``), ``measurement_latency``, the age of the last valid measurement
         since its capture (s: the time since it arrived plus the camera latency), and ``plant``, the
         trial's true plant parameters (a dict of floats: :mod:`eddy_gym.envs.plant_info`)."""
+        v = self._views
+        cmd = v["currents_commanded"][i]
         out: dict[str, Any] = {
-            key: value[i].item() if value.ndim == 1 else value[i].copy() for key, value in self._info_views().items()
+            "time": float(v["time"][i]),
+            "position": v["position"][i].copy(),
+            "velocity": v["velocity"][i].copy(),
+            "reference": self.ref_pos[i].copy(),
+            "reference_velocity": self.ref_vel[i].copy(),
+            "currents": v["currents"][i].copy(),
+            "currents_commanded": cmd.copy(),
+            "force": v["force"][i].copy(),
+            "power": float(np.einsum("j,j->", cmd, cmd)),  # the batch's einsum row by row, to the last bit
+            "coil_switch": bool(v["coil_switch"][i]),
+            "lost": bool(v["lost"][i]),
+            "weight": float(v["weight"][i]),
+            "measurement": v["measurement"][i].copy(),
+            "camera_measurement": v["camera_measurement"][i].copy(),
+            "measurement_time": float(v["measurement_time"][i]),
+            "measurement_latency": float(v["age"][i] + v["latency_frames"][i] * self.dt),
         }
-        out["plant"] = dict(zip(plant_info.PLANT_KEYS, self._plant_table[i].tolist()))
+        plant = self._plant_dicts[i]
+        if plant is None:  # the parameters are constant over an episode: one dict per episode, copied
+            plant = self._plant_dicts[i] = dict(zip(plant_info.PLANT_KEYS, self._plant_table[i].tolist()))
+        out["plant"] = dict(plant)
         return out
 
 

@@ -331,25 +331,59 @@ def score(e, plant, ref_pos, cmd, prev_cmd, lost, const):  # pragma: no cover - 
 
 
 @njit(cache=True)
-def step(active, cmd, uniforms, ref_pos, ref_vel, plant, episode, sensors, book, const, obs):  # pragma: no cover
-    """Advance every ``active`` trial one control update with commanded currents ``cmd`` (N, n) (A).
+def step(
+    active,
+    actions,
+    blocks,
+    block_pos,
+    ref_table_pos,
+    ref_table_vel,
+    plant,
+    episode,
+    sensors,
+    book,
+    const,
+    obs,
+    ref_pos,
+    ref_vel,
+):  # pragma: no cover - compiled
+    """Advance every ``active`` trial one control update with normalised ``actions`` (N, n) in [-1, 1]
+    (clipped, times the current limit: the commanded currents, A).
 
-    ``ref_pos``/``ref_vel`` (N, 3) are the references at the new time; ``obs`` (N, D)
-    receives every trial's observation (inactive trials: unchanged state).
+    Each active trial takes this update's uniforms from its block, ``blocks[e, block_pos[e]]``,
+    and moves ``block_pos[e]`` on.  ``ref_table_pos``/``ref_table_vel`` (1 or N, T, 3) are the
+    reference tables (one shared by every trial, or one per trial); ``ref_pos``/``ref_vel`` (N, 3)
+    receive the references at the new time and ``obs`` (N, D) every trial's observation (inactive
+    trials: unchanged state).
+
+    Returns -1 - (the first non-finite action's flat index), changing nothing, if an action is not
+    finite; else the number of trials whose block is used up (the caller refills it before their
+    next update).
     """
-    c = const[0]
     n_env = plant.shape[0]
+    n_coil = actions.shape[1]
+    for e in range(n_env):
+        for j in range(n_coil):
+            if not math.isfinite(actions[e, j]):
+                return -1 - (e * n_coil + j)
+    c = const[0]
     n_cam = c.projections.shape[0]
     meas = np.empty(3)
     px = np.empty((n_cam, 2))
     seen = np.empty(n_cam, dtype=np.bool_)
-    work = np.empty((14, max(10, cmd.shape[1])))
+    work = np.empty((14, max(10, n_coil)))
+    cmd = np.empty(n_coil)
+    shared = ref_table_pos.shape[0] == 1
+    used_up = 0
     for e in range(n_env):
         b = book[e]
         pl = plant[e]
         if active[e]:
-            u = uniforms[e]
-            mix_targets(e, plant, episode, cmd[e], const)
+            for j in range(n_coil):
+                cmd[j] = max(min(actions[e, j], 1.0), -1.0) * c.limit
+            u = blocks[e, block_pos[e]]
+            block_pos[e] += 1
+            mix_targets(e, plant, episode, cmd, const)
             advance(e, plant, episode, const, work)
             pl.t += c.dt
             pl.k += 1
@@ -360,23 +394,36 @@ def step(active, cmd, uniforms, ref_pos, ref_vel, plant, episode, sensors, book,
             ok = _detect_into(pl.pos, episode[e], sensors[e], c, u, px, seen, meas)
             delay(e, sensors, episode, meas, ok)
             track(e, sensors, pl.t)
-            b.switch = detect_switch(e, book, cmd[e], c.switch_threshold)
+            b.switch = detect_switch(e, book, cmd, c.switch_threshold)
             lost = check_lost(e, plant, episode, const)
             pl.lost = pl.lost or lost
-            b.reward = score(e, plant, ref_pos[e], cmd[e], pl.cmd, lost, const)
+            row = 0 if shared else e
+            k = min(pl.k, c.max_steps)
+            for j in range(3):
+                ref_pos[e, j] = ref_table_pos[row, k, j]
+                ref_vel[e, j] = ref_table_vel[row, k, j]
+            b.reward = score(e, plant, ref_pos[e], cmd, pl.cmd, lost, const)
             b.terminated = lost
             b.truncated = (pl.k >= c.max_steps) and not lost
-            for j in range(cmd.shape[1]):
-                pl.cmd[j] = cmd[e, j]
+            for j in range(n_coil):
+                pl.cmd[j] = cmd[j]
         else:
+            row = 0 if shared else e
+            k = min(pl.k, c.max_steps)
+            for j in range(3):
+                ref_pos[e, j] = ref_table_pos[row, k, j]
+                ref_vel[e, j] = ref_table_vel[row, k, j]
             b.reward = 0.0
             b.terminated = False
             b.truncated = False
             b.switch = False
+        if block_pos[e] >= blocks.shape[1]:
+            used_up += 1
         s = sensors[e]
         fill_observation_row(
             obs[e], c.obs_off, c.centre, c.limit, s.last, s.vel, ref_pos[e], ref_vel[e], pl.cmd, s.age, s.fresh, pl.t
         )
+    return used_up
 
 
 @njit(cache=True)
