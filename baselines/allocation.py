@@ -25,7 +25,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from baselines.scaling import SOLVER_UNITS_PER_NEWTON
-from baselines.sqp_kernel import allocate_multistart, force_quadratics, force_tolerance, forces_of, least_squares_force
+from baselines.sqp_kernel import (
+    STALL_ITERATIONS,
+    allocate_multistart,
+    force_quadratics,
+    force_tolerance,
+    forces_of,
+    least_squares_force,
+)
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.kernels.fastfield import actuation_at, source_arrays
 from eddy_gym.kernels.small_linalg import quad_form
@@ -57,6 +64,8 @@ class ForceAllocator:
     :param max_iter: SQP iterations per start
     :param solver: ``"kkt"`` (compiled active-set, default) or ``"qpsolvers:<backend>"``
     :param n_fallback_starts: seeded restarts tried when the warm start fails
+    :param stall_iterations: a start whose steps stay below 1 uA this many iterations in a row while
+        missing the force ends as failed (0: every start runs ``max_iter`` iterations)
     """
 
     def __init__(
@@ -69,6 +78,7 @@ class ForceAllocator:
         solver: str = "kkt",
         n_fallback_starts: int = 8,
         seed: int = 0,
+        stall_iterations: int = STALL_ITERATIONS,
     ) -> None:
         self.system = load_system(system)
         n = self.system.n_coils
@@ -89,6 +99,15 @@ class ForceAllocator:
             raise ValueError(f"unknown solver {solver!r}; use 'kkt' or 'qpsolvers:<backend>'")
         self.solver = solver
         self.max_iter = int(max_iter)
+        if (
+            isinstance(stall_iterations, bool)
+            or not isinstance(stall_iterations, (int, np.integer))
+            or stall_iterations < 0
+        ):
+            raise ValueError(
+                f"stall_iterations must be an integer >= 0 (0: never stop early), got {stall_iterations!r}"
+            )
+        self.stall_iterations = int(stall_iterations)
         self.limit = self.system.current_limit
         self.lb = np.full(n, -self.limit)
         self.ub = np.full(n, self.limit)
@@ -143,6 +162,7 @@ class ForceAllocator:
             warm is not None,
             self.fallback_starts,
             self.max_iter,
+            self.stall_iterations,
         )
         return self._result(x, res <= force_tolerance(fd), iterations, res, iref)
 

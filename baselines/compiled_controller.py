@@ -25,7 +25,7 @@ from numba import njit
 from baselines.ekf import _currents, _kalman_update, _predict, dp5_step
 from baselines.scale_ekf import clamp_scale, predict_scaled, propagate_scaled, states_updated
 from baselines.scaling import SOLVER_UNITS_PER_NEWTON
-from baselines.sqp_kernel import allocate_multistart, force_quadratics
+from baselines.sqp_kernel import STALL_ITERATIONS, allocate_multistart, force_quadratics
 from eddy_gym.kernels.fastfield import actuation_at
 from eddy_gym.observation import CORE_FIELDS, POSITION_SCALE, TIME_SCALE, VELOCITY_SCALE
 from eddy_gym.renamed import renamed_keywords
@@ -203,7 +203,17 @@ def _allocate(warm, s, position, force, iref):  # pragma: no cover - compiled
     a = actuation_at(position, s.src_pos, s.src_mom, s.src_coil, iref.shape[0])
     q = force_quadratics(a, s.alloc_scale * SOLVER_UNITS_PER_NEWTON)
     x, ok, _, _ = allocate_multistart(
-        q, force * SOLVER_UNITS_PER_NEWTON, s.w, iref, s.lb, s.ub, warm, True, s.fallback, s.max_iter
+        q,
+        force * SOLVER_UNITS_PER_NEWTON,
+        s.w,
+        iref,
+        s.lb,
+        s.ub,
+        warm,
+        True,
+        s.fallback,
+        s.max_iter,
+        STALL_ITERATIONS,
     )
     return x, ok
 

@@ -162,9 +162,20 @@ def _qp_step(h, g, jac, c, lo, hi):
     return d, lam
 
 
+STALL_STEP_A = 1e-6
+"""An SQP step shorter than this (A) while the force is missed counts toward a stall."""
+STALL_ITERATIONS = 3
+"""Consecutive such steps that end a start as failed (:func:`sqp_solve`'s ``stall``).  Measured on
+889 infeasible requests: 87% of the failed starts stop moving for good within 1-20 of the 40
+iterations; the answers of feasible requests do not change (docs/benchmarks.md)."""
+
+
 @njit(cache=True)
-def sqp_solve(q, fd, w, iref, lb, ub, x0, max_iter, tol):
-    """SQP from x0; returns (currents, converged, iterations, |F - F_d| in q's force units)."""
+def sqp_solve(q, fd, w, iref, lb, ub, x0, max_iter, tol, stall):
+    """SQP from x0; returns (currents, converged, iterations, |F - F_d| in q's force units).
+
+    ``stall`` > 0 ends the start as failed after that many consecutive steps shorter than
+    :data:`STALL_STEP_A` with the force missed (0: run all ``max_iter`` iterations)."""
     n = x0.shape[0]
     x = np.empty(n)
     for j in range(n):
@@ -172,6 +183,7 @@ def sqp_solve(q, fd, w, iref, lb, ub, x0, max_iter, tol):
     lam = np.zeros(3)
     rho = 1.0
     it = 0
+    still = 0
     for it in range(1, max_iter + 1):
         f = forces_of(q, x)
         c = f - fd
@@ -204,8 +216,15 @@ def sqp_solve(q, fd, w, iref, lb, ub, x0, max_iter, tol):
             x[j] = min(max(x[j], lb[j]), ub[j])
         lam = lam_new
         res = np.sqrt(np.sum((forces_of(q, x) - fd) ** 2))
-        if res <= tol and step * math.sqrt(dot(d, d)) <= 1e-4:  # 0.1 mA: the next Newton step would be ~1e-8 A
+        moved = step * math.sqrt(dot(d, d))
+        if res <= tol and moved <= 1e-4:  # 0.1 mA: the next Newton step would be ~1e-8 A
             return x, True, it, res
+        # a stall: the force is missed and the iterate has stopped moving (a stationary point of the
+        # merit function, the usual end of an infeasible request): the remaining iterations would
+        # leave it where it is
+        still = still + 1 if (res > tol and moved <= STALL_STEP_A) else 0
+        if stall > 0 and still >= stall:
+            return x, False, it, res
     res = np.sqrt(np.sum((forces_of(q, x) - fd) ** 2))
     return x, res <= tol, it, res
 
@@ -280,7 +299,7 @@ def force_tolerance(fd):
 
 
 @njit(cache=True)
-def allocate_multistart(q, fd, w, iref, lb, ub, warm, has_warm, fallback, max_iter):
+def allocate_multistart(q, fd, w, iref, lb, ub, warm, has_warm, fallback, max_iter, stall):
     """The force allocation: SQP from each start until one reaches ``fd``, else the best effort.
 
     Starts: the warm start ``warm`` (A; only if ``has_warm``), the reference ``iref`` (A; unless
@@ -292,6 +311,7 @@ def allocate_multistart(q, fd, w, iref, lb, ub, warm, has_warm, fallback, max_it
     :param q: force quadratics (3, n, n) (uN/A^2); :param fd: requested force (3,) (uN)
     :param w: weight W (n, n); :param lb, ub: current bounds (n,) (A)
     :param max_iter: SQP iterations per start
+    :param stall: a start that stalls this many iterations ends early (:func:`sqp_solve`; 0: never)
     :return: (currents (n,) (A), converged, SQP iterations over all starts, |F - F_d| (uN))
     """
     n = iref.shape[0]
@@ -314,7 +334,7 @@ def allocate_multistart(q, fd, w, iref, lb, ub, warm, has_warm, fallback, max_it
             x0 = iref.copy()
         else:
             x0 = fallback[k - n_starts].copy()
-        x, ok, it, res = sqp_solve(q, fd, w, iref, lb, ub, x0, max_iter, tol)
+        x, ok, it, res = sqp_solve(q, fd, w, iref, lb, ub, x0, max_iter, tol, stall)
         iterations += it
         if ok:
             return x, True, iterations, res

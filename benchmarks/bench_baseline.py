@@ -3,7 +3,8 @@
 1. Force allocation along the cube: our compiled SQP vs scipy SLSQP (warm-started, analytic
    Jacobians, actuation computed once per solve) and vs the same SQP with qpsolvers' dense
    backends for the subproblem: time per solve, success rate, objective.  Target: >= 10x faster
-   than SLSQP at equal quality, >= 99.5% success along the cube.
+   than SLSQP at equal quality, >= 99.5% success along the cube.  Then random requests, many out of
+   reach, with and without the stall test that ends a failed SQP start early.
 2. A full control step (EKF + PID + allocation, one observation in, one action out): median,
    for the per-row path (the compiled kernels, a batch of one per row) and the batched compiled path.  Target < 0.2 ms.
 3. The island search at one point.  Target < 1 s.
@@ -102,6 +103,45 @@ def allocation(problems) -> None:
         print(f"  {name:45s} {speed:36s}  success {ok * 100:6.2f}%  mean objective {obj:.4g} A^2")
 
 
+def out_of_reach(n: int = 1500, seed: int = 0) -> None:
+    """Requests of 10-400 uN at random points (many out of reach), from no, zero and random warm
+    starts: time per solve with the stall test and without (every start runs 40 iterations), and
+    whether the answers agree."""
+    system = eddy_gym.load_system("5coil")
+    alpha = PidSqpPolicy("5coil").model.alpha
+    rng = np.random.default_rng(seed)
+    ws = system.workspace
+    problems = []
+    for _ in range(n):
+        p = ws[:, 0] + (ws[:, 1] - ws[:, 0]) * (0.1 + 0.8 * rng.random(3))
+        d = rng.normal(size=3)
+        kind = int(rng.integers(3))
+        warm = None if kind == 0 else (np.zeros(5) if kind == 1 else rng.uniform(-60, 60, 5))
+        problems.append((p, d / np.linalg.norm(d) * rng.uniform(10e-6, 400e-6), warm))
+    results = {}
+    for stall in (0, ForceAllocator(system, alpha).stall_iterations):
+        al = ForceAllocator(system, alpha, stall_iterations=stall)
+        al.solve(*problems[0][:2])
+        out, times = [], []
+        for p, fd, warm in problems:
+            t0 = time.perf_counter()
+            out.append(al.solve(p, fd, initial=warm))
+            times.append(time.perf_counter() - t0)
+        results[stall] = (out, np.array(times))
+    (old, t_old), (new, t_new) = results.values()
+    ok = np.array([r.success for r in old])
+    same = np.array([np.array_equal(a.currents, b.currents) for a, b in zip(old, new)])
+    worse = max((b.residual - a.residual) / max(a.residual, 1e-30) for a, b in zip(old, new))
+    print(f"allocation of {n} random requests, {ok.mean() * 100:.1f}% reachable (stall test off -> on):")
+    print(f"  reachable: {t_old[ok].mean() * 1e6:.1f} -> {t_new[ok].mean() * 1e6:.1f} us/solve "
+          f"({t_old[ok].mean() / t_new[ok].mean():.2f}x), currents identical in {same[ok].mean() * 100:.1f}%")  # fmt: skip
+    print(f"  out of reach: {t_old[~ok].mean() * 1e6:.1f} -> {t_new[~ok].mean() * 1e6:.1f} us/solve "
+          f"({t_old[~ok].mean() / t_new[~ok].mean():.2f}x); SQP iterations "
+          f"{np.mean([r.iterations for r, k in zip(old, ok) if not k]):.0f} -> "
+          f"{np.mean([r.iterations for r, k in zip(new, ok) if not k]):.0f}; largest relative residual change "
+          f"{worse:+.1e}; success changed in {sum(a.success != b.success for a, b in zip(old, new))}")  # fmt: skip
+
+
 def control_step() -> None:
     import gymnasium as gym
 
@@ -159,6 +199,7 @@ def cube_evaluation() -> None:
 def main() -> None:
     print(f"machine: {machine()}")
     allocation(record_cube_problems())
+    out_of_reach()
     control_step()
     islands()
     cube_evaluation()

@@ -127,6 +127,41 @@ def test_bad_arguments(system) -> None:
         ForceAllocator(system, -2.2, weights=[1, 1, 1, 1, -1])
     with pytest.raises(ValueError, match="finite 3-vectors"):
         ForceAllocator(system, -2.2).solve([0, 0, np.nan], [0, 0, 1e-5])
+    with pytest.raises(ValueError, match=r"stall_iterations must be an integer >= 0 .*got -1"):
+        ForceAllocator(system, -2.2, stall_iterations=-1)
+
+
+def test_a_stalled_start_ends_early_and_no_answer_gets_worse(system, allocator) -> None:
+    """Requests of 10-400 uN at random points, many out of reach, from no, zero and random warm starts:
+    with the stall test every request that succeeded still succeeds with the same currents to the last
+    bit, a failed one with a non-zero warm start gives the same best effort (it starts from the warm
+    start), one without reaches as small a residual; and the failed requests take far fewer SQP
+    iterations."""
+    plain = ForceAllocator(system, allocator.alpha, stall_iterations=0)
+    rng = np.random.default_rng(11)
+    ws = system.workspace
+    failed = succeeded = 0
+    iterations = [0, 0]
+    for _ in range(150):
+        p = ws[:, 0] + (ws[:, 1] - ws[:, 0]) * (0.1 + 0.8 * rng.random(3))
+        d = rng.normal(size=3)
+        fd = d / np.linalg.norm(d) * rng.uniform(10e-6, 400e-6)
+        kind = int(rng.integers(3))
+        warm = None if kind == 0 else (np.zeros(5) if kind == 1 else rng.uniform(-60, 60, 5))
+        new, old = allocator.solve(p, fd, initial=warm), plain.solve(p, fd, initial=warm)
+        assert new.success == old.success
+        if old.success:
+            succeeded += 1
+            np.testing.assert_array_equal(new.currents, old.currents)
+            continue
+        failed += 1
+        iterations[0] += new.iterations
+        iterations[1] += old.iterations
+        if kind == 2:
+            np.testing.assert_array_equal(new.currents, old.currents)
+        assert new.residual <= old.residual * (1 + 1e-9) + 1e-15, (new.residual, old.residual)
+    assert succeeded >= 50 and failed >= 30  # both kinds are exercised
+    assert iterations[0] < 0.6 * iterations[1], iterations
 
 
 def test_a_start_at_zero_current_is_a_failed_start_not_an_error(alpha: float) -> None:
