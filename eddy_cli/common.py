@@ -239,7 +239,8 @@ def compile_notice(cache: Path | None = None) -> bool:
     if any(cache.rglob("stages.step-*.nbi")):
         return False
     print(
-        "eddy-gym: compiling the simulation and controller kernels (first run only, about a minute)...",
+        f"eddy-gym: first run: compiling the simulation and controller kernels into numba's cache ({cache}); "
+        "this takes about 45 s on a 2-core machine, once: later runs load them in about a second...",
         file=sys.stderr,
         flush=True,
     )

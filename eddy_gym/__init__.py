@@ -43,6 +43,7 @@ register_envs()
 _kernel_cache.refresh()  # before any kernel loads from numba's cache: drop caches older than the sources
 _kernel_cache.lock_cache_saves()  # several processes may compile at once: one save at a time
 _kernel_cache.tag_symbol_names()  # specialisations compiled in different processes never share a symbol
+_kernel_cache.default_opt_level()  # LLVM -O1 unless NUMBA_OPT is set: a first run compiles in half the time
 
 
 def __getattr__(name: str) -> Any:

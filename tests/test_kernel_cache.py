@@ -203,3 +203,49 @@ def test_symbol_names_tell_layouts_and_shapes_apart() -> None:
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True, cwd=ROOT
     )
     assert other.stdout.strip() == kernel_cache.type_tag([five])
+
+
+_OPT_PROBE = """
+import os, sys
+import numpy as np
+import eddy_gym
+import gymnasium as gym
+from numba.core import config
+env = gym.make("EddySphere-5coil-v0", randomize="wide")
+env.reset(seed=7)
+rng = np.random.default_rng(0)
+rows = []
+for _ in range(120):
+    obs, reward, te, tr, info = env.step(rng.uniform(-0.5, 0.5, 5).astype(np.float32))
+    rows.append(np.r_[obs, reward, info["position"], info["force"]])
+    if te or tr:
+        env.reset()
+np.save(sys.argv[1], np.array(rows))
+print(os.environ["NUMBA_OPT"], int(config.OPT))
+"""
+
+
+def test_numba_compiles_at_level_1_unless_the_user_sets_a_level_and_the_numbers_are_the_same(tmp_path: Path) -> None:
+    """``import eddy_gym`` makes numba optimise at -O1 (half the first-run compile time) unless
+    ``NUMBA_OPT`` is set; an env trajectory compiled afresh at the user's -O3 equals the default's to
+    the last bit (no kernel allows fast-math, so LLVM's levels keep IEEE arithmetic)."""
+    import numpy as np
+
+    script = tmp_path / "probe.py"
+    script.write_text(_OPT_PROBE)
+    out = {}
+    for level in (None, "3"):
+        env = {k: v for k, v in os.environ.items() if k != "NUMBA_OPT"}
+        env["NUMBA_CACHE_DIR"] = str(tmp_path / f"cache-{level}")  # compiled here, at this level
+        if level is not None:
+            env["NUMBA_OPT"] = level
+        traj = tmp_path / f"traj-{level}.npy"
+        done = subprocess.run(
+            [sys.executable, str(script), str(traj)], capture_output=True, text=True, timeout=300, env=env,
+            cwd=Path(__file__).resolve().parents[1],
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        out[level] = (done.stdout.split(), np.load(traj))
+    assert out[None][0] == ["1", "1"]  # the default: -O1
+    assert out["3"][0] == ["3", "3"]  # the user's level is kept
+    np.testing.assert_array_equal(out["3"][1], out[None][1])

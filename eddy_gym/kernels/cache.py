@@ -27,6 +27,14 @@ both from the cache links the second one's calls to the first one's callees: ano
 wrong numbers, no error.  It adds a tag to every symbol name numba makes, a hash of the argument
 types' full descriptions (field names, offsets, shapes), so that different specialisations never
 share a name.  ``import eddy_gym`` installs it, again without importing numba.
+
+:func:`default_opt_level` sets numba's LLVM optimisation level to :data:`OPT_LEVEL` (1) unless
+``NUMBA_OPT`` is set.  numba's default, 3, spends most of a first run optimising the controller's
+kernels (81 s against 48 s for a first one-trial cube evaluation on 2 cores) and buys nothing here:
+the env, controller and training benchmarks run as fast at 1, and since no kernel allows fast-math
+the numbers are the same to the last bit at every level (LLVM keeps IEEE semantics).  numba reads
+the variable again before each compilation, so it takes effect also when numba was imported first.
+Set ``NUMBA_OPT`` yourself (e.g. to 3) to override it.
 """
 
 from __future__ import annotations
@@ -48,12 +56,17 @@ __all__ = [
     "lock_cache_saves",
     "tag_symbol_names",
     "type_tag",
+    "default_opt_level",
+    "OPT_LEVEL",
     "KERNEL_PACKAGES",
     "STAMP_NAME",
 ]
 
 KERNEL_PACKAGES = ("eddy_gym", "baselines", "agents")
 """The packages (beside ``eddy_gym`` on disk) whose numba kernels call one another."""
+
+OPT_LEVEL = "1"
+"""numba's LLVM optimisation level (``NUMBA_OPT``) unless the user sets one."""
 
 STAMP_NAME = "eddy_gym_kernels.sha256"
 """The stamp file in each cache folder: the hash of the kernel sources its files were compiled from."""
@@ -247,3 +260,8 @@ def tag_symbol_names() -> None:
 
     It must be in place before the first compile of a process: ``import eddy_gym`` installs it."""
     _patch(_BASE)
+
+
+def default_opt_level() -> None:
+    """``NUMBA_OPT`` = :data:`OPT_LEVEL` unless it is set (see the module docstring)."""
+    os.environ.setdefault("NUMBA_OPT", OPT_LEVEL)
