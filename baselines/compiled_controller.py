@@ -25,7 +25,7 @@ from numba import njit
 from baselines.ekf import _currents, _kalman_update, _predict, dp5_step
 from baselines.scale_ekf import clamp_scale, predict_scaled, propagate_scaled, states_updated
 from baselines.scaling import SOLVER_UNITS_PER_NEWTON
-from baselines.sqp_kernel import STALL_ITERATIONS, allocate_multistart, force_quadratics
+from baselines.sqp_kernel import allocate_multistart, force_quadratics
 from eddy_gym.kernels.fastfield import actuation_at
 from eddy_gym.observation import CORE_FIELDS, POSITION_SCALE, TIME_SCALE, VELOCITY_SCALE
 from eddy_gym.renamed import renamed_keywords
@@ -95,6 +95,7 @@ def settings_dtype(n_coils: int, n_sources: int, n_fallback: int) -> np.dtype:
             ("lb", "f8", (n_coils,)),
             ("ub", "f8", (n_coils,)),
             ("max_iter", "i8"),
+            ("stall", "i8"),
             ("fallback", "f8", (n_fallback, n_coils)),
             ("strategy", "i8"),
             ("src_pos", "f8", (n_sources, 3)),
@@ -213,7 +214,7 @@ def _allocate(warm, s, position, force, iref):  # pragma: no cover - compiled
         True,
         s.fallback,
         s.max_iter,
-        STALL_ITERATIONS,
+        s.stall,
     )
     return x, ok
 

@@ -91,6 +91,7 @@ class ControllerRows:
         )
         st["weight"], st["drag"], st["alloc_scale"] = p.model.weight, p.model.drag, alloc.scale
         st["w"], st["lb"], st["ub"], st["max_iter"] = alloc.w, alloc.lb, alloc.ub, alloc.max_iter
+        st["stall"] = alloc.stall_iterations
         st["fallback"], st["strategy"] = alloc.fallback_starts, STRATEGY_CODES[p.strategy]
         st["src_pos"], st["src_mom"], st["src_coil"] = src.positions, src.moments, src.coil
         st["observer"], st["scale_noise"] = OBSERVER_CODES[p.observer], p.scale_noise

@@ -68,7 +68,7 @@ two thirds of a period (22 ms) of each other, plus a few ms of arrival jitter.""
 @dataclass(frozen=True)
 class Fix:
     """One update's measurement: ``position`` (m, NaN if none), whether it is ``new`` (a camera
-    delivered a frame since the last update), ``used`` views, ``t`` the mean arrival time (s,
+    delivered a frame since the last update that can make a fix newer than the last one), ``used`` views, ``t`` the mean arrival time (s,
     monotonic) of the frames used (the time the position stands for), the largest reprojection
     error (px), and ``frame_times``, each camera's frame of the group (arrival, s; NaN: none)."""
 
@@ -258,7 +258,7 @@ class Localizer:
                 np.full(3, np.nan), False, True, np.zeros(n, dtype=bool), float("nan"), float("nan"),
                 np.full(n, np.nan), tuple(frames), rejected,
             )  # fmt: skip
-        self._last_end, self._last_t = float(np.nanmax(times)), t
+        self._last_end, self._last_t = float(np.max(times[used])), t
         return Fix(point, True, True, used, t, worst, np.where(used, times, np.nan), tuple(frames))
 
     def revoke(self, fix: Fix) -> None:

@@ -164,6 +164,16 @@ def test_a_stalled_start_ends_early_and_no_answer_gets_worse(system, allocator) 
     assert iterations[0] < 0.6 * iterations[1], iterations
 
 
+def test_the_compiled_controller_takes_the_allocators_stall_setting() -> None:
+    from baselines import PidSqpPolicy
+    from baselines.controller_rows import ControllerRows
+
+    policy = PidSqpPolicy("5coil")
+    assert policy.allocator.stall_iterations == 3
+    policy.allocator.stall_iterations = 0
+    assert ControllerRows(policy).settings["stall"][0] == 0
+
+
 def test_a_start_at_zero_current_is_a_failed_start_not_an_error(alpha: float) -> None:
     """At I = 0 the force has no linearisation; the allocator moves on to its other starts."""
     allocator = ForceAllocator("5coil", alpha)

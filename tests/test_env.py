@@ -99,6 +99,17 @@ def test_non_finite_action_raises(bad: float) -> None:
     again = fresh.step(ok)
     np.testing.assert_array_equal(after[0], again[0])
     assert after[4]["time"] == again[4]["time"] == pytest.approx(1 / 30)
+    # nor any draw from the episode's generator: a reset right after a refused first step (the step that
+    # draws the episode's first block of noise) starts the episode a clean env starts
+    refused = gym.make("EddySphere-5coil-v0", randomize="wide")
+    refused.reset(seed=3)
+    with pytest.raises(ValueError, match="actions must be finite"):
+        refused.step(action)
+    clean = gym.make("EddySphere-5coil-v0", randomize="wide")
+    clean.reset(seed=3)
+    (o1, i1), (o2, i2) = refused.reset(), clean.reset()
+    np.testing.assert_array_equal(o1, o2)
+    assert i1["plant"] == i2["plant"]
 
 
 def test_each_steps_info_stays_valid_after_later_steps_and_resets() -> None:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any, NoReturn, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -629,6 +629,8 @@ class EddySimulation:
             raise ValueError(f"actions must have shape ({self.n}, {self.system.n_coils}), got {a.shape}")
         run = self._all if active is None else np.asarray(active, dtype=bool)
         blocks = self._blocks
+        if blocks.used_up and not np.isfinite(a).all():  # before the refill draws: a refused step draws nothing
+            self._refuse(a)
         blocks.refill(None if active is None else run, rngs)
         ref_pos, ref_vel = np.empty((self.n, 3)), np.empty((self.n, 3))
         used_up = stages.step(
@@ -636,14 +638,18 @@ class EddySimulation:
             self.const, self._obs, ref_pos, ref_vel,
         )  # fmt: skip
         if used_up < 0:
-            bad = np.argwhere(~np.isfinite(a))[:3].tolist()
-            raise ValueError(
-                f"actions must be finite; got {a[~np.isfinite(a)][:3].tolist()} at indices {bad}; allowed: [-1, 1] (clipped)"
-            )
+            self._refuse(a)
         blocks.used_up = used_up > 0
         self.ref_pos, self.ref_vel = ref_pos, ref_vel
         v = self._views
         return StepResult(self._obs.copy(), v["reward"].copy(), v["terminated"].copy(), v["truncated"].copy())
+
+    @staticmethod
+    def _refuse(a: NDArray[np.float64]) -> NoReturn:
+        bad = np.argwhere(~np.isfinite(a))[:3].tolist()
+        raise ValueError(
+            f"actions must be finite; got {a[~np.isfinite(a)][:3].tolist()} at indices {bad}; allowed: [-1, 1] (clipped)"
+        )
 
     # ------------------------------------------------------------------ info
     def _field_views(self) -> dict[str, NDArray[Any]]:

@@ -32,9 +32,12 @@ share a name.  ``import eddy_gym`` installs it, again without importing numba.
 ``NUMBA_OPT`` is set.  numba's default, 3, spends most of a first run optimising the controller's
 kernels (81 s against 48 s for a first one-trial cube evaluation on 2 cores) and buys nothing here:
 the env, controller and training benchmarks run as fast at 1, and since no kernel allows fast-math
-the numbers are the same to the last bit at every level (LLVM keeps IEEE semantics).  numba reads
-the variable again before each compilation, so it takes effect also when numba was imported first.
-Set ``NUMBA_OPT`` yourself (e.g. to 3) to override it.
+the numbers are the same to the last bit at every level (LLVM keeps IEEE semantics).  It is set
+in the environment, so subprocesses (test workers, sweep trials) inherit it.  numba reads it again
+before each compilation, but its code generator takes the level once, when the first function is
+compiled: a program that compiled numba code of its own before ``import eddy_gym`` gets -O1's
+passes with -O3's code generator (the same numbers either way).  Set ``NUMBA_OPT`` yourself (e.g.
+to 3) to override it.
 """
 
 from __future__ import annotations
