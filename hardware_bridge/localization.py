@@ -240,14 +240,14 @@ class Localizer:
         fresh = np.isfinite(times)
         point, used, worst = self.locate_pixels(px, fresh)
         ok = bool(used.sum() >= 2)
-        if ok and float(np.mean(times[used])) < self._last_t:  # the views kept are older than the last fix's
+        t = float(np.mean(times[used])) if ok else float("nan")
+        if t < self._last_t:  # the views kept are older than the last fix's
             self.stale += 1
             return nothing
         rejected = NOT_REJECTED
         if not ok and fresh.sum() >= 2:
             self.rejected += 1
             rejected = REJECTED_CHECKS
-        t = float(np.mean(times[used])) if ok else float("nan")
         if ok and used.sum() >= self.full_views:
             self._before_full, self.last_full = self.last_full, (point, t)
         elif ok and not self._near_last_full(point, t):

@@ -451,9 +451,9 @@ class EddySimulation:
     def reference(self, k: NDArray[np.int64] | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Reference position and velocity (N, 3) at update ``k`` (default: each trial's current one)."""
         k = np.minimum(self.plant["k"] if k is None else k, self.max_steps)
-        if self._shared_table is not None:
-            return self._shared_table[0][k], self._shared_table[1][k]
-        return self._ref_pos[self._rows, k], self._ref_vel[self._rows, k]
+        pos, vel = self._ref_tables
+        rows = 0 if pos.shape[0] == 1 else self._rows
+        return pos[rows, k], vel[rows, k]
 
     def _set_trajectory(self, probe: Trajectory) -> None:
         """Fix the episode length and reference tables from a (probe) trajectory."""
@@ -462,14 +462,12 @@ class EddySimulation:
         self.max_steps = max(1, int(round(probe.duration * self.control_hz)))
         self.const["max_steps"] = self.max_steps
         self._trajectories = [probe] * self.n
+        # the reference tables (1 or N, T, 3), m and m/s: one shared by every trial, or one per trial
+        # (random paths, filled at each reset); the compiled step reads them too
         if self._is_random:
-            self._shared_table = None
-            self._ref_pos = np.zeros((self.n, self.max_steps + 1, 3))
-            self._ref_vel = np.zeros((self.n, self.max_steps + 1, 3))
-            self._ref_tables = (self._ref_pos, self._ref_vel)
+            self._ref_tables = (np.zeros((self.n, self.max_steps + 1, 3)), np.zeros((self.n, self.max_steps + 1, 3)))
         else:
-            self._shared_table = self._table(probe)
-            pos, vel = self._shared_table
+            pos, vel = self._table(probe)
             self._ref_tables = (np.ascontiguousarray(pos[None]), np.ascontiguousarray(vel[None]))
 
     # ------------------------------------------------------------------ reset
@@ -531,7 +529,7 @@ class EddySimulation:
             for i in rows:
                 traj = self._make_trajectory(rngs[i])
                 self._trajectories[i] = traj
-                self._ref_pos[i], self._ref_vel[i] = self._table(traj)
+                self._ref_tables[0][i], self._ref_tables[1][i] = self._table(traj)
         u = np.stack([rngs[i].random(self.n_reset + self.n_rand + self.n_rig_reset) for i in rows])
         d = sample_episodes(
             u[:, : self.n_reset], self.system, self.sample, self.actuator, self.camera_noise, self.trial, self.domain

@@ -378,6 +378,11 @@ def step(
     for e in range(n_env):
         b = book[e]
         pl = plant[e]
+        row = 0 if shared else e
+        k = min(pl.k + 1 if active[e] else pl.k, c.max_steps)  # the reference at the new time
+        for j in range(3):
+            ref_pos[e, j] = ref_table_pos[row, k, j]
+            ref_vel[e, j] = ref_table_vel[row, k, j]
         if active[e]:
             for j in range(n_coil):
                 cmd[j] = max(min(actions[e, j], 1.0), -1.0) * c.limit
@@ -397,22 +402,12 @@ def step(
             b.switch = detect_switch(e, book, cmd, c.switch_threshold)
             lost = check_lost(e, plant, episode, const)
             pl.lost = pl.lost or lost
-            row = 0 if shared else e
-            k = min(pl.k, c.max_steps)
-            for j in range(3):
-                ref_pos[e, j] = ref_table_pos[row, k, j]
-                ref_vel[e, j] = ref_table_vel[row, k, j]
             b.reward = score(e, plant, ref_pos[e], cmd, pl.cmd, lost, const)
             b.terminated = lost
             b.truncated = (pl.k >= c.max_steps) and not lost
             for j in range(n_coil):
                 pl.cmd[j] = cmd[j]
         else:
-            row = 0 if shared else e
-            k = min(pl.k, c.max_steps)
-            for j in range(3):
-                ref_pos[e, j] = ref_table_pos[row, k, j]
-                ref_vel[e, j] = ref_table_vel[row, k, j]
             b.reward = 0.0
             b.terminated = False
             b.truncated = False
