@@ -4,9 +4,9 @@
   through ``gymnasium.make``, holding still and under uniform random actions with a reset
   whenever an episode ends: target >= 0.4x Pendulum's steps/s (random actions, resets);
 * the batched vector env at 256 trials vs a ``SyncVectorEnv`` of 8 Pendulums
-  (env-steps/s): target >= 3x, both with nothing ending (an open-loop hold) and
-  driven by small random actions, where most episodes end within seconds and
-  the autoresets are part of the cost (as in RL training);
+  (env-steps/s): held still on an open-loop hold, where nothing ends (target >= 3x), and driven
+  by small random actions, where most episodes end within seconds and the autoresets are part of
+  the cost, as in RL training (target >= 8x);
 * the batched env at 256 trials on the rig plant against the nominal plant;
 * a masked batched reset of k of 256 trials, in units of one batched step
   (target: a few steps).
@@ -164,7 +164,7 @@ def main_resets(p8: float) -> None:
     rate, frac = random_actions(256)
     print(
         f"batched EddySphere-5coil-v0 x256 under random actions: {rate:,.0f} env-steps/s = {rate / p8:.2f}x "
-        f"SyncVectorEnv(8 x Pendulum-v1) (target >= 3x); {100 * frac:.2f}% of env-steps end an episode"
+        f"SyncVectorEnv(8 x Pendulum-v1) (target >= 8x); {100 * frac:.2f}% of env-steps end an episode"
     )
     for rows in (1, 8, 64):
         t_reset, t_step = reset_cost(rows=rows)
