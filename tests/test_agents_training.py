@@ -452,7 +452,7 @@ def test_validating_on_more_conditions_selects_on_all_of_them(tmp_path: Path) ->
         ({"threads": 0}, "threads must be an integer >= 1, got 0"),
         ({"progress": "yes"}, "progress must be true or false, got 'yes'"),
         ({"timesteps": 0}, "timesteps must be >= 1, got 0"),
-        ({"validation_trajectory": "square"}, r"validation trajectory 'square': choose one of \['cube', 'hold'"),
+        ({"validation_trajectory": "square"}, r"validation trajectory 'square': choose one of \['cube', 'excite', 'hold'"),
         ({"validation_trajectory": {"trajectory": "hold", "speed": 2}}, "validation trajectory 'speed': the keys are"),
         ({"validation_trajectory": {"trajectory": "hold", "trajectory_kwargs": {"speed": 2}}},
          r"validation trajectory 'hold' does not take \['speed'\]"),

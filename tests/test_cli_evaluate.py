@@ -139,7 +139,7 @@ def test_help_shows_defaults_and_choices(capsys: pytest.CaptureFixture[str]) -> 
     with pytest.raises(SystemExit):
         main(["evaluate", "--help"])
     text = capsys.readouterr().out
-    assert "(default: 5coil)" in text and "{cube,hold,random}" in text and "(default: min-delta)" in text
+    assert "(default: 5coil)" in text and "{cube,excite,hold,random}" in text and "(default: min-delta)" in text
     assert "``" not in text
 
 

@@ -151,7 +151,10 @@ def test_out_of_range_actions_are_clipped() -> None:
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"trajectory": "spiral"}, r"unknown trajectory 'spiral'; choose one of \['cube', 'hold', 'random'\]"),
+        (
+            {"trajectory": "spiral"},
+            r"unknown trajectory 'spiral'; choose one of \['cube', 'excite', 'hold', 'random'\]",
+        ),
         ({"system": "3coil"}, r"unknown coil system '3coil'.*\['4coil', '5coil'\]"),
         ({"control_hz": -5}, r"control_hz must be finite and in \(0, 10000\] Hz"),
         ({"force_convention": "double"}, r"unknown force convention 'double'; choose one of \['correct', 'paper'\]"),

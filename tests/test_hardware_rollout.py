@@ -316,13 +316,15 @@ def test_the_four_coil_rig_runs_too(tmp_path) -> None:
 def test_identify_reads_back_the_emulators_plant_from_a_30_s_rollout_log(plant: str, tmp_path: Path) -> None:
     """End to end: emulate, a 30 s rollout along a random path, identify on the bridge's log alone;
     the parameters come back within tolerance of the emulator's true plant (its camera errors are
-    the rendered images', so on the rig plant only its physical errors apply)."""
+    the rendered images', so on the rig plant only its physical errors apply). Min-power, as an
+    identification trial runs (docs/plant.md): with min-delta's wandering currents the rig plant's
+    calibration error leaves the force scale open by about +-45% on this 30 s path (its std says so)."""
     from eddy_gym.identification import identify_file
 
     path = make_trajectory("random", SYSTEM.workspace, np.random.default_rng(3), duration=30.0, settle=2.0)
     with Emulator(SYSTEM, trajectory=path, seed=11, plant=plant) as emu:
         emu.write_camera_file(tmp_path / "cams.yaml")
-        policy = PidSqpPolicy(SYSTEM, strategy="min-delta", trajectory=path)
+        policy = PidSqpPolicy(SYSTEM, strategy="min-power", trajectory=path)
         log = tmp_path / "run.csv"
         result, _ = run_rollout(
             policy, SPEC, RIG, path, emu.driver_url, load_cameras(tmp_path / "cams.yaml"), log,

@@ -117,9 +117,12 @@ def test_identifies_force_scale_weight_and_lag_from_the_rig_columns(name: str, t
     assert s.value == pytest.approx(truth["force_scale"], rel=0.15)
     assert w.value == pytest.approx(truth["weight_N"], rel=0.15)
     assert lag.value == pytest.approx(truth["lag_s"], rel=0.20)
-    # the uncertainties are honest: the error is within a few standard deviations, and not vanishing
+    # the uncertainties are honest: the error is within a few standard deviations, and not vanishing; the
+    # data's part is small, the calibration prior's (what a calibration error could move) comes on top
     for est, key in ((s, "force_scale"), (w, "weight_N")):
-        assert 0.003 * abs(est.value) < est.std < 0.15 * abs(est.value)
+        data = math.sqrt(est.std**2 - est.prior_std**2)
+        assert 0.003 * abs(est.value) < data < 0.15 * abs(est.value)
+        assert est.prior_std > 0
         assert abs(est.value - truth[key]) < 5.0 * est.std
     assert math.isfinite(ident.drag_scale.value) and ident.drag_scale.std > 0
     # latency from the latency_s column: one camera frame at 30 Hz
@@ -384,9 +387,9 @@ def test_the_calibration_columns_are_the_forces_derivatives_in_the_dipoles_param
 
 
 def test_identify_on_rig_plant_telemetry_fits_the_calibration_error_and_recovers_the_weight() -> None:
-    """On the rig plant the calibration is off (R^2 ~ 0.988): with the calibration error fitted the weight
-    comes back within 15% and the residual falls; the force scale is not reliable there (docs: over 20
-    trials per strategy the weight came back within 15% in 16 and 20, the force scale in 2 and 5)."""
+    """On the rig plant the calibration is off (R^2 ~ 0.988): with the calibration error fitted the force
+    scale and the weight come back within 15% on this cube trial (docs: over 20 cube trials both did in
+    17 with min-power, 7 with min-delta)."""
     from eddy_gym.envs.simulation import EddySimulation
 
     seed = 5003
@@ -403,6 +406,61 @@ def test_identify_on_rig_plant_telemetry_fits_the_calibration_error_and_recovers
     assert trusted.fit["calibration_error"] is None
     assert fitted.weight_N.value == pytest.approx(truth["weight_N"], rel=0.15)
     assert fitted.force_scale.value == pytest.approx(truth["force_scale"], rel=0.15)
+
+
+def _rig_trial(seed: int, trajectory: str, strategy: str = "min-power") -> tuple[dict, float, float]:
+    """A rig-plant trial of the paper's controller: its rig columns, its true force scale and its
+    true weight (the trial's mean: it drifts)."""
+    from eddy_gym.envs.simulation import EddySimulation
+
+    sim = EddySimulation("5coil", n_envs=1, plant="rig", trajectory=trajectory)
+    sim.reset(np.ones(1, bool), [np.random.default_rng(seed)])
+    scale = sim.trial_info(0)["plant"]["force_scale"]
+    ev = evaluate(
+        PidSqpPolicy("5coil", strategy=strategy), "5coil", trajectory, trials=1, seed=seed,
+        env_kwargs={"plant": "rig"}, progress=False,
+    )  # fmt: skip
+    trial = ev.trials[0]
+    assert not trial.lost
+    tel = {k: v for k, v in trial.telemetry.items() if not k.startswith("true")}
+    return tel, scale, float(np.mean(trial.telemetry["weight"]))
+
+
+def test_an_excited_rig_trial_gives_the_force_scale_and_weight_within_15_percent_with_honest_stds() -> None:
+    """The identification trial (``excite``: the cube plus a 0.3 mm dither) on the rig plant, calibration
+    error fitted: force scale and weight within 15% (docs: 19 of 20 validation and 20 of 20 test seeds),
+    the force scale's truth within 2 standard deviations, which now carry the calibration prior's
+    spread (trusting the calibration claims a far smaller one)."""
+    tel, scale, weight = _rig_trial(1000, "excite")
+    fitted, trusted = identify(tel, "5coil"), identify(tel, "5coil", calibration="trust")
+    assert fitted.force_scale.value == pytest.approx(scale, rel=0.15)
+    assert fitted.weight_N.value == pytest.approx(weight, rel=0.15)
+    assert abs(fitted.force_scale.value - scale) <= 2.0 * fitted.force_scale.std
+    prior = fitted.fit["calibration_error"]["std_from_the_prior"]["force_scale"]
+    assert 0.0 < prior <= fitted.force_scale.std
+    assert fitted.force_scale.std > 2.0 * trusted.force_scale.std
+
+
+def test_a_weak_instrument_still_uses_the_reference_and_says_so() -> None:
+    """A moving reference whose first-stage partial R^2 is low (0.19 on this rig trial) keeps the
+    instrumental-variable fit, labelled weak (least squares took the force scale 50-85% low on such
+    trials)."""
+    tel, scale, weight = _rig_trial(1019, "excite")
+    ident = identify(tel, "5coil")
+    assert ident.fit["instrument_partial_r2"]["force_scale"] < 0.2
+    assert ident.fit["estimator"].startswith("instrumental variables (reference; weak: partial R^2 0.1")
+    assert ident.fit["calibration_error"]["parameters"] == 33
+    assert ident.force_scale.value == pytest.approx(scale, rel=0.15)
+    assert ident.weight_N.value == pytest.approx(weight, rel=0.15)
+
+
+def test_the_cli_warns_where_a_trial_leaves_the_force_scale_open() -> None:
+    from eddy_cli.commands.identify import undetermined_force_scale
+
+    assert undetermined_force_scale({"force_scale": {"value": 1.0, "std": 0.09}}) is None
+    for value, std in ((-15.8, 26.0), (0.8, 0.45), (0.0, 0.01)):
+        warning = undetermined_force_scale({"force_scale": {"value": value, "std": std}})
+        assert warning is not None and f"({value:.3g} +- {std:.2g})" in warning and "--trajectory excite" in warning
 
 
 def test_several_files_are_fitted_one_by_one_and_pooled(trials: dict, tmp_path: Path, capsys) -> None:

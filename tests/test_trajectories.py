@@ -1,4 +1,4 @@
-"""Trajectories (docs/env.md): the paper's cube, hold, random smooth paths."""
+"""Trajectories (docs/env.md): the paper's cube, hold, random smooth paths, the excited cube."""
 
 from __future__ import annotations
 
@@ -6,7 +6,16 @@ import numpy as np
 import pytest
 
 import eddy_gym
-from eddy_gym.tasks.trajectories import CUBE_DURATION, cube, hold, make_trajectory, random_path
+from eddy_gym.tasks.trajectories import (
+    CUBE_DURATION,
+    EXCITE_AMPLITUDE,
+    EXCITE_PERIODS,
+    cube,
+    excite,
+    hold,
+    make_trajectory,
+    random_path,
+)
 
 
 @pytest.mark.parametrize(("system", "levels"), [("5coil", (20.0, 30.0)), ("4coil", (52.0, 62.0))])
@@ -54,5 +63,27 @@ def test_random_paths_are_smooth_seeded_and_inside() -> None:
 
 
 def test_unknown_trajectory_lists_the_choices() -> None:
-    with pytest.raises(ValueError, match=r"unknown trajectory 'spiral'; choose one of \['cube', 'hold', 'random'\]"):
+    with pytest.raises(
+        ValueError, match=r"unknown trajectory 'spiral'; choose one of \['cube', 'excite', 'hold', 'random'\]"
+    ):
         make_trajectory("spiral", eddy_gym.load_system("5coil").workspace)
+
+
+def test_excite_is_the_cube_plus_a_sinusoid_per_axis() -> None:
+    """After its 5 s ramp the dither is 0.3 mm at periods 3, 4 and 5 s on x, y, z, to within the
+    straight segments' chord error (under 1 um); before the settle ends it is the cube's."""
+    ws = eddy_gym.load_system("5coil").workspace
+    c, e = cube(ws), excite(ws)
+    assert e.duration == c.duration and e.settle == c.settle and e.name == "excite"
+    t = np.linspace(15.0, 108.0, 4001)
+    want = EXCITE_AMPLITUDE * np.sin(2 * np.pi * t[:, None] / np.asarray(EXCITE_PERIODS))
+    np.testing.assert_allclose(e.position(t) - c.position(t), want, atol=1e-6)
+    early = np.linspace(0.0, 10.0, 101)
+    np.testing.assert_allclose(e.position(early), c.position(early), atol=1e-12)
+    peak = np.abs(e.position(t) - c.position(t)).max(axis=0)
+    assert np.all(peak > 0.99 * EXCITE_AMPLITUDE)
+    np.testing.assert_allclose(make_trajectory("excite", ws).waypoints, e.waypoints)
+    with pytest.raises(ValueError, match=r"excite amplitude must be in \[0, 2e-3\] m, got 0.01"):
+        excite(ws, amplitude=0.01)
+    with pytest.raises(ValueError, match="three periods of at least 0.5 s"):
+        excite(ws, periods=(3.0, 0.1, 5.0))

@@ -58,7 +58,7 @@ __all__ = [
 
 EXIT_FAULT = 1
 """A rollout stopped by a fault (the runner's ``EXIT_FAULT``; tested equal)."""
-TRAJECTORY_CHOICES = ("cube", "hold")
+TRAJECTORY_CHOICES = ("cube", "hold", "excite")
 """The trajectories a rig runs (``random`` draws a path per trial: a simulation's)."""
 
 

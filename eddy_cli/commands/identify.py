@@ -61,6 +61,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
         )
     if "files" in ident.fit:
         print(f"pooled over {len(ident.fit['files'])} files: " + _values(ident.as_dict()))
+    warning = undetermined_force_scale(ident.as_dict())
+    if warning:
+        print(warning)
     print(f"wrote {out}")
     return 0
 
@@ -76,6 +79,18 @@ def _corrected_calibration(args: argparse.Namespace, ident: Any, system: Any) ->
             "--calibration fit or dipoles on a trial whose reference moves"
         )
     return corrected_system(system, fitted, ident.fit["coupling"])
+
+
+def undetermined_force_scale(d: dict) -> str | None:
+    """A warning where the identification's JSON document ``d`` leaves the force scale open: not
+    positive, or its std over a third of its value; else None."""
+    s = d["force_scale"]
+    if s["value"] > 0 and s["std"] <= s["value"] / 3.0:
+        return None
+    return (
+        f"warning: this trial does not determine the force scale ({s['value']:.3g} +- {s['std']:.2g}); "
+        "an identification trial does: --trajectory excite with --strategy min-power"
+    )
 
 
 def _values(d: dict) -> str:
@@ -94,7 +109,9 @@ def _calibration(fit: dict) -> str:
         return "trusted"
     if "skipped" in c:
         return f"trusted ({c['skipped']})"
-    return f"error fitted ({c['parameters']} parameters)"
+    prior = c.get("std_from_the_prior", {}).get("force_scale")
+    of = "" if prior is None else f"; of the force scale's std, {prior:.2g} is what the calibration prior leaves open"
+    return f"error fitted ({c['parameters']} parameters{of})"
 
 
 def _identify_flags(p: argparse.ArgumentParser) -> None:

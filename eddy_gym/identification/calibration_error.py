@@ -19,7 +19,8 @@ the coil's moment per component.  The
 identification fits the ``c_k`` beside the plant parameters with a Gaussian prior ``c_k ~ N(0,
 1)`` (ridge), which keeps the many columns from fitting noise and settles what the data cannot
 tell apart (a common change of every strength is the force scale itself, so that direction is left
-to the force scale).  Derivatives are central differences at 1% of each prior step (SI units).
+to the force scale, and so is any part of the error that moves with the reference: see
+:mod:`eddy_gym.identification.identify`).  Derivatives are central differences at 1% of each prior step (SI units).
 """
 
 from __future__ import annotations

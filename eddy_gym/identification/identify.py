@@ -52,9 +52,18 @@ Method:
 5. **Latency.**  From the ``latency_s`` column when present (its median over the rows
    with a new measurement); otherwise (or with ``latency="fit"``) every latency of 0..4
    frames is fitted and the one with the lowest residual kept (``fit["latency_source"]``).
-6. **Uncertainty.**  ``(s, W, d)``: the instrumental-variable sandwich covariance
+6. **Calibration error** (``calibration="fit"``, the default; :mod:`~eddy_gym.identification.calibration_error`).
+   Columns for the calibration's own errors (each dipole's position, direction, strength;
+   a near-field source of the last coil) join the fit with a prior ``N(0, 1)`` each (ridge).
+   In a closed-loop trial a calibration error that moves with the reference cannot be told
+   apart from a force scale, so the fitted error is held to have no part along the force
+   scale's instrument (an identifying restriction, like the strengths' zero sum: that part
+   is the force scale's), and the spread of the prior over what the fit cannot settle
+   enters the covariance.
+7. **Uncertainty.**  ``(s, W, d)``: the instrumental-variable sandwich covariance
    clustered by window (residuals within a window are correlated; windows are taken
-   as independent).  ``lag``: the same clustered sandwich of the current fit's Jacobian
+   as independent), plus, with the calibration error fitted, the spread its prior adds
+   (``fit["calibration_error"]["std_from_the_prior"]``).  ``lag``: the same clustered sandwich of the current fit's Jacobian
    over 1 s blocks.  Latency from the data: the curvature of the residual over the
    frames, inflated as the clustering inflates the others, never below the frame
    quantisation (``dt / sqrt(12)``); from the column: its spread, never below 1 ms (the
@@ -143,10 +152,13 @@ dipoles' errors and a near-field source of the last coil; ``dipoles``: the dipol
 
 @dataclass(frozen=True)
 class Estimate:
-    """A fitted value and its standard deviation (SI)."""
+    """A fitted value and its standard deviation (SI); ``prior_std``, the part of ``std`` that a
+    prior adds (the calibration error's: shared by every trial on one rig, so pooling trials does
+    not shrink it)."""
 
     value: float
     std: float
+    prior_std: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         return {"value": float(self.value), "std": float(self.std)}
@@ -371,10 +383,11 @@ def identify(
         "force_convention": "correct",
         "units": "SI (N, s, m, A)",
     }
+    prior_std = np.zeros(3) if fit.cov_prior is None else np.sqrt(np.maximum(np.diag(fit.cov_prior)[:3], 0.0))
     return Identification(
-        force_scale=Estimate(float(fit.theta[0]), float(std[0])),
-        weight_N=Estimate(float(fit.theta[1]), float(std[1])),
-        drag_scale=Estimate(float(fit.theta[2]), float(std[2])),
+        force_scale=Estimate(float(fit.theta[0]), float(std[0]), float(prior_std[0])),
+        weight_N=Estimate(float(fit.theta[1]), float(std[1]), float(prior_std[1])),
+        drag_scale=Estimate(float(fit.theta[2]), float(std[2]), float(prior_std[2])),
         lag_s=Estimate(drivers["lag"], drivers["lag_std"]),
         latency_s=latency_est,
         fit=record,
@@ -412,6 +425,11 @@ def _fit_calibration_error(
         q, v = double_integral(t, c[:n], c[n:])
         extra.append(windows.project(windows.window_of(q, v, shift)).reshape(-1))
     e = np.stack(extra, axis=-1)
+    # what moves with the reference (the force scale's instrument) is the force scale's: the fitted
+    # error is held to none of it (g c = 0, a constraint like the strengths' sum), and the prior's
+    # spread along that direction goes into the force scale's uncertainty (solve_windows' prior_columns)
+    assert z is not None  # only after an instrumental-variable base fit
+    g = (z[:, 0] * keep0) @ e
     sigma = 1.4826 * float(np.median(np.abs(base.residual[base.keep])))
     k0, k = a.shape[1], e.shape[1]
     penalty = np.zeros((k0 + k, k0 + k))
@@ -420,8 +438,11 @@ def _fit_calibration_error(
     n_dipole = len(PARAMETERS_PER_SOURCE) * len(system.source_positions)
     strength = k0 + np.arange(len(PARAMETERS_PER_SOURCE) - 1, n_dipole, len(PARAMETERS_PER_SOURCE))
     penalty[np.ix_(strength, strength)] += COMMON_STRENGTH_WEIGHT * sigma**2
-    assert z is not None  # only after an instrumental-variable base fit
-    fit = solve_windows(np.hstack([a, e]), b, np.hstack([z, e]), n_windows, keep0, penalty, check_instruments=False)
+    unit = g / math.hypot(*g)
+    penalty[k0:, k0:] += COMMON_STRENGTH_WEIGHT * sigma**2 * len(strength) * np.outer(unit, unit)
+    fit = solve_windows(
+        np.hstack([a, e]), b, np.hstack([z, e]), n_windows, keep0, penalty, check_instruments=False, prior_columns=k
+    )
     fit.estimator = base.estimator + ", the calibration-error columns their own instruments"
     fit.instrument_r2 = base.instrument_r2
     coef = fit.theta[a.shape[1] :]
@@ -442,6 +463,10 @@ def _fit_calibration_error(
         "largest_in_prior_std": {labels[k]: float(coef[k]) for k in order},
         "coefficients_in_prior_std": [float(v) for v in coef],
         "residual_rms_m": {"calibration_trusted": before, "calibration_fitted": after},
+        "std_from_the_prior": {
+            name: float(math.sqrt(max(fit.cov_prior[j, j], 0.0)))  # type: ignore[index]
+            for j, name in enumerate(("force_scale", "weight_N", "drag_scale"))
+        },
         "without_it": {"force_scale": float(base.theta[0]), "weight_N": float(base.theta[1])},
     }
 
@@ -493,20 +518,26 @@ def identify_file(
 
 def pool(results: list[Identification], sources: list[str]) -> Identification:
     """One estimate from several trials' identifications: each parameter's inverse-variance weighted
-    mean, its standard deviation widened by the trials' scatter where that exceeds their own
-    uncertainties (chi^2 per degree of freedom above 1); ``fit`` keeps each trial's record."""
+    mean (the variance of the data's part of each std), its standard deviation widened by the
+    trials' scatter where that exceeds their own uncertainties (chi^2 per degree of freedom above
+    1); the prior's part (:attr:`Estimate.prior_std`) is common to the trials, so it is averaged,
+    not shrunk; ``fit`` keeps each trial's record."""
     if not results:
         raise ValueError("pool needs at least one identification")
     pooled: dict[str, Estimate] = {}
     for name in PARAMETERS:
         est = [getattr(r, name) for r in results]
         v = np.array([e.value for e in est])
-        w = 1.0 / np.maximum(np.array([e.std for e in est]), 1e-300) ** 2
+        prior = np.array([min(e.prior_std, e.std) for e in est])
+        data = np.sqrt(np.array([e.std for e in est]) ** 2 - prior**2)
+        w = 1.0 / np.maximum(data, 1e-300) ** 2
         mean = float(np.sum(w * v) / np.sum(w))
         chi2 = float(np.sum(w * (v - mean) ** 2)) / max(len(v) - 1, 1)
-        pooled[name] = Estimate(mean, float(math.sqrt(max(chi2, 1.0) / np.sum(w))))
+        common = float(np.sum(w * prior) / np.sum(w))
+        pooled[name] = Estimate(mean, float(math.sqrt(max(chi2, 1.0) / np.sum(w) + common**2)), common)
     fit: dict[str, Any] = {
-        "pooled": "inverse-variance weighted mean over the files; std widened by their scatter (chi^2/dof > 1)",
+        "pooled": "inverse-variance weighted mean over the files (the data's part of each std); std widened "
+        "by their scatter (chi^2/dof > 1), plus the calibration prior's part, common to the files, averaged",
         "files": [{"source": src, **r.as_dict()} for src, r in zip(sources, results)],
     }
     return Identification(**pooled, fit=fit)

@@ -14,6 +14,7 @@ from eddy_gym.plant.sample import drag_coefficient
 
 __all__ = [
     "MIN_INSTRUMENT_R2",
+    "WEAK_INSTRUMENT_R2",
     "Windows",
     "RegressionFit",
     "clustered_cov",
@@ -25,9 +26,15 @@ __all__ = [
     "drag_acceleration",
 ]
 
-MIN_INSTRUMENT_R2 = 0.2
+MIN_INSTRUMENT_R2 = 0.02
 """Least first-stage partial R^2 of the force column (a quarter of it for the drag column) on
-the reference instruments for the instrumental-variable estimate (else least squares)."""
+the reference instruments for the instrumental-variable estimate (else least squares): below it
+the reference does not move. Least squares is far worse in closed loop than a weak instrument
+(on the rig plant it took the force scale and the weight 50-85% low where the instruments'
+R^2 was 0.07-0.18), so any moving reference is used."""
+WEAK_INSTRUMENT_R2 = 0.2
+"""Below this first-stage partial R^2 the estimator's name says the instrument is weak (its
+standard deviations are then large, and honest only to first order)."""
 
 
 def clustered_cov(
@@ -101,6 +108,8 @@ class RegressionFit:
     estimator: str
     instrument_r2: list[float]
     variance_inflation: float
+    cov_prior: NDArray[np.float64] | None = None
+    """The part of ``cov`` that the prior's spread adds (``prior_columns``), None without one."""
 
 
 def partial_r2(a: NDArray, z: NDArray, j: int, exog: int) -> float:
@@ -130,6 +139,7 @@ def solve_windows(
     keep0: NDArray[np.bool_],
     penalty: NDArray[np.float64] | None = None,
     check_instruments: bool = True,
+    prior_columns: int = 0,
 ) -> RegressionFit:
     """Instrumental variables (``z`` given) or least squares of ``b ~ a theta`` (rows grouped by
     window), dropping residual outliers; the covariance is the sandwich clustered by window.
@@ -139,7 +149,11 @@ def solve_windows(
         (one per column of ``a``: a Gaussian prior ``theta_k ~ N(0, sigma^2 / penalty_k)`` for
         residuals of standard deviation sigma; zero leaves a column unpenalised) or a full matrix
         (a prior precision, times sigma^2)
-    :param check_instruments: test the instruments' strength (else ``z`` is used as given)"""
+    :param check_instruments: test the instruments' strength (else ``z`` is used as given)
+    :param prior_columns: the last this many columns are coefficients with a prior ``N(0, 1)``
+        (the ``penalty`` on them its precision, times sigma^2): the covariance then also carries
+        the spread of the estimate over that prior (the ridge's bias, constraints included: a
+        coefficient the data cannot settle stays uncertain by its prior)"""
     r2: list[float] = []
     estimator = "least squares"
     if z is not None and not check_instruments:
@@ -148,6 +162,8 @@ def solve_windows(
         r2 = [partial_r2(a[keep0], z[keep0], j, 1) for j in (0, 2)]
         if r2[0] >= MIN_INSTRUMENT_R2 and r2[1] >= MIN_INSTRUMENT_R2 / 4:
             estimator = "instrumental variables (reference)"
+            if r2[0] < WEAK_INSTRUMENT_R2:
+                estimator = f"instrumental variables (reference; weak: partial R^2 {r2[0]:.2f})"
         else:
             estimator = "least squares (the reference barely moves: closed-loop bias possible)"
             z = None
@@ -169,14 +185,20 @@ def solve_windows(
         if np.array_equal(new, keep):
             break
         keep = new
+    cov_prior = None
     rk = np.where(keep, r, 0.0)
     ik = inst * keep[:, None]
     bread = np.linalg.pinv(ik.T @ (a * keep[:, None]) + ridge)
     windows = np.arange(len(b)) // (len(b) // n_windows)  # rows are grouped by window, in order
     cov = clustered_cov(bread, ik, rk, windows)
+    if prior_columns:
+        # the true coefficients c ~ N(0, I) shift the estimating equations by penalty c: the ridge's bias
+        spread = bread @ ridge[:, -prior_columns:]
+        cov_prior = spread @ spread.T
+        cov = cov + cov_prior
     naive = bread @ (ik.T @ ik) @ bread.T * float(np.sum(rk**2)) / max(int(keep.sum()) - a.shape[1], 1)
     vif = float(np.max(np.diag(cov)[:3] / np.maximum(np.diag(naive)[:3], 1e-300)))
-    return RegressionFit(theta, cov, r, keep, estimator, r2, vif)
+    return RegressionFit(theta, cov, r, keep, estimator, r2, vif, cov_prior if prior_columns else None)
 
 
 def constant_force(t: NDArray[np.float64], axis: int, per_newton: float) -> tuple[NDArray, NDArray]:

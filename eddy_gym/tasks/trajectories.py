@@ -10,6 +10,9 @@ random training paths).  Positions in m, times in s.
   z_hi; 109 s in all.  5-coil z_lo/z_hi = 20/30 mm; 4-coil 52/62 mm (the paper's planned-trajectory figure).
 * ``hold``: one point (default the workspace centre) for ``duration`` s.
 * ``random``: smooth paths through random waypoints inside the workspace.
+* ``excite``: the cube with a small sinusoidal dither on each axis (0.3 mm; periods 3, 4 and 5 s),
+  an identification trial: the dither makes the sample accelerate in a way the measurement
+  noise cannot mimic, which tells the force scale apart from the weight (docs/plant.md).
 """
 
 from __future__ import annotations
@@ -26,6 +29,9 @@ __all__ = [
     "cube",
     "hold",
     "random_path",
+    "excite",
+    "EXCITE_AMPLITUDE",
+    "EXCITE_PERIODS",
     "make_trajectory",
     "TRAJECTORIES",
     "CUBE_DURATION",
@@ -36,6 +42,12 @@ CUBE_DURATION = 109.0
 """Total duration of the cube trajectory (s), from the paper's planned-trajectory figure."""
 SETTLE_TIME = 10.0
 """Settling time at the centre before the path starts (s); metrics skip it."""
+EXCITE_AMPLITUDE = 0.3e-3
+"""Amplitude of the ``excite`` trajectory's dither on each axis (m)."""
+EXCITE_PERIODS = (3.0, 4.0, 5.0)
+"""Periods of the ``excite`` trajectory's dither on x, y and z (s)."""
+_EXCITE_STEP = 0.05  # s: the dither as straight segments (position error under 1 um at 3 s periods)
+_EXCITE_RAMP = 5.0  # s: the dither's amplitude ramps in over this long after the settle
 _PROFILES = ("linear", "smooth")
 
 
@@ -182,13 +194,41 @@ def random_path(
     )
 
 
-TRAJECTORIES: dict[str, Callable[..., Trajectory]] = {"cube": cube, "hold": hold, "random": random_path}
+def excite(
+    workspace: ArrayLike,
+    amplitude: float = EXCITE_AMPLITUDE,
+    periods: tuple[float, float, float] = EXCITE_PERIODS,
+    duration: float = CUBE_DURATION,
+    settle: float = SETTLE_TIME,
+) -> Trajectory:
+    """The cube plus ``amplitude * sin(2 pi t / period)`` on each axis (m; periods in s, x, y, z),
+    ramped in over 5 s after the settle: an identification trial (straight segments of 50 ms)."""
+    if not (math.isfinite(amplitude) and 0.0 <= amplitude <= 2e-3):
+        raise ValueError(f"excite amplitude must be in [0, 2e-3] m, got {amplitude!r}")
+    if len(periods) != 3 or not all(math.isfinite(p) and p >= 0.5 for p in periods):
+        raise ValueError(f"excite periods must be three periods of at least 0.5 s, got {periods!r}")
+    base = cube(workspace, duration, settle)
+    grid = np.linspace(0.0, duration, int(math.ceil(duration / _EXCITE_STEP)) + 1)
+    t = np.union1d(grid, base.times)  # the cube's corners stay corners
+    t = t[np.concatenate([[True], np.diff(t) > 1e-9])]
+    n = len(t) - 1
+    ramp = np.clip((t - settle) / _EXCITE_RAMP, 0.0, 1.0)
+    dither = amplitude * ramp[:, None] * np.sin(2.0 * np.pi * t[:, None] / np.asarray(periods)[None, :])
+    return Trajectory("excite", t, base.position(t) + dither, ("linear",) * n, settle=settle)
+
+
+TRAJECTORIES: dict[str, Callable[..., Trajectory]] = {
+    "cube": cube,
+    "hold": hold,
+    "random": random_path,
+    "excite": excite,
+}
 
 
 def make_trajectory(
     name: str, workspace: ArrayLike, rng: np.random.Generator | None = None, **kwargs: object
 ) -> Trajectory:
-    """A trajectory by name (``cube``, ``hold``, ``random``) for a workspace (3 x 2, m).
+    """A trajectory by name (``cube``, ``hold``, ``random``, ``excite``) for a workspace (3 x 2, m).
 
     :raises ValueError: for an unknown name, listing the valid ones
     """
