@@ -25,11 +25,20 @@ from eddy_gym.identification import identify
 from eddy_gym.identification.identify import CALIBRATION_CHOICES
 
 
-def truths(seeds: list[int], trajectory: str, trajectory_kwargs: dict | None = None) -> list[dict[str, float]]:
+def truths(
+    seeds: list[int], trajectory: str, trajectory_kwargs: dict | None = None, plant_set: dict | None = None
+) -> list[dict[str, float]]:
     """Each seed's true rig-plant parameters (the draws the evaluation's trial makes)."""
     out = []
     for seed in seeds:
-        sim = EddySimulation("5coil", n_envs=1, plant="rig", trajectory=trajectory, trajectory_kwargs=trajectory_kwargs)
+        sim = EddySimulation(
+            "5coil",
+            n_envs=1,
+            plant="rig",
+            trajectory=trajectory,
+            trajectory_kwargs=trajectory_kwargs,
+            plant_set=plant_set,
+        )
         sim.reset(np.ones(1, bool), [np.random.default_rng(seed)])
         out.append(sim.trial_info(0)["plant"])
     return out
@@ -43,6 +52,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=5000)
     parser.add_argument("--strategy", default="min-delta")
     parser.add_argument("--trajectory", default="cube")
+    parser.add_argument(
+        "--force-scale",
+        type=float,
+        default=None,
+        help="fix every trial's true force scale (default: the rig's 1 +- 5%%)",
+    )
     parser.add_argument("--amplitude-mm", type=float, default=None, help="the excite trajectory's dither (mm)")
     parser.add_argument("--calibration", nargs="+", default=list(CALIBRATION_CHOICES))
     args = parser.parse_args(argv)
@@ -51,11 +66,12 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{args.trajectory}, 5-coil, paper's controller ({args.strategy}), rig plant, seeds {seeds[0]}..{seeds[-1]}")
     t0 = time.perf_counter()
     kwargs = None if args.amplitude_mm is None else {"amplitude": args.amplitude_mm * 1e-3}
+    plant_set = None if args.force_scale is None else {"force_scale": args.force_scale}
     ev = evaluate(
         lambda: PidSqpPolicy("5coil", strategy=args.strategy), "5coil", args.trajectory, trials=args.trials,
-        seed=args.seed, env_kwargs={"plant": "rig", "trajectory_kwargs": kwargs}, progress=False,
+        seed=args.seed, env_kwargs={"plant": "rig", "trajectory_kwargs": kwargs, "plant_set": plant_set}, progress=False,
     )  # fmt: skip
-    truth = truths(seeds, args.trajectory, kwargs)
+    truth = truths(seeds, args.trajectory, kwargs, plant_set)
     rows = []
     for calibration in args.calibration:
         err_s, err_w, err_l, z_s, z_w = [], [], [], [], []

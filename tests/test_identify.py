@@ -389,7 +389,7 @@ def test_the_calibration_columns_are_the_forces_derivatives_in_the_dipoles_param
 def test_identify_on_rig_plant_telemetry_fits_the_calibration_error_and_recovers_the_weight() -> None:
     """On the rig plant the calibration is off (R^2 ~ 0.988): with the calibration error fitted the force
     scale and the weight come back within 15% on this cube trial (docs: over 20 cube trials both did in
-    17 with min-power, 7 with min-delta)."""
+    18 with min-power, 8 with min-delta, on seeds 5000-5019)."""
     from eddy_gym.envs.simulation import EddySimulation
 
     seed = 5003
@@ -408,17 +408,19 @@ def test_identify_on_rig_plant_telemetry_fits_the_calibration_error_and_recovers
     assert fitted.force_scale.value == pytest.approx(truth["force_scale"], rel=0.15)
 
 
-def _rig_trial(seed: int, trajectory: str, strategy: str = "min-power") -> tuple[dict, float, float]:
+def _rig_trial(
+    seed: int, trajectory: str, strategy: str = "min-power", plant_set: dict | None = None
+) -> tuple[dict, float, float]:
     """A rig-plant trial of the paper's controller: its rig columns, its true force scale and its
     true weight (the trial's mean: it drifts)."""
     from eddy_gym.envs.simulation import EddySimulation
 
-    sim = EddySimulation("5coil", n_envs=1, plant="rig", trajectory=trajectory)
+    sim = EddySimulation("5coil", n_envs=1, plant="rig", trajectory=trajectory, plant_set=plant_set)
     sim.reset(np.ones(1, bool), [np.random.default_rng(seed)])
     scale = sim.trial_info(0)["plant"]["force_scale"]
     ev = evaluate(
         PidSqpPolicy("5coil", strategy=strategy), "5coil", trajectory, trials=1, seed=seed,
-        env_kwargs={"plant": "rig"}, progress=False,
+        env_kwargs={"plant": "rig", "plant_set": plant_set}, progress=False,
     )  # fmt: skip
     trial = ev.trials[0]
     assert not trial.lost
@@ -430,8 +432,10 @@ def test_an_excited_rig_trial_gives_the_force_scale_and_weight_within_15_percent
     """The identification trial (``excite``: the cube plus a 0.3 mm dither) on the rig plant, calibration
     error fitted: force scale and weight within 15% (docs: 19 of 20 validation and 20 of 20 test seeds),
     the force scale's truth within 2 standard deviations, which now carry the calibration prior's
-    spread (trusting the calibration claims a far smaller one)."""
-    tel, scale, weight = _rig_trial(1000, "excite")
+    spread (trusting the calibration claims a far smaller one). The true force scale is set to 1.4: the
+    rig plant's own 1 +- 5% would pass the check for any estimate near 1."""
+    tel, scale, weight = _rig_trial(1000, "excite", plant_set={"force_scale": 1.4})
+    assert scale == 1.4
     fitted, trusted = identify(tel, "5coil"), identify(tel, "5coil", calibration="trust")
     assert fitted.force_scale.value == pytest.approx(scale, rel=0.15)
     assert fitted.weight_N.value == pytest.approx(weight, rel=0.15)
@@ -531,6 +535,17 @@ def test_pooling_weights_by_inverse_variance_and_widens_by_the_scatter() -> None
     assert [f["source"] for f in apart.fit["files"]] == ["a", "b"]
     with pytest.raises(ValueError, match="at least one"):
         pool([], [])
+
+    # the calibration prior's part is shared by the trials: averaged, not shrunk; all-prior stds stay finite
+    def priored(v: float, s: float, p: float) -> Identification:
+        e = Estimate(v, s, p)
+        return Identification(force_scale=e, weight_N=e, drag_scale=e, lag_s=e, latency_s=e)
+
+    many = pool([priored(1.0 + 0.001 * k, 0.1, 0.08) for k in range(9)], [str(k) for k in range(9)])
+    assert many.force_scale.prior_std == pytest.approx(0.08)
+    assert many.force_scale.std == pytest.approx(math.hypot(0.06 / 3, 0.08))  # data part 0.06 / sqrt(9)
+    flat = pool([priored(1.0, 0.1, 0.1), priored(1.2, 0.1, 0.1)], ["a", "b"])
+    assert flat.force_scale.value == pytest.approx(1.1) and flat.force_scale.std == pytest.approx(0.1)
 
 
 def test_the_same_file_twice_is_refused(trials: dict) -> None:

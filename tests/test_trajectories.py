@@ -83,7 +83,11 @@ def test_excite_is_the_cube_plus_a_sinusoid_per_axis() -> None:
     peak = np.abs(e.position(t) - c.position(t)).max(axis=0)
     assert np.all(peak > 0.99 * EXCITE_AMPLITUDE)
     np.testing.assert_allclose(make_trajectory("excite", ws).waypoints, e.waypoints)
-    with pytest.raises(ValueError, match=r"excite amplitude must be in \[0, 2e-3\] m, got 0.01"):
+    with pytest.raises(ValueError, match=r"excite amplitude must be a number in \[0, 2e-3\] m, got 0.01"):
         excite(ws, amplitude=0.01)
+    with pytest.raises(ValueError, match=r"excite amplitude must be a number .* got '0.3'"):
+        excite(ws, amplitude="0.3")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="three periods of at least 0.5 s, got 3.0"):
+        excite(ws, periods=3.0)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="three periods of at least 0.5 s"):
         excite(ws, periods=(3.0, 0.1, 5.0))

@@ -438,8 +438,9 @@ def _fit_calibration_error(
     n_dipole = len(PARAMETERS_PER_SOURCE) * len(system.source_positions)
     strength = k0 + np.arange(len(PARAMETERS_PER_SOURCE) - 1, n_dipole, len(PARAMETERS_PER_SOURCE))
     penalty[np.ix_(strength, strength)] += COMMON_STRENGTH_WEIGHT * sigma**2
-    unit = g / math.hypot(*g)
-    penalty[k0:, k0:] += COMMON_STRENGTH_WEIGHT * sigma**2 * len(strength) * np.outer(unit, unit)
+    norm = math.hypot(*g)
+    if norm > 0:
+        penalty[k0:, k0:] += COMMON_STRENGTH_WEIGHT * sigma**2 * len(strength) * np.outer(g / norm, g / norm)
     fit = solve_windows(
         np.hstack([a, e]), b, np.hstack([z, e]), n_windows, keep0, penalty, check_instruments=False, prior_columns=k
     )
@@ -518,26 +519,29 @@ def identify_file(
 
 def pool(results: list[Identification], sources: list[str]) -> Identification:
     """One estimate from several trials' identifications: each parameter's inverse-variance weighted
-    mean (the variance of the data's part of each std), its standard deviation widened by the
-    trials' scatter where that exceeds their own uncertainties (chi^2 per degree of freedom above
-    1); the prior's part (:attr:`Estimate.prior_std`) is common to the trials, so it is averaged,
-    not shrunk; ``fit`` keeps each trial's record."""
+    mean, its standard deviation widened by the trials' scatter where that exceeds their own
+    uncertainties (chi^2 per degree of freedom above 1); the prior's part
+    (:attr:`Estimate.prior_std`) is shared by trials on one rig, so it is averaged with the same
+    weights, not shrunk (a bound: the trials' prior errors are taken as fully correlated);
+    ``fit`` keeps each trial's record."""
     if not results:
         raise ValueError("pool needs at least one identification")
     pooled: dict[str, Estimate] = {}
     for name in PARAMETERS:
         est = [getattr(r, name) for r in results]
         v = np.array([e.value for e in est])
-        prior = np.array([min(e.prior_std, e.std) for e in est])
-        data = np.sqrt(np.array([e.std for e in est]) ** 2 - prior**2)
-        w = 1.0 / np.maximum(data, 1e-300) ** 2
+        total = np.array([e.std for e in est])
+        prior = np.minimum(np.array([e.prior_std for e in est]), total)
+        w = 1.0 / np.maximum(total**2, 1e-300)
         mean = float(np.sum(w * v) / np.sum(w))
-        chi2 = float(np.sum(w * (v - mean) ** 2)) / max(len(v) - 1, 1)
+        data_var = (total**2 - prior**2) * w**2  # each trial's data part, through its weight
         common = float(np.sum(w * prior) / np.sum(w))
-        pooled[name] = Estimate(mean, float(math.sqrt(max(chi2, 1.0) / np.sum(w) + common**2)), common)
+        chi2 = float(np.sum(w * (v - mean) ** 2)) / max(len(v) - 1, 1)
+        spread = math.sqrt(max(chi2, 1.0)) * math.sqrt(float(np.sum(data_var))) / float(np.sum(w))
+        pooled[name] = Estimate(mean, float(math.hypot(spread, common)), common)
     fit: dict[str, Any] = {
-        "pooled": "inverse-variance weighted mean over the files (the data's part of each std); std widened "
-        "by their scatter (chi^2/dof > 1), plus the calibration prior's part, common to the files, averaged",
+        "pooled": "inverse-variance weighted mean over the files; the data's part of the std widened by their "
+        "scatter (chi^2/dof > 1), plus the calibration prior's part, common to the files, averaged",
         "files": [{"source": src, **r.as_dict()} for src, r in zip(sources, results)],
     }
     return Identification(**pooled, fit=fit)

@@ -31,7 +31,7 @@ MIN_INSTRUMENT_R2 = 0.02
 the reference instruments for the instrumental-variable estimate (else least squares): below it
 the reference does not move. Least squares is far worse in closed loop than a weak instrument
 (on the rig plant it took the force scale and the weight 50-85% low where the instruments'
-R^2 was 0.07-0.18), so any moving reference is used."""
+R^2 was 0.07-0.19), so any moving reference is used."""
 WEAK_INSTRUMENT_R2 = 0.2
 """Below this first-stage partial R^2 the estimator's name says the instrument is weak (its
 standard deviations are then large, and honest only to first order)."""
@@ -150,10 +150,12 @@ def solve_windows(
         residuals of standard deviation sigma; zero leaves a column unpenalised) or a full matrix
         (a prior precision, times sigma^2)
     :param check_instruments: test the instruments' strength (else ``z`` is used as given)
-    :param prior_columns: the last this many columns are coefficients with a prior ``N(0, 1)``
-        (the ``penalty`` on them its precision, times sigma^2): the covariance then also carries
-        the spread of the estimate over that prior (the ridge's bias, constraints included: a
-        coefficient the data cannot settle stays uncertain by its prior)"""
+    :param prior_columns: the last this many columns are coefficients believed ``N(0, 1)``; the
+        ``penalty`` on them is that prior's precision (times sigma^2) plus any identifying
+        constraints (heavy penalties along directions held at zero, not beliefs). The covariance
+        then also carries the spread of the estimate over the ``N(0, 1)`` belief: the bias that
+        the penalty puts into the estimate, so a coefficient the data cannot settle, or a
+        direction a constraint fixes, stays uncertain by its prior"""
     r2: list[float] = []
     estimator = "least squares"
     if z is not None and not check_instruments:
@@ -191,13 +193,13 @@ def solve_windows(
     bread = np.linalg.pinv(ik.T @ (a * keep[:, None]) + ridge)
     windows = np.arange(len(b)) // (len(b) // n_windows)  # rows are grouped by window, in order
     cov = clustered_cov(bread, ik, rk, windows)
+    naive = bread @ (ik.T @ ik) @ bread.T * float(np.sum(rk**2)) / max(int(keep.sum()) - a.shape[1], 1)
+    vif = float(np.max(np.diag(cov)[:3] / np.maximum(np.diag(naive)[:3], 1e-300)))  # the data's part alone
     if prior_columns:
         # the true coefficients c ~ N(0, I) shift the estimating equations by penalty c: the ridge's bias
         spread = bread @ ridge[:, -prior_columns:]
         cov_prior = spread @ spread.T
         cov = cov + cov_prior
-    naive = bread @ (ik.T @ ik) @ bread.T * float(np.sum(rk**2)) / max(int(keep.sum()) - a.shape[1], 1)
-    vif = float(np.max(np.diag(cov)[:3] / np.maximum(np.diag(naive)[:3], 1e-300)))
     return RegressionFit(theta, cov, r, keep, estimator, r2, vif, cov_prior if prior_columns else None)
 
 

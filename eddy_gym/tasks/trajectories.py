@@ -202,13 +202,17 @@ def excite(
     settle: float = SETTLE_TIME,
 ) -> Trajectory:
     """The cube plus ``amplitude * sin(2 pi t / period)`` on each axis (m; periods in s, x, y, z),
-    ramped in over 5 s after the settle: an identification trial (straight segments of 50 ms)."""
-    if not (math.isfinite(amplitude) and 0.0 <= amplitude <= 2e-3):
-        raise ValueError(f"excite amplitude must be in [0, 2e-3] m, got {amplitude!r}")
-    if len(periods) != 3 or not all(math.isfinite(p) and p >= 0.5 for p in periods):
+    ramped in over 5 s after the settle: an identification trial. The dither is drawn as straight
+    segments of at most 50 ms and at most a 60th of the shortest period (chord error under 1 um
+    at the defaults, about 3 um at the shortest period and the largest amplitude allowed)."""
+    if not (isinstance(amplitude, (int, float)) and math.isfinite(amplitude) and 0.0 <= amplitude <= 2e-3):
+        raise ValueError(f"excite amplitude must be a number in [0, 2e-3] m, got {amplitude!r}")
+    ok = isinstance(periods, (tuple, list)) and len(periods) == 3
+    if not (ok and all(isinstance(p, (int, float)) and math.isfinite(p) and p >= 0.5 for p in periods)):
         raise ValueError(f"excite periods must be three periods of at least 0.5 s, got {periods!r}")
     base = cube(workspace, duration, settle)
-    grid = np.linspace(0.0, duration, int(math.ceil(duration / _EXCITE_STEP)) + 1)
+    step = min(_EXCITE_STEP, min(periods) / 60.0)
+    grid = np.linspace(0.0, duration, int(math.ceil(duration / step)) + 1)
     t = np.union1d(grid, base.times)  # the cube's corners stay corners
     t = t[np.concatenate([[True], np.diff(t) > 1e-9])]
     n = len(t) - 1
