@@ -16,6 +16,7 @@ import argparse
 import time
 
 import numpy as np
+from scipy.stats import binomtest
 
 from baselines.pid_sqp_policy import PidSqpPolicy
 from benchmarks.common import machine
@@ -101,13 +102,15 @@ def main(argv: list[str] | None = None) -> None:
             )
         s, w, lag = np.abs(err_s), np.abs(err_w), np.abs(err_l)
         n = len(s)
+        both = int(np.sum((s <= 0.15) & (w <= 0.15)))
+        ci = binomtest(both, max(n, 1)).proportion_ci(method="wilson")
         rows.append(
             f"| {args.strategy} | {calibration} | {int(np.sum(s <= 0.15))}/{n} | {int(np.sum(w <= 0.15))}/{n} "
-            f"| **{int(np.sum((s <= 0.15) & (w <= 0.15)))}/{n}** | {np.median(s):.0%} | {np.median(w):.0%} "
+            f"| **{both}/{n}** ({ci.low:.0%}-{ci.high:.0%}) | {np.median(s):.0%} | {np.median(w):.0%} "
             f"| {int(np.sum(lag <= 0.2))}/{n} | {int(np.sum(np.array(z_s) <= 2))}/{n}, {int(np.sum(np.array(z_w) <= 2))}/{n} |"
         )
     print(
-        "| strategy | `--calibration` | force scale within 15% | weight within 15% | both | median force-scale error"
+        "| strategy | `--calibration` | force scale within 15% | weight within 15% | both (95% Wilson interval) | median force-scale error"
         " | median weight error | lag within 20% | truth within 2 std (force scale, weight) |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")

@@ -390,22 +390,12 @@ def test_identify_on_rig_plant_telemetry_fits_the_calibration_error_and_recovers
     """On the rig plant the calibration is off (R^2 ~ 0.988): with the calibration error fitted the force
     scale and the weight come back within 15% on this cube trial (docs: over 20 cube trials both did in
     18 with min-power, 8 with min-delta, on seeds 5000-5019)."""
-    from eddy_gym.envs.simulation import EddySimulation
-
-    seed = 5003
-    sim = EddySimulation("5coil", n_envs=1, plant="rig")
-    sim.reset(np.ones(1, bool), [np.random.default_rng(seed)])
-    truth = sim.trial_info(0)["plant"]
-    ev = evaluate(
-        PidSqpPolicy("5coil", strategy="min-power"), "5coil", "cube", trials=1, seed=seed,
-        env_kwargs={"plant": "rig"}, progress=False,
-    )  # fmt: skip
-    tel = {k: v for k, v in ev.trials[0].telemetry.items() if not k.startswith("true")}
+    tel, scale, weight = _rig_trial(5003, "cube")
     fitted, trusted = identify(tel, "5coil"), identify(tel, "5coil", calibration="trust")
     assert fitted.fit["calibration_error"]["parameters"] == 33  # 6 per dipole and the near field's 3
     assert trusted.fit["calibration_error"] is None
-    assert fitted.weight_N.value == pytest.approx(truth["weight_N"], rel=0.15)
-    assert fitted.force_scale.value == pytest.approx(truth["force_scale"], rel=0.15)
+    assert fitted.weight_N.value == pytest.approx(weight, rel=0.15)
+    assert fitted.force_scale.value == pytest.approx(scale, rel=0.15)
 
 
 def _rig_trial(

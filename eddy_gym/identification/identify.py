@@ -384,6 +384,8 @@ def identify(
         "units": "SI (N, s, m, A)",
     }
     prior_std = np.zeros(3) if fit.cov_prior is None else np.sqrt(np.maximum(np.diag(fit.cov_prior)[:3], 0.0))
+    if fit.cov_prior is not None and correction is not None:
+        correction["std_from_the_prior"] = dict(zip(("force_scale", "weight_N", "drag_scale"), prior_std.tolist()))
     return Identification(
         force_scale=Estimate(float(fit.theta[0]), float(std[0]), float(prior_std[0])),
         weight_N=Estimate(float(fit.theta[1]), float(std[1]), float(prior_std[1])),
@@ -464,10 +466,6 @@ def _fit_calibration_error(
         "largest_in_prior_std": {labels[k]: float(coef[k]) for k in order},
         "coefficients_in_prior_std": [float(v) for v in coef],
         "residual_rms_m": {"calibration_trusted": before, "calibration_fitted": after},
-        "std_from_the_prior": {
-            name: float(math.sqrt(max(fit.cov_prior[j, j], 0.0)))  # type: ignore[index]
-            for j, name in enumerate(("force_scale", "weight_N", "drag_scale"))
-        },
         "without_it": {"force_scale": float(base.theta[0]), "weight_N": float(base.theta[1])},
     }
 

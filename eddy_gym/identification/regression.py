@@ -187,7 +187,6 @@ def solve_windows(
         if np.array_equal(new, keep):
             break
         keep = new
-    cov_prior = None
     rk = np.where(keep, r, 0.0)
     ik = inst * keep[:, None]
     bread = np.linalg.pinv(ik.T @ (a * keep[:, None]) + ridge)
@@ -195,12 +194,13 @@ def solve_windows(
     cov = clustered_cov(bread, ik, rk, windows)
     naive = bread @ (ik.T @ ik) @ bread.T * float(np.sum(rk**2)) / max(int(keep.sum()) - a.shape[1], 1)
     vif = float(np.max(np.diag(cov)[:3] / np.maximum(np.diag(naive)[:3], 1e-300)))  # the data's part alone
+    cov_prior = None
     if prior_columns:
         # the true coefficients c ~ N(0, I) shift the estimating equations by penalty c: the ridge's bias
         spread = bread @ ridge[:, -prior_columns:]
         cov_prior = spread @ spread.T
         cov = cov + cov_prior
-    return RegressionFit(theta, cov, r, keep, estimator, r2, vif, cov_prior if prior_columns else None)
+    return RegressionFit(theta, cov, r, keep, estimator, r2, vif, cov_prior)
 
 
 def constant_force(t: NDArray[np.float64], axis: int, per_newton: float) -> tuple[NDArray, NDArray]:
