@@ -6,7 +6,7 @@ of the same name (e.g. OpenAI's); install eddy-gym in its own virtual environmen
 
 from baselines.allocation import AllocationResult, ForceAllocator
 from baselines.ekf import EKF
-from baselines.islands import Island, stable_islands
+from baselines.islands import Island, IslandSearch, stable_islands
 from baselines.nominal import NominalModel
 from baselines.open_loop_policy import OpenLoopPolicy
 from baselines.pid import PID, design_gains
@@ -31,4 +31,5 @@ __all__ = [
     "design_gains",
     "plan_open_loop",
     "stable_islands",
+    "IslandSearch",
 ]

@@ -21,6 +21,7 @@ margin (the array's symmetries make several) are ordered by their currents.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,7 +37,10 @@ from eddy_gym.physics import convention_factor
 
 __all__ = [
     "Island",
+    "IslandSearch",
     "stable_islands",
+    "WARM_RADIUS_M",
+    "WARM_RANDOM_STARTS",
     "StabilityModel",
     "canonical_sign",
     "maximise_margin",
@@ -116,12 +120,22 @@ def maximise_margin(
     def eq_jac(x):
         return np.hstack([model.force_jac(x[:n]), np.zeros((3, 1))])
 
+    memo: dict[bytes, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+
+    def eig_and_jac(i: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        # SLSQP asks for the constraint and its Jacobian at the same point: decompose once
+        key = i.tobytes()
+        if key not in memo:
+            memo.clear()
+            memo[key] = model.eig_and_jac(i)
+        return memo[key]
+
     def ineq(x):
-        vals, _ = model.eig_and_jac(x[:n])
+        vals, _ = eig_and_jac(x[:n])
         return -vals - x[n]
 
     def ineq_jac(x):
-        _, jac = model.eig_and_jac(x[:n])
+        _, jac = eig_and_jac(x[:n])
         return np.hstack([-jac, -np.ones((3, 1))])
 
     res = minimize(
@@ -136,6 +150,91 @@ def maximise_margin(
     return res
 
 
+WARM_RADIUS_M = 5e-3
+"""A search within this distance (m) of the last one starts from the last islands (a warm search)."""
+WARM_RANDOM_STARTS = 4
+"""Random starts a warm search adds to the remembered islands (the first of the cold search's)."""
+MEMORY_SIZE = 8
+"""Most (system, alpha, convention, search settings) whose last islands :func:`stable_islands` keeps."""
+
+
+class IslandSearch:
+    """Stable-island search at one system and sphere coefficient that remembers its last answer.
+
+    A search at a point within ``warm_radius`` (m) of the last one, for the same force, starts
+    SLSQP from each of the last islands (a continuation: a few iterations each) and from the
+    first ``warm_starts`` of the cold search's random starts; any other search is cold
+    (``n_starts`` seeded random starts).  The answer is then a function of this object's call
+    history as well as of its inputs: a warm search finds the islands that continue the last
+    ones, which a cold search of 64 starts sometimes misses, and may miss an island that has just
+    appeared, which a cold search finds by chance (docs/baselines.md measures both along the
+    cube).  Code whose numbers must depend on its inputs alone (a trial's start) calls
+    :func:`stable_islands` with ``warm=False``.
+
+    :param system: coil system; :param alpha: sphere coefficient (A m^2/T)
+    :param n_starts, seed: the cold search's seeded random starts
+    :param distinct_tol: islands closer than this (A, max-norm, sign-canonical) are one
+    :param warm_radius: (m); :param warm_starts: random starts a warm search adds
+    """
+
+    def __init__(
+        self,
+        system: str | CoilSystem,
+        alpha: float,
+        convention: str = "correct",
+        n_starts: int = 64,
+        seed: int = 0,
+        distinct_tol: float = 1.0,
+        warm_radius: float = WARM_RADIUS_M,
+        warm_starts: int = WARM_RANDOM_STARTS,
+    ) -> None:
+        self.system = load_system(system)
+        self.alpha = float(alpha)
+        self.convention = convention
+        self.n_starts = int(n_starts)
+        self.seed = int(seed)
+        self.distinct_tol = float(distinct_tol)
+        self.warm_radius = float(warm_radius)
+        self.warm_starts = int(warm_starts)
+        self._last: tuple[NDArray[np.float64], NDArray[np.float64], list[Island]] | None = None
+        self.last_was_warm = False
+        """Whether the last call was a warm search."""
+
+    def forget(self) -> None:
+        """Drop the remembered islands: the next search is cold."""
+        self._last = None
+
+    def __call__(self, position: ArrayLike, force: ArrayLike) -> list[Island]:
+        """The islands at ``position`` (m) for ``force`` (N), sorted by margin, largest first."""
+        p = np.array(position, dtype=float).reshape(3)
+        f = np.array(force, dtype=float).reshape(3)
+        last = self._last
+        warm = (
+            last is not None
+            and bool(last[2])
+            and np.array_equal(f, last[1])
+            and float(np.linalg.norm(p - last[0])) <= self.warm_radius
+        )
+        model = StabilityModel(self.system, p, self.alpha, self.convention)
+        fd = f * SOLVER_UNITS_PER_NEWTON
+        limit = self.system.current_limit
+        random = _random_starts(self.system.n_coils, limit, self.n_starts, self.seed)
+        if warm:
+            assert last is not None
+            seeds = [_warm_start(model, isl.currents) for isl in last[2]]
+            found = _search(model, fd, limit, seeds + list(random[: self.warm_starts]), self.distinct_tol)
+            if not found:  # every remembered island is gone: look everywhere
+                warm = False
+        if not warm:
+            found = _search(model, fd, limit, list(random), self.distinct_tol)
+        self.last_was_warm = warm
+        self._last = (p, f, found)
+        return list(found)
+
+
+_MEMORY: OrderedDict[tuple[object, ...], IslandSearch] = OrderedDict()
+
+
 def stable_islands(
     system: str | CoilSystem,
     position: ArrayLike,
@@ -145,6 +244,7 @@ def stable_islands(
     n_starts: int = 64,
     seed: int = 0,
     distinct_tol: float = 1.0,
+    warm: bool = True,
 ) -> list[Island]:
     """The distinct open-loop stable islands at ``position`` (m) for a required magnetic ``force`` (N).
 
@@ -152,21 +252,62 @@ def stable_islands(
 
     :param n_starts: seeded random starts of the margin maximisation
     :param distinct_tol: islands closer than this (A, max-norm, after sign canonicalisation) are one
+    :param warm: remember the islands per system and settings, and start a search within
+        :data:`WARM_RADIUS_M` of the last one from them (:class:`IslandSearch`); ``False``: a cold
+        search whose answer depends on the arguments alone, memory neither read nor written
     :return: islands sorted by margin, largest first (empty if none is stable)
     """
     system = load_system(system)
-    model = StabilityModel(system, position, alpha, convention)
-    fd = np.asarray(force, dtype=float) * SOLVER_UNITS_PER_NEWTON
-    limit = system.current_limit
+    if not warm:
+        return IslandSearch(system, alpha, convention, n_starts, seed, distinct_tol)(position, force)
+    key = (
+        _array_bytes(system.source_positions),
+        _array_bytes(system.source_moments),
+        _array_bytes(system.source_coil),
+        float(system.current_limit),
+        float(alpha),
+        convention,
+        int(n_starts),
+        int(seed),
+        float(distinct_tol),
+    )
+    search = _MEMORY.get(key)
+    if search is None:
+        search = _MEMORY[key] = IslandSearch(system, alpha, convention, n_starts, seed, distinct_tol)
+    _MEMORY.move_to_end(key)
+    while len(_MEMORY) > MEMORY_SIZE:
+        _MEMORY.popitem(last=False)
+    return search(position, force)
+
+
+def _array_bytes(arr: NDArray[np.generic]) -> tuple[object, ...]:
+    a = np.ascontiguousarray(arr)
+    return (a.dtype.str, a.shape, a.tobytes())
+
+
+def _random_starts(n_coils: int, limit: float, n_starts: int, seed: int) -> NDArray[np.float64]:
+    """The cold search's starts (n_starts, n_coils + 1): uniform currents (A), margin 0."""
     rng = np.random.default_rng(seed)
+    return np.array([np.r_[rng.uniform(-limit, limit, n_coils), 0.0] for _ in range(int(n_starts))])
+
+
+def _warm_start(model: StabilityModel, currents: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A start from an island's currents (A), with the margin (mN/m) they have here."""
+    return np.r_[currents, -np.linalg.eigvalsh(model.stiffness(currents)).max()]
+
+
+def _search(
+    model: StabilityModel, fd: NDArray[np.float64], limit: float, starts: list[NDArray[np.float64]], distinct_tol: float
+) -> list[Island]:
+    """The distinct islands SLSQP reaches from ``starts`` ([I, t] each), sorted by margin, then currents."""
+    n = len(starts[0]) - 1 if starts else 0
     found: list[Island] = []
     with threadpool_limits(limits=1):
-        for _ in range(int(n_starts)):
-            x0 = np.r_[rng.uniform(-limit, limit, system.n_coils), 0.0]
+        for x0 in starts:
             res = maximise_margin(model, fd, x0, limit)
             if not res.success:
                 continue
-            island = _island(model, fd, res.x[: system.n_coils])
+            island = _island(model, fd, res.x[:n])
             if island is None:
                 continue
             for k, other in enumerate(found):

@@ -282,7 +282,12 @@ class PidSqpPolicy(BatchedPolicy):
         key = tuple(np.round(np.asarray(position) * 1e4).astype(int).tolist())  # 0.1 mm grid
         if key not in self._islands:
             islands = stable_islands(
-                self.system, position, self.model.hover_force, self.model.alpha, self.model.force_convention
+                self.system,
+                position,
+                self.model.hover_force,
+                self.model.alpha,
+                self.model.force_convention,
+                warm=False,  # a trial's start: a function of its position alone
             )
             if not islands:
                 raise ValueError(

@@ -159,7 +159,7 @@ def plan_open_loop(
     times = np.unique(np.r_[np.arange(0.0, trajectory.duration, step), trajectory.duration])
     points = trajectory.position(times)
     if start is None:
-        islands = stable_islands(system, points[0], fd / SOLVER_UNITS_PER_NEWTON, alpha, convention)
+        islands = stable_islands(system, points[0], fd / SOLVER_UNITS_PER_NEWTON, alpha, convention, warm=False)
         if not islands:
             raise ValueError(f"no open-loop stable island at the start {np.round(points[0] * 1e3, 2).tolist()} mm")
         start = islands[0].currents

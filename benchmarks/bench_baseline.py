@@ -7,7 +7,8 @@
    reach, with and without the stall test that ends a failed SQP start early.
 2. A full control step (EKF + PID + allocation, one observation in, one action out): median,
    for the per-row path (the compiled kernels, a batch of one per row) and the batched compiled path.  Target < 0.2 ms.
-3. The island search at one point.  Target < 1 s.
+3. The island search at one point, cold and warm (3 mm from the last search).  Targets < 1 s
+   cold, <= 50 ms warm (bench_island_search measures the warm search along the cube).
 4. A 5-trial cube evaluation of pid-sqp/min-delta: trials one at a time with the per-row
    controller, together in the batched env with the per-row controller, and together with the
    compiled batched controller (the default).  Target < 30 s; batched compiled < 2 s.
@@ -23,7 +24,7 @@ import numpy as np
 import qpsolvers
 
 import eddy_gym
-from baselines import ForceAllocator, PidSqpPolicy, stable_islands
+from baselines import ForceAllocator, IslandSearch, PidSqpPolicy, stable_islands
 from baselines.allocation import solve_with_slsqp
 from benchmarks.common import machine
 from eddy_gym.evaluation import evaluate, run_trial
@@ -170,11 +171,19 @@ def islands() -> None:
     for name in ("5coil", "4coil"):
         s = eddy_gym.load_system(name)
         alpha = PidSqpPolicy(name).model.alpha
-        stable_islands(s, s.workspace_center, [0, 0, 56e-6], alpha, n_starts=2)
+        c = s.workspace_center
+        stable_islands(s, c, [0, 0, 56e-6], alpha, n_starts=2, warm=False)
         t0 = time.perf_counter()
-        found = stable_islands(s, s.workspace_center, [0, 0, 56e-6], alpha)
+        found = stable_islands(s, c, [0, 0, 56e-6], alpha, warm=False)
+        cold = time.perf_counter() - t0
+        search = IslandSearch(s, alpha)
+        search(c, [0, 0, 56e-6])
+        t0 = time.perf_counter()
+        warm = search(c + np.array([2e-3, -2e-3, 1e-3]), [0, 0, 56e-6])
+        warm_s = time.perf_counter() - t0
         print(
-            f"island search at the {name} centre: {time.perf_counter() - t0:.2f} s, {len(found)} islands (target < 1 s)"
+            f"island search at the {name} centre: cold {cold * 1e3:.0f} ms, {len(found)} islands (target < 1 s); "
+            f"warm, 3 mm from the last: {warm_s * 1e3:.0f} ms, {len(warm)} islands ({cold / warm_s:.1f}x; target <= 50 ms)"
         )
 
 

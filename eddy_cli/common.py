@@ -34,6 +34,7 @@ __all__ = [
     "EXIT_BROKEN_PIPE",
     "STRATEGY_CHOICES",
     "OBSERVER_CHOICES",
+    "POLICY_NAMES",
     "START_CHOICES",
     "RANDOMIZE_CHOICES",
     "terminal_safe",
@@ -61,6 +62,8 @@ __all__ = [
 # Choices for the help text, written here so that `eddy-gym --help` does not load the controllers
 # or the compiled kernels; tests check they equal baselines.STRATEGIES and RANDOMIZATION_LEVELS.
 STRATEGY_CHOICES = ("min-delta", "min-power", "reference")
+POLICY_NAMES = ("pid-sqp", "open-loop", "open-loop-online")
+"""The built-in policies ``--policy`` takes besides a trained model's path."""
 OBSERVER_CHOICES = ("paper", "force-scale")
 START_CHOICES = ("island", "zero")
 RANDOMIZE_CHOICES = ("default", "wide")

@@ -1,4 +1,4 @@
-"""The policy resolver: ``"pid-sqp"``, ``"open-loop"`` or a trained model path (.zip, .onnx) -> a policy object.
+"""The policy resolver: ``"pid-sqp"``, ``"open-loop"``, ``"open-loop-online"`` or a trained model path (.zip, .onnx) -> a policy object.
 
 A ``.zip`` model holds pickled Python objects: load only files you trust; ``.onnx`` is the safe form."""
 
@@ -10,11 +10,10 @@ from typing import Any
 import numpy as np
 
 from baselines import OBSERVERS, STARTS, STRATEGIES, OpenLoopPolicy, PidSqpPolicy
+from eddy_cli.common import POLICY_NAMES
 from eddy_gym.tasks.trajectories import hold
 
 __all__ = ["resolve_policy", "start_currents", "POLICY_NAMES"]
-
-POLICY_NAMES = ("pid-sqp", "open-loop")
 
 
 def resolve_policy(
@@ -46,6 +45,8 @@ def resolve_policy(
         raise ValueError(f"--start {start} applies to the pid-sqp policy only, not to {name!r}")
     if name == "open-loop":
         return OpenLoopPolicy(system, trajectory=trajectory)
+    if name == "open-loop-online":
+        return OpenLoopPolicy(system, trajectory=trajectory, replan="online")
     path = Path(name)
     if path.suffix not in (".zip", ".onnx"):
         if not path.exists():
@@ -73,4 +74,5 @@ def start_currents(system: Any, start: Any) -> np.ndarray:
     hardware bridge applies until the sample is detected steadily (our choice; the paper does not
     say how its rig holds the sample before a trial)."""
     plan = OpenLoopPolicy(system, trajectory=hold(system.workspace, np.asarray(start, dtype=float))).plan
+    assert plan is not None  # replan="plan": planned at construction
     return plan.at(0.0)

@@ -12,7 +12,7 @@ import re
 from dataclasses import dataclass
 from pathlib import PurePath
 
-from eddy_cli.common import OBSERVER_CHOICES, START_CHOICES, STRATEGY_CHOICES
+from eddy_cli.common import OBSERVER_CHOICES, POLICY_NAMES, START_CHOICES, STRATEGY_CHOICES
 from eddy_cli.evaluation_run import PolicyChoice
 
 __all__ = ["PolicySpec", "parse_policy_spec", "POLICY_OPTIONS"]
@@ -45,14 +45,14 @@ class PolicySpec:
     def slug(self) -> str:
         """The cells' folder name: the policy (a model file's stem) and its non-default options, ``_key-value``."""
         c = self.choice
-        base = c.name if c.name in ("pid-sqp", "open-loop") else PurePath(c.name).stem
+        base = c.name if c.name in POLICY_NAMES else PurePath(c.name).stem
         parts = [base] + [f"{k}-{getattr(c, k)}" for k in sorted(POLICY_OPTIONS) if getattr(c, k) != _DEFAULTS[k]]
         slug = _UNSAFE.sub("-", "_".join(parts)).strip(".-") or "policy"
         return slug
 
 
 def _is_policy_name(name: str) -> bool:
-    return name in ("pid-sqp", "open-loop") or PurePath(name).suffix in (".zip", ".onnx")
+    return name in POLICY_NAMES or PurePath(name).suffix in (".zip", ".onnx")
 
 
 def parse_policy_spec(text: str) -> PolicySpec:

@@ -347,7 +347,11 @@ def _rollout_flags(p: argparse.ArgumentParser) -> None:
 
     pos = positive_float
     p.add_argument("--system", default="5coil", help="bundled name or mpem YAML path (the rig's calibration)")
-    p.add_argument("--policy", default="pid-sqp", help="pid-sqp, open-loop, or a trained model path (.zip, .onnx)")
+    p.add_argument(
+        "--policy",
+        default="pid-sqp",
+        help="pid-sqp, open-loop, open-loop-online, or a trained model path (.zip, .onnx)",
+    )
     p.add_argument(
         "--strategy", default=PolicyChoice.strategy, choices=STRATEGY_CHOICES, help="current reference (pid-sqp)"
     )
