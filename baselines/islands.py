@@ -213,7 +213,7 @@ class IslandSearch:
             last is not None
             and bool(last[2])
             and np.array_equal(f, last[1])
-            and float(np.linalg.norm(p - last[0])) <= self.warm_radius
+            and math.hypot(*(p - last[0])) <= self.warm_radius  # not BLAS's norm: the same answer on every kernel
         )
         model = StabilityModel(self.system, p, self.alpha, self.convention)
         fd = f * SOLVER_UNITS_PER_NEWTON
@@ -340,4 +340,6 @@ def _island(model: StabilityModel, fd: NDArray[np.float64], currents: NDArray[np
     eig = np.linalg.eigvalsh(model.stiffness(i)) / SOLVER_UNITS_PER_N_PER_M
     if eig.max() >= 0:
         return None
+    i.flags.writeable = False  # remembered by the warm search: no caller may change it
+    eig.flags.writeable = False
     return Island(currents=i, stiffness=eig, margin=float(-eig.max()), residual=resid)

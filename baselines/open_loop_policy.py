@@ -3,6 +3,7 @@ online, never from the measured position."""
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -59,12 +60,17 @@ class _OnlineIslandController:
         self.next_replan = 0.0
         self.started = False
         self.replan_seconds: list[float] = []
-        """Wall time (s) of each replan since the row was made: the island search and the choice."""
+        """Wall time (s) of each replan of this episode: the island search and the choice."""
 
     def reset(self, d: dict[str, NDArray[np.float64]]) -> None:
+        """Start an episode: nothing of the last one is kept (the islands, the ramp, the timings)."""
         self.search.forget()
         self.started = False
+        self.target = np.zeros(self.system.n_coils)
+        self.ramp_from = np.zeros(self.system.n_coils)
+        self.ramp_start = float(d["time"])
         self.next_replan = float(d["time"])
+        self.replan_seconds = []
 
     def _currents_at(self, t: float) -> NDArray[np.float64]:
         s = min(max((t - self.ramp_start) / self.period, 0.0), 1.0)
@@ -96,8 +102,11 @@ class _OnlineIslandController:
             self.started = True
         elif now is not None:  # no island here: hold the currents and look again next period
             self.ramp_from = self.target = now
+        # (no island at the episode start: zero currents until one is found)
         self.ramp_start = t
-        self.next_replan = max(self.next_replan + self.period, t + self.tolerance)  # on the grid k * period
+        # the next point of the grid k * period after now: a late step does not start a run of replans
+        behind = max(math.ceil((t + self.tolerance - self.next_replan) / self.period), 1)
+        self.next_replan += behind * self.period
         self.replan_seconds.append(time.perf_counter() - t0)
 
 
@@ -144,7 +153,7 @@ class OpenLoopPolicy(BatchedPolicy):
         if traj is None:
             raise ValueError(
                 "the open-loop policy plans ahead: give a 'cube', 'hold' or 'excite' trajectory or a Trajectory, "
-                "or replan='online' to follow the observed reference"
+                "or replan='online' (the CLI's --policy open-loop-online) to follow the observed reference"
             )
         self.plan = plan_open_loop(system, traj, self.model.alpha, self.weight, margin, convention=force_convention)
 

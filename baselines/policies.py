@@ -11,7 +11,8 @@ under one name:
   ``min-delta``, ``min-power``, ``reference``; one row on its own is a
   :class:`PidSqpController` (:mod:`baselines.pid_sqp_controller`).
 * :class:`OpenLoopPolicy` (:mod:`baselines.open_loop_policy`): plays the stable
-  open-loop current plan; ignores measurements.
+  open-loop current plan, or finds islands online along the observed reference; ignores
+  measurements.
 """
 
 from baselines.batched_policy import BatchedPolicy

@@ -128,7 +128,7 @@ def test_islands_prints_the_table_of_the_islands_found(capsys: pytest.CaptureFix
     # the same search, run directly: the table lists exactly these islands, in this order
     s = eddy_gym.load_system("4coil")
     alpha = float(sphere_alpha(0.01, 3.5e7, s.frequency))
-    islands = stable_islands(s, [0.0, 0.0, 0.057], [0.0, 0.0, 56e-6], alpha, n_starts=16, seed=0)
+    islands = stable_islands(s, [0.0, 0.0, 0.057], [0.0, 0.0, 56e-6], alpha, n_starts=16, seed=0, warm=False)
     assert len(islands) == count
     n = s.n_coils
     for k, (row, isl) in enumerate(zip(rows, islands, strict=True)):

@@ -85,11 +85,33 @@ def test_the_plain_call_remembers_per_system_and_a_cold_call_touches_no_memory(f
 
 
 def test_a_warm_search_whose_islands_all_vanished_looks_everywhere(five) -> None:
+    from baselines.islands import Island
+
+    s, alpha = five
+    search = IslandSearch(s, alpha, n_starts=16, warm_starts=0)
+    c = s.workspace_center
+    want = search(c, [0, 0, W])
+    # remembered: one "island" at zero currents, from which SLSQP cannot start (no force gradient)
+    gone = Island(currents=np.zeros(5), stiffness=np.zeros(3), margin=1.0, residual=0.0)
+    search._last = (c.copy(), np.array([0.0, 0.0, W]), [gone])
+    got = search(c + np.array([1e-3, 0, 0]), [0, 0, W])
+    assert not search.last_was_warm and got
+    cold = stable_islands(s, c + np.array([1e-3, 0, 0]), [0, 0, W], alpha, n_starts=16, warm=False)
+    assert [i.currents.tobytes() for i in got] == [i.currents.tobytes() for i in cold]
+    assert want  # the search that was remembered over had islands
+
+
+def test_no_island_anywhere_gives_an_empty_list_warm_or_cold(five) -> None:
     s, alpha = five
     search = IslandSearch(s, alpha, n_starts=8)
-    search(s.workspace_center, [0, 0, W])
     # a downward magnetic force on a diamagnetic sphere: no island anywhere
     assert search(s.workspace_center, [0, 0, -5e-3]) == []
-    assert not search.last_was_warm
     assert search(s.workspace_center + 1e-3, [0, 0, -5e-3]) == []
     assert not search.last_was_warm  # nothing remembered to start from
+
+
+def test_remembered_islands_cannot_be_changed_by_a_caller(five) -> None:
+    s, alpha = five
+    islands = stable_islands(s, s.workspace_center, [0, 0, W], alpha, n_starts=8)
+    with pytest.raises(ValueError, match="read-only"):
+        islands[0].currents[0] = 0.0

@@ -30,7 +30,7 @@ def project_to_force(system, p, i, alpha, fd, iters=30):
 @pytest.fixture(scope="module")
 def five_islands(alpha=-2.2350686):
     s = eddy_gym.load_system("5coil")
-    return s, stable_islands(s, s.workspace_center, [0, 0, W], alpha)
+    return s, stable_islands(s, s.workspace_center, [0, 0, W], alpha, warm=False)
 
 
 def test_at_least_eight_distinct_islands_at_the_five_coil_centre(five_islands) -> None:
@@ -89,7 +89,7 @@ def test_islands_are_local_maxima_of_the_margin(five_islands, alpha) -> None:
 
 def test_several_islands_at_the_four_coil_centre(alpha) -> None:
     s = eddy_gym.load_system("4coil")
-    islands = stable_islands(s, s.workspace_center, [0, 0, W], alpha)
+    islands = stable_islands(s, s.workspace_center, [0, 0, W], alpha, warm=False)
     assert len(islands) >= 3
     for isl in islands:
         assert np.linalg.eigvalsh(fd_stiffness(s, s.workspace_center, isl.currents, alpha)).max() < 0

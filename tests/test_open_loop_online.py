@@ -38,11 +38,20 @@ def test_online_replanning_follows_a_path_no_one_planned() -> None:
         progress=False,
         env_kwargs=SHORT_RANDOM,
     )
+    first = evaluate(
+        OpenLoopPolicy("5coil", None, replan="online"),
+        "5coil",
+        "random",
+        1,
+        5000,
+        progress=False,
+        env_kwargs=SHORT_RANDOM,
+    )
     assert not any(t.lost for t in res.trials)
     assert all(t.rmse_mm < 2.3 for t in res.trials)
-    # a row's currents depend on its own observations: the second row of the batch equals the trial alone
-    assert res.trials[1].rmse_mm == alone.trials[0].rmse_mm
-    assert res.trials[1].mean_power_A2 == alone.trials[0].mean_power_A2
+    # a row's currents depend on its own observations: each row of the batch equals its trial alone
+    for row, single in ((res.trials[0], first.trials[0]), (res.trials[1], alone.trials[0])):
+        assert row.rmse_mm == single.rmse_mm and row.mean_power_A2 == single.mean_power_A2
 
 
 @pytest.mark.parametrize(
@@ -87,3 +96,29 @@ def test_the_cli_names_the_online_policy() -> None:
     assert spec.slug == "open-loop-online" and spec.choice.name == "open-loop-online"
     with pytest.raises(ValueError, match="applies to the pid-sqp policy only"):
         parse_policy_spec("open-loop-online:observer=force-scale")
+
+
+def _episode(ctrl, start_x: float, steps: int = 40) -> np.ndarray:
+    """Currents (A) over ``steps`` 30 Hz updates of a reference moving at 1 mm/s in y from x = ``start_x``."""
+    centre = np.array([0.0, 0.0, 0.025])
+    out = []
+    for k in range(steps):
+        t = k / 30.0
+        d = {"time": t, "ref_pos": centre + np.array([start_x, 1e-3 * t, 0.0]), "ref_vel": np.array([0.0, 1e-3, 0.0])}
+        if k == 0:
+            ctrl.reset(d)
+        out.append(ctrl.act(d).copy())
+    return np.array(out)
+
+
+def test_an_episode_keeps_nothing_of_the_last_one() -> None:
+    policy = OpenLoopPolicy("5coil", "hold", replan="online")
+    used = policy._new_controller()
+    _episode(used, 2e-3)
+    second = _episode(used, -1e-3)
+    fresh = _episode(policy._new_controller(), -1e-3)
+    np.testing.assert_array_equal(second, fresh)
+    assert len(used.replan_seconds) == 7  # this episode's replans only: at 0, 0.2, ... 1.2 s
+    # an episode that starts where no island holds its force plays zero currents, not the last ramp
+    used.force = np.array([0.0, 0.0, -5e-3])
+    np.testing.assert_array_equal(_episode(used, 0.0, steps=3), np.zeros((3, 5)))

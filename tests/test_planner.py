@@ -57,7 +57,7 @@ def with_current_limit(system: CoilSystem, limit: float) -> CoilSystem:
 
 
 def test_an_explicit_start_plan_is_not_returned_by_a_later_default_call(system, short_hold, alpha) -> None:
-    islands = stable_islands(system, short_hold.start, [0, 0, W], alpha)
+    islands = stable_islands(system, short_hold.start, [0, 0, W], alpha, warm=False)
     assert len(islands) >= 2
     other = plan_open_loop(system, short_hold, alpha, step=STEP, start=islands[1].currents)
     np.testing.assert_allclose(other.currents[0], islands[1].currents, atol=1.0)  # it did start from there

@@ -116,7 +116,9 @@ def cmd_islands(args: argparse.Namespace) -> int:
     _check_sphere_inside(s, p, args.radius * 1e-3, args.at)
     _check_clear_of_sources(s, p, "--at")
     alpha = float(sphere_alpha(args.radius * 1e-3, args.conductivity, s.frequency))
-    islands = stable_islands(s, p, [0.0, 0.0, args.weight * 1e-6], alpha, n_starts=args.starts, seed=args.seed)
+    islands = stable_islands(
+        s, p, [0.0, 0.0, args.weight * 1e-6], alpha, n_starts=args.starts, seed=args.seed, warm=False
+    )
     rows = [
         [
             k + 1,
