@@ -47,6 +47,8 @@ __all__ = [
     "CURRENT_DECIMALS",
     "MARGIN_DECIMALS",
     "round_onto_force",
+    "array_key",
+    "system_key",
 ]
 
 CURRENT_DECIMALS = 4
@@ -196,6 +198,7 @@ class IslandSearch:
         self.distinct_tol = float(distinct_tol)
         self.warm_radius = float(warm_radius)
         self.warm_starts = int(warm_starts)
+        self._starts = list(_random_starts(self.system.n_coils, self.system.current_limit, self.n_starts, self.seed))
         self._last: tuple[NDArray[np.float64], NDArray[np.float64], list[Island]] | None = None
         self.last_was_warm = False
         """Whether the last call was a warm search."""
@@ -218,15 +221,14 @@ class IslandSearch:
         model = StabilityModel(self.system, p, self.alpha, self.convention)
         fd = f * SOLVER_UNITS_PER_NEWTON
         limit = self.system.current_limit
-        random = _random_starts(self.system.n_coils, limit, self.n_starts, self.seed)
         if warm:
             assert last is not None
             seeds = [_warm_start(model, isl.currents) for isl in last[2]]
-            found = _search(model, fd, limit, seeds + list(random[: self.warm_starts]), self.distinct_tol)
+            found = _search(model, fd, limit, seeds + self._starts[: self.warm_starts], self.distinct_tol)
             if not found:  # every remembered island is gone: look everywhere
                 warm = False
         if not warm:
-            found = _search(model, fd, limit, list(random), self.distinct_tol)
+            found = _search(model, fd, limit, self._starts, self.distinct_tol)
         self.last_was_warm = warm
         self._last = (p, f, found)
         return list(found)
@@ -260,17 +262,7 @@ def stable_islands(
     system = load_system(system)
     if not warm:
         return IslandSearch(system, alpha, convention, n_starts, seed, distinct_tol)(position, force)
-    key = (
-        _array_bytes(system.source_positions),
-        _array_bytes(system.source_moments),
-        _array_bytes(system.source_coil),
-        float(system.current_limit),
-        float(alpha),
-        convention,
-        int(n_starts),
-        int(seed),
-        float(distinct_tol),
-    )
+    key = (*system_key(system), float(alpha), convention, int(n_starts), int(seed), float(distinct_tol))
     search = _MEMORY.get(key)
     if search is None:
         search = _MEMORY[key] = IslandSearch(system, alpha, convention, n_starts, seed, distinct_tol)
@@ -280,9 +272,22 @@ def stable_islands(
     return search(position, force)
 
 
-def _array_bytes(arr: NDArray[np.generic]) -> tuple[object, ...]:
+def array_key(arr: NDArray[np.generic]) -> tuple[object, ...]:
+    """An exact, hashable key of an array's values (dtype, shape, bytes): no hashing collisions."""
     a = np.ascontiguousarray(arr)
     return (a.dtype.str, a.shape, a.tobytes())
+
+
+def system_key(system: CoilSystem) -> tuple[object, ...]:
+    """Everything of a coil system that islands and plans depend on, exactly: its sources
+    (positions, moments, the coil each belongs to), its number of coils and its current limit."""
+    return (
+        array_key(system.source_positions),
+        array_key(system.source_moments),
+        array_key(system.source_coil),
+        system.n_coils,
+        float(system.current_limit),
+    )
 
 
 def _random_starts(n_coils: int, limit: float, n_starts: int, seed: int) -> NDArray[np.float64]:

@@ -34,7 +34,14 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize
 from threadpoolctl import threadpool_limits
 
-from baselines.islands import StabilityModel, maximise_margin, round_onto_force, stable_islands
+from baselines.islands import (
+    StabilityModel,
+    array_key,
+    maximise_margin,
+    round_onto_force,
+    stable_islands,
+    system_key,
+)
 from baselines.scaling import SOLVER_UNITS_PER_N_PER_M, SOLVER_UNITS_PER_NEWTON
 from eddy_gym.calibration import CoilSystem
 from eddy_gym.plant.sample import SphereSample
@@ -91,22 +98,13 @@ def plannable_trajectory(system: CoilSystem, trajectory: str | Trajectory | None
     return make_trajectory(trajectory, cast("ArrayLike", system.workspace))
 
 
-def _array_key(arr: NDArray[np.generic]) -> tuple[object, ...]:
-    a = np.ascontiguousarray(arr)
-    return (a.dtype.str, a.shape, a.tobytes())
-
-
 def _key(system: CoilSystem, traj: Trajectory, convention: str, *params: float) -> _CacheKey:
     """Everything a default-start plan depends on, exactly (no hashing collisions)."""
     return (
-        _array_key(system.source_positions),
-        _array_key(system.source_moments),
-        _array_key(system.source_coil),
-        system.n_coils,
-        float(system.current_limit),
+        *system_key(system),
         traj.name,
-        _array_key(traj.times),
-        _array_key(traj.waypoints),
+        array_key(traj.times),
+        array_key(traj.waypoints),
         tuple(traj.profile),
         convention,
         tuple(float(p) for p in params),

@@ -29,28 +29,22 @@ def test_online_replanning_follows_a_path_no_one_planned() -> None:
         OpenLoopPolicy("5coil", "random")
     policy = OpenLoopPolicy("5coil", "random", replan="online")
     res = evaluate(policy, "5coil", "random", 2, 5000, progress=False, env_kwargs=SHORT_RANDOM, batch_size=2)
-    alone = evaluate(
-        OpenLoopPolicy("5coil", None, replan="online"),
-        "5coil",
-        "random",
-        1,
-        5001,
-        progress=False,
-        env_kwargs=SHORT_RANDOM,
-    )
-    first = evaluate(
-        OpenLoopPolicy("5coil", None, replan="online"),
-        "5coil",
-        "random",
-        1,
-        5000,
-        progress=False,
-        env_kwargs=SHORT_RANDOM,
-    )
+    singles = [
+        evaluate(
+            OpenLoopPolicy("5coil", None, replan="online"),
+            "5coil",
+            "random",
+            1,
+            seed,
+            progress=False,
+            env_kwargs=SHORT_RANDOM,
+        ).trials[0]
+        for seed in (5000, 5001)
+    ]
     assert not any(t.lost for t in res.trials)
     assert all(t.rmse_mm < 2.3 for t in res.trials)
     # a row's currents depend on its own observations: each row of the batch equals its trial alone
-    for row, single in ((res.trials[0], first.trials[0]), (res.trials[1], alone.trials[0])):
+    for row, single in zip(res.trials, singles):
         assert row.rmse_mm == single.rmse_mm and row.mean_power_A2 == single.mean_power_A2
 
 

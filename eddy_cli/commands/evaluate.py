@@ -14,6 +14,7 @@ import numpy as np
 from eddy_cli.benchmark import CONDITIONS, DEFAULT_TRIALS, BenchmarkSettings, record_model_results, run_benchmark
 from eddy_cli.common import (
     OBSERVER_CHOICES,
+    POLICY_NAMES,
     RANDOMIZE_CHOICES,
     START_CHOICES,
     STRATEGY_CHOICES,
@@ -202,7 +203,7 @@ def _evaluate_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--system", default=default_of(evaluate, "system"), help="bundled name (5coil, 4coil) or mpem YAML path"
     )
-    p.add_argument("--policy", default="pid-sqp", help="pid-sqp, open-loop, open-loop-online, or a trained model path")
+    p.add_argument("--policy", default="pid-sqp", help=f"{', '.join(POLICY_NAMES)}, or a trained model path")
     p.add_argument(
         "--plant-calibration",
         default=None,
@@ -263,7 +264,7 @@ def _benchmark_flags(p: argparse.ArgumentParser) -> None:
         action="append",
         required=True,
         metavar="P",
-        help="what evaluate's --policy takes (pid-sqp, open-loop, open-loop-online, a model path), optionally with evaluate's "
+        help=f"what evaluate's --policy takes ({', '.join(POLICY_NAMES)}, a model path), optionally with evaluate's "
         "policy flags after a colon: pid-sqp:observer=force-scale,strategy=min-power,start=zero; repeatable, "
         "the first is the baseline of the paired tests",
     )

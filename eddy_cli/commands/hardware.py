@@ -22,6 +22,7 @@ import numpy as np
 
 from eddy_cli.common import (
     OBSERVER_CHOICES,
+    POLICY_NAMES,
     RANDOMIZE_CHOICES,
     STRATEGY_CHOICES,
     CliError,
@@ -350,7 +351,7 @@ def _rollout_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--policy",
         default="pid-sqp",
-        help="pid-sqp, open-loop, open-loop-online, or a trained model path (.zip, .onnx)",
+        help=f"{', '.join(POLICY_NAMES)}, or a trained model path (.zip, .onnx)",
     )
     p.add_argument(
         "--strategy", default=PolicyChoice.strategy, choices=STRATEGY_CHOICES, help="current reference (pid-sqp)"

@@ -17,6 +17,7 @@ from typing import Any
 from eddy_cli.commands.hardware import TRAJECTORY_CHOICES, add_fix_check_flags, import_bridge
 from eddy_cli.common import (
     OBSERVER_CHOICES,
+    POLICY_NAMES,
     STRATEGY_CHOICES,
     CliError,
     Command,
@@ -111,9 +112,7 @@ def _replay_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("detections", help="the run's detection log (<log>-detections.csv)")
     p.add_argument("--cameras", help="camera file (YAML) to try (default: the run's cameras, from its sidecar)")
     p.add_argument("--log", help="the run's telemetry CSV (default: beside the detection log)")
-    p.add_argument(
-        "--policy", help="pid-sqp, open-loop, open-loop-online, or a trained model path (default: the run's)"
-    )
+    p.add_argument("--policy", help=f"{', '.join(POLICY_NAMES)}, or a trained model path (default: the run's)")
     p.add_argument("--strategy", choices=STRATEGY_CHOICES, help="pid-sqp's current reference (default: the run's)")
     p.add_argument("--observer", choices=OBSERVER_CHOICES, help="pid-sqp's observer (default: the run's)")
     p.add_argument("--system", help="bundled name or mpem YAML path (default: the run's, from its sidecar)")
