@@ -6,7 +6,9 @@ strategy=min-power``) on the 5-coil cube, this runs the ``wide`` level as shippe
 level with one group of ranges held at the nominal plant's value (the calibration error and the
 coils' cross-coupling; the camera noise, dropouts and outliers; latency and lag; the sample's radius
 and weight; the force scale; the drag), and with the first two groups held together. It prints the
-trials lost and the mean and median RMSE (mm) over the kept trials. Seeds default to the validation
+trials lost (with a Wilson 95% interval), the mean RMSE (mm) over the kept trials with a bootstrap
+95% interval, the median, and each row's paired difference from the wide row (Wilcoxon signed-rank
+p over the trials both keep). Seeds default to the validation
 seeds (5000 on), so no test seed is spent. Results in docs/results.md.
 
 Run: ``python -m benchmarks.bench_wide_ablation [--trials 100] [--seed 5000]``.
@@ -16,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import time
 
 import numpy as np
@@ -24,6 +25,7 @@ import numpy as np
 from baselines import PidSqpPolicy
 from benchmarks.common import machine
 from eddy_gym.evaluation import evaluate
+from eddy_gym.evaluation.benchmark_stats import bootstrap_mean_interval, wilcoxon_p, wilson_interval
 from eddy_gym.plant.randomization import DomainRandomization
 
 NO_CALIBRATION_ERROR = {
@@ -44,19 +46,30 @@ GROUPS = {
 }
 
 
-def _row(label: str, ranges: DomainRandomization, trials: int, seed: int) -> None:
+def _row(
+    label: str, ranges: DomainRandomization, trials: int, seed: int, base: dict[int, float] | None
+) -> dict[int, float]:
+    """Run one row and print it; returns each kept trial's RMSE (mm) by seed."""
     policy = PidSqpPolicy("5coil", "min-power", observer="force-scale")
     t0 = time.perf_counter()
     res = evaluate(
         policy, "5coil", "cube", trials, seed, progress=False, env_kwargs={"randomize": ranges}, batch_size=50
     )
-    kept = np.array([t.rmse_mm for t in res.trials if not t.lost])
+    kept = {t.seed: float(t.rmse_mm) for t in res.trials if not t.lost and t.rmse_mm is not None}
+    rmse = np.array(list(kept.values()))
     lost = trials - len(kept)
-    mean = float(kept.mean()) if len(kept) else math.nan
-    median = float(np.median(kept)) if len(kept) else math.nan
-    print(
-        f"{label:64s} RMSE {mean:.3f} mm (median {median:.3f}), lost {lost}/{trials}, {time.perf_counter() - t0:.0f} s"
+    lo, hi = bootstrap_mean_interval(rmse)
+    lost_lo, lost_hi = wilson_interval(lost, trials)
+    line = (
+        f"{label:64s} RMSE {rmse.mean():.3f} mm [{lo:.3f}, {hi:.3f}] (median {np.median(rmse):.3f}), "
+        f"lost {lost}/{trials} [{lost_lo:.2f}, {lost_hi:.2f}]"
     )
+    if base is not None:
+        both = sorted(set(kept) & set(base))
+        diff = np.array([kept[k] - base[k] for k in both])
+        line += f"; against wide: {diff.mean():+.3f} mm on {len(both)} kept by both, Wilcoxon p {wilcoxon_p(diff):.1g}"
+    print(f"{line}, {time.perf_counter() - t0:.0f} s", flush=True)
+    return kept
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -66,9 +79,9 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     print(f"machine: {machine()}")
     wide = DomainRandomization.wide()
-    _row("wide, as shipped", wide, args.trials, args.seed)
+    base = _row("wide, as shipped", wide, args.trials, args.seed, None)
     for label, nominal in GROUPS.items():
-        _row(f"wide, nominal {label}", dataclasses.replace(wide, **nominal), args.trials, args.seed)
+        _row(f"wide, nominal {label}", dataclasses.replace(wide, **nominal), args.trials, args.seed, base)
 
 
 if __name__ == "__main__":
