@@ -17,7 +17,7 @@ from __future__ import annotations
 import csv
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +29,7 @@ from eddy_gym.policy import EnvSpec, check_spec
 from eddy_gym.sensing.cameras import PinholeCamera
 from eddy_gym.tasks.trajectories import Trajectory
 from hardware_bridge.cameras import FrameResult
-from hardware_bridge.detection import Detection
+from hardware_bridge.detection import Detection, intrinsics_of, undistort_pixels
 from hardware_bridge.localization import Fix, Localizer
 from hardware_bridge.runner import RigSystem, RolloutConfig, gate_fix, policy_update
 from hardware_bridge.safety import CurrentLimiter, SafetyLimits
@@ -99,6 +99,19 @@ def read_detections(path: str | Path, n_cameras: int) -> list[list[FrameResult]]
     return frames
 
 
+def _undistorted(frames: list[FrameResult], camera: PinholeCamera) -> list[FrameResult]:
+    """The frames' detections as ``camera`` sees them: the raw pixels undistorted with its lens
+    coefficients (the log's own undistorted pixels are the run's camera file's, not ``camera``'s)."""
+    k = intrinsics_of(camera.projection) if camera.distortion else None
+    out = []
+    for f in frames:
+        u, v = f.raw_u, f.raw_v
+        if f.detection.found and k is not None:
+            u, v = (float(x) for x in undistort_pixels([u, v], k, camera.distortion))
+        out.append(replace(f, detection=Detection(u, v, f.detection.area, f.detection.found)))
+    return out
+
+
 REPLAY_COLUMNS_BASE = ["t", "policy_t", "meas_x", "meas_y", "meas_z", "meas_t", "fix_views", "fix_rejected"]
 
 
@@ -154,13 +167,16 @@ def replay(
 ) -> ReplayResult:
     """Replay the run of ``detections`` (and its log ``telemetry``, by default beside it) with ``policy``.
 
-    :param cameras: the camera file's cameras (the run's, or another calibration to try)
+    :param cameras: the camera file's cameras (the run's, or another calibration to try: its lens
+        coefficients undistort the log's raw pixels)
     :param config: the rollout settings to replay with (sync window, prediction gate, safety; default the defaults)
     :raises ValueError: a log that is not the bridge's, or a policy that does not fit ``spec``
     """
     config = config or RolloutConfig(control_hz=spec.control_hz)
     check_spec(policy, spec, "the policy")
-    frames = read_detections(detections, len(cameras))
+    frames = [
+        _undistorted(cam_frames, cam) for cam_frames, cam in zip(read_detections(detections, len(cameras)), cameras)
+    ]
     tel_path = Path(telemetry) if telemetry is not None else telemetry_path_of(detections)
     n = system.n_coils
     i_cmd = [f"i_cmd_{k}" for k in range(n)]

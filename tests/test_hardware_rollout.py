@@ -60,6 +60,7 @@ def run(
     spec: EnvSpec = SPEC,
     during: Any = None,
     stop_requested: Any = None,
+    trajectory: Any = HOLD,
     **config: Any,
 ) -> tuple[RolloutResult, Path]:
     cams = load_cameras(tmp_path / "cams.yaml")
@@ -67,7 +68,7 @@ def run(
     if during is not None:
         threading.Thread(target=during, daemon=True).start()
     result, _ = run_rollout(
-        policy, spec, RIG, HOLD, emu.driver_url, cams, log,
+        policy, spec, RIG, trajectory, emu.driver_url, cams, log,
         RolloutConfig(duration=duration, hold_currents=hold, **config), stop_requested,
     )  # fmt: skip
     return result, log
@@ -494,30 +495,59 @@ def test_replay_cli_takes_the_run_from_its_sidecar_and_names_bad_input(emulator,
     assert "<log>-detections.csv" in capsys.readouterr().err
 
 
-def test_the_baseline_holds_through_a_lens_blur_and_bubbles(pid, hold_currents, tmp_path) -> None:
+def test_the_baseline_holds_through_a_lens_blur_and_bubbles(tmp_path) -> None:
     """The emulator's cameras through a distorting lens (its coefficients in the camera file), with a
-    10 ms exposure and a bubble on 5% of the frames: the run hands over and holds nearly as well as the
-    same seed without them (measured alone: 0.52 against 0.47 mm over 4 s from the hand-over), and the
-    bubbles cost views (two-view fixes: 32 against 13)."""
-    from hardware_bridge.image_effects import ImageEffects
+    10 ms exposure and a bubble on 5% of the frames, holding a point 12 mm off the centre on each axis
+    (at the centre, every camera's principal point, the lens moves nothing): the run hands over and
+    holds, the bubbles cost views, and the run's fixes are those of the lens model: replayed offline
+    with the camera file's coefficients they are the run's, without them they are off.
 
-    def hold_with(effects: ImageEffects, folder: Path) -> tuple[float, int, int]:
+    The RMSE is held to the hold's 2 mm, not to the run without effects: at the centre, measured
+    alone, it was 0.52 against 0.47 mm, but the effects cost the emulator about 8 ms of rendering per
+    frame in the test's own process, and beside a loaded test worker that made late frames and
+    0.68-0.87 mm."""
+    from dataclasses import replace
+
+    from hardware_bridge.image_effects import ImageEffects
+    from hardware_bridge.replay import replay
+
+    off = make_trajectory("hold", SYSTEM.workspace, point=SYSTEM.workspace.mean(axis=1) + [0.012, -0.012, 0.012])
+    currents = tuple(start_currents(SYSTEM, off.start))
+
+    def policy() -> PidSqpPolicy:
+        return PidSqpPolicy(SYSTEM, strategy="min-delta", trajectory=off)
+
+    def hold_with(effects: ImageEffects, folder: Path) -> tuple[float, int, int, Path]:
         folder.mkdir()
-        with Emulator(SYSTEM, trajectory=HOLD, seed=11, effects=effects) as emu:
+        with Emulator(SYSTEM, trajectory=off, seed=11, effects=effects) as emu:
             emu.write_camera_file(folder / "cams.yaml")
             assert load_cameras(folder / "cams.yaml")[0].distortion == effects.distortion
-            result, log = run(emu, pid, folder, hold_currents, duration=4.0)
+            result, log = run(emu, policy(), folder, currents, duration=4.0, trajectory=off)
             bubbles = sum(r.bubbles for r in emu.camera_server.renderers)
-            assert np.linalg.norm(emu.device.truth()["position"] - HOLD.start) < 2e-3
+            assert np.linalg.norm(emu.device.truth()["position"] - off.start) < 2e-3
         assert result.completed, result.reason
         cols, tel = csv_columns(log), read_telemetry(log)
         rows = cols["phase"] == 1
         rmse = rmse_mm(tel["t"][rows], tel["meas"][rows], tel["ref"][rows], settle=0.0)
-        return rmse, int(np.sum(cols["fix_views"] == 2)), bubbles
+        return rmse, int(np.sum(cols["fix_views"] == 2)), bubbles, log
 
-    lens = (-0.25, 0.08, 0.0008, -0.0005, 0.0)
-    rmse, two_view, bubbles = hold_with(ImageEffects(lens, 0.01, 0.05), tmp_path / "effects")
-    rmse0, two_view0, bubbles0 = hold_with(ImageEffects(), tmp_path / "plain")
+    lens = (-0.5, 0.2, 0.0008, -0.0005, 0.0)  # a strong barrel: the workspace spans the inner 30% of the image
+    rmse, two_view, bubbles, log = hold_with(ImageEffects(lens, 0.01, 0.05), tmp_path / "effects")
+    rmse0, two_view0, bubbles0, _ = hold_with(ImageEffects(), tmp_path / "plain")
     assert bubbles > 5 and bubbles0 == 0
-    assert rmse < 1.5 * rmse0 + 0.05, (rmse, rmse0)  # 0.68 against 0.47 mm beside the full suite: late frames
+    assert rmse < 2.0 and rmse0 < 2.0, (rmse, rmse0)
     assert two_view > two_view0, (two_view, two_view0)
+    cams = load_cameras(tmp_path / "effects" / "cams.yaml")
+    recorded = np.stack([csv_columns(log)[f"meas_{a}"] for a in "xyz"], axis=1)
+
+    def replayed_offset_mm(cameras: list[Any]) -> float:
+        """The median distance (mm) of the replayed fixes from the run's."""
+        rep = replay(detection_log_path(log), cameras, policy(), SPEC, RIG, off)
+        fixes = np.array([row[2:5] for row in rep.rows], dtype=float)
+        both = np.all(np.isfinite(fixes), axis=1) & np.all(np.isfinite(recorded), axis=1)
+        assert both.mean() > 0.5, both.mean()
+        return float(np.median(np.linalg.norm(fixes[both] - recorded[both], axis=1)) * 1e3)
+
+    assert replayed_offset_mm(cams) < 1e-6
+    lensless = replayed_offset_mm([replace(c, distortion=()) for c in cams])
+    assert lensless > 0.04, lensless  # 0.087 mm measured
