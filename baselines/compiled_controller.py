@@ -1,7 +1,8 @@
-"""The compiled, batched path of the PID + SQP controller: one kernel call per batch and update.
+"""The compiled, batched path of the PID + SQP controller: two kernel calls per batch and update.
 
 The controller of :class:`baselines.PidSqpPolicy` (EKF -> PID -> SQP
-allocation) for every row of a batch inside one compiled loop: the policy's
+allocation) for every row of a batch in two compiled loops (:func:`request_rows`: filter and
+PID; :func:`allocate_rows`: the allocation): the policy's
 only implementation of the control law.  Its per-row path
 (:class:`baselines.pid_sqp_controller.PidSqpController`) calls these kernels
 with a batch of one.  The pieces are those of the standalone components
@@ -35,7 +36,6 @@ __all__ = [
     "settings_dtype",
     "STRATEGY_CODES",
     "OBSERVER_CODES",
-    "step_rows",
     "request_rows",
     "allocate_rows",
     "allocate_at",
@@ -140,7 +140,7 @@ def forward_row(r, s, model):  # pragma: no cover - compiled
     r.i_now[:] = i
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # typed into its callers: no library of its own to compile
 def _ekf_step(r, s, model, command, z, fresh):  # pragma: no cover - compiled
     """:meth:`baselines.ekf.EKF.step`: queue the command, advance the delayed estimate, update, forward."""
     lat = s.latency_frames
@@ -197,7 +197,7 @@ def _plan_at(times, currents, t):  # pragma: no cover - compiled
     return (1 - w) * currents[k] + w * currents[k + 1]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined by numba: no library of its own to optimise and emit
 def _allocate(warm, s, position, force, iref):  # pragma: no cover - compiled
     """:meth:`baselines.allocation.ForceAllocator.solve` warm-started from the currents ``warm`` (A):
     currents (A) for ``force`` (N) at ``position`` (m) closest to ``iref`` (A), and whether it is reached."""
@@ -278,13 +278,6 @@ def allocate_rows(obs, out, rows, settings, extra, plan_times, plan_currents):  
         for j in range(n):
             r.currents[j] = x[j]
             out[e, j] = min(max(x[j] / s.limit, -1.0), 1.0)
-
-
-@njit(cache=True)
-def step_rows(obs, out, rows, settings, model, plan_times, plan_currents):  # pragma: no cover - compiled
-    """One update of every row (:func:`request_rows` then :func:`allocate_rows` with no extra force)."""
-    request_rows(obs, rows, settings, model)
-    allocate_rows(obs, out, rows, settings, np.zeros((obs.shape[0], 3)), plan_times, plan_currents)
 
 
 @njit(cache=True)

@@ -26,7 +26,6 @@ from baselines.compiled_controller import (
     request_rows,
     row_dtype,
     settings_dtype,
-    step_rows,
 )
 from baselines.ekf import EKF
 from baselines.pid import PID
@@ -68,8 +67,9 @@ class ControllerRows:
         self.model = self.filter._model
         plan = policy.plan
         n = policy.system.n_coils
-        self.plan_times = np.ascontiguousarray(plan.times if plan is not None else np.zeros(2), dtype=float)
-        self.plan_currents = np.ascontiguousarray(plan.currents if plan is not None else np.zeros((2, n)), dtype=float)
+        # writable copies: a read-only plan would be another type to numba, one more kernel to compile
+        self.plan_times = np.array(plan.times if plan is not None else np.zeros(2), dtype=float, order="C")
+        self.plan_currents = np.array(plan.currents if plan is not None else np.zeros((2, n)), dtype=float, order="C")
         self.rows = self._records(0)
 
     def _records(self, n: int) -> NDArray[np.void]:
@@ -141,9 +141,10 @@ class ControllerRows:
 
     def step(self, batch: NDArray[np.float64], first: int = 0) -> NDArray[np.float32]:
         """One whole update (:meth:`request`, then :meth:`allocate` with no extra force); returns the actions."""
-        out = np.empty((len(batch), self.policy.system.n_coils), dtype=np.float32)
-        step_rows(batch, out, self._part(batch, first), self.settings, self.model, self.plan_times, self.plan_currents)
-        return out
+        # two compiled calls, not one kernel calling both: such a kernel would link and compile the
+        # whole filter and allocator trees once more on a first run (about 4 s), for no speed
+        self.request(batch, first)
+        return self.allocate(batch, np.zeros((len(batch), 3)), first)
 
     def peek_request(
         self, batch: NDArray[np.float64], rows: NDArray[np.int64]

@@ -170,7 +170,7 @@ STALL_ITERATIONS = 3
 iterations; the answers of feasible requests do not change (docs/benchmarks.md)."""
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # typed into its callers: no library of its own to compile
 def sqp_solve(q, fd, w, iref, lb, ub, x0, max_iter, tol, stall):
     """SQP from x0; returns (currents, converged, iterations, |F - F_d| in q's force units).
 
@@ -298,7 +298,7 @@ def force_tolerance(fd):
     return max(1e-9 * SOLVER_UNITS_PER_NEWTON, 1e-6 * math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2]))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # typed into its callers: no library of its own to compile
 def allocate_multistart(q, fd, w, iref, lb, ub, warm, has_warm, fallback, max_iter, stall):
     """The force allocation: SQP from each start until one reaches ``fd``, else the best effort.
 

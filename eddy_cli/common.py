@@ -231,9 +231,12 @@ def fmt(x: float | None, digits: int = 3) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
 
 
-def compile_notice(cache: Path | None = None) -> bool:
+def compile_notice(cache: Path | None = None, split: bool = False) -> bool:
     """Say once that the first run compiles the simulation kernels (numba caches them on disk, in
-    ``NUMBA_CACHE_DIR`` if set, else beside the code); returns whether it said so."""
+    ``NUMBA_CACHE_DIR`` if set, else beside the code); returns whether it said so.
+
+    :param split: the command compiles the controller's allocation in a second process
+        (:mod:`baselines.first_compile`), which shortens the wait"""
     if cache is None:
         from eddy_gym.envs import stages  # the kernels themselves: not at startup
 
@@ -243,7 +246,12 @@ def compile_notice(cache: Path | None = None) -> bool:
         return False
     print(
         f"eddy-gym: first run: compiling the simulation and controller kernels into numba's cache ({cache}); "
-        "this takes about 45 s on a 2-core machine, once: later runs load them in about a second...",
+        + (
+            "this takes about 30 s on a 2-core machine (the controller's allocation compiles in a second process), "
+            if split
+            else "this takes about 45 s on a 2-core machine, "
+        )
+        + "once: later runs load them in about a second...",
         file=sys.stderr,
         flush=True,
     )

@@ -80,7 +80,6 @@ def test_per_step_kernels_call_no_blas_or_lapack() -> None:
     # the entry points the per-step paths call from Python; each one's linked module holds the
     # bodies of the kernels it calls (compiled or loaded from numba's cache), so they are covered too
     for must in (
-        "baselines.compiled_controller.step_rows",
         "baselines.compiled_controller.request_rows",
         "baselines.compiled_controller.allocate_rows",
         "baselines.compiled_controller.allocate_at",
@@ -92,11 +91,16 @@ def test_per_step_kernels_call_no_blas_or_lapack() -> None:
         assert must in compiled, f"{must} was not compiled by the per-step paths (renamed?)"
     if RESIDUAL.is_file():
         assert "agents.mlp_actor._forward" in compiled
-    step_rows = compiled["baselines.compiled_controller.step_rows"]
-    linked = str(step_rows.overloads[step_rows.signatures[0]].library._get_module_for_linking())
     # both paths of the policy reach the SQP and the filter update only through the compiled rows' kernels
-    for callee in ("allocate_multistart", "sqp_solve", "least_squares_force", "_kalman_update", "sym_eigh", "solve"):
-        assert re.search(rf"define [^\n]*{callee}", linked), f"{callee}'s body is not in step_rows' module"
+    # (the SQP's multistart and solver loops are typed into allocate_rows itself: inline="always")
+    for entry, callees in (
+        ("allocate_rows", ("least_squares_force", "sym_eigh")),
+        ("request_rows", ("_kalman_update", "solve")),
+    ):
+        kernel = compiled[f"baselines.compiled_controller.{entry}"]
+        linked = str(kernel.overloads[kernel.signatures[0]].library._get_module_for_linking())
+        for callee in callees:
+            assert re.search(rf"define [^\n]*{callee}", linked), f"{callee}'s body is not in {entry}'s module"
     offenders = {}
     for name, d in compiled.items():
         for sig in d.signatures:

@@ -57,12 +57,21 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             check_output_folder(args.out, overwrite=args.overwrite)
         except (NotADirectoryError, FolderNotEmptyError) as exc:
             raise out_folder_error(exc) from None
-    compile_notice()
     choice = PolicyChoice(args.policy, args.strategy, args.observer, args.start)
+    split = False
+    if choice.pid_sqp:
+        from baselines import first_compile  # the controller's kernels: not at startup
+
+        split = first_compile.wanted()
+    helper = first_compile.start(args.system, args.observer) if compile_notice(split=split) and split else None
     try:
         policy = resolve_checked(choice, system, args.trajectory, f"--policy {args.policy}")
     except ValueError as exc:
+        if helper is not None:
+            first_compile.stop(helper)
         raise CliError(str(exc)) from exc
+    if helper is not None:  # the allocation compiles in the helper; the filter here, meanwhile
+        first_compile.finish(policy, helper)
     try:
         folder = RunFolder(args.out, overwrite=args.overwrite)
     except OSError as exc:
