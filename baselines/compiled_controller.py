@@ -197,7 +197,7 @@ def _plan_at(times, currents, t):  # pragma: no cover - compiled
     return (1 - w) * currents[k] + w * currents[k + 1]
 
 
-@njit(cache=True, inline="always")  # inlined by numba: no library of its own to optimise and emit
+@njit(cache=True, inline="always")  # typed into its callers: no library of its own to compile
 def _allocate(warm, s, position, force, iref):  # pragma: no cover - compiled
     """:meth:`baselines.allocation.ForceAllocator.solve` warm-started from the currents ``warm`` (A):
     currents (A) for ``force`` (N) at ``position`` (m) closest to ``iref`` (A), and whether it is reached."""

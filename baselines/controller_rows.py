@@ -4,8 +4,8 @@
 record per row and the :func:`baselines.compiled_controller.settings_dtype`
 record copied from the policy's components (filter, PID gains, allocator,
 plan).  Every update of every row runs through the kernels of
-:mod:`baselines.compiled_controller`: all rows of a batch in one call (the
-policy's compiled path), or one row as a batch of one
+:mod:`baselines.compiled_controller`: all rows of a batch in one call of each
+kernel (the policy's compiled path), or one row as a batch of one
 (:class:`baselines.pid_sqp_controller.PidSqpController`).  A row's restart
 (its filter's start state, the stable-island start currents) is seeded here in
 Python: restarts are rare.
@@ -70,10 +70,10 @@ class ControllerRows:
         # writable copies: a read-only plan would be another type to numba, one more kernel to compile
         self.plan_times = np.array(plan.times if plan is not None else np.zeros(2), dtype=float, order="C")
         self.plan_currents = np.array(plan.currents if plan is not None else np.zeros((2, n)), dtype=float, order="C")
-        self.rows = self._records(0)
+        self.rows = self.blank(0)
 
-    def _records(self, n: int) -> NDArray[np.void]:
-        """``n`` zeroed row records."""
+    def blank(self, n: int) -> NDArray[np.void]:
+        """``n`` zeroed row records (of this policy's layout)."""
         return np.zeros(n, row_dtype(self.policy.system.n_coils, self.filter.latency_frames, self.filter.n_states))
 
     def _settings(self) -> NDArray[np.void]:
@@ -100,7 +100,7 @@ class ControllerRows:
 
     def new(self, n: int) -> None:
         """Fresh rows for a batch of ``n``; each must be restarted before its first update."""
-        self.rows = self._records(n)
+        self.rows = self.blank(n)
 
     def restart(self, batch: NDArray[np.float64], restart: NDArray[np.bool_], first: int = 0) -> None:
         """Seed the rows in ``restart`` from their start observation in ``batch`` (M, D).

@@ -3,20 +3,21 @@
 On an empty numba cache the controller's two kernels cost most of a first run: the allocation
 (:func:`baselines.compiled_controller.allocate_rows`, the SQP and its multistart) about 20 s on
 one core of a 2-core machine, the filter and PID (:func:`~baselines.compiled_controller.request_rows`)
-about 15 s.  :func:`start` launches a second Python process that compiles the allocation kernel
-into the cache for a policy's record layouts, by signature, without running it;
-:func:`finish` compiles the filter kernel in this process meanwhile and then waits for the other
-one, so that the policy's first update loads both from the cache.  Nothing is computed by the
-helper: it only writes the same machine code this process would have compiled (the record types
-come from the same constructors, and the kernel cache's symbol tags and save lock keep two
-processes' entries apart), so every number is the same.
+about 15 s.  :class:`SplitCompile` launches a second Python process that compiles the allocation
+kernel into the cache for a policy's record layouts, by signature, without running it; when the
+policy is built, :meth:`SplitCompile.finish` compiles the filter kernel in this process and then
+waits for the other one, so that the policy's first update loads both from the cache.  Nothing is
+computed by the helper: it only writes the machine code this process would have compiled (the
+record types come from the same constructors, and the kernel cache's symbol tags and save lock,
+:mod:`eddy_gym.kernels.cache`, keep two processes' entries apart), so every number is the same.
 
-The record layouts (and so the kernels' signatures) depend on the coil system, the observer
-(6 or 7 filter states) and the allocator's fallback starts, not on the strategy, the start or
-the trajectory: the helper builds ``PidSqpPolicy(system, "min-delta", observer=...,
-start="zero")``, which needs no island search.  It is worth it only with a second core and an
-empty cache; where it fails, the policy's first update compiles what is missing, as without it.
-``EDDY_GYM_COMPILE_HELPER=0`` turns it off (one process compiles everything, as before).
+The record layouts (and so the kernels' signatures) depend on the coil system and the observer
+(6 or 7 filter states), not on the strategy, the start, the trajectory or the plant: the helper
+builds ``PidSqpPolicy(system, "min-delta", observer=..., start="zero")``, which needs no island
+search (:func:`allocation_signature`).  It is worth it only with a second core; where it fails,
+the policy's first update compiles what is missing, as without it, and :meth:`SplitCompile.finish`
+says so.  It is not used where the save lock does nothing (no POSIX ``fcntl``), with numba's JIT
+disabled, or where ``EDDY_GYM_COMPILE_HELPER=0``.
 
 Usage of the helper: ``python -m baselines.first_compile SYSTEM OBSERVER`` (a system name or
 calibration file, and ``paper`` or ``force-scale``).
@@ -24,9 +25,12 @@ calibration file, and ``paper`` or ``force-scale``).
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import subprocess
 import sys
+import tempfile
+from types import TracebackType
 from typing import Any
 
 import numba
@@ -35,81 +39,135 @@ import numpy as np
 from baselines.compiled_controller import allocate_rows, request_rows
 from baselines.controller_rows import ControllerRows
 
-__all__ = ["wanted", "start", "finish", "stop", "allocation_args", "request_args", "HELPER_TIMEOUT_S", "HELPER_SWITCH"]
+__all__ = [
+    "SplitCompile",
+    "wanted",
+    "usable_cores",
+    "allocation_signature",
+    "allocation_args",
+    "request_args",
+    "HELPER_TIMEOUT_S",
+    "HELPER_SWITCH",
+]
 
 HELPER_SWITCH = "EDDY_GYM_COMPILE_HELPER"
 """The environment variable that turns the helper off when set to ``0``."""
 
-HELPER_TIMEOUT_S = 600.0
-"""How long :func:`finish` waits for the helper before stopping it (s)."""
+HELPER_TIMEOUT_S = 120.0
+"""How long :meth:`SplitCompile.finish` waits for the helper (s; it needs about 25 s on 2 cores)
+before stopping it; the first update then compiles what is missing."""
+
+
+def usable_cores() -> int:
+    """The CPUs this process may run on (its affinity mask where the OS has one)."""
+    affinity = getattr(os, "sched_getaffinity", None)
+    return len(affinity(0)) if affinity is not None else (os.cpu_count() or 1)
+
+
+def wanted() -> bool:
+    """Whether a helper is launched: a second core, numba's JIT on, the cache's save lock available
+    (POSIX), and ``EDDY_GYM_COMPILE_HELPER`` not ``0``."""
+    return (
+        usable_cores() >= 2
+        and os.environ.get(HELPER_SWITCH) != "0"
+        and os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
+        and importlib.util.find_spec("fcntl") is not None
+    )
 
 
 def allocation_args(rows: ControllerRows) -> tuple[Any, ...]:
     """Arguments of the types :meth:`ControllerRows.allocate` passes to ``allocate_rows`` (one zero row)."""
     n = rows.policy.system.n_coils
-    batch = np.zeros((1, rows.policy.layout.size))
-    return batch, np.zeros((1, n), np.float32), rows._records(1)[0:1], rows.settings, np.zeros((1, 3)), \
-        rows.plan_times, rows.plan_currents  # fmt: skip
+    one = rows.blank(1)
+    return (np.zeros((1, rows.policy.layout.size)), np.zeros((1, n), np.float32), one, rows.settings,
+            np.zeros((1, 3)), rows.plan_times, rows.plan_currents)  # fmt: skip
 
 
 def request_args(rows: ControllerRows) -> tuple[Any, ...]:
     """Arguments of the types :meth:`ControllerRows.request` passes to ``request_rows`` (one zero row)."""
-    return np.zeros((1, rows.policy.layout.size)), rows._records(1)[0:1], rows.settings, rows.model
+    return np.zeros((1, rows.policy.layout.size)), rows.blank(1), rows.settings, rows.model
 
 
-def _signature(args: tuple[Any, ...]) -> tuple[Any, ...]:
+def signature(args: tuple[Any, ...]) -> tuple[Any, ...]:
+    """numba's types of ``args``: the signature a call with them compiles."""
     return tuple(numba.typeof(a) for a in args)
 
 
-def wanted() -> bool:
-    """Whether :func:`start` launches a helper: not on a single core, where it would only slow this
-    process down, nor where ``EDDY_GYM_COMPILE_HELPER`` is ``0``."""
-    return (os.cpu_count() or 1) >= 2 and os.environ.get(HELPER_SWITCH) != "0"
+def allocation_signature(system: Any, observer: str) -> tuple[Any, ...]:
+    """The ``allocate_rows`` signature of every pid-sqp policy on ``system`` (a name, file or
+    :class:`~eddy_gym.calibration.CoilSystem`) with ``observer``: what the helper compiles."""
+    from baselines.pid_sqp_policy import PidSqpPolicy
+
+    policy = PidSqpPolicy(system, "min-delta", observer=observer, start="zero")
+    return signature(allocation_args(policy.controller_rows))
 
 
-def start(system: str, observer: str) -> subprocess.Popen[bytes] | None:
-    """Launch the helper that compiles the allocation kernel for ``system`` (a name or calibration
-    file) and ``observer``; None where it is not :func:`wanted` or cannot start."""
-    if not wanted():
-        return None
-    try:
-        return subprocess.Popen(
-            [sys.executable, "-m", "baselines.first_compile", system, observer],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-    except OSError:
-        return None
+class SplitCompile:
+    """The helper process of one command (a context manager: leaving it stops the helper).
 
+    :param system: the coil system, as the command was given it (a name or calibration file)
+    :param observer: the pid-sqp policy's observer
+    :param command: the helper's command line (default ``python -m baselines.first_compile SYSTEM OBSERVER``)
+    """
 
-def finish(policy: Any, helper: subprocess.Popen[bytes] | None) -> None:
-    """Compile ``policy``'s filter kernel here, then wait for ``helper`` (stopped if it outlasts
-    :data:`HELPER_TIMEOUT_S`, or if this process is interrupted)."""
-    try:
-        rows = getattr(policy, "_state", None)
+    def __init__(self, system: str, observer: str, command: list[str] | None = None) -> None:
+        self.helper: subprocess.Popen[bytes] | None = None
+        self._log = tempfile.TemporaryFile()
+        try:
+            self.helper = subprocess.Popen(
+                command or [sys.executable, "-m", "baselines.first_compile", system, observer],
+                stdout=subprocess.DEVNULL,
+                stderr=self._log,
+            )
+        except OSError:
+            self.helper = None
+
+    @property
+    def running(self) -> bool:
+        """Whether a helper was started (and so the notice may say so)."""
+        return self.helper is not None
+
+    def finish(self, policy: Any) -> None:
+        """Compile ``policy``'s filter kernel here, then wait for the helper (at most
+        :data:`HELPER_TIMEOUT_S`); say on stderr if it failed, since this process then compiles the
+        allocation itself."""
+        rows = getattr(policy, "controller_rows", None)
         if isinstance(rows, ControllerRows):
-            request_rows.compile(_signature(request_args(rows)))
-        if helper is not None:
-            helper.wait(timeout=HELPER_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        pass
-    finally:
-        stop(helper)
+            request_rows.compile(signature(request_args(rows)))
+        if self.helper is None:
+            return
+        try:
+            code = self.helper.wait(timeout=HELPER_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            code = None
+        if code != 0:
+            self._log.seek(0)
+            last = (self._log.read().decode(errors="replace").strip().splitlines() or [""])[-1][:200]
+            why = f"exit {code}: {last}" if code is not None else f"still running after {HELPER_TIMEOUT_S:.0f} s"
+            print(f"eddy-gym: the compile helper failed ({why}); compiling the allocation here", file=sys.stderr)
 
+    def stop(self) -> None:
+        """Stop the helper if it still runs (asked to stop first, so numba can remove its temporary files)."""
+        if self.helper is not None and self.helper.poll() is None:
+            self.helper.terminate()
+            try:
+                self.helper.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                self.helper.kill()
+                self.helper.wait()
+        self._log.close()
 
-def stop(helper: subprocess.Popen[bytes] | None) -> None:
-    """Stop ``helper`` now if it still runs (the command failed before it was needed)."""
-    if helper is not None and helper.poll() is None:
-        helper.kill()
-        helper.wait()
+    def __enter__(self) -> SplitCompile:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.stop()
 
 
 def _compile_allocation(system: str, observer: str) -> None:
-    from baselines.pid_sqp_policy import PidSqpPolicy
-    from eddy_gym.calibration import load_system
-
-    policy = PidSqpPolicy(load_system(system), "min-delta", observer=observer, start="zero")
-    allocate_rows.compile(_signature(allocation_args(policy._state)))
+    allocate_rows.compile(allocation_signature(system, observer))
 
 
 if __name__ == "__main__":

@@ -80,8 +80,8 @@ class PidSqpPolicy(BatchedPolicy):
     :param gate: gate outlier measurements in the EKF
     :param control_hz: control rate (Hz)
     :param plan_margin: stability margin of the reference plan (N/m)
-    :param compiled: run every row in one compiled call (:mod:`baselines.compiled_controller`, the
-        default) or each row by its own call of the same kernels, a batch of one, with a controller
+    :param compiled: run every row in one pass of the compiled kernels (:mod:`baselines.compiled_controller`,
+        two calls per update; the default) or each row by its own call of the same kernels, a batch of one, with a controller
         object per row (:class:`baselines.pid_sqp_controller.PidSqpController`, for diagnostics)
     :param observer: ``"paper"`` (the paper's 6-state EKF, the default) or ``"force-scale"`` (a
         seventh state, the force gain s, estimated online; the allocator is asked for the requested
@@ -150,6 +150,11 @@ class PidSqpPolicy(BatchedPolicy):
         self.compiled = bool(compiled)
         self._state = ControllerRows(self)
         self._batch: NDArray[np.float64] | None = None  # the batch of the last request(), until allocate()
+
+    @property
+    def controller_rows(self) -> ControllerRows:
+        """The rows the compiled kernels run on: their records, the settings and the kernels' calls."""
+        return self._state
 
     def _new_rows(self, n: int) -> None:
         self._state.new(n)

@@ -55,6 +55,7 @@ __all__ = [
     "print_table",
     "fmt",
     "compile_notice",
+    "kernels_cached",
     "StopFlag",
     "stop_on_signals",
 ]
@@ -231,21 +232,23 @@ def fmt(x: float | None, digits: int = 3) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
 
 
+def kernels_cached(cache: Path | None = None) -> bool:
+    """Whether numba's cache (``cache``, else ``NUMBA_CACHE_DIR`` if set, else beside the code) holds
+    the simulation's kernels: a run that is not the first."""
+    return any((cache if cache is not None else _cache_folder()).rglob("stages.step-*.nbi"))
+
+
 def compile_notice(cache: Path | None = None, split: bool = False) -> bool:
     """Say once that the first run compiles the simulation kernels (numba caches them on disk, in
     ``NUMBA_CACHE_DIR`` if set, else beside the code); returns whether it said so.
 
-    :param split: the command compiles the controller's allocation in a second process
+    :param split: a second process compiles the controller's allocation meanwhile
         (:mod:`baselines.first_compile`), which shortens the wait"""
-    if cache is None:
-        from eddy_gym.envs import stages  # the kernels themselves: not at startup
-
-        root = os.environ.get("NUMBA_CACHE_DIR")
-        cache = Path(root) if root else Path(stages.__file__).resolve().parent / "__pycache__"
-    if any(cache.rglob("stages.step-*.nbi")):
+    if kernels_cached(cache):
         return False
+    where = cache if cache is not None else _cache_folder()
     print(
-        f"eddy-gym: first run: compiling the simulation and controller kernels into numba's cache ({cache}); "
+        f"eddy-gym: first run: compiling the simulation and controller kernels into numba's cache ({where}); "
         + (
             "this takes about 30 s on a 2-core machine (the controller's allocation compiles in a second process), "
             if split
@@ -256,6 +259,14 @@ def compile_notice(cache: Path | None = None, split: bool = False) -> bool:
         flush=True,
     )
     return True
+
+
+def _cache_folder() -> Path:
+    """Where numba caches the env's kernels: ``NUMBA_CACHE_DIR`` if set, else beside the code."""
+    from eddy_gym.envs import stages  # the kernels themselves: not at startup
+
+    root = os.environ.get("NUMBA_CACHE_DIR")
+    return Path(root) if root else Path(stages.__file__).resolve().parent / "__pycache__"
 
 
 class StopFlag:

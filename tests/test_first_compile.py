@@ -1,6 +1,7 @@
 """The first run's split compile: the helper compiles exactly the kernel signatures the policy's
-updates call, whatever the strategy, start and trajectory; it is skipped on one core, and a helper
-that outlasts its time is stopped."""
+updates call, whatever the strategy, start and trajectory; it runs as a module; it is skipped
+where it cannot help or is turned off; a helper that fails is reported, and one still running
+when the command ends is stopped."""
 
 from __future__ import annotations
 
@@ -15,34 +16,30 @@ import baselines.controller_rows as controller_rows
 from baselines import PidSqpPolicy, first_compile
 from eddy_gym.envs.vector import EddySphereVectorEnv
 
-
-def _signature(args: tuple[Any, ...]) -> tuple[Any, ...]:
-    return first_compile._signature(args)
+sig = first_compile.signature
 
 
-@pytest.mark.parametrize("observer", ["paper", "force-scale"])
-def test_the_helpers_signatures_are_those_a_policys_updates_call(observer: str, monkeypatch) -> None:
+@pytest.mark.parametrize(("system", "observer"), [("5coil", "paper"), ("5coil", "force-scale"), ("4coil", "paper")])
+def test_the_helpers_signatures_are_those_a_policys_updates_call(system: str, observer: str, monkeypatch) -> None:
     called: dict[str, set[tuple[Any, ...]]] = {"allocate": set(), "request": set()}
     real_allocate, real_request = controller_rows.allocate_rows, controller_rows.request_rows
 
     def allocate(*args: Any) -> None:
-        called["allocate"].add(_signature(args))
+        called["allocate"].add(sig(args))
         real_allocate(*args)
 
     def request(*args: Any) -> None:
-        called["request"].add(_signature(args))
+        called["request"].add(sig(args))
         real_request(*args)
 
     monkeypatch.setattr(controller_rows, "allocate_rows", allocate)
     monkeypatch.setattr(controller_rows, "request_rows", request)
-    helper = PidSqpPolicy("5coil", "min-delta", observer=observer, start="zero")  # what the helper builds
-    expected_allocate = _signature(first_compile.allocation_args(helper._state))
-    expected_request = _signature(first_compile.request_args(helper._state))
+    expected = first_compile.allocation_signature(system, observer)  # what the helper compiles
     for strategy, start in (("min-delta", "island"), ("min-power", "zero"), ("reference", "island")):
-        policy = PidSqpPolicy("5coil", strategy, trajectory="hold", observer=observer, start=start)
-        assert _signature(first_compile.allocation_args(policy._state)) == expected_allocate
+        policy = PidSqpPolicy(system, strategy, trajectory="hold", observer=observer, start=start)
+        expected_request = sig(first_compile.request_args(policy.controller_rows))  # what finish() compiles
         env = EddySphereVectorEnv(
-            3, system="5coil", trajectory="hold", trajectory_kwargs={"duration": 0.3, "settle": 0.1}
+            3, system=system, trajectory="hold", trajectory_kwargs={"duration": 0.3, "settle": 0.1}
         )
         obs, _ = env.reset(seed=0)
         starts = np.ones(3, dtype=bool)
@@ -51,38 +48,22 @@ def test_the_helpers_signatures_are_those_a_policys_updates_call(observer: str, 
             obs, *_ = env.step(action)
             starts[:] = False
         env.close()
-    assert called["allocate"] == {expected_allocate}
+    assert called["allocate"] == {expected}
     assert called["request"] == {expected_request}
 
 
-def test_another_system_has_other_signatures() -> None:
-    five = PidSqpPolicy("5coil", "min-delta", start="zero")
-    four = PidSqpPolicy("4coil", "min-delta", start="zero")
-    assert _signature(first_compile.allocation_args(five._state)) != _signature(
-        first_compile.allocation_args(four._state)
+def test_the_helper_compiles_the_signature_as_a_module() -> None:
+    """The module run as the helper runs: it ends well (on the suite's cache it loads the kernel),
+    having compiled the one signature :func:`allocation_signature` names, and nothing else."""
+    done = subprocess.run([sys.executable, "-m", "baselines.first_compile", "5coil", "paper"], timeout=300)
+    assert done.returncode == 0
+    code = (
+        "from baselines import first_compile; from baselines.compiled_controller import allocate_rows; "
+        "first_compile._compile_allocation('5coil', 'paper'); "
+        "assert allocate_rows.signatures == [first_compile.allocation_signature('5coil', 'paper')]"
     )
-
-
-def test_no_helper_on_one_core_or_when_turned_off(monkeypatch) -> None:
-    monkeypatch.setattr(first_compile.os, "cpu_count", lambda: 1)
-    assert first_compile.start("5coil", "paper") is None
-    monkeypatch.setattr(first_compile.os, "cpu_count", lambda: 2)
-    monkeypatch.setenv(first_compile.HELPER_SWITCH, "0")
-    assert first_compile.start("5coil", "paper") is None
-
-
-def test_a_helper_that_outlasts_its_time_is_stopped(monkeypatch) -> None:
-    monkeypatch.setattr(first_compile, "HELPER_TIMEOUT_S", 0.2)
-    slow = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
-    first_compile.finish(None, slow)  # no policy: only the wait
-    assert slow.returncode is not None and slow.returncode != 0
-
-
-def test_a_failed_command_stops_its_helper_at_once() -> None:
-    slow = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
-    first_compile.stop(slow)
-    assert slow.returncode is not None and slow.returncode != 0
-    first_compile.stop(None)  # nothing to stop
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
 
 
 def test_the_helper_names_its_usage() -> None:
@@ -92,41 +73,83 @@ def test_the_helper_names_its_usage() -> None:
     assert done.returncode != 0 and "usage: python -m baselines.first_compile SYSTEM OBSERVER" in done.stderr
 
 
-def test_a_first_evaluate_compiles_in_two_processes_and_a_failed_one_stops_its_helper(tmp_path, monkeypatch) -> None:
-    """The CLI's wiring on an empty cache (the notice says so): the helper starts for the command's
-    system and observer, the policy's filter compiles here, the command waits for the helper; a
-    policy that cannot be built stops the helper at once."""
+def test_no_helper_where_it_cannot_help_or_is_turned_off(monkeypatch) -> None:
+    monkeypatch.setattr(first_compile, "usable_cores", lambda: 2)
+    assert first_compile.wanted()
+    for var, value in ((first_compile.HELPER_SWITCH, "0"), ("NUMBA_DISABLE_JIT", "1")):
+        monkeypatch.setenv(var, value)
+        assert not first_compile.wanted()
+        monkeypatch.delenv(var)
+    monkeypatch.setattr(first_compile, "usable_cores", lambda: 1)
+    assert not first_compile.wanted()
+
+
+def test_a_failed_or_hung_helper_is_reported_and_stopped(monkeypatch, capsys) -> None:
+    failing = first_compile.SplitCompile("5coil", "paper", [sys.executable, "-c", "import sys; sys.exit('no kernel')"])
+    failing.finish(None)  # no policy: only the wait
+    assert "the compile helper failed (exit 1: no kernel); compiling the allocation here" in capsys.readouterr().err
+    failing.stop()
+    monkeypatch.setattr(first_compile, "HELPER_TIMEOUT_S", 0.2)
+    with first_compile.SplitCompile("5coil", "paper", [sys.executable, "-c", "import time; time.sleep(30)"]) as hung:
+        assert hung.running
+        hung.finish(None)
+        assert "still running after 0 s" in capsys.readouterr().err
+        assert hung.helper is not None and hung.helper.poll() is None
+    assert hung.helper.returncode is not None and hung.helper.returncode != 0  # stopped on leaving
+    ok = first_compile.SplitCompile("5coil", "paper", [sys.executable, "-c", "pass"])
+    ok.finish(None)
+    assert capsys.readouterr().err == ""
+    ok.stop()
+
+
+def test_the_notice_says_what_runs(tmp_path, capsys) -> None:
+    from eddy_cli.common import compile_notice
+
+    assert compile_notice(tmp_path, split=True)
+    assert "about 30 s" in capsys.readouterr().err
+    assert compile_notice(tmp_path, split=False)
+    assert "about 45 s" in capsys.readouterr().err
+
+
+def test_a_first_evaluate_compiles_in_two_processes_and_stops_its_helper_whatever_happens(
+    tmp_path, monkeypatch
+) -> None:
+    """The CLI's wiring on an empty cache: the helper starts for the command's system and observer,
+    the notice says so, the policy's filter compiles here and the command waits for the helper; the
+    helper is stopped when the command ends, also when the policy cannot be built."""
     import eddy_cli.commands.evaluate as evaluate_command
     from eddy_cli.main import main
 
     events: list[Any] = []
 
-    def start(system: str, observer: str) -> subprocess.Popen[bytes]:
-        events.append(("start", system, observer))
-        return subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    class FakeSplit:
+        running = True
 
-    def finish(policy: Any, helper: subprocess.Popen[bytes]) -> None:
-        events.append(("finish", type(policy).__name__, helper.poll()))
-        helper.kill()
-        helper.wait()
+        def __init__(self, system: str, observer: str) -> None:
+            events.append(("start", system, observer))
 
-    def stop(helper: subprocess.Popen[bytes]) -> None:
-        events.append(("stop",))
-        helper.kill()
-        helper.wait()
+        def finish(self, policy: Any) -> None:
+            events.append(("finish", type(policy).__name__))
 
-    monkeypatch.setattr(evaluate_command, "compile_notice", lambda split: split)
-    monkeypatch.setattr(first_compile, "start", start)
-    monkeypatch.setattr(first_compile, "finish", finish)
-    monkeypatch.setattr(first_compile, "stop", stop)
+        def __enter__(self) -> FakeSplit:
+            return self
+
+        def __exit__(self, *exc: Any) -> None:
+            events.append(("stop",))
+
+    monkeypatch.setattr(evaluate_command, "kernels_cached", lambda: False)
+    monkeypatch.setattr(evaluate_command, "compile_notice", lambda split: events.append(("notice", split)))
+    monkeypatch.setattr(first_compile, "SplitCompile", FakeSplit)
+    monkeypatch.setattr(first_compile, "wanted", lambda: True)
     args = ["evaluate", "--system", "5coil", "--policy", "pid-sqp", "--observer", "force-scale", "--trials", "1"]
     assert main([*args, "--trajectory", "hold", "--no-progress", "--no-figures", "--out", str(tmp_path / "a")]) == 0
-    assert events == [("start", "5coil", "force-scale"), ("finish", "PidSqpPolicy", None)]
+    start = ("start", "5coil", "force-scale")
+    assert events == [start, ("notice", True), ("finish", "PidSqpPolicy"), ("stop",)]
     events.clear()
     bad = ["--strategy", "reference", "--trajectory", "random", "--out", str(tmp_path / "b")]
     assert main([*args, *bad, "--no-progress"]) == 2
-    assert events == [("start", "5coil", "force-scale"), ("stop",)]
+    assert events == [start, ("notice", True), ("stop",)]
     events.clear()
     monkeypatch.setattr(first_compile, "wanted", lambda: False)
     assert main([*args, "--trajectory", "hold", "--no-progress", "--no-figures", "--out", str(tmp_path / "c")]) == 0
-    assert events == []
+    assert events == [("notice", False)]

@@ -7,7 +7,8 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
-from typing import Any
+from contextlib import ExitStack
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,6 +25,7 @@ from eddy_cli.common import (
     compile_notice,
     default_of,
     fmt,
+    kernels_cached,
     load_system,
     out_folder_error,
     print_table,
@@ -35,6 +37,9 @@ from eddy_cli.plant_options import add_plant_argument, add_plant_arguments, plan
 from eddy_gym.evaluation import MAX_SEED, MAX_TRIALS, evaluate
 from eddy_gym.evaluation.run_folder import FolderNotEmptyError, RunFolder, check_output_folder, default_run_dir
 from eddy_gym.tasks.trajectories import TRAJECTORIES
+
+if TYPE_CHECKING:
+    from baselines.first_compile import SplitCompile
 
 __all__ = ["EVALUATE", "REPRODUCE", "BENCHMARK", "cmd_evaluate", "cmd_reproduce", "cmd_benchmark"]
 
@@ -58,20 +63,20 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         except (NotADirectoryError, FolderNotEmptyError) as exc:
             raise out_folder_error(exc) from None
     choice = PolicyChoice(args.policy, args.strategy, args.observer, args.start)
-    split = False
-    if choice.pid_sqp:
-        from baselines import first_compile  # the controller's kernels: not at startup
+    with ExitStack() as stack:  # leaving it stops a compile helper, whatever happened
+        split: SplitCompile | None = None
+        if choice.pid_sqp and not kernels_cached():
+            from baselines import first_compile  # the controller's kernels: not at startup
 
-        split = first_compile.wanted()
-    helper = first_compile.start(args.system, args.observer) if compile_notice(split=split) and split else None
-    try:
-        policy = resolve_checked(choice, system, args.trajectory, f"--policy {args.policy}")
-    except ValueError as exc:
-        if helper is not None:
-            first_compile.stop(helper)
-        raise CliError(str(exc)) from exc
-    if helper is not None:  # the allocation compiles in the helper; the filter here, meanwhile
-        first_compile.finish(policy, helper)
+            if first_compile.wanted():  # the allocation compiles in a second process meanwhile
+                split = stack.enter_context(first_compile.SplitCompile(args.system, args.observer))
+        compile_notice(split=split is not None and split.running)
+        try:
+            policy = resolve_checked(choice, system, args.trajectory, f"--policy {args.policy}")
+        except ValueError as exc:
+            raise CliError(str(exc)) from exc
+        if split is not None:
+            split.finish(policy)  # the filter compiles here; then the helper is waited for
     try:
         folder = RunFolder(args.out, overwrite=args.overwrite)
     except OSError as exc:
