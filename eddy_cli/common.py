@@ -244,9 +244,9 @@ def compile_notice(cache: Path | None = None, split: bool = False) -> bool:
 
     :param split: a second process compiles the controller's allocation meanwhile
         (:mod:`baselines.first_compile`), which shortens the wait"""
-    if kernels_cached(cache):
-        return False
     where = cache if cache is not None else _cache_folder()
+    if kernels_cached(where):
+        return False
     print(
         f"eddy-gym: first run: compiling the simulation and controller kernels into numba's cache ({where}); "
         + (

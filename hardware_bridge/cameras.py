@@ -25,7 +25,7 @@ from typing import Any
 import cv2
 
 from eddy_gym.sensing.cameras import PinholeCamera
-from hardware_bridge.detection import BlobDetector, Detection, DetectorSettings, intrinsics_of, undistort_pixels
+from hardware_bridge.detection import BlobDetector, Detection, DetectorSettings, intrinsics_of, undistort_detection
 
 __all__ = [
     "CameraStream",
@@ -144,9 +144,7 @@ class CameraStream:
             t0 = time.perf_counter()
             det = self.detector.detect(frame)
             raw_u, raw_v = det.u, det.v
-            if det.found and self._k is not None:
-                u, v = undistort_pixels([det.u, det.v], self._k, self.camera.distortion)
-                det = Detection(float(u), float(v), det.area, True)
+            det = undistort_detection(det, self._k, self.camera.distortion)
             count += 1
             result = FrameResult(count, t, det, raw_u, raw_v, time.perf_counter() - t0)
             with self._lock:

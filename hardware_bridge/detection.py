@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["DetectorSettings", "BlobDetector", "Detection", "undistort_pixels", "intrinsics_of"]
+__all__ = ["DetectorSettings", "BlobDetector", "Detection", "undistort_pixels", "undistort_detection", "intrinsics_of"]
 
 
 @dataclass(frozen=True)
@@ -165,3 +165,12 @@ def undistort_pixels(pixels: ArrayLike, camera_matrix: ArrayLike, distortion: Ar
     pts = px.reshape(-1, 1, 2)
     out = cv2.undistortPoints(pts, k, np.asarray(distortion, dtype=float), P=k)
     return cast(NDArray[np.float64], out.reshape(px.shape))
+
+
+def undistort_detection(detection: Detection, camera_matrix: ArrayLike | None, distortion: ArrayLike) -> Detection:
+    """``detection`` with its centre undistorted (:func:`undistort_pixels`); as it is if it was not
+    found or the camera has no lens coefficients (``camera_matrix`` None)."""
+    if not detection.found or camera_matrix is None:
+        return detection
+    u, v = undistort_pixels([detection.u, detection.v], camera_matrix, distortion)
+    return Detection(float(u), float(v), detection.area, True)

@@ -29,7 +29,7 @@ from eddy_gym.policy import EnvSpec, check_spec
 from eddy_gym.sensing.cameras import PinholeCamera
 from eddy_gym.tasks.trajectories import Trajectory
 from hardware_bridge.cameras import FrameResult
-from hardware_bridge.detection import Detection, intrinsics_of, undistort_pixels
+from hardware_bridge.detection import Detection, intrinsics_of, undistort_detection
 from hardware_bridge.localization import Fix, Localizer
 from hardware_bridge.runner import RigSystem, RolloutConfig, gate_fix, policy_update
 from hardware_bridge.safety import CurrentLimiter, SafetyLimits
@@ -103,13 +103,8 @@ def _undistorted(frames: list[FrameResult], camera: PinholeCamera) -> list[Frame
     """The frames' detections as ``camera`` sees them: the raw pixels undistorted with its lens
     coefficients (the log's own undistorted pixels are the run's camera file's, not ``camera``'s)."""
     k = intrinsics_of(camera.projection) if camera.distortion else None
-    out = []
-    for f in frames:
-        u, v = f.raw_u, f.raw_v
-        if f.detection.found and k is not None:
-            u, v = (float(x) for x in undistort_pixels([u, v], k, camera.distortion))
-        out.append(replace(f, detection=Detection(u, v, f.detection.area, f.detection.found)))
-    return out
+    raw = (Detection(f.raw_u, f.raw_v, f.detection.area, f.detection.found) for f in frames)
+    return [replace(f, detection=undistort_detection(d, k, camera.distortion)) for f, d in zip(frames, raw)]
 
 
 REPLAY_COLUMNS_BASE = ["t", "policy_t", "meas_x", "meas_y", "meas_z", "meas_t", "fix_views", "fix_rejected"]
