@@ -47,7 +47,7 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from baselines.nominal import NominalModel
-from baselines.policies import OBSERVERS, PidSqpPolicy
+from baselines.policies import OBSERVERS, TUNING_NAMES, PidSqpPolicy
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.envs.plant_info import observation_fields
 from eddy_gym.observation import ERROR_SCALE, VELOCITY_SCALE, ObservationLayout
@@ -165,6 +165,8 @@ class ActionLevel:
     :param trajectory: ``residual`` with ``strategy="reference"``: the trajectory to plan for
     :param observer: ``residual``: the baseline's observer (``"paper"`` or ``"force-scale"``, see
         :class:`~baselines.policies.PidSqpPolicy`)
+    :param tuning: ``residual``: the baseline's loop tuning (``"paper"`` or ``"tuned"``,
+        :mod:`baselines.tuning`)
     """
 
     level: ClassVar[str]
@@ -192,6 +194,7 @@ class ActionLevel:
         trajectory: Any = "random",
         observer: str = "paper",
         env_layout: ObservationLayout | None = None,
+        tuning: str = "paper",
     ) -> None:
         if level != self.level:
             raise ValueError(f"{type(self).__name__} is the {self.level!r} level, got level={level!r}")
@@ -211,6 +214,11 @@ class ActionLevel:
             raise ValueError(f"unknown observer {observer!r}; choose one of {list(OBSERVERS)}")
         self._check_observer(observer)
         self.observer = observer
+        if tuning not in TUNING_NAMES:
+            raise ValueError(f"unknown tuning {tuning!r}; choose one of {list(TUNING_NAMES)}")
+        if tuning != "paper" and self.level != "residual":
+            raise ValueError(f"tuning={tuning!r} is a residual-level setting; the {self.level} level takes 'paper'")
+        self.tuning = tuning
         if self.options.observer_gain and observer != "force-scale":
             raise ValueError(
                 f"observer_gain reads the force-scale observer's gain estimate: it needs observer='force-scale' "
@@ -234,6 +242,7 @@ class ActionLevel:
                 trajectory=baseline_trajectory,
                 control_hz=self.control_hz,
                 observer=observer,
+                tuning=tuning,
             )
         self.hover = NominalModel.paper(self.system).hover_force
         self.action_size = self._action_size()
@@ -503,6 +512,8 @@ class ResidualLevel(ActionLevel):
         out: dict[str, Any] = {"residual_scale": self.residual_scale, "strategy": self.strategy}
         if self.observer != "paper":  # older models, which lack the key, ran the paper's observer
             out["observer"] = self.observer
+        if self.tuning != "paper":  # older models, which lack the key, ran the paper's tuning
+            out["tuning"] = self.tuning
         return out
 
     def _check_observer(self, observer: str) -> None:
@@ -622,6 +633,7 @@ class ResidualAction(LevelWrapper):
     :param trajectory: the trajectory the baseline plans for (``reference`` needs one)
     :param observer: the baseline's observer: ``"paper"`` (its 6-state EKF) or ``"force-scale"``
         (the EKF that also estimates the force gain)
+    :param tuning: the baseline's loop tuning: ``"paper"`` or ``"tuned"`` (:mod:`baselines.tuning`)
     :param options: the observation options (:class:`ObservationOptions`)
     """
 
@@ -632,6 +644,7 @@ class ResidualAction(LevelWrapper):
         strategy: str = "min-delta",
         trajectory: Any = "random",
         observer: str = "paper",
+        tuning: str = "paper",
         **options: Any,
     ) -> None:
         opts = ObservationOptions(**options)
@@ -640,6 +653,7 @@ class ResidualAction(LevelWrapper):
             "strategy": strategy,
             "trajectory": trajectory,
             "observer": observer,
+            "tuning": tuning,
         }
         gym.utils.RecordConstructorArgs.__init__(self, **settings, **opts.to_dict())
         self._wrap(env, "residual", opts, settings)

@@ -10,9 +10,10 @@ from baselines.islands import Island, IslandSearch, stable_islands
 from baselines.nominal import NominalModel
 from baselines.open_loop_policy import OpenLoopPolicy
 from baselines.pid import PID, design_gains
-from baselines.pid_sqp_policy import OBSERVERS, STARTS, STRATEGIES, PidSqpPolicy
+from baselines.pid_sqp_policy import OBSERVERS, STARTS, STRATEGIES, TUNING_NAMES, PidSqpPolicy
 from baselines.planner import CurrentPlan, plan_open_loop
 from baselines.scale_ekf import ScaleEKF
+from baselines.tuning import TUNINGS, LoopTuning
 
 __all__ = [
     "AllocationResult",
@@ -27,6 +28,9 @@ __all__ = [
     "PidSqpPolicy",
     "STARTS",
     "STRATEGIES",
+    "TUNING_NAMES",
+    "TUNINGS",
+    "LoopTuning",
     "ScaleEKF",
     "design_gains",
     "plan_open_loop",

@@ -11,6 +11,7 @@ by row.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -23,16 +24,16 @@ from baselines.ekf import DEFAULT_MAX_REJECTIONS as PAPER_MAX_REJECTIONS
 from baselines.ekf import GATE_CHI2, check_max_rejections
 from baselines.islands import stable_islands
 from baselines.nominal import NominalModel
-from baselines.pid import BANDWIDTH_HZ
 from baselines.pid_sqp_controller import PidSqpController
 from baselines.planner import CurrentPlan, plan_open_loop, plannable_trajectory
 from baselines.scale_ekf import DEFAULT_MAX_REJECTIONS as SCALE_MAX_REJECTIONS
 from baselines.scale_ekf import DEFAULT_SCALE_NOISE, DEFAULT_SCALE_STD
+from baselines.tuning import TUNINGS, LoopTuning, loop_tuning
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.tasks.trajectories import Trajectory
 
-__all__ = ["PidSqpPolicy", "STRATEGIES", "OBSERVERS", "STARTS", "MAX_REJECTIONS"]
+__all__ = ["PidSqpPolicy", "STRATEGIES", "OBSERVERS", "STARTS", "TUNING_NAMES", "MAX_REJECTIONS"]
 
 STRATEGIES = ("min-delta", "min-power", "reference")
 """The current references I_r: the previous currents, zero, or the open-loop stable plan."""
@@ -42,6 +43,8 @@ STARTS = ("island", "zero")
 """Where the allocation starts an episode (min-delta, min-power): the stiffest open-loop stable island
 at the start point (the paper's), or zero currents (the first allocation then finds a low-power
 solution, not open-loop stable at first, which min-delta carries on from)."""
+TUNING_NAMES = tuple(TUNINGS)
+"""The named loop tunings (:data:`baselines.tuning.TUNINGS`): ``paper`` and ``tuned``."""
 MAX_REJECTIONS = {"paper": PAPER_MAX_REJECTIONS, "force-scale": SCALE_MAX_REJECTIONS}
 """Consecutive gated-out frames after which each observer accepts the next one (re-acquisition)."""
 
@@ -75,7 +78,8 @@ class PidSqpPolicy(BatchedPolicy):
         (I_r = the open-loop stable current plan, made at construction)
     :param trajectory: the trajectory the policy will be run on (name or Trajectory); needed by
         ``reference`` and used to precompute the start island
-    :param bandwidth_hz: PID closed-loop bandwidth (Hz), 0.4 by default (fixed; see :mod:`baselines.pid`)
+    :param bandwidth_hz: PID closed-loop bandwidth (Hz); None: the tuning's (0.4 Hz for ``paper``,
+        see :mod:`baselines.pid`)
     :param force_convention: the force law the controller assumes
     :param gate: gate outlier measurements in the EKF
     :param control_hz: control rate (Hz)
@@ -97,6 +101,9 @@ class PidSqpPolicy(BatchedPolicy):
     :param max_rejections: consecutive gated-out frames before the filter accepts the next one
         (default: 5 for ``paper``, 10 for ``force-scale``, which rides out longer outlier bursts:
         a re-acquisition is a step in the estimate that the loop turns into a force step)
+    :param tuning: the filter's noise model and the PID's bandwidth: ``"paper"`` (the default) or
+        ``"tuned"`` (for wide randomization: :mod:`baselines.tuning`), or a
+        :class:`~baselines.tuning.LoopTuning`; ``bandwidth_hz``, when given, overrides its bandwidth
     """
 
     def __init__(
@@ -104,7 +111,7 @@ class PidSqpPolicy(BatchedPolicy):
         system: str | CoilSystem = "5coil",
         strategy: str = "min-delta",
         trajectory: str | Trajectory | None = "cube",
-        bandwidth_hz: float = BANDWIDTH_HZ,
+        bandwidth_hz: float | None = None,
         force_convention: str = "correct",
         gate: bool = True,
         gate_chi2: float = GATE_CHI2,
@@ -116,6 +123,7 @@ class PidSqpPolicy(BatchedPolicy):
         scale_std: float = DEFAULT_SCALE_STD,
         max_rejections: int | None = None,
         start: str = "island",
+        tuning: str | LoopTuning = "paper",
     ) -> None:
         system = load_system(system)
         super().__init__(system, control_hz)
@@ -127,9 +135,16 @@ class PidSqpPolicy(BatchedPolicy):
         self.max_rejections = check_max_rejections(
             MAX_REJECTIONS[observer] if max_rejections is None else max_rejections
         )
-        self.model = NominalModel.paper(system, force_convention)
+        tuned = loop_tuning(tuning)
+        if bandwidth_hz is not None:
+            tuned = dataclasses.replace(tuned, bandwidth_hz=bandwidth_hz)
+        self.tuning = tuned
+        self.tuning_name = next((k for k, v in TUNINGS.items() if v == tuned), None) or tuned.describe()
+        """``paper`` or ``tuned``, or the numbers of a tuning that has no name (what runs record)."""
+        self.model = NominalModel.paper(system, force_convention, measurement_std=tuned.measurement_std)
+        self.accel_noise = tuned.accel_noise
         self.dt = 1.0 / control_hz
-        self.bandwidth_hz = bandwidth_hz
+        self.bandwidth_hz = tuned.bandwidth_hz
         self.gate = gate
         self.gate_chi2 = gate_chi2
         self.allocator = ForceAllocator(system, self.model.alpha, convention=force_convention)

@@ -18,7 +18,7 @@ under one name:
 from baselines.batched_policy import BatchedPolicy
 from baselines.open_loop_policy import OpenLoopPolicy
 from baselines.pid_sqp_controller import PidSqpController
-from baselines.pid_sqp_policy import MAX_REJECTIONS, OBSERVERS, STARTS, STRATEGIES, PidSqpPolicy
+from baselines.pid_sqp_policy import MAX_REJECTIONS, OBSERVERS, STARTS, STRATEGIES, TUNING_NAMES, PidSqpPolicy
 
 __all__ = [
     "PidSqpPolicy",
@@ -27,6 +27,7 @@ __all__ = [
     "STRATEGIES",
     "OBSERVERS",
     "STARTS",
+    "TUNING_NAMES",
     "MAX_REJECTIONS",
     "BatchedPolicy",
 ]

@@ -11,7 +11,10 @@ trials lost (with a Wilson 95% interval), the mean RMSE (mm) over the kept trial
 p over the trials both keep). Seeds default to the validation
 seeds (5000 on), so no test seed is spent. Results in docs/results.md.
 
-Run: ``python -m benchmarks.bench_wide_ablation [--trials 100] [--seed 5000]``.
+``--tuning tuned`` runs the controller with the tuned loop (:mod:`baselines.tuning`) instead of the
+paper's.
+
+Run: ``python -m benchmarks.bench_wide_ablation [--trials 100] [--seed 5000] [--tuning paper|tuned]``.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ import time
 
 import numpy as np
 
-from baselines import PidSqpPolicy
+from baselines import TUNING_NAMES, PidSqpPolicy
 from benchmarks.common import machine
 from eddy_gym.evaluation import evaluate
 from eddy_gym.evaluation.benchmark_stats import bootstrap_mean_interval, wilcoxon_p, wilson_interval
@@ -47,10 +50,10 @@ GROUPS = {
 
 
 def _row(
-    label: str, ranges: DomainRandomization, trials: int, seed: int, base: dict[int, float] | None
+    label: str, ranges: DomainRandomization, trials: int, seed: int, base: dict[int, float] | None, tuning: str
 ) -> dict[int, float]:
     """Run one row and print it; returns each kept trial's RMSE (mm) by seed."""
-    policy = PidSqpPolicy("5coil", "min-power", observer="force-scale")
+    policy = PidSqpPolicy("5coil", "min-power", observer="force-scale", tuning=tuning)
     t0 = time.perf_counter()
     res = evaluate(
         policy, "5coil", "cube", trials, seed, progress=False, env_kwargs={"randomize": ranges}, batch_size=50
@@ -76,12 +79,16 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--trials", type=int, default=100, help="cube trials per row (default 100)")
     parser.add_argument("--seed", type=int, default=5000, help="first seed (default 5000, the validation seeds)")
+    parser.add_argument(
+        "--tuning", default="paper", choices=TUNING_NAMES, help="the controller's loop tuning (default paper)"
+    )
     args = parser.parse_args(argv)
-    print(f"machine: {machine()}")
+    print(f"machine: {machine()}; tuning {args.tuning}")
     wide = DomainRandomization.wide()
-    base = _row("wide, as shipped", wide, args.trials, args.seed, None)
+    base = _row("wide, as shipped", wide, args.trials, args.seed, None, args.tuning)
     for label, nominal in GROUPS.items():
-        _row(f"wide, nominal {label}", dataclasses.replace(wide, **nominal), args.trials, args.seed, base)
+        ranges = dataclasses.replace(wide, **nominal)
+        _row(f"wide, nominal {label}", ranges, args.trials, args.seed, base, args.tuning)
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ __all__ = [
     "OBSERVER_CHOICES",
     "POLICY_NAMES",
     "START_CHOICES",
+    "TUNING_CHOICES",
     "RANDOMIZE_CHOICES",
     "terminal_safe",
     "describe_os_error",
@@ -67,6 +68,7 @@ POLICY_NAMES = ("pid-sqp", "open-loop", "open-loop-online")
 """The built-in policies ``--policy`` takes besides a trained model's path."""
 OBSERVER_CHOICES = ("paper", "force-scale")
 START_CHOICES = ("island", "zero")
+TUNING_CHOICES = ("paper", "tuned")
 RANDOMIZE_CHOICES = ("default", "wide")
 
 EXIT_USAGE = 2

@@ -22,12 +22,13 @@ __all__ = ["PolicyChoice", "resolve_checked", "start_config", "run_condition"]
 @dataclass(frozen=True)
 class PolicyChoice:
     """A policy as ``eddy-gym evaluate``'s flags name it: ``--policy`` and pid-sqp's
-    ``--strategy``, ``--observer`` and ``--start`` (ignored, as evaluate ignores them, for other policies)."""
+    ``--strategy``, ``--observer``, ``--start`` and ``--tuning`` (ignored, as evaluate ignores them, for other policies)."""
 
     name: str
     strategy: str = "min-delta"
     observer: str = "paper"
     start: str = "island"
+    tuning: str = "paper"
 
     @property
     def pid_sqp(self) -> bool:
@@ -48,7 +49,9 @@ def resolve_checked(choice: PolicyChoice, system: CoilSystem, trajectory: str, w
     from eddy_cli.policies import resolve_policy  # the controllers' compiled kernels: not at startup
     from eddy_gym.observation import ObservationLayout  # compiled kernels: not at startup
 
-    policy = resolve_policy(choice.name, system, choice.strategy, trajectory, choice.observer, choice.start)
+    policy = resolve_policy(
+        choice.name, system, choice.strategy, trajectory, choice.observer, choice.start, choice.tuning
+    )
     check_spec(policy, EnvSpec.from_parts(system.name, ObservationLayout.of(system), CONTROL_HZ), what)
     return policy
 
@@ -59,6 +62,7 @@ def start_config(choice: PolicyChoice, seed: int, trials: int, env_kwargs: dict[
     if choice.pid_sqp:
         config["observer"] = choice.observer  # as the finished summary records it (eddy_gym.evaluation)
         config["start"] = choice.start
+        config["tuning"] = choice.tuning
     return config
 
 

@@ -180,6 +180,7 @@ _MOVED = {
     "STRATEGY_CHOICES": "eddy_cli.common",
     "OBSERVER_CHOICES": "eddy_cli.common",
     "START_CHOICES": "eddy_cli.common",
+    "TUNING_CHOICES": "eddy_cli.common",
     "RANDOMIZE_CHOICES": "eddy_cli.common",
     "EXIT_USAGE": "eddy_cli.common",
     "EXIT_INTERRUPTED": "eddy_cli.common",

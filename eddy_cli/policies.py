@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from baselines import OBSERVERS, STARTS, STRATEGIES, OpenLoopPolicy, PidSqpPolicy
+from baselines import OBSERVERS, STARTS, STRATEGIES, TUNING_NAMES, OpenLoopPolicy, PidSqpPolicy
 from eddy_cli.common import POLICY_NAMES
 from eddy_gym.tasks.trajectories import hold
 
@@ -23,26 +23,34 @@ def resolve_policy(
     trajectory: str = "cube",
     observer: str = "paper",
     start: str = "island",
+    tuning: str = "paper",
 ) -> Any:
     """A policy with ``predict()`` for a name or a model file.
 
     :param observer: the pid-sqp policy's observer (``paper`` or ``force-scale``)
     :param start: the pid-sqp policy's currents at an episode start (``island`` or ``zero``)
-    :raises ValueError: unknown name, strategy, observer or start, either for another policy,
+    :param tuning: the pid-sqp policy's loop tuning (``paper`` or ``tuned``: :mod:`baselines.tuning`)
+    :raises ValueError: unknown name, strategy, observer, start or tuning, either for another policy,
         a missing or unsupported model file
     """
     if observer not in OBSERVERS:
         raise ValueError(f"unknown observer {observer!r}; choose one of {list(OBSERVERS)}")
     if start not in STARTS:
         raise ValueError(f"unknown start {start!r}; choose one of {list(STARTS)}")
+    if tuning not in TUNING_NAMES:
+        raise ValueError(f"unknown tuning {tuning!r}; choose one of {list(TUNING_NAMES)}")
     if name == "pid-sqp":
         if strategy not in STRATEGIES:
             raise ValueError(f"unknown strategy {strategy!r}; choose one of {list(STRATEGIES)}")
-        return PidSqpPolicy(system, strategy=strategy, trajectory=trajectory, observer=observer, start=start)
+        return PidSqpPolicy(
+            system, strategy=strategy, trajectory=trajectory, observer=observer, start=start, tuning=tuning
+        )
     if observer != "paper":
         raise ValueError(f"--observer {observer} applies to the pid-sqp policy only, not to {name!r}")
     if start != "island":
         raise ValueError(f"--start {start} applies to the pid-sqp policy only, not to {name!r}")
+    if tuning != "paper":
+        raise ValueError(f"--tuning {tuning} applies to the pid-sqp policy only, not to {name!r}")
     if name == "open-loop":
         return OpenLoopPolicy(system, trajectory=trajectory)
     if name == "open-loop-online":

@@ -12,16 +12,26 @@ import re
 from dataclasses import dataclass
 from pathlib import PurePath
 
-from eddy_cli.common import OBSERVER_CHOICES, POLICY_NAMES, START_CHOICES, STRATEGY_CHOICES
+from eddy_cli.common import OBSERVER_CHOICES, POLICY_NAMES, START_CHOICES, STRATEGY_CHOICES, TUNING_CHOICES
 from eddy_cli.evaluation_run import PolicyChoice
 
 __all__ = ["PolicySpec", "parse_policy_spec", "POLICY_OPTIONS"]
 
-_CHOICES = {"strategy": STRATEGY_CHOICES, "observer": OBSERVER_CHOICES, "start": START_CHOICES}
+_CHOICES = {
+    "strategy": STRATEGY_CHOICES,
+    "observer": OBSERVER_CHOICES,
+    "start": START_CHOICES,
+    "tuning": TUNING_CHOICES,
+}
 
-POLICY_OPTIONS = ("strategy", "observer", "start")
-"""The keys a spec may set: evaluate's ``--strategy``, ``--observer`` and ``--start`` (pid-sqp only)."""
-_DEFAULTS = {"strategy": PolicyChoice.strategy, "observer": PolicyChoice.observer, "start": PolicyChoice.start}
+POLICY_OPTIONS = ("strategy", "observer", "start", "tuning")
+"""The keys a spec may set: evaluate's ``--strategy``, ``--observer``, ``--start`` and ``--tuning`` (pid-sqp only)."""
+_DEFAULTS = {
+    "strategy": PolicyChoice.strategy,
+    "observer": PolicyChoice.observer,
+    "start": PolicyChoice.start,
+    "tuning": PolicyChoice.tuning,
+}
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
 
 
@@ -56,7 +66,7 @@ def _is_policy_name(name: str) -> bool:
 
 
 def parse_policy_spec(text: str) -> PolicySpec:
-    """Parse ``NAME[:KEY=VALUE,...]`` (keys: strategy, observer, start; pid-sqp only).
+    """Parse ``NAME[:KEY=VALUE,...]`` (keys: strategy, observer, start, tuning; pid-sqp only).
 
     The name is not resolved here (see :func:`eddy_cli.evaluation_run.resolve_checked`). A colon
     followed by no ``=``, after something that is not a policy name, is part of the name (a path).

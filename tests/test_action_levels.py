@@ -245,6 +245,7 @@ def test_a_level_by_name_is_its_own_class_and_the_wrappers_record_every_option()
         "strategy",
         "trajectory",
         "observer",
+        "tuning",
         *OPTION_KEYS,
     ]
     assert CurrentsAction(gym.make("EddySphere-5coil-v0"))._saved_kwargs == defaults

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eddy_cli.common import OBSERVER_CHOICES, RANDOMIZE_CHOICES, START_CHOICES, STRATEGY_CHOICES
+from eddy_cli.common import OBSERVER_CHOICES, RANDOMIZE_CHOICES, START_CHOICES, STRATEGY_CHOICES, TUNING_CHOICES
 from eddy_cli.main import main
 
 FAST = ["--trajectory", "hold", "--no-progress", "--no-figures"]
@@ -31,11 +31,11 @@ def _cli(*argv: str, cwd: Path | None = None) -> subprocess.Popen:
 
 
 def test_the_cli_choices_are_the_library_ones() -> None:
-    from baselines import OBSERVERS, STARTS, STRATEGIES
+    from baselines import OBSERVERS, STARTS, STRATEGIES, TUNING_NAMES
     from eddy_gym.plant.randomization import RANDOMIZATION_LEVELS
 
     assert STRATEGY_CHOICES == STRATEGIES and RANDOMIZE_CHOICES == RANDOMIZATION_LEVELS
-    assert OBSERVER_CHOICES == OBSERVERS and START_CHOICES == STARTS
+    assert OBSERVER_CHOICES == OBSERVERS and START_CHOICES == STARTS and TUNING_CHOICES == TUNING_NAMES
 
 
 @pytest.mark.parametrize(("signum", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])

@@ -10,6 +10,7 @@ import eddy_gym
 from baselines import EKF, PID, NominalModel, PidSqpPolicy, design_gains
 from baselines.ekf import dp5_step, model_record
 from baselines.pid import POLE_PATTERN
+from baselines.tuning import TUNINGS
 from eddy_gym.sensing.cameras import CameraNoise
 
 from .helpers import stable_currents
@@ -101,16 +102,31 @@ def loop_gain(k, m, c, w, gain=1.0, lag=0.1, delay=0.05):
     return gain * (kp + ki / s + kd * s) * np.exp(-s * delay) / (lag * s + 1) / (m * s**2 + c * s)
 
 
+@pytest.mark.parametrize("tuning", ["paper", "tuned"])
 @pytest.mark.parametrize("gain", [0.5, 1.0, 2.0])
-def test_design_crosses_over_near_its_bandwidth_and_keeps_margin(model: NominalModel, gain: float) -> None:
-    k, *_ = design_gains(model.mass, model.drag, 1 / 30, 0.4)
+def test_design_crosses_over_near_its_bandwidth_and_keeps_margin(model: NominalModel, gain: float, tuning: str) -> None:
+    f_b = TUNINGS[tuning].bandwidth_hz  # 0.4 Hz (the paper's), 0.55 Hz (tuned)
+    k, *_ = design_gains(model.mass, model.drag, 1 / 30, f_b)
     w = np.geomspace(0.05, 50, 20000)
     loop = loop_gain(k, model.mass, model.drag, w, gain)
     cross = w[np.argmin(np.abs(np.abs(loop) - 1))]
     margin = 180 + np.degrees(np.angle(loop[np.argmin(np.abs(np.abs(loop) - 1))]))
     if gain == 1.0:
-        assert 0.3 < cross / (2 * np.pi) < 0.55  # crossover ~ f_b = 0.4 Hz, below the ~0.6 Hz cap
+        assert 0.75 * f_b < cross / (2 * np.pi) < 1.4 * f_b  # crossover ~ f_b, below the ~0.6 Hz cap
     assert margin > 30  # with the 100 ms coil lag and 50 ms of latency, for plant gains 0.5-2
+
+
+def test_the_tuned_loop_has_less_margin_at_the_wide_levels_slowest_coils_and_latest_frames(model: NominalModel) -> None:
+    """What the faster loop costs: at gain 2 with 200 ms of coil lag and 100 ms of latency (the wide
+    level's far corner) the paper's 0.4 Hz keeps about 19 degrees, 0.55 Hz under 10 (a force-scale
+    observer, which divides the request by its gain estimate, takes the gain back toward 1)."""
+    w = np.geomspace(0.05, 50, 20000)
+    margins = {}
+    for tuning in ("paper", "tuned"):
+        k, *_ = design_gains(model.mass, model.drag, 1 / 30, TUNINGS[tuning].bandwidth_hz)
+        loop = loop_gain(k, model.mass, model.drag, w, 2.0, lag=0.2, delay=0.1)
+        margins[tuning] = 180 + np.degrees(np.angle(loop[np.argmin(np.abs(np.abs(loop) - 1))]))
+    assert 15 < margins["paper"] < 25 and 0 < margins["tuned"] < 10
 
 
 def test_integrator_anti_windup(model: NominalModel) -> None:

@@ -19,6 +19,7 @@ from eddy_cli.common import (
     RANDOMIZE_CHOICES,
     START_CHOICES,
     STRATEGY_CHOICES,
+    TUNING_CHOICES,
     CliError,
     Command,
     check_range,
@@ -62,7 +63,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             check_output_folder(args.out, overwrite=args.overwrite)
         except (NotADirectoryError, FolderNotEmptyError) as exc:
             raise out_folder_error(exc) from None
-    choice = PolicyChoice(args.policy, args.strategy, args.observer, args.start)
+    choice = PolicyChoice(args.policy, args.strategy, args.observer, args.start, args.tuning)
     with ExitStack() as stack:  # leaving it stops a compile helper, whatever happened
         split: SplitCompile | None = None
         if choice.pid_sqp and not kernels_cached():
@@ -239,6 +240,13 @@ def _evaluate_flags(p: argparse.ArgumentParser) -> None:
         choices=START_CHOICES,
         help="pid-sqp's currents at an episode start (min-delta, min-power): the stiffest stable island "
         "(the paper's), or zero (the first allocation then finds a low-power solution)",
+    )
+    p.add_argument(
+        "--tuning",
+        default=PolicyChoice.tuning,
+        choices=TUNING_CHOICES,
+        help="pid-sqp's filter noise model and PID bandwidth: the paper's, or tuned (more camera and "
+        "process noise, 0.55 Hz: tracks better under noisy cameras and a wrong force model)",
     )
     p.add_argument(
         "--trajectory", default=default_of(evaluate, "trajectory"), choices=sorted(TRAJECTORIES),

@@ -25,6 +25,7 @@ from eddy_cli.common import (
     POLICY_NAMES,
     RANDOMIZE_CHOICES,
     STRATEGY_CHOICES,
+    TUNING_CHOICES,
     CliError,
     Command,
     compile_notice,
@@ -97,6 +98,7 @@ def _sidecar(args: argparse.Namespace, address: Any, cameras: list[PinholeCamera
         "policy": args.policy,
         "strategy": args.strategy if args.policy == "pid-sqp" else None,
         "observer": args.observer if args.policy == "pid-sqp" else None,
+        "tuning": args.tuning if args.policy == "pid-sqp" else None,
         "trajectory": args.trajectory,
         "driver": str(address),
         "cameras": [
@@ -171,7 +173,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     rig = RigSystem.of(system)
     spec = EnvSpec.from_parts(system.name, rig.layout, args.control_hz)
     try:
-        policy = resolve_policy(args.policy, system, args.strategy, args.trajectory, args.observer)
+        policy = resolve_policy(args.policy, system, args.strategy, args.trajectory, args.observer, tuning=args.tuning)
         check_spec(policy, spec, f"--policy {args.policy}")
         hold = start_currents(system, traj.start)
     except ValueError as exc:
@@ -359,6 +361,10 @@ def _rollout_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--observer", default=PolicyChoice.observer, choices=OBSERVER_CHOICES,
         help="pid-sqp's observer (paper, force-scale)",
+    )  # fmt: skip
+    p.add_argument(
+        "--tuning", default=PolicyChoice.tuning, choices=TUNING_CHOICES,
+        help="pid-sqp's filter noise model and PID bandwidth (paper, tuned)",
     )  # fmt: skip
     p.add_argument("--trajectory", default="cube", choices=TRAJECTORY_CHOICES, help="reference trajectory")
     p.add_argument(

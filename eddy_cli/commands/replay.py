@@ -19,6 +19,7 @@ from eddy_cli.common import (
     OBSERVER_CHOICES,
     POLICY_NAMES,
     STRATEGY_CHOICES,
+    TUNING_CHOICES,
     CliError,
     Command,
     compile_notice,
@@ -60,6 +61,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     policy_name = args.policy or sidecar.get("policy") or "pid-sqp"
     strategy = args.strategy or sidecar.get("strategy") or PolicyChoice.strategy
     observer = args.observer or sidecar.get("observer") or PolicyChoice.observer
+    tuning = args.tuning or sidecar.get("tuning") or PolicyChoice.tuning
     if trajectory_name not in TRAJECTORY_CHOICES:
         raise CliError(f"trajectory {trajectory_name!r} (from the run's sidecar); allowed: {list(TRAJECTORY_CHOICES)}")
     system = load_system(system_name)
@@ -80,7 +82,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     spec = EnvSpec.from_parts(system.name, rig.layout, config.control_hz)
     trajectory = make_trajectory(trajectory_name, system.workspace)
     try:
-        policy = resolve_policy(policy_name, system, strategy, trajectory_name, observer)
+        policy = resolve_policy(policy_name, system, strategy, trajectory_name, observer, tuning=tuning)
         result = replay(detections, cameras, policy, spec, rig, trajectory, telemetry=log, config=config)
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -115,6 +117,7 @@ def _replay_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", help=f"{', '.join(POLICY_NAMES)}, or a trained model path (default: the run's)")
     p.add_argument("--strategy", choices=STRATEGY_CHOICES, help="pid-sqp's current reference (default: the run's)")
     p.add_argument("--observer", choices=OBSERVER_CHOICES, help="pid-sqp's observer (default: the run's)")
+    p.add_argument("--tuning", choices=TUNING_CHOICES, help="pid-sqp's loop tuning (default: the run's)")
     p.add_argument("--system", help="bundled name or mpem YAML path (default: the run's, from its sidecar)")
     p.add_argument("--trajectory", choices=TRAJECTORY_CHOICES, help="reference (default: the run's)")
     add_fix_check_flags(p, default_none=True)

@@ -426,6 +426,8 @@ def evaluate(
         config["observer"] = pol.observer  # the pid-sqp policy's observer (paper or force-scale)
     if isinstance(getattr(pol, "start", None), str):
         config["start"] = pol.start  # the pid-sqp policy's start currents (island or zero)
+    if isinstance(getattr(pol, "tuning_name", None), str):
+        config["tuning"] = pol.tuning_name  # the pid-sqp policy's loop tuning (paper or robust)
     return Evaluation(
         str(label), trajectory, policy_name, strategy, results, config, complete=len(results) == len(todo)
     )
