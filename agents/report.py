@@ -11,7 +11,7 @@ and writes ``DIR/results.json`` and a markdown table (``DIR/results.md``, also p
   (each trial's agent RMSE averaged over the training seeds that finish it);
 * training steps and wall time from the models' metadata;
 * for residual agents, the same against the controller they correct, run alone (its strategy
-  and observer, zero residual) on the same trials: what the learning adds.
+  observer and tuning, zero residual) on the same trials: what the learning adds.
 
 Each model's per-trial results are also written into ``DIR/<model>.json`` so they can be
 recorded in the shipped metadata (``results``).
@@ -84,8 +84,8 @@ def compare(
         }
         if len(settings) > 1:
             raise ValueError(f"{name}: its training seeds differ in action level or settings; compare them apart")
-    inner_runs: dict[tuple[str, str], list[float | None]] = {}
-    inner_lost: dict[tuple[str, str], int] = {}
+    inner_runs: dict[tuple[str, str, str], list[float | None]] = {}
+    inner_lost: dict[tuple[str, str, str], int] = {}
     rows = []
     for name, members in groups.items():
         row = {
@@ -100,10 +100,11 @@ def compare(
         kwargs = per_model[members[0]]["level_kwargs"]
         if per_model[members[0]]["action_level"] == "residual":
             # what the learning adds: the same agents against the controller they correct, alone
-            key = (kwargs.get("strategy", "min-delta"), kwargs.get("observer", "paper"))
+            key = (kwargs.get("strategy", "min-delta"), kwargs.get("observer", "paper"), kwargs.get("tuning", "paper"))
             if key not in inner_runs:
                 inner = evaluate(
-                    PidSqpPolicy(system, strategy=key[0], trajectory=trajectory, observer=key[1]), system=system,
+                    PidSqpPolicy(system, strategy=key[0], trajectory=trajectory, observer=key[1], tuning=key[2]),
+                    system=system,
                     trajectory=trajectory,
                     trials=trials, seed=seed, env_kwargs=env_kwargs, policy_name="pid-sqp", strategy=key[0],
                     progress=progress, keep_telemetry=False,
@@ -112,6 +113,7 @@ def compare(
             row["underneath"] = {
                 "strategy": key[0],
                 "observer": key[1],
+                "tuning": key[2],
                 "controller_lost": inner_lost[key],
                 "rmse_per_trial": inner_runs[key],
                 **_against(members, per_model, inner_runs[key], trials),
@@ -236,7 +238,8 @@ def markdown(result: dict[str, Any]) -> str:
         if u:
             um = u["rmse_both_mm"]
             under.append(
-                f"| {row['agent']} | pid-sqp {u['strategy']}, {u['observer']} observer | "
+                f"| {row['agent']} | pid-sqp {u['strategy']}, {u['observer']} observer"
+                f"{', ' + u['tuning'] + ' tuning' if u.get('tuning', 'paper') != 'paper' else ''} | "
                 f"{', '.join(map(str, u['lost']))} ({u['controller_lost']}) | {_fmt(um['mean'])} +- {_fmt(um['std'])} "
                 f"({_fmt(u['baseline_rmse_both_mm'])}) | {_fmt(u['ratio'], 2)} | {_fmt(u['paired_t_p'], 4)} "
                 f"({u['pairs']}, {u['better_in']}) |"

@@ -113,7 +113,7 @@ def check_metadata(meta: Mapping[str, Any], source: str) -> dict[str, Any]:
         raise ModelFileError(f"{source}: metadata format {meta['format']!r}, expected {METADATA_FORMAT!r}")
     if meta["action_level"] not in ACTION_LEVELS:
         raise ModelFileError(f"{source}: unknown action level {meta['action_level']!r}; known: {list(ACTION_LEVELS)}")
-    allowed = {"force_scale", "residual_scale", "strategy", "observer"}
+    allowed = {"force_scale", "residual_scale", "strategy", "observer", "tuning"}
     if not isinstance(meta["level_kwargs"], Mapping) or set(meta["level_kwargs"]) - allowed:
         raise ModelFileError(f"{source}: level_kwargs must be a mapping with keys among {sorted(allowed)}")
     norm = meta["normalization"]

@@ -168,7 +168,7 @@ class LevelVecEnv(VecEnvWrapper):
     :param level: ``currents``, ``force`` or ``residual``
     :param kwargs: the observation options (:data:`~agents.action_levels.OPTION_KEYS`, see
         :class:`~agents.action_levels.ObservationOptions`) and the level's settings (``force_scale``,
-        ``residual_scale``, ``strategy``, ``trajectory``, ``observer``)
+        ``residual_scale``, ``strategy``, ``trajectory``, ``observer``, ``tuning``)
     """
 
     venv: EddyVecEnv

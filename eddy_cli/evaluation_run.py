@@ -22,7 +22,8 @@ __all__ = ["PolicyChoice", "resolve_checked", "start_config", "run_condition"]
 @dataclass(frozen=True)
 class PolicyChoice:
     """A policy as ``eddy-gym evaluate``'s flags name it: ``--policy`` and pid-sqp's
-    ``--strategy``, ``--observer``, ``--start`` and ``--tuning`` (ignored, as evaluate ignores them, for other policies)."""
+    ``--strategy``, ``--observer``, ``--start`` and ``--tuning`` (pid-sqp's; other policies ignore ``--strategy`` and refuse
+    the others away from their defaults)."""
 
     name: str
     strategy: str = "min-delta"

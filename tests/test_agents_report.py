@@ -66,7 +66,7 @@ def test_compare_runs_each_residual_groups_own_controller_alone(tmp_path: Path, 
         summary = {"trials": trials, "lost_trials": rmse.count(None), "rmse_mm": {"mean": 0.0, "std": 0.0}}
         return SimpleNamespace(summary=lambda: summary)
 
-    settings = {"residual_scale": 3e-5, "strategy": "min-power", "observer": "force-scale"}
+    settings = {"residual_scale": 3e-5, "strategy": "min-power", "observer": "force-scale", "tuning": "tuned"}
 
     def fake_load(path, trajectory):
         meta = {"action_level": "residual", "level_kwargs": settings, "training": {"steps": 8, "wall_s": 1.0}}
@@ -81,10 +81,14 @@ def test_compare_runs_each_residual_groups_own_controller_alone(tmp_path: Path, 
     monkeypatch.setattr(report, "load_policy", fake_load)
     result = report.compare(models, "wide", 2, 1000)
     controllers = [p for p in evaluated if not isinstance(p, SimpleNamespace)]
-    assert [(c.strategy, c.observer) for c in controllers] == [("min-delta", "paper"), ("min-power", "force-scale")]
+    assert [(c.strategy, c.observer, c.tuning_name) for c in controllers] == [
+        ("min-delta", "paper", "paper"),
+        ("min-power", "force-scale", "tuned"),  # the controller the agents correct, with its tuning
+    ]
     row = result["rows"][0]
     assert row["lost"] == [0, 0] and row["baseline_lost"] == 1 and row["underneath"]["controller_lost"] == 1
     assert row["underneath"]["strategy"] == "min-power" and row["underneath"]["observer"] == "force-scale"
+    assert row["underneath"]["tuning"] == "tuned"
     settings_b = {**settings, "observer": "paper"}
     monkeypatch.setattr(
         report, "load_policy", lambda path, trajectory: SimpleNamespace(

@@ -112,7 +112,7 @@ def test_design_crosses_over_near_its_bandwidth_and_keeps_margin(model: NominalM
     cross = w[np.argmin(np.abs(np.abs(loop) - 1))]
     margin = 180 + np.degrees(np.angle(loop[np.argmin(np.abs(np.abs(loop) - 1))]))
     if gain == 1.0:
-        assert 0.75 * f_b < cross / (2 * np.pi) < 1.4 * f_b  # crossover ~ f_b, below the ~0.6 Hz cap
+        assert 0.75 * f_b < cross / (2 * np.pi) < 1.4 * f_b  # crossover ~ f_b (the cap is ~0.6 Hz)
     assert margin > 30  # with the 100 ms coil lag and 50 ms of latency, for plant gains 0.5-2
 
 

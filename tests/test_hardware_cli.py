@@ -140,7 +140,7 @@ def test_a_signal_zeroes_and_disarms_the_driver(tmp_path: Path, sig: signal.Sign
 def test_rollout_completes_and_writes_its_sidecar(tmp_path: Path) -> None:
     emu = Emulate(tmp_path)
     try:
-        ro = _rollout(tmp_path, emu, "--duration", "3", "--strategy", "min-power")
+        ro = _rollout(tmp_path, emu, "--duration", "3", "--strategy", "min-power", "--tuning", "tuned")
         out, err = ro.communicate(timeout=90)
     finally:
         emu_out = emu.close()
@@ -148,7 +148,8 @@ def test_rollout_completes_and_writes_its_sidecar(tmp_path: Path) -> None:
     assert ro.returncode == 0, err
     assert out.startswith("completed 3 s of hold") and "RMSE of the measured position" in out
     side = json.loads((tmp_path / "run.json").read_text())
-    assert side["strategy"] == "min-power" and side["device"]["device"] == "eddy-gym emulator"
+    assert side["strategy"] == "min-power" and side["tuning"] == "tuned"
+    assert side["device"]["device"] == "eddy-gym emulator"
     assert side["stats"]["policy_updates"] == pytest.approx(90, abs=2)
     assert not emu.cams.exists()  # the emulator removes its camera file when it stops
 

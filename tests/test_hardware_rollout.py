@@ -7,6 +7,7 @@ Each test starts its own emulator (the plant runs from the first ``arm``) and st
 from __future__ import annotations
 
 import io
+import json
 import threading
 import time
 from pathlib import Path
@@ -487,6 +488,13 @@ def test_replay_cli_takes_the_run_from_its_sidecar_and_names_bad_input(emulator,
     out = capsys.readouterr().out
     assert "with pid-sqp (" in out and ", hold)" in out and "equal to the run's" in out, out
     assert (tmp_path / "replay.csv").is_file()
+    sidecar = log.with_suffix(".json")
+    side = json.loads(sidecar.read_text())
+    assert side["tuning"] == "paper"
+    sidecar.write_text(json.dumps({**side, "tuning": "tuned", "observer": "force-scale"}))
+    # the run's pid-sqp options go with its own policy; another policy is replayed without them
+    assert main(["replay", str(det), "--policy", "open-loop"]) == 0, capsys.readouterr().err
+    assert "with open-loop (" in capsys.readouterr().out
     bad = tmp_path / "bad-detections.csv"
     bad.write_text("camera,frame\n0,1\n")
     assert main(["replay", str(bad), "--log", str(log)]) == 2

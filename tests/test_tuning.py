@@ -32,7 +32,12 @@ def test_the_paper_tuning_is_the_controller_as_it_was() -> None:
     assert paper.measurement_std == model.measurement_std
     assert paper.accel_noise == EKF(model, 1 / 30).q
     assert paper.bandwidth_hz == BANDWIDTH_HZ
-    assert PidSqpPolicy("5coil", start="zero").tuning_name == "paper"
+    policy = PidSqpPolicy("5coil", start="zero")
+    assert policy.tuning_name == "paper"
+    rows = policy.controller_rows  # what the kernels run with: the constants the controller always had
+    np.testing.assert_array_equal(rows.settings["r"][0], np.eye(3) * (1.5e-4) ** 2)
+    assert rows.model["q"][0] == (2e-3) ** 2
+    np.testing.assert_array_equal(rows.settings["gains"][0], design_gains(model.mass, model.drag, 1 / 30, 0.4)[0])
 
 
 @pytest.mark.parametrize("observer", ["paper", "force-scale"])
@@ -113,3 +118,27 @@ def test_the_residual_level_runs_over_a_tuned_baseline_and_records_it() -> None:
     assert "tuning" not in ResidualAction(gym.make("EddySphere-5coil-v0", **hold), trajectory="hold").level.kwargs
     with pytest.raises(ValueError, match="tuning='tuned' is a residual-level setting; the force level takes 'paper'"):
         ActionLevel("force", "5coil", 30.0, tuning="tuned")
+    with pytest.raises(ValueError, match=r"unknown tuning 'fast'; choose one of \['paper', 'tuned'\]"):
+        ActionLevel("residual", "5coil", 30.0, tuning="fast")
+
+
+def test_a_model_over_a_tuned_baseline_loads_with_its_tuning() -> None:
+    """A residual model's recorded ``tuning`` comes back when the model is loaded as a policy."""
+    from agents.trained_policy import TrainedPolicy, load_policy
+
+    shipped = load_policy("agents/models/ppo-residual-5coil-s0.zip")
+    assert shipped.level.baseline is not None and shipped.level.baseline.tuning_name == "paper"
+    meta = {**shipped.metadata, "level_kwargs": {**shipped.metadata["level_kwargs"], "tuning": "tuned"}}
+    tuned = TrainedPolicy(shipped.actor, meta)
+    assert tuned.level.baseline is not None and tuned.level.baseline.tuning_name == "tuned"
+    assert tuned.level.kwargs["tuning"] == "tuned"
+
+
+def test_the_tuned_point_of_the_tuning_benchmark_is_the_shipped_tuning() -> None:
+    """The grid's factors times the paper's numbers give ``tuned`` exactly, so the benchmark reruns it."""
+    from benchmarks.bench_loop_tuning import DEFAULT_GRID, TUNED_POINT
+
+    kr, kq, bw = TUNED_POINT
+    paper = TUNINGS["paper"]
+    assert TUNED_POINT in DEFAULT_GRID
+    assert LoopTuning(paper.measurement_std * kr, paper.accel_noise * kq, bw) == TUNINGS["tuned"]

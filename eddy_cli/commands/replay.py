@@ -59,9 +59,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     system_name = args.system or sidecar.get("system") or "5coil"
     trajectory_name = args.trajectory or sidecar.get("trajectory") or "cube"
     policy_name = args.policy or sidecar.get("policy") or "pid-sqp"
-    strategy = args.strategy or sidecar.get("strategy") or PolicyChoice.strategy
-    observer = args.observer or sidecar.get("observer") or PolicyChoice.observer
-    tuning = args.tuning or sidecar.get("tuning") or PolicyChoice.tuning
+    own = sidecar if policy_name == sidecar.get("policy") else {}  # the run's pid-sqp options, for its own policy only
+    strategy = args.strategy or own.get("strategy") or PolicyChoice.strategy
+    observer = args.observer or own.get("observer") or PolicyChoice.observer
+    tuning = args.tuning or own.get("tuning") or PolicyChoice.tuning
     if trajectory_name not in TRAJECTORY_CHOICES:
         raise CliError(f"trajectory {trajectory_name!r} (from the run's sidecar); allowed: {list(TRAJECTORY_CHOICES)}")
     system = load_system(system_name)

@@ -427,7 +427,7 @@ def evaluate(
     if isinstance(getattr(pol, "start", None), str):
         config["start"] = pol.start  # the pid-sqp policy's start currents (island or zero)
     if isinstance(getattr(pol, "tuning_name", None), str):
-        config["tuning"] = pol.tuning_name  # the pid-sqp policy's loop tuning (paper or robust)
+        config["tuning"] = pol.tuning_name  # the pid-sqp policy's loop tuning (paper or tuned)
     return Evaluation(
         str(label), trajectory, policy_name, strategy, results, config, complete=len(results) == len(todo)
     )
