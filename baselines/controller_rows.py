@@ -52,12 +52,14 @@ class ControllerRows:
         m = policy.model
         gate = policy.gate_chi2 if policy.gate else None
         if policy.observer == "paper":
-            self.filter: EKF = EKF(m, policy.dt, policy.accel_noise, gate=gate, max_rejections=policy.max_rejections)
+            self.filter: EKF = EKF(
+                m, policy.dt, policy.tuning.accel_noise, gate=gate, max_rejections=policy.max_rejections
+            )
         else:
             self.filter = ScaleEKF(
                 m,
                 policy.dt,
-                policy.accel_noise,
+                policy.tuning.accel_noise,
                 gate=gate,
                 max_rejections=policy.max_rejections,
                 scale_noise=policy.scale_noise,

@@ -28,7 +28,7 @@ from baselines.pid_sqp_controller import PidSqpController
 from baselines.planner import CurrentPlan, plan_open_loop, plannable_trajectory
 from baselines.scale_ekf import DEFAULT_MAX_REJECTIONS as SCALE_MAX_REJECTIONS
 from baselines.scale_ekf import DEFAULT_SCALE_NOISE, DEFAULT_SCALE_STD
-from baselines.tuning import TUNINGS, LoopTuning, loop_tuning
+from baselines.tuning import TUNING_NAMES, TUNINGS, LoopTuning, loop_tuning
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.tasks.trajectories import Trajectory
@@ -43,8 +43,6 @@ STARTS = ("island", "zero")
 """Where the allocation starts an episode (min-delta, min-power): the stiffest open-loop stable island
 at the start point (the paper's), or zero currents (the first allocation then finds a low-power
 solution, not open-loop stable at first, which min-delta carries on from)."""
-TUNING_NAMES = tuple(TUNINGS)
-"""The named loop tunings (:data:`baselines.tuning.TUNINGS`): ``paper`` and ``tuned``."""
 MAX_REJECTIONS = {"paper": PAPER_MAX_REJECTIONS, "force-scale": SCALE_MAX_REJECTIONS}
 """Consecutive gated-out frames after which each observer accepts the next one (re-acquisition)."""
 
@@ -142,7 +140,6 @@ class PidSqpPolicy(BatchedPolicy):
         self.tuning_name = next((k for k, v in TUNINGS.items() if v == tuned), None) or tuned.describe()
         """``paper`` or ``tuned``, or the numbers of a tuning that has no name (what runs record)."""
         self.model = NominalModel.paper(system, force_convention, measurement_std=tuned.measurement_std)
-        self.accel_noise = tuned.accel_noise
         self.dt = 1.0 / control_hz
         self.bandwidth_hz = tuned.bandwidth_hz
         self.gate = gate

@@ -25,7 +25,7 @@ import numpy as np
 
 from baselines.pid import BANDWIDTH_HZ
 
-__all__ = ["LoopTuning", "TUNINGS", "loop_tuning"]
+__all__ = ["LoopTuning", "TUNINGS", "TUNING_NAMES", "loop_tuning"]
 
 
 @dataclass(frozen=True)
@@ -61,6 +61,8 @@ TUNINGS: dict[str, LoopTuning] = {
     "tuned": LoopTuning(measurement_std=4.5e-4, accel_noise=(6e-3) ** 2, bandwidth_hz=0.55),
 }
 """The named tunings (see the module docstring)."""
+TUNING_NAMES = tuple(TUNINGS)
+"""Their names: ``paper`` and ``tuned``."""
 
 
 def loop_tuning(tuning: str | LoopTuning) -> LoopTuning:

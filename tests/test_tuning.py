@@ -55,7 +55,7 @@ def test_a_tuning_sets_the_filter_noise_and_the_pid_gains(observer: str) -> None
 
 def test_a_given_bandwidth_overrides_the_tunings_and_is_recorded() -> None:
     policy = PidSqpPolicy("5coil", start="zero", tuning="tuned", bandwidth_hz=0.3)
-    assert policy.bandwidth_hz == 0.3 and policy.accel_noise == TUNINGS["tuned"].accel_noise
+    assert policy.bandwidth_hz == 0.3 and policy.tuning.accel_noise == TUNINGS["tuned"].accel_noise
     assert policy.tuning_name == "measurement_std=0.00045 m, accel_noise=3.6e-05 (m/s^2)^2 s, bandwidth_hz=0.3"
     custom = LoopTuning(measurement_std=2e-4, accel_noise=1e-5, bandwidth_hz=0.5)
     assert PidSqpPolicy("5coil", start="zero", tuning=custom).model.measurement_std == 2e-4
@@ -80,7 +80,7 @@ def _cube_rmse(tuning: str, env_kwargs: dict, seed: int, trials: int) -> np.ndar
 
 def test_the_tuned_loop_tracks_better_with_noisy_cameras_and_a_wrong_force_model() -> None:
     """What it was chosen for: 2 px camera noise and the wide level's calibration error; and on the
-    nominal plant (0.5 px, a right force model) too, where the paper's loop is slower than it can be."""
+    nominal plant (0.5 px, a right force model) too."""
     wide = DomainRandomization.wide()
     noisy = {"randomize": DomainRandomization(**{**wide.__dict__, "pixel_std": (2.0, 2.0)})}
     paper, tuned = _cube_rmse("paper", noisy, 5000, 4), _cube_rmse("tuned", noisy, 5000, 4)
