@@ -111,20 +111,29 @@ def settings_dtype(n_coils: int, n_sources: int, n_fallback: int) -> np.dtype:
     )
 
 
+@njit(cache=True, inline="always")
+def _sources(s):  # pragma: no cover - compiled
+    """The settings' sources as plain arrays (copies): the filter kernels then have the types the
+    Python-side filter passes at a row's restart, so each compiles once, not once per caller."""
+    return s.src_pos.copy(), s.src_mom.copy(), s.src_coil.copy()
+
+
 @njit(cache=True)
 def _predict_row(x, p, i, cmd, s, model):  # pragma: no cover - compiled
     """One period's prediction by the row's observer (the paper's 6-state filter or the force-scale one)."""
+    sp, sm, sc = _sources(s)
     if s.observer == 1:
-        return predict_scaled(x, p, i, cmd, s.dt, s.src_pos, s.src_mom, s.src_coil, model, s.scale_noise)
-    return _predict(x, p, i, cmd, s.dt, s.src_pos, s.src_mom, s.src_coil, model)
+        return predict_scaled(x, p, i, cmd, s.dt, sp, sm, sc, model, s.scale_noise)
+    return _predict(x, p, i, cmd, s.dt, sp, sm, sc, model)
 
 
 @njit(cache=True)
 def _propagate_state(x, i, cmd, s, model):  # pragma: no cover - compiled
     """:func:`_predict_row`'s state and currents alone (the same arithmetic), without the covariance."""
+    sp, sm, sc = _sources(s)
     if s.observer == 1:
-        return propagate_scaled(x, i, cmd, s.dt, s.src_pos, s.src_mom, s.src_coil, model)
-    return dp5_step(x, i, cmd, s.dt, s.src_pos, s.src_mom, s.src_coil, model), _currents(i, cmd, model[0], s.dt)
+        return propagate_scaled(x, i, cmd, s.dt, sp, sm, sc, model)
+    return dp5_step(x, i, cmd, s.dt, sp, sm, sc, model), _currents(i, cmd, model[0], s.dt)
 
 
 @njit(cache=True)

@@ -5,8 +5,9 @@ On an empty numba cache the controller's two kernels cost most of a first run: t
 one core of a 2-core machine, the filter and PID (:func:`~baselines.compiled_controller.request_rows`)
 about 15 s.  :class:`SplitCompile` launches a second Python process that compiles the allocation
 kernel into the cache for a policy's record layouts, by signature, without running it; when the
-policy is built, :meth:`SplitCompile.finish` compiles the filter kernel in this process and then
-waits for the other one, so that the policy's first update loads both from the cache.  Nothing is
+policy is built, :meth:`SplitCompile.finish` compiles the filter kernel in this process (and
+whatever else the command passes it, such as the env's kernels) and then waits for the other one,
+so that the policy's first update loads both from the cache.  Nothing is
 computed by the helper: it only writes the machine code this process would have compiled (the
 record types come from the same constructors, and the kernel cache's symbol tags and save lock,
 :mod:`eddy_gym.kernels.cache`, keep two processes' entries apart), so every number is the same.
@@ -30,6 +31,7 @@ import os
 import subprocess
 import sys
 import tempfile
+from collections.abc import Callable
 from types import TracebackType
 from typing import Any
 
@@ -127,13 +129,16 @@ class SplitCompile:
         """Whether a helper was started (and so the notice may say so)."""
         return self.helper is not None
 
-    def finish(self, policy: Any) -> None:
-        """Compile ``policy``'s filter kernel here, then wait for the helper (at most
-        :data:`HELPER_TIMEOUT_S`); say on stderr if it failed, since this process then compiles the
-        allocation itself."""
+    def finish(self, policy: Any, also: Callable[[], object] | None = None) -> None:
+        """Compile ``policy``'s filter kernel here, then call ``also`` (more compiling for this
+        process while the helper still runs, such as the env's kernels), then wait for the helper
+        (at most :data:`HELPER_TIMEOUT_S`); say on stderr if it failed, since this process then
+        compiles the allocation itself."""
         rows = getattr(policy, "controller_rows", None)
         if isinstance(rows, ControllerRows):
             request_rows.compile(signature(request_args(rows)))
+        if also is not None:
+            also()
         if self.helper is None:
             return
         try:

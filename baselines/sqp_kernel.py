@@ -277,7 +277,9 @@ def project_to_force(q, x, fd, lb, ub, iterations):
         r = fd - forces_of(q, y)
         jac = np.empty((3, n))
         for k in range(3):
-            jac[k] = 2.0 * matvec(q[k], y)
+            g = matvec(q[k], y)
+            for j in range(n):  # elementwise: a row assignment would compile numba's shape-error formatting
+                jac[k, j] = 2.0 * g[j]
         for j in range(n):
             if y[j] <= lb[j] or y[j] >= ub[j]:
                 for k in range(3):

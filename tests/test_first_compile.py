@@ -128,8 +128,10 @@ def test_a_first_evaluate_compiles_in_two_processes_and_stops_its_helper_whateve
         def __init__(self, system: str, observer: str) -> None:
             events.append(("start", system, observer))
 
-        def finish(self, policy: Any) -> None:
+        def finish(self, policy: Any, also: Any = None) -> None:
             events.append(("finish", type(policy).__name__))
+            if also is not None:  # the env's kernels, compiled here while the helper works
+                events.append(("also", also()))
 
         def __enter__(self) -> FakeSplit:
             return self
@@ -144,7 +146,7 @@ def test_a_first_evaluate_compiles_in_two_processes_and_stops_its_helper_whateve
     args = ["evaluate", "--system", "5coil", "--policy", "pid-sqp", "--observer", "force-scale", "--trials", "1"]
     assert main([*args, "--trajectory", "hold", "--no-progress", "--no-figures", "--out", str(tmp_path / "a")]) == 0
     start = ("start", "5coil", "force-scale")
-    assert events == [start, ("notice", True), ("finish", "PidSqpPolicy"), ("stop",)]
+    assert events == [start, ("notice", True), ("finish", "PidSqpPolicy"), ("also", None), ("stop",)]
     events.clear()
     bad = ["--strategy", "reference", "--trajectory", "random", "--out", str(tmp_path / "b")]
     assert main([*args, *bad, "--no-progress"]) == 2
@@ -153,3 +155,30 @@ def test_a_first_evaluate_compiles_in_two_processes_and_stops_its_helper_whateve
     monkeypatch.setattr(first_compile, "wanted", lambda: False)
     assert main([*args, "--trajectory", "hold", "--no-progress", "--no-figures", "--out", str(tmp_path / "c")]) == 0
     assert events == [("notice", False)]
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"randomize": "wide"}, {"plant": "rig"}], ids=["nominal", "wide", "rig"])
+def test_compile_kernels_compiles_the_signatures_a_run_calls(kwargs: dict[str, Any], monkeypatch) -> None:
+    """What the main process compiles while the helper works (the env's kernels) is what the
+    run then calls: the same signature of every env kernel, for each plant option."""
+    from eddy_gym.envs import simulation, stages
+    from eddy_gym.evaluation import evaluate
+
+    called: dict[str, list[set[tuple[Any, ...]]]] = {}
+    phase = [0]
+    for name in ("step", "start_sensors", "observe"):
+        real = getattr(stages, name)
+        called[name] = [set(), set()]
+
+        def spy(*args: Any, _real: Any = real, _name: str = name) -> Any:
+            called[_name][phase[0]].add(sig(args))
+            return _real(*args)
+
+        monkeypatch.setattr(stages, name, spy)
+    simulation.compile_kernels("5coil", trajectory="hold", **kwargs)
+    phase[0] = 1
+    policy = PidSqpPolicy("5coil", "min-delta", trajectory="hold", start="zero")
+    env_kwargs = {**kwargs, "trajectory_kwargs": {"duration": 0.3, "settle": 0.1}}
+    evaluate(policy, "5coil", "hold", 2, 0, env_kwargs, progress=False, keep_telemetry=False)
+    for name, (warm, run) in called.items():
+        assert warm and warm == run, name

@@ -76,8 +76,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             policy = resolve_checked(choice, system, args.trajectory, f"--policy {args.policy}")
         except ValueError as exc:
             raise CliError(str(exc)) from exc
-        if split is not None:
-            split.finish(policy)  # the filter compiles here; then the helper is waited for
+        if split is not None:  # the filter and the env's kernels compile here; then the helper is waited for
+            split.finish(policy, also=lambda: _compile_env(plant_system, args.trajectory, env_kwargs))
     try:
         folder = RunFolder(args.out, overwrite=args.overwrite)
     except OSError as exc:
@@ -197,6 +197,17 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         )
         return stop.exit_status
     return 0
+
+
+def _compile_env(system: Any, trajectory: str, env_kwargs: dict[str, Any]) -> None:
+    """Compile the env's kernels for this run (while the compile helper works on the allocation);
+    arguments that cannot run together are left for the run itself to report."""
+    from eddy_gym.envs.simulation import compile_kernels
+
+    try:
+        compile_kernels(system, trajectory=trajectory, **env_kwargs)
+    except ValueError:
+        pass
 
 
 def _plant_calibration(path: str | None, system: Any) -> Any:

@@ -54,7 +54,15 @@ from eddy_gym.sensing.cameras import MAX_LATENCY_FRAMES, CameraArrays, CameraNoi
 from eddy_gym.tasks.metrics import SWING_FRACTION, SWING_WINDOW
 from eddy_gym.tasks.trajectories import TRAJECTORIES, Trajectory, make_trajectory
 
-__all__ = ["EddySimulation", "RewardWeights", "StepResult", "RANDOM_BLOCK", "INFO_KEYS", "RESET_OPTIONS"]
+__all__ = [
+    "EddySimulation",
+    "RewardWeights",
+    "StepResult",
+    "RANDOM_BLOCK",
+    "INFO_KEYS",
+    "RESET_OPTIONS",
+    "compile_kernels",
+]
 
 RANDOM_BLOCK = 64
 """Updates' worth of uniforms drawn per Generator call."""
@@ -728,6 +736,21 @@ _DRAW_OF_PARAMETER = {
     "pixel_std_px": "pixel_std",
 }
 """The :class:`EpisodeDraws` field each ``plant_set`` key fixes (``latency_s`` in control periods)."""
+
+
+def compile_kernels(system: Any = "5coil", **kwargs: Any) -> None:
+    """Compile (or load from numba's cache) the kernels a simulation with these arguments runs,
+    by resetting and stepping a throwaway one-trial :class:`EddySimulation` once (zero currents,
+    its own generator): the record layouts, and so the kernels' signatures, depend on the arguments,
+    not on the number of trials.  Nothing else is touched.
+
+    :param system: the coil system (a name, calibration file or :class:`~eddy_gym.CoilSystem`)
+    :param kwargs: the simulation's other arguments (``trajectory``, ``randomize``, ...)
+    """
+    sim = EddySimulation(system=system, n_envs=1, **kwargs)
+    rngs = [np.random.default_rng(0)]
+    sim.reset(np.ones(1, dtype=bool), rngs)
+    sim.step(np.zeros((1, sim.system.n_coils)), rngs)
 
 
 def _rig_plant(plant: Any, n_coils: int) -> RigPlant | None:

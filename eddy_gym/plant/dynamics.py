@@ -91,7 +91,10 @@ def advance(e, plant, episode, const, work):  # pragma: no cover - compiled
         for j in range(n_coil):
             c_half[j] = current_at(i0[j], pl.target[j], ep.lag, ep.slew, t0 + 0.5 * h)
             c_end[j] = current_at(i0[j], pl.target[j], ep.lag, ep.slew, t0 + h)
-        _accel(p, v, c_start, sp, sm, src_coil, par, fbuf, k1)
+        for d in range(3):  # the state as plain arrays: _accel then has one signature, compiled once
+            ptmp[d] = p[d]
+            kv2[d] = v[d]
+        _accel(ptmp, kv2, c_start, sp, sm, src_coil, par, fbuf, k1)
         for d in range(3):
             ptmp[d] = p[d] + 0.5 * h * v[d]
             kv2[d] = v[d] + 0.5 * h * k1[d]
@@ -123,6 +126,8 @@ def advance(e, plant, episode, const, work):  # pragma: no cover - compiled
             c_start[j] = c_end[j]
     for j in range(n_coil):
         pl.cur[j] = c_start[j]
-    _force_one(p, sp, sm, src_coil, c_start, ep.scale, fbuf)
+    for d in range(3):
+        ptmp[d] = p[d]
+    _force_one(ptmp, sp, sm, src_coil, c_start, ep.scale, fbuf)
     for d in range(3):
         pl.force[d] = fbuf[d]
