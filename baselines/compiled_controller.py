@@ -145,25 +145,34 @@ def forward_row(r, s, model):  # pragma: no cover - compiled
     x, i = r.x_d.copy(), r.i_d.copy()
     for k in range(r.queued):
         x, i = _propagate_state(x, i, r.queue[k].copy(), s, model)
-    r.x[:] = x
-    r.i_now[:] = i
+    _set(r.x, x)
+    _set(r.i_now, i)
+
+
+@njit(cache=True, inline="always")
+def _set(dst, src):  # pragma: no cover - compiled
+    """``dst[:] = src`` for 1-d arrays of one length, element by element: a slice assignment
+    also compiles numba's shape-error message, seconds of a first run."""
+    for a in range(dst.shape[0]):
+        dst[a] = src[a]
 
 
 @njit(cache=True, inline="always")  # typed into its callers: no library of its own to compile
 def _ekf_step(r, s, model, command, z, fresh):  # pragma: no cover - compiled
     """:meth:`baselines.ekf.EKF.step`: queue the command, advance the delayed estimate, update, forward."""
     lat = s.latency_frames
-    r.queue[r.queued] = command
+    _set(r.queue[r.queued], command)
     r.queued += 1
     if r.queued > lat:
         oldest = r.queue[0].copy()
         for k in range(r.queued - 1):
-            r.queue[k] = r.queue[k + 1]
+            _set(r.queue[k], r.queue[k + 1])
         r.queued -= 1
         x, p, i = _predict_row(r.x_d.copy(), r.p_d.copy(), r.i_d.copy(), oldest, s, model)
-        r.x_d[:] = x
-        r.p_d[:, :] = p
-        r.i_d[:] = i
+        _set(r.x_d, x)
+        for a in range(p.shape[0]):
+            _set(r.p_d[a], p[a])
+        _set(r.i_d, i)
     if fresh:
         reacquire = r.rejections >= s.max_rejections
         gate = np.inf if s.gate <= 0 or reacquire else s.gate
@@ -257,7 +266,7 @@ def request_rows(obs, rows, settings, model):  # pragma: no cover - compiled
             r.first = False  # the start observation seeds the filter; no update from it
         else:
             _ekf_step(r, s, model, cmd, z, fresh)
-        r.force_desired[:] = _pid_force(r, s, ref_pos, ref_vel)
+        _set(r.force_desired, _pid_force(r, s, ref_pos, ref_vel))
 
 
 @njit(cache=True)
@@ -297,4 +306,4 @@ def allocate_at(positions, forces, currents, success, settings):  # pragma: no c
     for e in range(positions.shape[0]):
         x, ok = _allocate(currents[e], s, positions[e].copy(), forces[e].copy(), currents[e].copy())
         success[e] = ok
-        currents[e, :] = x
+        _set(currents[e], x)

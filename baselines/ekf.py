@@ -195,7 +195,10 @@ def _kalman_update(x, p, z, r, gate, n_update=-1):
         h[d, d] = 1.0
     x += matvec(k, y)
     ikh = np.eye(n) - matmul(k, h)
-    p[:, :] = sandwich(ikh, p) + sandwich(k, r)
+    joseph, noise = sandwich(ikh, p), sandwich(k, r)
+    for a in range(n):  # elementwise: a slice assignment compiles numba's shape-error message too
+        for b in range(n):
+            p[a, b] = joseph[a, b] + noise[a, b]
     return True
 
 

@@ -189,7 +189,9 @@ def sqp_solve(q, fd, w, iref, lb, ub, x0, max_iter, tol, stall):
         c = f - fd
         jac = np.empty((3, n))
         for k in range(3):
-            jac[k] = 2.0 * matvec(q[k], x)
+            row = matvec(q[k], x)
+            for j in range(n):  # elementwise: a row assignment compiles numba's shape-error message too
+                jac[k, j] = 2.0 * row[j]
         if np.sum(jac * jac) == 0.0:  # at I = 0 the force has no linearisation: a failed start, not NaN
             return x, False, it, math.sqrt(dot(c, c))
         h = 2.0 * w
@@ -242,7 +244,9 @@ def least_squares_force(q, fd, lb, ub, x0, max_iter):
     for _ in range(max_iter):
         jac = np.empty((3, n))
         for k in range(3):
-            jac[k] = 2.0 * matvec(q[k], x)
+            row = matvec(q[k], x)
+            for j in range(n):  # elementwise: a row assignment compiles numba's shape-error message too
+                jac[k, j] = 2.0 * row[j]
         jtj = matmul(jac.T, jac)
         scale = np.trace(jtj) / n + 1e-30
         accepted = False

@@ -80,6 +80,16 @@ def test_eigh_of_diagonal_and_repeated_eigenvalues() -> None:
     np.testing.assert_allclose(a @ vecs, vecs * vals, atol=1e-13)
 
 
+def test_eigh_orders_ties_as_a_stable_sort() -> None:
+    """Equal eigenvalues keep their diagonal order (numpy's stable argsort), so the vectors'
+    columns, and every number computed from them, do not depend on the sort."""
+    d = np.array([2.0, 1.0, 2.0, 1.0, -3.0])
+    vals, vecs = sl.sym_eigh(np.diag(d))
+    order = np.argsort(d, kind="mergesort")
+    np.testing.assert_array_equal(vals, d[order])
+    np.testing.assert_array_equal(vecs, np.eye(5)[:, order])
+
+
 @pytest.mark.parametrize("shift", [-1.0, 0.0, 0.5, 0.99, 1.01, 2.5])
 def test_cholesky_test_is_the_smallest_eigenvalue_above_the_shift(shift: float) -> None:
     rng = _rng(3)

@@ -211,7 +211,17 @@ def sym_eigh(a):  # pragma: no cover - compiled
     vals = np.empty(n)
     for i in range(n):
         vals[i] = m[i, i]
-    order = np.argsort(vals, kind="mergesort")
+    # a stable insertion sort (NaN last), the order of np.argsort(kind="mergesort"): n is small,
+    # and numpy's merge sort is a second of compiling on a first run
+    order = np.arange(n)
+    for j in range(1, n):
+        key = order[j]
+        kv = vals[key]
+        k = j - 1
+        while k >= 0 and (vals[order[k]] > kv or (vals[order[k]] != vals[order[k]] and kv == kv)):
+            order[k + 1] = order[k]
+            k -= 1
+        order[k + 1] = key
     out_vals = np.empty(n)
     out_vecs = np.empty((n, n))
     for j in range(n):
