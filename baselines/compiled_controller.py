@@ -20,8 +20,11 @@ record of :func:`settings_dtype` (SI, forces scaled by
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
 from baselines.ekf import _currents, _kalman_update, _predict, dp5_step
 from baselines.scale_ekf import clamp_scale, predict_scaled, propagate_scaled, states_updated
@@ -118,22 +121,55 @@ def _sources(s):  # pragma: no cover - compiled
     return s.src_pos.copy(), s.src_mom.copy(), s.src_coil.copy()
 
 
-@njit(cache=True)
-def _predict_row(x, p, i, cmd, s, model):  # pragma: no cover - compiled
-    """One period's prediction by the row's observer (the paper's 6-state filter or the force-scale one)."""
-    sp, sm, sc = _sources(s)
-    if s.observer == 1:
-        return predict_scaled(x, p, i, cmd, s.dt, sp, sm, sc, model, s.scale_noise)
-    return _predict(x, p, i, cmd, s.dt, sp, sm, sc, model)
+def _scaled(r: types.Record) -> bool:
+    """Whether a row record's type is the force-scale filter's (7 states; the paper's has 6)."""
+    field = cast(types.NestedArray, r.typeof("x_d"))
+    return bool(field.shape[0] == 7)
 
 
-@njit(cache=True)
-def _propagate_state(x, i, cmd, s, model):  # pragma: no cover - compiled
+def _predict_row(r, x, p, i, cmd, s, model):
+    """One period's prediction by row ``r``'s observer (the paper's 6-state filter or the force-scale
+    one), chosen when compiled from the row's record type: a kernel compiles only its own observer."""
+    raise NotImplementedError("compiled only: called from request_rows")
+
+
+@overload(_predict_row)
+def _predict_row_impl(r, x, p, i, cmd, s, model):
+    if _scaled(r):
+
+        def scaled(r, x, p, i, cmd, s, model):  # pragma: no cover - compiled
+            sp, sm, sc = _sources(s)
+            return predict_scaled(x, p, i, cmd, s.dt, sp, sm, sc, model, s.scale_noise)
+
+        return scaled
+
+    def paper(r, x, p, i, cmd, s, model):  # pragma: no cover - compiled
+        sp, sm, sc = _sources(s)
+        return _predict(x, p, i, cmd, s.dt, sp, sm, sc, model)
+
+    return paper
+
+
+def _propagate_state(r, x, i, cmd, s, model):
     """:func:`_predict_row`'s state and currents alone (the same arithmetic), without the covariance."""
-    sp, sm, sc = _sources(s)
-    if s.observer == 1:
-        return propagate_scaled(x, i, cmd, s.dt, sp, sm, sc, model)
-    return dp5_step(x, i, cmd, s.dt, sp, sm, sc, model), _currents(i, cmd, model[0], s.dt)
+    raise NotImplementedError("compiled only: called from forward_row")
+
+
+@overload(_propagate_state)
+def _propagate_state_impl(r, x, i, cmd, s, model):
+    if _scaled(r):
+
+        def scaled(r, x, i, cmd, s, model):  # pragma: no cover - compiled
+            sp, sm, sc = _sources(s)
+            return propagate_scaled(x, i, cmd, s.dt, sp, sm, sc, model)
+
+        return scaled
+
+    def paper(r, x, i, cmd, s, model):  # pragma: no cover - compiled
+        sp, sm, sc = _sources(s)
+        return dp5_step(x, i, cmd, s.dt, sp, sm, sc, model), _currents(i, cmd, model[0], s.dt)
+
+    return paper
 
 
 @njit(cache=True)
@@ -144,7 +180,7 @@ def forward_row(r, s, model):  # pragma: no cover - compiled
     the compiled path skips its linearisation and propagation."""
     x, i = r.x_d.copy(), r.i_d.copy()
     for k in range(r.queued):
-        x, i = _propagate_state(x, i, r.queue[k].copy(), s, model)
+        x, i = _propagate_state(r, x, i, r.queue[k].copy(), s, model)
     _set(r.x, x)
     _set(r.i_now, i)
 
@@ -168,7 +204,7 @@ def _ekf_step(r, s, model, command, z, fresh):  # pragma: no cover - compiled
         for k in range(r.queued - 1):
             _set(r.queue[k], r.queue[k + 1])
         r.queued -= 1
-        x, p, i = _predict_row(r.x_d.copy(), r.p_d.copy(), r.i_d.copy(), oldest, s, model)
+        x, p, i = _predict_row(r, r.x_d.copy(), r.p_d.copy(), r.i_d.copy(), oldest, s, model)
         _set(r.x_d, x)
         for a in range(p.shape[0]):
             _set(r.p_d[a], p[a])

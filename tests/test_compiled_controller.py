@@ -139,3 +139,15 @@ def test_the_start_currents_option() -> None:
         PidSqpPolicy("5coil", start="stiff")
     with pytest.raises(ValueError, match="the 'reference' strategy starts from its plan"):
         PidSqpPolicy("5coil", "reference", start="zero")
+
+
+@pytest.mark.parametrize(("n_states", "scaled"), [(6, False), (7, True)])
+def test_each_rows_type_compiles_only_its_own_observer(n_states: int, scaled: bool) -> None:
+    """The filter kernels pick the observer from the row record's type when compiled (7 states: the
+    force-scale filter), so a kernel for the paper's rows does not compile the force-scale one."""
+    import numba
+
+    from baselines import compiled_controller as cc
+
+    record = numba.typeof(np.zeros(1, cc.row_dtype(5, 1, n_states))[0])
+    assert cc._scaled(record) is scaled
