@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, ProgressBarCallback
 
 from agents.validation import Validator
 
@@ -34,3 +34,25 @@ class PeriodicValidation(BaseCallback):
             self.logger.record(f"eval/{self.validator.trajectory.name}_rmse_mm", float("nan") if rmse is None else rmse)
             self.logger.record("eval/lost_trials", summary["lost_trials"])
         return True
+
+
+class StepsRunProgressBar(ProgressBarCallback):
+    """SB3's progress bar with the steps the run will take as its total (the steps asked, rounded
+    up to whole rollouts), so that it ends at 100% with its count equal to its total.
+
+    :param steps_run: env steps the run takes in all
+    """
+
+    def __init__(self, steps_run: int) -> None:
+        super().__init__()
+        self.steps_run = int(steps_run)
+
+    def _on_training_start(self) -> None:
+        import warnings
+
+        from tqdm import TqdmExperimentalWarning
+        from tqdm.rich import tqdm  # what SB3's own progress bar uses
+
+        with warnings.catch_warnings():  # tqdm's rich bar calls itself experimental; SB3 silences it too
+            warnings.simplefilter("ignore", TqdmExperimentalWarning)
+            self.pbar = tqdm(total=self.steps_run - self.model.num_timesteps)

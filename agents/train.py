@@ -220,7 +220,7 @@ class TrainingRun:
         """Train with the periodic validation and the checkpoints; on Ctrl-C keep what was learned and re-raise."""
         from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 
-        from agents.callbacks import PeriodicValidation
+        from agents.callbacks import PeriodicValidation, StepsRunProgressBar
 
         s, cfg = self.settings, self.cfg
         callbacks: list[BaseCallback] = [PeriodicValidation(validator, s.eval_every, self.history)]
@@ -238,10 +238,10 @@ class TrainingRun:
             f"[{self.condition}]: {self.plan.describe_steps()}, "
             f"{cfg.n_envs} envs, seed {s.seed} -> {self.folder}"
         )
+        if s.progress:
+            callbacks.append(StepsRunProgressBar(self.plan.steps_run))
         try:
-            self.model.learn(
-                cfg.n_timesteps, callback=CallbackList(callbacks), progress_bar=s.progress, tb_log_name=s.algo
-            )
+            self.model.learn(cfg.n_timesteps, callback=CallbackList(callbacks), tb_log_name=s.algo)
         except KeyboardInterrupt:
             self._save("interrupted")
             note = {**self.metadata(), "interrupted_at": self.model.num_timesteps}

@@ -479,3 +479,17 @@ def test_the_default_validation_is_the_cube_as_before() -> None:
     assert short.env_kwargs(None) == {"randomize": None, "trajectory_kwargs": VALIDATION["trajectory_kwargs"]}
     assert short.to_dict() == VALIDATION and short.planned("5coil").duration == 4.0
     assert default.planned("5coil") == "cube"
+
+
+def test_the_progress_bar_counts_to_the_steps_run() -> None:
+    """The bar's total is the steps the run takes (asked 40, run in whole rollouts of 64), so it
+    ends at its total, not past it."""
+    from stable_baselines3 import PPO
+
+    from agents.callbacks import StepsRunProgressBar
+
+    model = PPO("MlpPolicy", gym.make("CartPole-v1"), n_steps=64, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    bar = StepsRunProgressBar(64)
+    model.learn(40, callback=bar)
+    assert model.num_timesteps == 64
+    assert (bar.pbar.total, bar.pbar.n) == (64, 64)
