@@ -27,7 +27,7 @@ from numba import njit, types
 from numba.extending import overload
 
 from baselines.ekf import _currents, _kalman_update, _predict, dp5_step
-from baselines.scale_ekf import clamp_scale, predict_scaled, propagate_scaled, states_updated
+from baselines.scale_ekf import ScaleEKF, clamp_scale, predict_scaled, propagate_scaled, states_updated
 from baselines.scaling import SOLVER_UNITS_PER_NEWTON
 from baselines.sqp_kernel import allocate_multistart, force_quadratics
 from eddy_gym.kernels.fastfield import actuation_at
@@ -121,10 +121,14 @@ def _sources(s):  # pragma: no cover - compiled
     return s.src_pos.copy(), s.src_mom.copy(), s.src_coil.copy()
 
 
-def _scaled(r: types.Record) -> bool:
-    """Whether a row record's type is the force-scale filter's (7 states; the paper's has 6)."""
+def _scaled(r: types.Type) -> bool:
+    """Whether a row record's type is the force-scale filter's (:attr:`ScaleEKF.n_states` states; the
+    paper's filter has 6). :class:`~baselines.controller_rows.ControllerRows` builds the rows from
+    its filter and the settings' ``observer`` from the same policy, so the two always agree."""
+    if not isinstance(r, types.Record):
+        return False
     field = cast(types.NestedArray, r.typeof("x_d"))
-    return bool(field.shape[0] == 7)
+    return bool(field.shape[0] == ScaleEKF.n_states)
 
 
 def _predict_row(r, x, p, i, cmd, s, model):

@@ -1,9 +1,9 @@
 """A first run's compile of the PID + SQP controller, split over two processes.
 
 On an empty numba cache the controller's two kernels cost most of a first run: the allocation
-(:func:`baselines.compiled_controller.allocate_rows`, the SQP and its multistart) about 20 s on
+(:func:`baselines.compiled_controller.allocate_rows`, the SQP and its multistart) about 10-13 s on
 one core of a 2-core machine, the filter and PID (:func:`~baselines.compiled_controller.request_rows`)
-about 15 s.  :class:`SplitCompile` launches a second Python process that compiles the allocation
+about 4-7 s.  :class:`SplitCompile` launches a second Python process that compiles the allocation
 kernel into the cache for a policy's record layouts, by signature, without running it; when the
 policy is built, :meth:`SplitCompile.finish` compiles the filter kernel in this process (and
 whatever else the command passes it, such as the env's kernels) and then waits for the other one,
@@ -56,7 +56,7 @@ HELPER_SWITCH = "EDDY_GYM_COMPILE_HELPER"
 """The environment variable that turns the helper off when set to ``0``."""
 
 HELPER_TIMEOUT_S = 120.0
-"""How long :meth:`SplitCompile.finish` waits for the helper (s; it needs about 25 s on 2 cores)
+"""How long :meth:`SplitCompile.finish` waits for the helper (s; it needs about 13 s alone on 2 cores)
 before stopping it; the first update then compiles what is missing."""
 
 

@@ -143,11 +143,23 @@ def test_the_start_currents_option() -> None:
 
 @pytest.mark.parametrize(("n_states", "scaled"), [(6, False), (7, True)])
 def test_each_rows_type_compiles_only_its_own_observer(n_states: int, scaled: bool) -> None:
-    """The filter kernels pick the observer from the row record's type when compiled (7 states: the
-    force-scale filter), so a kernel for the paper's rows does not compile the force-scale one."""
+    """The filter kernel picks the observer from the row record's type when compiled (7 states: the
+    force-scale filter): the kernel for the paper's rows holds no force-scale filter, and the
+    force-scale rows' kernel holds no call into the paper's prediction."""
+    import re
+
     import numba
 
     from baselines import compiled_controller as cc
+    from baselines.first_compile import request_args, signature
 
     record = numba.typeof(np.zeros(1, cc.row_dtype(5, 1, n_states))[0])
     assert cc._scaled(record) is scaled
+    observer = "force-scale" if scaled else "paper"
+    rows = PidSqpPolicy("5coil", "min-delta", observer=observer, start="zero").controller_rows
+    sig = signature(request_args(rows))
+    cc.request_rows.compile(sig)
+    linked = str(cc.request_rows.overloads[sig].library._get_module_for_linking())
+    # numba's mangled names: baselines.scale_ekf.predict_scaled, baselines.ekf._predict
+    assert bool(re.search(r"define [^\n]*scale_ekf\d+predict_scaled", linked)) is scaled
+    assert bool(re.search(r"define [^\n]*\d+ekf\d+_predict(?!_)", linked)) is not scaled

@@ -182,3 +182,41 @@ def test_compile_kernels_compiles_the_signatures_a_run_calls(kwargs: dict[str, A
     evaluate(policy, "5coil", "hold", 2, 0, env_kwargs, progress=False, keep_telemetry=False)
     for name, (warm, run) in called.items():
         assert warm and warm == run, name
+
+
+def test_a_first_evaluate_compiles_the_env_of_its_own_run(tmp_path, monkeypatch) -> None:
+    """What the main process compiles during the wait is the run's env: its plant system and its
+    plant options (an env built from other arguments would compile kernels the run never calls)."""
+    import eddy_cli.commands.evaluate as evaluate_command
+    from eddy_cli.main import main
+    from eddy_gym.envs import simulation
+
+    seen: list[tuple[Any, dict[str, Any]]] = []
+
+    class FakeSplit:
+        running = True
+
+        def __init__(self, system: str, observer: str) -> None:
+            pass
+
+        def finish(self, policy: Any, also: Any = None) -> None:
+            also()
+
+        def __enter__(self) -> FakeSplit:
+            return self
+
+        def __exit__(self, *exc: Any) -> None:
+            pass
+
+    monkeypatch.setattr(evaluate_command, "kernels_cached", lambda: False)
+    monkeypatch.setattr(first_compile, "SplitCompile", FakeSplit)
+    monkeypatch.setattr(first_compile, "wanted", lambda: True)
+    monkeypatch.setattr(simulation, "compile_kernels", lambda system, **kw: seen.append((system, kw)))
+    args = ["evaluate", "--system", "5coil", "--policy", "pid-sqp", "--trials", "1", "--trajectory", "hold"]
+    assert main([*args, "--randomize", "wide", "--no-progress", "--no-figures", "--out", str(tmp_path / "a")]) == 0
+    assert main([*args, "--plant", "rig", "--no-progress", "--no-figures", "--out", str(tmp_path / "b")]) == 0
+    assert [kw for _, kw in seen] == [
+        {"trajectory": "hold", "randomize": "wide"},
+        {"trajectory": "hold", "plant": "rig"},
+    ]
+    assert all(getattr(system, "n_coils", None) == 5 for system, _ in seen)

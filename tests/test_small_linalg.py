@@ -88,6 +88,11 @@ def test_eigh_orders_ties_as_a_stable_sort() -> None:
     order = np.argsort(d, kind="mergesort")
     np.testing.assert_array_equal(vals, d[order])
     np.testing.assert_array_equal(vecs, np.eye(5)[:, order])
+    d = np.array([0.0, np.nan, 1.0, -0.0])  # NaN sorts last, and -0.0 ties with 0.0, as in numpy
+    vals, vecs = sl.sym_eigh(np.diag(d))
+    order = np.argsort(d, kind="mergesort")
+    np.testing.assert_array_equal(vals, d[order])
+    np.testing.assert_array_equal(vecs, np.eye(4)[:, order])
 
 
 @pytest.mark.parametrize("shift", [-1.0, 0.0, 0.5, 0.99, 1.01, 2.5])
