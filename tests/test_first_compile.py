@@ -106,9 +106,9 @@ def test_the_notice_says_what_runs(tmp_path, capsys) -> None:
     from eddy_cli.common import compile_notice
 
     assert compile_notice(tmp_path, split=True)
-    assert "about 15-20 s" in capsys.readouterr().err
+    assert "about 15-25 s" in capsys.readouterr().err
     assert compile_notice(tmp_path, split=False)
-    assert "about 30 s" in capsys.readouterr().err
+    assert "about 25-40 s" in capsys.readouterr().err
 
 
 def test_a_first_evaluate_compiles_in_two_processes_and_stops_its_helper_whatever_happens(
