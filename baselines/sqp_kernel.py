@@ -39,6 +39,7 @@ __all__ = [
     "sqp_solve",
     "least_squares_force",
     "forces_of",
+    "force_jacobian",
     "project_to_force",
     "force_tolerance",
     "allocate_multistart",
@@ -73,6 +74,19 @@ def forces_of(q, x):
     for k in range(3):
         out[k] = quad_form(x, q[k])
     return out
+
+
+@njit(cache=True, inline="always")  # typed into its callers: no library of its own to compile
+def force_jacobian(q, x):  # pragma: no cover - compiled
+    """d F / d I at currents ``x``: row k is ``2 Q_k x`` (3, n).  Filled element by element: a row
+    assignment would also compile numba's shape-error message."""
+    n = x.shape[0]
+    jac = np.empty((3, n))
+    for k in range(3):
+        row = matvec(q[k], x)
+        for j in range(n):
+            jac[k, j] = 2.0 * row[j]
+    return jac
 
 
 @njit(cache=True)
@@ -187,11 +201,7 @@ def sqp_solve(q, fd, w, iref, lb, ub, x0, max_iter, tol, stall):
     for it in range(1, max_iter + 1):
         f = forces_of(q, x)
         c = f - fd
-        jac = np.empty((3, n))
-        for k in range(3):
-            row = matvec(q[k], x)
-            for j in range(n):  # elementwise: a row assignment compiles numba's shape-error message too
-                jac[k, j] = 2.0 * row[j]
+        jac = force_jacobian(q, x)
         if np.sum(jac * jac) == 0.0:  # at I = 0 the force has no linearisation: a failed start, not NaN
             return x, False, it, math.sqrt(dot(c, c))
         h = 2.0 * w
@@ -242,11 +252,7 @@ def least_squares_force(q, fd, lb, ub, x0, max_iter):
     cost = dot(c, c)
     mu = 1e-3
     for _ in range(max_iter):
-        jac = np.empty((3, n))
-        for k in range(3):
-            row = matvec(q[k], x)
-            for j in range(n):  # elementwise: a row assignment compiles numba's shape-error message too
-                jac[k, j] = 2.0 * row[j]
+        jac = force_jacobian(q, x)
         jtj = matmul(jac.T, jac)
         scale = np.trace(jtj) / n + 1e-30
         accepted = False
@@ -279,11 +285,7 @@ def project_to_force(q, x, fd, lb, ub, iterations):
     y = x.copy()
     for _ in range(iterations):
         r = fd - forces_of(q, y)
-        jac = np.empty((3, n))
-        for k in range(3):
-            g = matvec(q[k], y)
-            for j in range(n):  # elementwise: a row assignment would compile numba's shape-error formatting
-                jac[k, j] = 2.0 * g[j]
+        jac = force_jacobian(q, y)
         for j in range(n):
             if y[j] <= lb[j] or y[j] >= ub[j]:
                 for k in range(3):
