@@ -1,16 +1,20 @@
 """A first run's compile of the PID + SQP controller, split over two processes.
 
-On an empty numba cache the controller's two kernels cost most of a first run: the allocation
+On an empty numba cache the controller's kernels cost most of a first run: the allocation
 (:func:`baselines.compiled_controller.allocate_rows`, the SQP and its multistart) about 10-13 s on
 one core of a 2-core machine, the filter and PID (:func:`~baselines.compiled_controller.request_rows`)
-about 4-7 s.  :class:`SplitCompile` launches a second Python process that compiles the allocation
-kernel into the cache for a policy's record layouts, by signature, without running it; when the
-policy is built, :meth:`SplitCompile.finish` compiles the filter kernel in this process (and
-whatever else the command passes it, such as the env's kernels) and then waits for the other one,
-so that the policy's first update loads both from the cache.  Nothing is
-computed by the helper: it only writes the machine code this process would have compiled (the
-record types come from the same constructors, and the kernel cache's symbol tags and save lock,
+about 4-7 s, and the island search that picks each trial's start
+(:func:`baselines.margin_kernel.margin_sqp`) about 5 s.  :class:`SplitCompile` launches a second
+Python process that compiles the island search's SQP and then the allocation kernel into the
+cache, by signature, without running them.  Meanwhile :meth:`SplitCompile.prepare` compiles the
+filter kernel in this process, for a stand-in policy of the same record layout, and whatever else
+the command passes it (such as the env's kernels); by then the island search's SQP is usually in
+the cache, so building the policy loads it; :meth:`SplitCompile.finish` then waits for the other
+process, so that the policy's first update loads the allocation too.  Nothing is computed by the
+helper: it only writes the machine code this process would have compiled (the record types come
+from the same constructors, and the kernel cache's symbol tags and save lock,
 :mod:`eddy_gym.kernels.cache`, keep two processes' entries apart), so every number is the same.
+Whatever is not in the cache yet when this process needs it, this process compiles itself.
 
 The record layouts (and so the kernels' signatures) depend on the coil system and the observer
 (6 or 7 filter states), not on the strategy, the start, the trajectory or the plant: the helper
@@ -40,6 +44,7 @@ import numpy as np
 
 from baselines.compiled_controller import allocate_rows, request_rows
 from baselines.controller_rows import ControllerRows
+from baselines.margin_kernel import MAX_ITERATIONS, margin_sqp
 
 __all__ = [
     "SplitCompile",
@@ -48,6 +53,7 @@ __all__ = [
     "allocation_signature",
     "allocation_args",
     "request_args",
+    "island_search_signature",
     "HELPER_TIMEOUT_S",
     "HELPER_SWITCH",
 ]
@@ -95,6 +101,20 @@ def signature(args: tuple[Any, ...]) -> tuple[Any, ...]:
     return tuple(numba.typeof(a) for a in args)
 
 
+def island_search_signature(system: Any) -> tuple[Any, ...]:
+    """The :func:`~baselines.margin_kernel.margin_sqp` signature of every island search on ``system``
+    (a name, file or :class:`~eddy_gym.calibration.CoilSystem`), of the types
+    :func:`~baselines.margin_kernel.island_candidates` passes (one zero start at the workspace centre)."""
+    from baselines.islands import StabilityModel
+    from eddy_gym.calibration import load_system
+
+    s = load_system(system)
+    model = StabilityModel(s, s.workspace_center, 1.0)
+    starts = np.zeros((1, s.n_coils + 1))
+    ends = np.empty_like(starts)
+    return signature((model.q, model.m, np.zeros(3), starts[0], float(s.current_limit), int(MAX_ITERATIONS), ends[0]))
+
+
 def allocation_signature(system: Any, observer: str) -> tuple[Any, ...]:
     """The ``allocate_rows`` signature of every pid-sqp policy on ``system`` (a name, file or
     :class:`~eddy_gym.calibration.CoilSystem`) with ``observer``: what the helper compiles."""
@@ -129,11 +149,21 @@ class SplitCompile:
         """Whether a helper was started (and so the notice may say so)."""
         return self.helper is not None
 
+    def prepare(self, system: Any, observer: str, also: Callable[[], object] | None = None) -> None:
+        """Before the policy is built: compile the filter kernel here for a stand-in policy with the
+        same record layout (``system``, ``observer``), then call ``also`` (more compiling for this
+        process while the helper compiles the island search and the allocation)."""
+        from baselines.pid_sqp_policy import PidSqpPolicy
+
+        stand_in = PidSqpPolicy(system, "min-delta", observer=observer, start="zero")
+        request_rows.compile(signature(request_args(stand_in.controller_rows)))
+        if also is not None:
+            also()
+
     def finish(self, policy: Any, also: Callable[[], object] | None = None) -> None:
-        """Compile ``policy``'s filter kernel here, then call ``also`` (more compiling for this
-        process while the helper still runs, such as the env's kernels), then wait for the helper
-        (at most :data:`HELPER_TIMEOUT_S`); say on stderr if it failed, since this process then
-        compiles the allocation itself."""
+        """Compile ``policy``'s filter kernel here (nothing, after :meth:`prepare`), then call
+        ``also``, then wait for the helper (at most :data:`HELPER_TIMEOUT_S`); say on stderr if
+        it failed, since this process then compiles the allocation itself."""
         rows = getattr(policy, "controller_rows", None)
         if isinstance(rows, ControllerRows):
             request_rows.compile(signature(request_args(rows)))
@@ -171,6 +201,10 @@ class SplitCompile:
         self.stop()
 
 
+def _compile_island_search(system: str) -> None:
+    margin_sqp.compile(island_search_signature(system))
+
+
 def _compile_allocation(system: str, observer: str) -> None:
     allocate_rows.compile(allocation_signature(system, observer))
 
@@ -178,4 +212,5 @@ def _compile_allocation(system: str, observer: str) -> None:
 if __name__ == "__main__":
     if len(sys.argv) != 3:
         raise SystemExit("usage: python -m baselines.first_compile SYSTEM OBSERVER")
+    _compile_island_search(sys.argv[1])  # first: the other process needs it when it builds the policy
     _compile_allocation(sys.argv[1], sys.argv[2])

@@ -4,35 +4,39 @@ At a point p the currents I with ``F(p, I) = F_d`` form a continuum; those
 with ``dF/dp`` negative definite are open-loop stable.  An **island** is a
 local maximum of the stability margin ``-max eig(dF/dp)`` over that set
 (see docs/baselines.md).  We find them by maximising ``t`` subject to
-``F(I) = F_d`` and ``eig_j(dF/dp) <= -t`` with SLSQP from seeded random starts,
-with analytic Jacobians: ``F_k = I^T Q_k I`` and ``dF/dp = sum_cd I_c I_d M_cd``
-are quadratic in I (``M_cd`` from the per-coil field, gradient and Hessian),
-and ``d eig_j / dI = v_j^T (dK/dI) v_j``.  ``I`` and ``-I`` give the same force
-and stiffness and count as one island.
+``F(I) = F_d`` and ``eig_j(dF/dp) <= -t`` from seeded random starts, with a
+compiled SQP of our own (:mod:`baselines.margin_kernel`) and analytic
+Jacobians: ``F_k = I^T Q_k I`` and ``dF/dp = sum_cd I_c I_d M_cd`` are
+quadratic in I (``M_cd`` from the per-coil field, gradient and Hessian), and
+``d eig_j / dI = v_j^T (dK/dI) v_j``.  ``I`` and ``-I`` give the same force
+and stiffness and count as one island.  :func:`maximise_margin` is the same
+maximisation with scipy's SLSQP, an independent reference (about 9x slower).
 
-The result is made a function of the inputs alone, not of the BLAS library's threads or
-kernels: the search runs on one BLAS thread (SLSQP's LAPACK calls split their sums by
-thread), each island's currents are rounded to :data:`CURRENT_DECIMALS` decimals of an ampere
-(SLSQP converges to ~1e-8 A, so its last bits vary with the kernels) and put back onto the
-force by fixed-order Newton steps, and islands of equal
+The result is a function of the inputs alone: the compiled search sums in a fixed order and calls
+no BLAS, each island's currents are rounded to :data:`CURRENT_DECIMALS` decimals of an ampere
+(the margin is flat to second order at its maximum, so any solver leaves the currents uncertain
+far below that unit) and put back onto the force by fixed-order Newton steps, and islands of equal
 margin (the array's symmetries make several) are ordered by their currents.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import OrderedDict
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize
-from threadpoolctl import threadpool_limits
 
+from baselines.margin_kernel import MAX_ITERATIONS, island_candidates, stiffness_of
 from baselines.scaling import SOLVER_UNITS_PER_N_PER_M, SOLVER_UNITS_PER_NEWTON
 from baselines.sqp_kernel import force_quadratics, project_to_force
 from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.kernels.fastfield import actuation_at, field_gradient_hessian_at, source_arrays
+from eddy_gym.kernels.small_linalg import sym_eigh
 from eddy_gym.physics import convention_factor
 
 __all__ = [
@@ -92,7 +96,7 @@ class StabilityModel:
         gtg = np.einsum("ikc,ild->cdkl", g, g)
         bh = np.einsum("ic,ikld->cdkl", b, h)
         m = scale * SOLVER_UNITS_PER_N_PER_M * (gtg + bh)
-        self.m = 0.5 * (m + m.transpose(1, 0, 2, 3))  # (n, n, 3, 3), symmetric in (c, d)
+        self.m = np.ascontiguousarray(0.5 * (m + m.transpose(1, 0, 2, 3)))  # (n, n, 3, 3), symmetric in (c, d)
 
     def force(self, i: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.einsum("kcd,c,d->k", self.q, i, i)
@@ -113,7 +117,11 @@ class StabilityModel:
 def maximise_margin(
     model: StabilityModel, fd: NDArray[np.float64], x0: NDArray[np.float64], limit: float, maxiter: int = 100
 ):
-    """SLSQP from ``x0 = [I, t]``: maximise the margin t (mN/m) s.t. F(I) = fd (uN) and eig(dF/dp) <= -t."""
+    """SLSQP from ``x0 = [I, t]``: maximise the margin t (mN/m) s.t. F(I) = fd (uN) and eig(dF/dp) <= -t.
+
+    scipy's solver on the problem :func:`baselines.margin_kernel.margin_sqp` solves compiled: the
+    reference the tests check the search against.  Its last bits depend on the BLAS library: call
+    it on one BLAS thread where that matters."""
     n = len(x0) - 1  # currents, then the margin t
 
     def eq(x):
@@ -164,14 +172,14 @@ class IslandSearch:
     """Stable-island search at one system and sphere coefficient that remembers its last answer.
 
     A search at a point within ``warm_radius`` (m) of the last one, for the same force, starts
-    SLSQP from each of the last islands (a continuation: a few iterations each) and from the
+    the SQP from each of the last islands (a continuation: a few iterations each) and from the
     first ``warm_starts`` of the cold search's random starts; any other search is cold
     (``n_starts`` seeded random starts).  The answer is then a function of this object's call
     history as well as of its inputs: a warm search finds the islands that continue the last
     ones, which a cold search of 64 starts sometimes misses, and may miss an island that has just
     appeared, which a cold search finds by chance (docs/baselines.md measures both along the
     cube).  Code whose numbers must depend on its inputs alone (a trial's start) calls
-    :func:`stable_islands` with ``warm=False``.
+    :func:`stable_islands`, which searches cold unless asked with ``warm=True``.
 
     :param system: coil system; :param alpha: sphere coefficient (A m^2/T)
     :param n_starts, seed: the cold search's seeded random starts
@@ -198,7 +206,7 @@ class IslandSearch:
         self.distinct_tol = float(distinct_tol)
         self.warm_radius = float(warm_radius)
         self.warm_starts = int(warm_starts)
-        self._starts = list(_random_starts(self.system.n_coils, self.system.current_limit, self.n_starts, self.seed))
+        self._starts = _random_starts(self.system.n_coils, float(self.system.current_limit), self.n_starts, self.seed)
         self._last: tuple[NDArray[np.float64], NDArray[np.float64], list[Island]] | None = None
         self.last_was_warm = False
         """Whether the last call was a warm search."""
@@ -223,8 +231,8 @@ class IslandSearch:
         limit = self.system.current_limit
         if warm:
             assert last is not None
-            seeds = [_warm_start(model, isl.currents) for isl in last[2]]
-            found = _search(model, fd, limit, seeds + self._starts[: self.warm_starts], self.distinct_tol)
+            seeds = np.array([_warm_start(model, isl.currents) for isl in last[2]])
+            found = _search(model, fd, limit, np.vstack([seeds, self._starts[: self.warm_starts]]), self.distinct_tol)
             if not found:  # every remembered island is gone: look everywhere
                 warm = False
         if not warm:
@@ -246,7 +254,7 @@ def stable_islands(
     n_starts: int = 64,
     seed: int = 0,
     distinct_tol: float = 1.0,
-    warm: bool = True,
+    warm: bool = False,
 ) -> list[Island]:
     """The distinct open-loop stable islands at ``position`` (m) for a required magnetic ``force`` (N).
 
@@ -254,9 +262,10 @@ def stable_islands(
 
     :param n_starts: seeded random starts of the margin maximisation
     :param distinct_tol: islands closer than this (A, max-norm, after sign canonicalisation) are one
-    :param warm: remember the islands per system and settings, and start a search within
-        :data:`WARM_RADIUS_M` of the last one from them (:class:`IslandSearch`); ``False``: a cold
-        search whose answer depends on the arguments alone, memory neither read nor written
+    :param warm: ``False`` (default): a cold search, whose answer depends on the arguments alone
+        (memory neither read nor written; about 10-30 ms on one core); ``True``: remember the
+        islands per system and settings, and start a search within :data:`WARM_RADIUS_M` of the
+        last one from them (:class:`IslandSearch`: a continuation of the last islands)
     :return: islands sorted by margin, largest first (empty if none is stable)
     """
     system = load_system(system)
@@ -290,38 +299,53 @@ def system_key(system: CoilSystem) -> tuple[object, ...]:
     )
 
 
+@functools.lru_cache(maxsize=16)
 def _random_starts(n_coils: int, limit: float, n_starts: int, seed: int) -> NDArray[np.float64]:
-    """The cold search's starts (n_starts, n_coils + 1): uniform currents (A), margin 0."""
+    """The cold search's starts (n_starts, n_coils + 1): uniform currents (A), margin 0 (read-only)."""
     rng = np.random.default_rng(seed)
-    return np.array([np.r_[rng.uniform(-limit, limit, n_coils), 0.0] for _ in range(int(n_starts))])
+    starts = np.array([np.r_[rng.uniform(-limit, limit, n_coils), 0.0] for _ in range(int(n_starts))])
+    starts = starts.reshape(int(n_starts), n_coils + 1)
+    starts.flags.writeable = False
+    return starts
+
+
+def _eigenvalues(model: StabilityModel, currents: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The stiffness's eigenvalues (mN/m, ascending) at ``currents`` (A), by the compiled Jacobi
+    solver: the same bits on every BLAS library."""
+    return sym_eigh(stiffness_of(model.m, np.ascontiguousarray(currents, dtype=float)))[0]
 
 
 def _warm_start(model: StabilityModel, currents: NDArray[np.float64]) -> NDArray[np.float64]:
     """A start from an island's currents (A), with the margin (mN/m) they have here."""
-    return np.r_[currents, -np.linalg.eigvalsh(model.stiffness(currents)).max()]
+    return np.r_[currents, -_eigenvalues(model, currents).max()]
 
 
 def _search(
-    model: StabilityModel, fd: NDArray[np.float64], limit: float, starts: list[NDArray[np.float64]], distinct_tol: float
+    model: StabilityModel, fd: NDArray[np.float64], limit: float, starts: NDArray[np.float64], distinct_tol: float
 ) -> list[Island]:
-    """The distinct islands SLSQP reaches from ``starts`` ([I, t] each), sorted by margin, then currents."""
-    n = len(starts[0]) - 1 if starts else 0
+    """The distinct islands the compiled SQP reaches from ``starts`` (k, n + 1; [I, t] each), sorted
+    by margin, then currents."""
+    if len(starts) == 0:
+        return []
+    n = starts.shape[1] - 1
+    ends, converged = island_candidates(model.q, model.m, fd, np.array(starts, dtype=float), limit, MAX_ITERATIONS)
+    return _merged((_island(model, fd, x[:n]) for x, ok in zip(ends, converged, strict=True) if ok), distinct_tol)
+
+
+def _merged(islands: Iterable[Island | None], distinct_tol: float) -> list[Island]:
+    """The distinct ``islands`` (None: a start that found none), the stiffer of any two closer than
+    ``distinct_tol`` (A, max-norm), in the order of :func:`_search`: by margin, then currents."""
     found: list[Island] = []
-    with threadpool_limits(limits=1):
-        for x0 in starts:
-            res = maximise_margin(model, fd, x0, limit)
-            if not res.success:
-                continue
-            island = _island(model, fd, res.x[:n])
-            if island is None:
-                continue
-            for k, other in enumerate(found):
-                if np.abs(other.currents - island.currents).max() < distinct_tol:
-                    if island.margin > other.margin:
-                        found[k] = island
-                    break
-            else:
-                found.append(island)
+    for island in islands:
+        if island is None:
+            continue
+        for k, other in enumerate(found):
+            if np.abs(other.currents - island.currents).max() < distinct_tol:
+                if island.margin > other.margin:
+                    found[k] = island
+                break
+        else:
+            found.append(island)
     return sorted(found, key=lambda isl: (-round(isl.margin, MARGIN_DECIMALS), tuple(isl.currents)))
 
 
@@ -342,7 +366,7 @@ def _island(model: StabilityModel, fd: NDArray[np.float64], currents: NDArray[np
     resid = math.hypot(*(model.force(i) - fd)) / SOLVER_UNITS_PER_NEWTON
     if resid > max(1e-9, 1e-6 * math.hypot(*fd) / SOLVER_UNITS_PER_NEWTON):
         return None
-    eig = np.linalg.eigvalsh(model.stiffness(i)) / SOLVER_UNITS_PER_N_PER_M
+    eig = _eigenvalues(model, i) / SOLVER_UNITS_PER_N_PER_M
     if eig.max() >= 0:
         return None
     i.flags.writeable = False  # remembered by the warm search: no caller may change it

@@ -7,7 +7,8 @@ Start from the stiffest island at the trajectory's start; at each plan point
 
 warm-started from the previous solution (SLSQP, analytic Jacobians), so the
 currents move continuously and stay at least ``margin`` (N/m) stable.  Where
-the margin cannot be kept the plan maximises it instead and records the
+the margin cannot be kept the plan maximises it instead (the island search's
+compiled SQP, :func:`baselines.margin_kernel.margin_sqp`) and records the
 lower value.  The margin matters: with ~1 mN/m a 10% weight error moves the
 equilibrium by ~6 mm and loses the sample; several mN/m hold it
 (docs/results.md).
@@ -37,11 +38,11 @@ from threadpoolctl import threadpool_limits
 from baselines.islands import (
     StabilityModel,
     array_key,
-    maximise_margin,
     round_onto_force,
     stable_islands,
     system_key,
 )
+from baselines.margin_kernel import MAX_ITERATIONS, margin_sqp
 from baselines.scaling import SOLVER_UNITS_PER_N_PER_M, SOLVER_UNITS_PER_NEWTON
 from eddy_gym.calibration import CoilSystem
 from eddy_gym.plant.sample import SphereSample
@@ -171,8 +172,9 @@ def plan_open_loop(
             ok = bool(np.all(np.isfinite(res.x))) and math.hypot(*(model.force(res.x) - fd)) < 1e-3
             i = res.x if ok else None
             if i is None or np.linalg.eigvalsh(model.stiffness(i)).max() > -0.999 * margin * SOLVER_UNITS_PER_N_PER_M:
-                alt = maximise_margin(model, fd, np.r_[prev, 0.0], limit)
-                i = alt.x[: len(prev)]
+                alt = np.empty(len(prev) + 1)
+                margin_sqp(model.q, model.m, fd, np.r_[prev, 0.0], float(limit), MAX_ITERATIONS, alt)
+                i = alt[: len(prev)]
             i = round_onto_force(model, fd, i)
             currents.append(i)
             margins.append(-np.linalg.eigvalsh(model.stiffness(i)).max() / SOLVER_UNITS_PER_N_PER_M)

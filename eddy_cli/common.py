@@ -252,9 +252,9 @@ def compile_notice(cache: Path | None = None, split: bool = False) -> bool:
     print(
         f"eddy-gym: first run: compiling the simulation and controller kernels into numba's cache ({where}); "
         + (
-            "this takes about 15-25 s on a 2-core machine (the controller's allocation compiles in a second process), "
+            "this takes about 20-35 s on a 2-core machine (the island search and the controller's allocation compile in a second process), "
             if split
-            else "this takes about 25-40 s on a 2-core machine, "
+            else "this takes about 30-50 s on a 2-core machine, "
         )
         + "once: later runs load them in about a second...",
         file=sys.stderr,

@@ -50,6 +50,9 @@ def test_the_helpers_signatures_are_those_a_policys_updates_call(system: str, ob
         env.close()
     assert called["allocate"] == {expected}
     assert called["request"] == {expected_request}
+    # prepare() compiles the filter for a stand-in policy before the run's own is built: the same signature
+    stand_in = PidSqpPolicy(system, "min-delta", observer=observer, start="zero")
+    assert sig(first_compile.request_args(stand_in.controller_rows)) == expected_request
 
 
 def test_the_helper_compiles_the_signature_as_a_module() -> None:
@@ -61,6 +64,28 @@ def test_the_helper_compiles_the_signature_as_a_module() -> None:
         "from baselines import first_compile; from baselines.compiled_controller import allocate_rows; "
         "first_compile._compile_allocation('5coil', 'paper'); "
         "assert allocate_rows.signatures == [first_compile.allocation_signature('5coil', 'paper')]"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+
+
+@pytest.mark.parametrize("system", ["5coil", "4coil"])
+def test_the_helpers_island_search_signature_is_the_one_every_search_calls(system: str) -> None:
+    """The cold search, the warm search and the planner's fallback all call the island search's SQP
+    with the one signature the helper compiles (a fresh process: no other signature compiled)."""
+    code = (
+        "import numpy as np, eddy_gym\n"
+        "from baselines import IslandSearch, PidSqpPolicy, stable_islands, first_compile\n"
+        "from baselines.islands import StabilityModel\n"
+        "from baselines.margin_kernel import margin_sqp, MAX_ITERATIONS\n"
+        f"s = eddy_gym.load_system({system!r}); alpha = PidSqpPolicy(s).model.alpha; c = s.workspace_center\n"
+        "stable_islands(s, c, [0, 0, 56e-6], alpha, n_starts=4)\n"
+        "search = IslandSearch(s, alpha, n_starts=4); search(c, [0, 0, 56e-6]); search(c + 1e-3, [0, 0, 56e-6])\n"
+        "assert search.last_was_warm\n"
+        "m = StabilityModel(s, c, alpha); prev = stable_islands(s, c, [0, 0, 56e-6], alpha, n_starts=4)[0].currents\n"
+        "out = np.empty(s.n_coils + 1)\n"
+        "margin_sqp(m.q, m.m, np.array([0.0, 0.0, 56.0]), np.r_[prev, 0.0], float(s.current_limit), MAX_ITERATIONS, out)\n"
+        f"assert margin_sqp.signatures == [first_compile.island_search_signature({system!r})], margin_sqp.signatures\n"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
@@ -106,9 +131,9 @@ def test_the_notice_says_what_runs(tmp_path, capsys) -> None:
     from eddy_cli.common import compile_notice
 
     assert compile_notice(tmp_path, split=True)
-    assert "about 15-25 s" in capsys.readouterr().err
+    assert "about 20-35 s" in capsys.readouterr().err
     assert compile_notice(tmp_path, split=False)
-    assert "about 25-40 s" in capsys.readouterr().err
+    assert "about 30-50 s" in capsys.readouterr().err
 
 
 def test_a_first_evaluate_compiles_in_two_processes_and_stops_its_helper_whatever_happens(
@@ -128,10 +153,13 @@ def test_a_first_evaluate_compiles_in_two_processes_and_stops_its_helper_whateve
         def __init__(self, system: str, observer: str) -> None:
             events.append(("start", system, observer))
 
-        def finish(self, policy: Any, also: Any = None) -> None:
-            events.append(("finish", type(policy).__name__))
+        def prepare(self, system: Any, observer: str, also: Any = None) -> None:
+            events.append(("prepare", system.n_coils, observer))
             if also is not None:  # the env's kernels, compiled here while the helper works
                 events.append(("also", also()))
+
+        def finish(self, policy: Any, also: Any = None) -> None:
+            events.append(("finish", type(policy).__name__))
 
         def __enter__(self) -> FakeSplit:
             return self
@@ -146,11 +174,12 @@ def test_a_first_evaluate_compiles_in_two_processes_and_stops_its_helper_whateve
     args = ["evaluate", "--system", "5coil", "--policy", "pid-sqp", "--observer", "force-scale", "--trials", "1"]
     assert main([*args, "--trajectory", "hold", "--no-progress", "--no-figures", "--out", str(tmp_path / "a")]) == 0
     start = ("start", "5coil", "force-scale")
-    assert events == [start, ("notice", True), ("finish", "PidSqpPolicy"), ("also", None), ("stop",)]
+    prepared = [("prepare", 5, "force-scale"), ("also", None)]
+    assert events == [start, ("notice", True), *prepared, ("finish", "PidSqpPolicy"), ("stop",)]
     events.clear()
     bad = ["--strategy", "reference", "--trajectory", "random", "--out", str(tmp_path / "b")]
     assert main([*args, *bad, "--no-progress"]) == 2
-    assert events == [start, ("notice", True), ("stop",)]
+    assert events == [start, ("notice", True), *prepared, ("stop",)]
     events.clear()
     monkeypatch.setattr(first_compile, "wanted", lambda: False)
     assert main([*args, "--trajectory", "hold", "--no-progress", "--no-figures", "--out", str(tmp_path / "c")]) == 0
@@ -199,8 +228,11 @@ def test_a_first_evaluate_compiles_the_env_of_its_own_run(tmp_path, monkeypatch)
         def __init__(self, system: str, observer: str) -> None:
             pass
 
-        def finish(self, policy: Any, also: Any = None) -> None:
+        def prepare(self, system: Any, observer: str, also: Any = None) -> None:
             also()
+
+        def finish(self, policy: Any, also: Any = None) -> None:
+            pass
 
         def __enter__(self) -> FakeSplit:
             return self

@@ -1,4 +1,4 @@
-"""The warm island search: continuation from the last islands, checked against cold searches."""
+"""The warm island search (continuation from the last islands), checked against cold searches; the plain call is cold."""
 
 from __future__ import annotations
 
@@ -61,7 +61,22 @@ def test_a_far_point_another_force_or_a_forgotten_search_is_cold_and_bit_identic
     assert not search.last_was_warm
 
 
-def test_the_plain_call_remembers_per_system_and_a_cold_call_touches_no_memory(five) -> None:
+def test_the_plain_call_is_a_cold_search_that_touches_no_memory(five) -> None:
+    from baselines import islands as module
+
+    s, alpha = five
+    module._MEMORY.clear()
+    p = s.workspace_center
+    first = stable_islands(s, p, [0, 0, W], alpha, n_starts=16)
+    assert not module._MEMORY
+    moved = p + np.array([2e-3, 0, 0])
+    got = stable_islands(s, moved, [0, 0, W], alpha, n_starts=16)
+    fresh = IslandSearch(s, alpha, n_starts=16)(moved, [0, 0, W])  # a search with no history
+    assert [i.currents.tobytes() for i in got] == [i.currents.tobytes() for i in fresh]
+    assert not module._MEMORY and first
+
+
+def test_warm_calls_remember_per_system_and_a_cold_call_touches_no_memory(five) -> None:
     from baselines import islands as module
 
     s, alpha = five
@@ -69,18 +84,18 @@ def test_the_plain_call_remembers_per_system_and_a_cold_call_touches_no_memory(f
     alpha4 = PidSqpPolicy(four).model.alpha
     module._MEMORY.clear()
     p = s.workspace_center
-    stable_islands(s, p, [0, 0, W], alpha, n_starts=16)
-    stable_islands(four, four.workspace_center, [0, 0, W], alpha4, n_starts=16)
+    stable_islands(s, p, [0, 0, W], alpha, n_starts=16, warm=True)
+    stable_islands(four, four.workspace_center, [0, 0, W], alpha4, n_starts=16, warm=True)
     assert len(module._MEMORY) == 2  # one search per system
     five_search = next(v for v in module._MEMORY.values() if v.system.n_coils == 5)
-    stable_islands(s, p + np.array([1e-3, 0, 0]), [0, 0, W], alpha, n_starts=16)
+    stable_islands(s, p + np.array([1e-3, 0, 0]), [0, 0, W], alpha, n_starts=16, warm=True)
     assert five_search.last_was_warm  # the 4-coil call in between did not disturb it
     before = dict(module._MEMORY)
     last = five_search._last
-    stable_islands(s, p + np.array([2e-3, 0, 0]), [0, 0, W], alpha, n_starts=16, warm=False)
+    stable_islands(s, p + np.array([2e-3, 0, 0]), [0, 0, W], alpha, n_starts=16)
     assert dict(module._MEMORY) == before and five_search._last is last
     # other settings are another search: no warm start from islands found with 16 starts
-    stable_islands(s, p, [0, 0, W], alpha, n_starts=32)
+    stable_islands(s, p, [0, 0, W], alpha, n_starts=32, warm=True)
     assert len(module._MEMORY) == 3
 
 
@@ -112,6 +127,6 @@ def test_no_island_anywhere_gives_an_empty_list_warm_or_cold(five) -> None:
 
 def test_remembered_islands_cannot_be_changed_by_a_caller(five) -> None:
     s, alpha = five
-    islands = stable_islands(s, s.workspace_center, [0, 0, W], alpha, n_starts=8)
+    islands = stable_islands(s, s.workspace_center, [0, 0, W], alpha, n_starts=8, warm=True)
     with pytest.raises(ValueError, match="read-only"):
         islands[0].currents[0] = 0.0

@@ -72,12 +72,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             if first_compile.wanted():  # the allocation compiles in a second process meanwhile
                 split = stack.enter_context(first_compile.SplitCompile(args.system, args.observer))
         compile_notice(split=split is not None and split.running)
+        if split is not None:  # the filter and the env's kernels compile here while the helper compiles
+            split.prepare(system, args.observer, also=lambda: _compile_env(plant_system, args.trajectory, env_kwargs))
         try:
             policy = resolve_checked(choice, system, args.trajectory, f"--policy {args.policy}")
         except ValueError as exc:
             raise CliError(str(exc)) from exc
-        if split is not None:  # the filter and the env's kernels compile here; then the helper is waited for
-            split.finish(policy, also=lambda: _compile_env(plant_system, args.trajectory, env_kwargs))
+        if split is not None:  # then the helper is waited for
+            split.finish(policy)
     try:
         folder = RunFolder(args.out, overwrite=args.overwrite)
     except OSError as exc:
