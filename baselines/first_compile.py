@@ -4,13 +4,14 @@ On an empty numba cache the controller's kernels cost most of a first run: the a
 (:func:`baselines.compiled_controller.allocate_rows`, the SQP and its multistart) about 10-13 s on
 one core of a 2-core machine, the filter and PID (:func:`~baselines.compiled_controller.request_rows`)
 about 4-7 s, and the island search that picks each trial's start
-(:func:`baselines.margin_kernel.margin_sqp`) about 5 s.  :class:`SplitCompile` launches a second
+(:func:`baselines.margin_kernel.margin_sqp`) about 5-8 s.  :class:`SplitCompile` launches a second
 Python process that compiles the island search's SQP and then the allocation kernel into the
 cache, by signature, without running them.  Meanwhile :meth:`SplitCompile.prepare` compiles the
 filter kernel in this process, for a stand-in policy of the same record layout, and whatever else
 the command passes it (such as the env's kernels); by then the island search's SQP is usually in
-the cache, so building the policy loads it; :meth:`SplitCompile.finish` then waits for the other
-process, so that the policy's first update loads the allocation too.  Nothing is computed by the
+the cache, so the policy's first island search (when it is built, or at the first episode start)
+loads it; :meth:`SplitCompile.finish` then waits for the other process, so that the policy's first
+update loads the allocation too.  Nothing is computed by the
 helper: it only writes the machine code this process would have compiled (the record types come
 from the same constructors, and the kernel cache's symbol tags and save lock,
 :mod:`eddy_gym.kernels.cache`, keep two processes' entries apart), so every number is the same.

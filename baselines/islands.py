@@ -10,7 +10,7 @@ Jacobians: ``F_k = I^T Q_k I`` and ``dF/dp = sum_cd I_c I_d M_cd`` are
 quadratic in I (``M_cd`` from the per-coil field, gradient and Hessian), and
 ``d eig_j / dI = v_j^T (dK/dI) v_j``.  ``I`` and ``-I`` give the same force
 and stiffness and count as one island.  :func:`maximise_margin` is the same
-maximisation with scipy's SLSQP, an independent reference (about 9x slower).
+maximisation with scipy's SLSQP, an independent reference (about 10x slower).
 
 The result is a function of the inputs alone: the compiled search sums in a fixed order and calls
 no BLAS, each island's currents are rounded to :data:`CURRENT_DECIMALS` decimals of an ampere
@@ -57,7 +57,8 @@ __all__ = [
 
 CURRENT_DECIMALS = 4
 """Island (and open-loop plan) currents are rounded to 1e-4 A (far below any driver's resolution,
-far above SLSQP's run-to-run scatter of ~1e-8 A), then put back onto the force exactly."""
+above the ~1e-6-1e-5 A to which any solver pins the flat maximum of the margin), then put back onto
+the force exactly."""
 
 MARGIN_DECIMALS = 9
 """Margins equal to 1e-9 N/m rank as equal; such islands are ordered by their currents."""

@@ -11,7 +11,7 @@ over ``x = [I, t]``.  Each iteration solves the quadratic subproblem (the constr
 it needs no feasible start), keeps a damped BFGS approximation of the Lagrangian's Hessian
 (Powell's damping keeps it positive definite, as in SLSQP) and globalises the step with an l1
 merit line search.  :func:`island_candidates` runs it from every start of a multistart search
-in one call.  At these sizes (6 variables, 19 constraints) everything is plain loops.
+in one call.  At these sizes (6 variables and 16 constraints for five coils) everything is plain loops.
 """
 
 from __future__ import annotations
@@ -47,8 +47,13 @@ _STATIONARY_ITERATIONS = 3
 less than ``_FTOL`` and the constraints held to ``_STATIONARY_VIOLATION`` (uN, mN/m)."""
 _QP_MAX_ITER = 60
 """Active-set changes per quadratic subproblem."""
-QP_SOLVED, QP_DEPENDENT, QP_ITERATION_LIMIT = 0, 1, 2
+QP_SOLVED, QP_DEPENDENT, QP_ITERATION_LIMIT, QP_INFEASIBLE = 0, 1, 2, 3
 """How a quadratic subproblem ended."""
+_SKIP_TOLERANCE = 1e-6
+"""A constraint the subproblem cannot add (its normal in the span of the active ones) is left out
+if it is violated by at most this (relative to 1 + |its bound|), else the subproblem is infeasible."""
+_PIVOT_FLOOR = 1e-12
+"""Active normals count as dependent when a Cholesky pivot falls below this times its diagonal."""
 CONVERGED, ITERATION_LIMIT, SUBPROBLEM_FAILED = 0, 1, 2
 """How :func:`margin_sqp` ended."""
 
@@ -112,7 +117,7 @@ def _spd_solve(a, b):  # pragma: no cover - compiled
             for k in range(j):
                 acc -= low[i, k] * low[j, k]
             if i == j:
-                if not acc > 0.0:
+                if not acc > _PIVOT_FLOOR * a[i, i]:
                     return np.zeros(n), False
                 low[i, i] = math.sqrt(acc)
             else:
@@ -156,10 +161,10 @@ def _qp(b, g, a, rhs, meq):  # pragma: no cover - compiled
 
     The dual active-set method of Goldfarb and Idnani, each step's directions solved afresh
     (the active set is at most the problem's dimension).  ``b`` must be positive definite.
-    A constraint whose normal lies in the span of the active ones and that the step cannot
-    satisfy (a degenerate linearisation) is left out.  Returns (d, multipliers (signed:
+    A constraint whose normal lies in the span of the active ones and that already holds to
+    rounding (a degenerate linearisation) is left out.  Returns (d, multipliers (signed:
     ``b d + g = a^T u``), status): :data:`QP_SOLVED`, :data:`QP_DEPENDENT` (the active normals
-    became numerically dependent) or :data:`QP_ITERATION_LIMIT`."""
+    became numerically dependent), :data:`QP_ITERATION_LIMIT` or :data:`QP_INFEASIBLE`."""
     nv = g.shape[0]
     nc = a.shape[0]
     h = inv(b)
@@ -233,13 +238,17 @@ def _qp(b, g, a, rhs, meq):  # pragma: no cover - compiled
             for i in range(q):
                 j = order[i]
                 if j >= meq and r[i] > 0.0:
-                    ratio = u[j] / r[i]
+                    ratio = max(u[j], 0.0) / r[i]  # max: a multiplier rounded to -1e-17 is zero
                     if ratio < t1:
                         t1, drop = ratio, i
             if t1 == math.inf and t2 == math.inf:
-                # p's normal lies in the span of the active ones: the linearisation is degenerate
-                # there (at a symmetric island a force component's gradient vanishes).  Leave p out
-                # of this subproblem; the SQP's merit and its convergence test still see it.
+                if s_p < -_SKIP_TOLERANCE * (1.0 + abs(rhs[p])):
+                    return d, _times(u, sign), QP_INFEASIBLE
+                # p's normal lies in the span of the active ones and p holds to rounding: a
+                # degenerate linearisation (at a symmetric island a force component's gradient
+                # vanishes).  p leaves the subproblem, keeping the multiplier it has gathered
+                # (stationarity holds with it); the SQP's merit and convergence test still see p.
+                u[p] = up
                 skipped[p] = True
                 break
             step = min(t1, t2)
@@ -262,6 +271,8 @@ def _qp(b, g, a, rhs, meq):  # pragma: no cover - compiled
             for i in range(drop, q - 1):
                 order[i] = order[i + 1]
             q -= 1
+        else:
+            return d, _times(u, sign), QP_ITERATION_LIMIT
     return d, _times(u, sign), QP_ITERATION_LIMIT
 
 

@@ -56,8 +56,8 @@ def test_the_helpers_signatures_are_those_a_policys_updates_call(system: str, ob
 
 
 def test_the_helper_compiles_the_signature_as_a_module() -> None:
-    """The module run as the helper runs: it ends well (on the suite's cache it loads the kernel),
-    having compiled the one signature :func:`allocation_signature` names, and nothing else."""
+    """The module run as the helper runs: it ends well (on the suite's cache it loads the kernels),
+    and the allocation it compiles has the one signature :func:`allocation_signature` names."""
     done = subprocess.run([sys.executable, "-m", "baselines.first_compile", "5coil", "paper"], timeout=300)
     assert done.returncode == 0
     code = (

@@ -68,12 +68,18 @@ def test_the_plain_call_is_a_cold_search_that_touches_no_memory(five) -> None:
     module._MEMORY.clear()
     p = s.workspace_center
     first = stable_islands(s, p, [0, 0, W], alpha, n_starts=16)
-    assert not module._MEMORY
+    assert not module._MEMORY and first
+    stable_islands(s, p, [0, 0, W], alpha, n_starts=16, warm=True)  # a memory at p, for these settings
+    remembered = next(iter(module._MEMORY.values()))._last
     moved = p + np.array([2e-3, 0, 0])
     got = stable_islands(s, moved, [0, 0, W], alpha, n_starts=16)
     fresh = IslandSearch(s, alpha, n_starts=16)(moved, [0, 0, W])  # a search with no history
     assert [i.currents.tobytes() for i in got] == [i.currents.tobytes() for i in fresh]
-    assert not module._MEMORY and first
+    assert next(iter(module._MEMORY.values()))._last is remembered  # neither read nor written
+    warm = IslandSearch(s, alpha, n_starts=16)
+    warm(p, [0, 0, W])
+    warm(moved, [0, 0, W])
+    assert warm.last_was_warm  # what the plain call would have done before: a warm search from p
 
 
 def test_warm_calls_remember_per_system_and_a_cold_call_touches_no_memory(five) -> None:
@@ -106,7 +112,7 @@ def test_a_warm_search_whose_islands_all_vanished_looks_everywhere(five) -> None
     search = IslandSearch(s, alpha, n_starts=16, warm_starts=0)
     c = s.workspace_center
     want = search(c, [0, 0, W])
-    # remembered: one "island" at zero currents, from which SLSQP cannot start (no force gradient)
+    # remembered: one "island" at zero currents, from which the SQP cannot start (no force gradient)
     gone = Island(currents=np.zeros(5), stiffness=np.zeros(3), margin=1.0, residual=0.0)
     search._last = (c.copy(), np.array([0.0, 0.0, W]), [gone])
     got = search(c + np.array([1e-3, 0, 0]), [0, 0, W])

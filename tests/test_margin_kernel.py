@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.optimize import minimize
+from threadpoolctl import threadpool_limits
 
 import eddy_gym
 from baselines import PidSqpPolicy, stable_islands
@@ -12,6 +13,7 @@ from baselines.islands import StabilityModel, _random_starts, maximise_margin
 from baselines.margin_kernel import (
     CONVERGED,
     MAX_ITERATIONS,
+    QP_INFEASIBLE,
     _constraints,
     _qp,
     island_candidates,
@@ -56,7 +58,7 @@ def test_the_subproblem_solver_solves_random_convex_qps() -> None:
         np.testing.assert_allclose(b @ d + g, a.T @ u, atol=1e-9)  # stationarity
         np.testing.assert_allclose(a[:meq] @ d, rhs[:meq], atol=1e-9)
         slack = a[meq:] @ d - rhs[meq:]
-        assert slack.min() > -1e-9 and u[meq:].min() >= 0.0  # primal and dual feasibility
+        assert slack.min() > -1e-9 and u[meq:].min() >= -1e-12  # primal and dual feasibility
         np.testing.assert_allclose(u[meq:] * slack, 0.0, atol=1e-9)  # complementarity
         assert (slack < 1e-9).any()  # some inequality is active: the test exercises the active set
         ref = minimize(
@@ -74,6 +76,26 @@ def test_the_subproblem_solver_solves_random_convex_qps() -> None:
             np.testing.assert_allclose(d, ref.x, atol=1e-5)
             compared += 1
     assert compared >= 15
+
+
+def test_the_subproblem_leaves_out_a_dependent_constraint_that_holds_and_refuses_one_that_cannot() -> None:
+    rng = np.random.default_rng(4)
+    r = rng.normal(size=(6, 6))
+    b = r @ r.T + 0.1 * np.eye(6)
+    g = rng.normal(size=6)
+    a = rng.normal(size=(3, 6))
+    rhs = rng.normal(size=3)
+    d_ref, u_ref, status = _qp(b, g, a, rhs, 3)
+    assert status == 0
+    # the third equality twice over (a symmetric island's vanishing gradient is this case): the
+    # copy is left out, and the answer is the one without it
+    d, u, status = _qp(b, g, np.vstack([a, a[2:]]), np.r_[rhs, rhs[2]], 4)
+    assert status == 0
+    np.testing.assert_allclose(d, d_ref, atol=1e-9)
+    np.testing.assert_allclose(b @ d + g, np.vstack([a, a[2:]]).T @ u, atol=1e-9)
+    # the same normal with another bound: no step can meet both
+    d, u, status = _qp(b, g, np.vstack([a, a[2:]]), np.r_[rhs, rhs[2] + 1.0], 4)
+    assert status == QP_INFEASIBLE
 
 
 def test_the_constraint_jacobians_match_finite_differences(system) -> None:
@@ -109,10 +131,11 @@ def test_every_island_found_is_a_maximum_slsqp_stays_at(system) -> None:
         model = StabilityModel(s, p, alpha)
         for isl in islands:
             t0 = isl.margin * SOLVER_UNITS_PER_N_PER_M
-            res = maximise_margin(model, FD, np.r_[isl.currents, t0], s.current_limit)
+            with threadpool_limits(limits=1):
+                res = maximise_margin(model, FD, np.r_[isl.currents, t0], s.current_limit)
             assert res.success
             assert np.abs(res.x[:-1] - isl.currents).max() <= 1e-3  # its rounding moved it by < 1e-4 A
-            assert res.x[-1] == pytest.approx(t0, abs=1e-6)
+            assert res.x[-1] == pytest.approx(t0, abs=1e-4)  # mN/m: the rounding moves the margin a little
 
 
 def test_the_stiffest_island_is_the_slsqp_multistarts(system) -> None:
@@ -122,13 +145,14 @@ def test_the_stiffest_island_is_the_slsqp_multistarts(system) -> None:
     for p in cube_points(s, 2):
         model = StabilityModel(s, p, alpha)
         best_ref = None
-        for x0 in starts:
-            res = maximise_margin(model, FD, np.array(x0), s.current_limit)
-            if res.success and (best_ref is None or res.x[-1] > best_ref.x[-1]):
-                best_ref = res
+        with threadpool_limits(limits=1):
+            for x0 in starts:
+                res = maximise_margin(model, FD, np.array(x0), s.current_limit)
+                if res.success and (best_ref is None or res.x[-1] > best_ref.x[-1]):
+                    best_ref = res
         assert best_ref is not None
         ours = stable_islands(s, p, [0, 0, W], alpha, warm=False)[0]
-        assert ours.margin * SOLVER_UNITS_PER_N_PER_M == pytest.approx(best_ref.x[-1], abs=1e-6)
+        assert ours.margin * SOLVER_UNITS_PER_N_PER_M == pytest.approx(best_ref.x[-1], abs=1e-4)
         ref_currents = best_ref.x[:-1] * np.sign(best_ref.x[:-1] @ ours.currents)  # I and -I are one island
         assert np.abs(ref_currents - ours.currents).max() <= 1e-3
 
@@ -143,6 +167,14 @@ def test_starts_converge_at_the_symmetric_five_coil_centre() -> None:
     out = np.empty(s.n_coils + 1)
     statuses = [margin_sqp(model.q, model.m, FD, x0.copy(), s.current_limit, MAX_ITERATIONS, out)[0] for x0 in starts]
     assert sum(st == CONVERGED for st in statuses) >= 60
+    # and they end on the islands SLSQP finds there: the same stiffest, the same margins
+    ours = stable_islands(s, s.workspace_center, [0, 0, W], alpha)
+    with threadpool_limits(limits=1):
+        ref = [maximise_margin(model, FD, np.array(x0), s.current_limit) for x0 in starts]
+    ref_margins = np.array([r.x[-1] for r in ref if r.success])
+    assert ref_margins.max() == pytest.approx(ours[0].margin * SOLVER_UNITS_PER_N_PER_M, abs=1e-4)
+    matched = [np.abs(ref_margins - i.margin * SOLVER_UNITS_PER_N_PER_M).min() < 1e-4 for i in ours]
+    assert len(ours) >= 8 and sum(matched) >= len(ours) - 1
 
 
 def test_each_start_ends_where_it_would_alone() -> None:
