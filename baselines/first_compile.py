@@ -119,10 +119,15 @@ def island_search_signature(system: Any) -> tuple[Any, ...]:
 def allocation_signature(system: Any, observer: str) -> tuple[Any, ...]:
     """The ``allocate_rows`` signature of every pid-sqp policy on ``system`` (a name, file or
     :class:`~eddy_gym.calibration.CoilSystem`) with ``observer``: what the helper compiles."""
+    return signature(allocation_args(_stand_in(system, observer).controller_rows))
+
+
+def _stand_in(system: Any, observer: str) -> Any:
+    """A pid-sqp policy with the record layouts of every one on ``system`` with ``observer``, built
+    without an island search."""
     from baselines.pid_sqp_policy import PidSqpPolicy
 
-    policy = PidSqpPolicy(system, "min-delta", observer=observer, start="zero")
-    return signature(allocation_args(policy.controller_rows))
+    return PidSqpPolicy(system, "min-delta", observer=observer, start="zero")
 
 
 class SplitCompile:
@@ -154,22 +159,17 @@ class SplitCompile:
         """Before the policy is built: compile the filter kernel here for a stand-in policy with the
         same record layout (``system``, ``observer``), then call ``also`` (more compiling for this
         process while the helper compiles the island search and the allocation)."""
-        from baselines.pid_sqp_policy import PidSqpPolicy
-
-        stand_in = PidSqpPolicy(system, "min-delta", observer=observer, start="zero")
-        request_rows.compile(signature(request_args(stand_in.controller_rows)))
+        request_rows.compile(signature(request_args(_stand_in(system, observer).controller_rows)))
         if also is not None:
             also()
 
-    def finish(self, policy: Any, also: Callable[[], object] | None = None) -> None:
-        """Compile ``policy``'s filter kernel here (nothing, after :meth:`prepare`), then call
-        ``also``, then wait for the helper (at most :data:`HELPER_TIMEOUT_S`); say on stderr if
-        it failed, since this process then compiles the allocation itself."""
+    def finish(self, policy: Any) -> None:
+        """Compile ``policy``'s filter kernel here (nothing, after :meth:`prepare`), then wait for the
+        helper (at most :data:`HELPER_TIMEOUT_S`); say on stderr if it failed, since this process
+        then compiles the allocation itself."""
         rows = getattr(policy, "controller_rows", None)
         if isinstance(rows, ControllerRows):
             request_rows.compile(signature(request_args(rows)))
-        if also is not None:
-            also()
         if self.helper is None:
             return
         try:

@@ -329,7 +329,7 @@ def _search(
     if len(starts) == 0:
         return []
     n = starts.shape[1] - 1
-    ends, converged = island_candidates(model.q, model.m, fd, np.array(starts, dtype=float), limit, MAX_ITERATIONS)
+    ends, converged = island_candidates(model.q, model.m, fd, starts, limit, MAX_ITERATIONS)
     return _merged((_island(model, fd, x[:n]) for x, ok in zip(ends, converged, strict=True) if ok), distinct_tol)
 
 

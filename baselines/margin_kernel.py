@@ -21,6 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
+from baselines.sqp_kernel import force_jacobian, forces_of
 from eddy_gym.kernels.small_linalg import cholesky_ok, dot, inv, matvec, sym_eigh
 
 __all__ = [
@@ -77,18 +78,16 @@ def _constraints(q, m, fd, x):  # pragma: no cover - compiled
     """Values (6,) and Jacobians (6, n + 1) of the 3 force equalities and the 3 eigenvalue
     inequalities at ``x = [I, t]``."""
     n = x.shape[0] - 1
+    i = x[:n]
     c = np.empty(6)
     jac = np.zeros((6, n + 1))
+    f = forces_of(q, i)
+    fj = force_jacobian(q, i)
     for k in range(3):
-        acc = 0.0
+        c[k] = f[k] - fd[k]
         for a in range(n):
-            row = 0.0
-            for b in range(n):
-                row += q[k, a, b] * x[b]
-            acc += x[a] * row
-            jac[k, a] = 2.0 * row
-        c[k] = acc - fd[k]
-    vals, vecs = sym_eigh(stiffness_of(m, x[:n]))
+            jac[k, a] = fj[k, a]
+    vals, vecs = sym_eigh(stiffness_of(m, i))
     for j in range(3):
         c[3 + j] = -vals[j] - x[n]
         for a in range(n):
@@ -417,7 +416,7 @@ def island_candidates(q, m, fd, starts, limit, max_iter):
 
     A Python loop over the compiled SQP: a compiled loop would save about 5 us a start (0.3 ms of a
     64-start search) and cost about 2 s more of a first run's compile."""
-    starts = np.ascontiguousarray(starts, dtype=float)
+    starts = np.array(starts, dtype=float)  # a writable copy: a read-only one would compile another signature
     out = np.empty(starts.shape)
     ok = np.zeros(starts.shape[0], dtype=bool)
     for s in range(starts.shape[0]):
