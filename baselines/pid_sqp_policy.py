@@ -33,7 +33,7 @@ from eddy_gym.calibration import CoilSystem, load_system
 from eddy_gym.envs.registration import CONTROL_HZ
 from eddy_gym.tasks.trajectories import Trajectory
 
-__all__ = ["PidSqpPolicy", "STRATEGIES", "OBSERVERS", "STARTS", "TUNING_NAMES", "MAX_REJECTIONS"]
+__all__ = ["PidSqpPolicy", "check_arguments", "STRATEGIES", "OBSERVERS", "STARTS", "TUNING_NAMES", "MAX_REJECTIONS"]
 
 STRATEGIES = ("min-delta", "min-power", "reference")
 """The current references I_r: the previous currents, zero, or the open-loop stable plan."""
@@ -65,6 +65,21 @@ def _check_options(strategy: str, observer: str, start: str, scale_noise: float,
         ok = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
         if not (ok and np.isfinite(value) and (value >= 0 if low == ">= 0" else value > 0)):
             raise ValueError(f"{name} must be a finite number {low}, got {value!r}")
+
+
+_REFERENCE_NEEDS_A_PLAN = "the 'reference' strategy plans ahead: give a 'cube' or 'hold' trajectory or a Trajectory"
+
+
+def check_arguments(
+    system: str | CoilSystem, strategy: str, trajectory: str | Trajectory | None, observer: str = "paper",
+    start: str = "island",
+) -> None:  # fmt: skip
+    """The one-line ``ValueError`` that :class:`PidSqpPolicy` would raise for these arguments, found
+    without building it (no island search, no plan, nothing compiled): for commands that refuse bad
+    arguments before they start compiling."""
+    _check_options(strategy, observer, start, DEFAULT_SCALE_NOISE, DEFAULT_SCALE_STD)
+    if strategy == "reference" and plannable_trajectory(load_system(system), trajectory) is None:
+        raise ValueError(_REFERENCE_NEEDS_A_PLAN)
 
 
 class PidSqpPolicy(BatchedPolicy):
@@ -151,9 +166,7 @@ class PidSqpPolicy(BatchedPolicy):
         self.plan: CurrentPlan | None = None
         if strategy == "reference":
             if self.trajectory is None:
-                raise ValueError(
-                    "the 'reference' strategy plans ahead: give a 'cube' or 'hold' trajectory or a Trajectory"
-                )
+                raise ValueError(_REFERENCE_NEEDS_A_PLAN)
             self.plan = plan_open_loop(
                 system, self.trajectory, self.model.alpha, self.model.weight, plan_margin, convention=force_convention
             )

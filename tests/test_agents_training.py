@@ -395,6 +395,23 @@ def test_every_shipped_algorithm_config_trains_briefly(algo: str, tmp_path: Path
         obs, *_ = env.step(a)
 
 
+def test_every_shipped_config_parses_for_both_systems() -> None:
+    """Each file in agents/hyperparams is a config ``eddy-gym train`` accepts for both env ids, for the
+    algorithm its name starts with (recipes of shipped models and of documented attempts alike)."""
+    from agents.config import TrainConfig, load_config
+
+    root = Path(__file__).resolve().parents[1] / "agents" / "hyperparams"
+    files = sorted(root.glob("*.yml"))
+    assert len(files) >= 18
+    for path in files:
+        algo = next(a for a in ("recurrent-ppo", "ppo", "sac", "td3", "tqc") if path.name.startswith(a + "-"))
+        for env_id in ("EddySphere-5coil-v0", "EddySphere-4coil-v0"):
+            entry = load_config(path, env_id)
+            policy = str(entry.get("policy", "MlpPolicy"))
+            cfg = TrainConfig.parse(entry, env_id, algo, None, policy)
+            assert cfg.level in ("currents", "force", "residual"), path.name
+
+
 def test_the_cli_choices_are_the_library_lists() -> None:
     from agents.action_levels import ACTION_LEVELS
     from agents.algorithms import ALGORITHMS

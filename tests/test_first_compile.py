@@ -127,6 +127,34 @@ def test_a_failed_or_hung_helper_is_reported_and_stopped(monkeypatch, capsys) ->
     ok.stop()
 
 
+@pytest.mark.parametrize(
+    ("bad", "says"),
+    [
+        (["--strategy", "reference", "--trajectory", "random"], "the 'reference' strategy plans ahead"),
+        (["--strategy", "reference", "--start", "zero"], "start='zero' is for min-delta and min-power"),
+    ],
+)
+def test_a_first_evaluate_refuses_arguments_the_policy_refuses_before_it_compiles(
+    bad: list[str], says: str, tmp_path, monkeypatch, capsys
+) -> None:
+    """On an empty cache the argument combinations the pid-sqp policy refuses are refused before the
+    helper starts, the notice is printed and anything compiles."""
+    import eddy_cli.commands.evaluate as evaluate_command
+    from eddy_cli.main import main
+
+    def must_not_run(*_: Any, **__: Any) -> Any:
+        raise AssertionError("compiling started before the arguments were checked")
+
+    monkeypatch.setattr(evaluate_command, "kernels_cached", lambda: False)
+    monkeypatch.setattr(evaluate_command, "compile_notice", must_not_run)
+    monkeypatch.setattr(first_compile, "SplitCompile", must_not_run)
+    monkeypatch.setattr(first_compile, "wanted", lambda: True)
+    args = ["evaluate", "--policy", "pid-sqp", "--trials", "1", *bad, "--no-progress", "--out", str(tmp_path / "a")]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert says in err and "Traceback" not in err
+
+
 def test_the_notice_says_what_runs(tmp_path, capsys) -> None:
     from eddy_cli.common import compile_notice
 
@@ -177,8 +205,13 @@ def test_a_first_evaluate_compiles_in_two_processes_and_stops_its_helper_whateve
     prepared = [("prepare", 5, "force-scale"), ("also", None)]
     assert events == [start, ("notice", True), *prepared, ("finish", "PidSqpPolicy"), ("stop",)]
     events.clear()
-    bad = ["--strategy", "reference", "--trajectory", "random", "--out", str(tmp_path / "b")]
-    assert main([*args, *bad, "--no-progress"]) == 2
+
+    def unbuildable(*_: Any) -> Any:
+        raise ValueError("no policy")
+
+    with monkeypatch.context() as m:
+        m.setattr(evaluate_command, "resolve_checked", unbuildable)
+        assert main([*args, "--trajectory", "hold", "--no-progress", "--out", str(tmp_path / "b")]) == 2
     assert events == [start, ("notice", True), *prepared, ("stop",)]
     events.clear()
     monkeypatch.setattr(first_compile, "wanted", lambda: False)

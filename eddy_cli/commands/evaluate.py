@@ -68,6 +68,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         split: SplitCompile | None = None
         if choice.pid_sqp and not kernels_cached():
             from baselines import first_compile  # the controller's kernels: not at startup
+            from baselines.pid_sqp_policy import check_arguments
+
+            try:  # refused now, not after the compiling that the policy's construction follows
+                check_arguments(system, args.strategy, args.trajectory, args.observer, args.start)
+            except ValueError as exc:
+                raise CliError(str(exc)) from exc
 
             if first_compile.wanted():  # the allocation compiles in a second process meanwhile
                 split = stack.enter_context(first_compile.SplitCompile(args.system, args.observer))
