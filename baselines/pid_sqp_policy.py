@@ -78,7 +78,8 @@ def check_arguments(
     without building it (no island search, no plan, nothing compiled): for commands that refuse bad
     arguments before they start compiling."""
     _check_options(strategy, observer, start, DEFAULT_SCALE_NOISE, DEFAULT_SCALE_STD)
-    if strategy == "reference" and plannable_trajectory(load_system(system), trajectory) is None:
+    planned = plannable_trajectory(load_system(system), trajectory)  # refuses an unknown name, as the policy does
+    if strategy == "reference" and planned is None:
         raise ValueError(_REFERENCE_NEEDS_A_PLAN)
 
 

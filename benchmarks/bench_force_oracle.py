@@ -1,14 +1,15 @@
 """What knowing the true magnetic force would be worth to the strongest classical controller.
 
-An upper bound for adaptive agents: the tuned loop with the force-scale observer and min-power
+A headroom estimate for adaptive agents (a privileged reference, not a bound): the tuned loop with the force-scale observer and min-power
 allocation (``pid-sqp:observer=force-scale,strategy=min-power,tuning=tuned``), run through the
 ``residual`` action level, once with a zero residual (exactly that controller) and once with an
 *oracle* residual that reads the simulator's true magnetic force, as a force sensor would, and
 cancels what the last force command missed: ``r_t = r_{t-1} + (F_req,t-1 - F_true,t)`` (N), where
 ``F_req`` is the controller's own request and ``F_true`` the force the sample felt at this update
 (coil lag, coupling, calibration error and the force gain all included), clipped to 100 uN per axis.
-No actor can read ``F_true`` on a rig; what the oracle gains is what an agent that inferred it from
-its history could gain at most by this route.
+No actor can read ``F_true`` on a rig; what the oracle gains shows what an agent that inferred it
+from its history could gain by this route (a better use of the force, or other information, could
+gain more).
 
 Prints both policies' mean RMSE (mm) over the trials both keep, the lost trials, and the paired
 difference with its Wilcoxon signed-rank p. Seeds default to the validation seeds (5000 on), so no
@@ -39,12 +40,15 @@ from eddy_gym.policy import EnvSpec
 
 AUTHORITY = 1e-4
 """The oracle's largest correction per axis (N)."""
-CONDITIONS = {"wide": {"randomize": "wide"}, "rig": {"plant": "rig"}, "nominal": {}}
+CONDITIONS: dict[str, dict[str, Any]] = {"wide": {"randomize": "wide"}, "rig": {"plant": "rig"}, "nominal": {}}
 
 
 class ForceOracle:
-    """The residual actor: cancels the last command's force error from the simulator's true force
-    (``gain`` 0: a zero residual, the controller alone)."""
+    """The residual actor: cancels the last command's force error from the simulator's true force.
+
+    :param gain: the share of the error cancelled (dimensionless; 0: a zero residual, the controller
+        alone, 1: all of it)
+    """
 
     row_invariant = True
 
@@ -57,13 +61,13 @@ class ForceOracle:
     def __call__(self, obs: NDArray[np.float32], starts: NDArray[np.bool_]) -> NDArray[np.float32]:
         assert self.policy is not None and self.policy.level.baseline is not None
         request = self.policy.level.baseline.desired_force()
-        if self.command is None:
+        if self.command is None or self.command.shape != request.shape:  # a new batch: every row starts
             self.command = request.copy()
         missed = self.sim.force - self.command
-        action = np.clip(-self.gain * missed / AUTHORITY, -1.0, 1.0)
+        action = np.clip(-self.gain * missed / AUTHORITY, -1.0, 1.0).astype(np.float32)
         action[starts] = 0.0
-        self.command = request + action * AUTHORITY
-        return action.astype(np.float32)
+        self.command = request + action.astype(np.float64) * AUTHORITY  # what the level allocates
+        return action
 
 
 def metadata(system: str) -> dict[str, Any]:
@@ -90,7 +94,8 @@ def metadata(system: str) -> dict[str, Any]:
 def run(
     gain: float, condition: str, seeds: list[int], trajectory: str = "cube"
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Per-trial RMSE (mm; NaN where lost) and lost flags on the 5-coil ``trajectory``."""
+    """Per-trial RMSE (mm; NaN where lost) and lost flags on the 5-coil ``trajectory`` with the oracle
+    at ``gain`` (dimensionless, :class:`ForceOracle`)."""
     actor = ForceOracle(gain)
     policy = TrainedPolicy(actor, metadata("5coil"), trajectory=trajectory)
     actor.policy = policy
@@ -122,8 +127,8 @@ def main() -> None:
     diff = oracle[both] - base[both]
     print(
         f"{args.condition}, cube seeds {seeds[0]}-{seeds[-1]}: the tuned force-scale min-power loop "
-        f"{np.mean(base[both]):.3f} mm (lost {int(base_lost.sum())}), with the force oracle "
-        f"{np.mean(oracle[both]):.3f} mm (lost {int(oracle_lost.sum())}); paired {np.mean(diff):+.3f} mm, "
+        f"{np.mean(base[both]):.4f} mm (lost {int(base_lost.sum())}), with the force oracle "
+        f"{np.mean(oracle[both]):.4f} mm (lost {int(oracle_lost.sum())}); paired {np.mean(diff):+.4f} mm, "
         f"better in {int((diff < 0).sum())} of {int(both.sum())} (Wilcoxon p = {wilcoxon_p(diff):.1g}); "
         f"{time.perf_counter() - t0:.0f} s"
     )

@@ -397,7 +397,9 @@ def test_every_shipped_algorithm_config_trains_briefly(algo: str, tmp_path: Path
 
 def test_every_shipped_config_parses_for_both_systems() -> None:
     """Each file in agents/hyperparams is a config ``eddy-gym train`` accepts for both env ids, for the
-    algorithm its name starts with (recipes of shipped models and of documented attempts alike)."""
+    algorithm its name starts with, and its action level builds from the file's settings (recipes of
+    shipped models and of documented attempts alike)."""
+    from agents.action_levels import ActionLevel
     from agents.config import TrainConfig, load_config
 
     root = Path(__file__).resolve().parents[1] / "agents" / "hyperparams"
@@ -409,7 +411,12 @@ def test_every_shipped_config_parses_for_both_systems() -> None:
             entry = load_config(path, env_id)
             policy = str(entry.get("policy", "MlpPolicy"))
             cfg = TrainConfig.parse(entry, env_id, algo, None, policy)
-            assert cfg.level in ("currents", "force", "residual"), path.name
+            # the level's settings and options must build it (a misspelt key or value is an error)
+            system = "5coil" if env_id.startswith("EddySphere-5coil") else "4coil"
+            level = ActionLevel(cfg.level, system, 30.0, cfg.options, **cfg.level_kwargs)
+            assert level.level == cfg.level and level.options == cfg.options, path.name
+            for key, value in level.kwargs.items():  # what a model records is what the file set
+                assert cfg.level_kwargs.get(key, value) == value, (path.name, key)
 
 
 def test_the_cli_choices_are_the_library_lists() -> None:

@@ -138,7 +138,7 @@ def test_a_first_evaluate_refuses_arguments_the_policy_refuses_before_it_compile
     bad: list[str], says: str, tmp_path, monkeypatch, capsys
 ) -> None:
     """On an empty cache the argument combinations the pid-sqp policy refuses are refused before the
-    helper starts, the notice is printed and anything compiles."""
+    helper starts, the notice is printed or anything compiles."""
     import eddy_cli.commands.evaluate as evaluate_command
     from eddy_cli.main import main
 
