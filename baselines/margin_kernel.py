@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 from baselines.sqp_kernel import force_jacobian, forces_of
-from eddy_gym.kernels.small_linalg import cholesky_ok, dot, inv, matvec, sym_eigh
+from eddy_gym.kernels.small_linalg import cholesky_into, cholesky_ok, dot, inv, matvec, sym_eigh
 
 __all__ = [
     "margin_sqp",
@@ -110,17 +110,8 @@ def _spd_solve(a, b):  # pragma: no cover - compiled
     when ``a`` is not positive definite."""
     n = a.shape[0]
     low = np.zeros((n, n))
-    for i in range(n):
-        for j in range(i + 1):
-            acc = a[i, j]
-            for k in range(j):
-                acc -= low[i, k] * low[j, k]
-            if i == j:
-                if not acc > _PIVOT_FLOOR * a[i, i]:
-                    return np.zeros(n), False
-                low[i, i] = math.sqrt(acc)
-            else:
-                low[i, j] = acc / low[j, j]
+    if not cholesky_into(a, 0.0, _PIVOT_FLOOR, low):
+        return np.zeros(n), False
     y = np.empty(n)
     for i in range(n):
         acc = b[i]

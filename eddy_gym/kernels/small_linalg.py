@@ -29,6 +29,7 @@ __all__ = [
     "solve",
     "inv",
     "cholesky_ok",
+    "cholesky_into",
     "sym_eigh",
     "JACOBI_SWEEPS",
 ]
@@ -150,24 +151,32 @@ def inv(a):  # pragma: no cover - compiled
     return out
 
 
-@njit(cache=True)
-def cholesky_ok(a, shift):  # pragma: no cover - compiled
-    """Whether the symmetric ``a - shift * I`` is positive definite (its Cholesky factorisation
-    succeeds): the smallest eigenvalue of ``a`` exceeds ``shift``, up to rounding."""
+@njit(cache=True, inline="always")  # typed into its callers: no library of its own to compile
+def cholesky_into(a, shift, floor, low):  # pragma: no cover - compiled
+    """Factor the symmetric ``a - shift * I`` as ``low low^T`` into the lower triangle of ``low``
+    (n, n; zeros above it); False, stopping, at the first pivot not above ``floor * a[i, i]``
+    (``floor`` 0: not above zero), where it is not positive definite to that tolerance."""
     n = a.shape[0]
-    low = np.zeros((n, n))
     for i in range(n):
         for j in range(i + 1):
             acc = a[i, j] - (shift if i == j else 0.0)
             for k in range(j):
                 acc -= low[i, k] * low[j, k]
             if i == j:
-                if not acc > 0.0:
+                if not acc > (floor * a[i, i] if floor != 0.0 else 0.0):
                     return False
                 low[i, i] = math.sqrt(acc)
             else:
                 low[i, j] = acc / low[j, j]
     return True
+
+
+@njit(cache=True)
+def cholesky_ok(a, shift):  # pragma: no cover - compiled
+    """Whether the symmetric ``a - shift * I`` is positive definite (its Cholesky factorisation
+    succeeds): the smallest eigenvalue of ``a`` exceeds ``shift``, up to rounding."""
+    n = a.shape[0]
+    return cholesky_into(a, shift, 0.0, np.zeros((n, n)))
 
 
 @njit(cache=True)
