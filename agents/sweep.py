@@ -212,13 +212,28 @@ def _yaml_value(value: Any) -> str:
     return yaml.safe_dump(value, default_flow_style=True, width=10**6).strip().removesuffix("...").strip()
 
 
-def run_trial(config: dict[str, Any], settings: dict[str, Any], searched: Sequence[str], seed_start: int) -> None:
+def trial_threads(cpus_per_trial: float) -> int:
+    """numba threads for the env of a trial that reserves ``cpus_per_trial`` CPUs: as many as it
+    reserves (at least 1, at most numba's), so that trials running side by side do not share cores."""
+    import numba
+
+    return max(1, min(int(cpus_per_trial), numba.config.NUMBA_NUM_THREADS))
+
+
+def run_trial(
+    config: dict[str, Any], settings: dict[str, Any], searched: Sequence[str], seed_start: int, cpus: float = 1.0
+) -> None:
     """One Tune trial: train one seed of one configuration, report its cube evaluation and model.
+    Its env steps on :func:`trial_threads` (``cpus``) threads.
 
     A trial restored with a checkpoint (it reported, but the sweep stopped before Tune recorded it
     as finished) reports that checkpoint again instead of training a second time.
     """
+    import numba
+
     from agents.train import train
+
+    numba.set_num_threads(trial_threads(cpus))
 
     done = tune.get_checkpoint()
     if done is not None:
@@ -389,7 +404,8 @@ def sweep(
         configurations (each trained over every seed; Optuna sees their mean score), unless the
         space has a ``grid``, which is crossed with the seeds instead
     :param address: a Ray cluster (``ray://HOST:10001`` or ``auto``); None starts Ray on this machine
-    :param cpus_per_trial: Ray CPUs each trial reserves (torch threads: ``settings.threads``)
+    :param cpus_per_trial: Ray CPUs each trial reserves (torch threads: ``settings.threads``; the env's
+        numba threads: :func:`trial_threads`)
     :param max_concurrent: at most this many trials at once (default: as many as the CPUs allow)
     """
     import ray
@@ -424,7 +440,9 @@ def sweep(
             ) from None
     try:
         trainable = tune.with_resources(
-            tune.with_parameters(run_trial, settings=asdict(settings), searched=searched, seed_start=seed_start),
+            tune.with_parameters(
+                run_trial, settings=asdict(settings), searched=searched, seed_start=seed_start, cpus=cpus_per_trial
+            ),
             {"cpu": cpus_per_trial},
         )
         if resume:

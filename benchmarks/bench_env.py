@@ -6,7 +6,7 @@
 * the batched vector env at 256 trials vs a ``SyncVectorEnv`` of 8 Pendulums
   (env-steps/s): held still on an open-loop hold, where nothing ends (target >= 3x), and driven
   by small random actions, where most episodes end within seconds and the autoresets are part of
-  the cost, as in RL training (target >= 8x);
+  the cost, as in RL training (target >= 8x; alternated with Pendulum over five rounds, the median);
 * the batched env at 256 trials on the rig plant against the nominal plant;
 * a masked batched reset of k of 256 trials, in units of one batched step
   (target: a few steps).
@@ -19,11 +19,13 @@ from __future__ import annotations
 import time
 
 import gymnasium as gym
+import numba
 import numpy as np
 
 import eddy_gym  # noqa: F401  (registers the envs)
 from benchmarks.common import machine
 from eddy_gym.calibration import load_system
+from eddy_gym.envs.simulation import PARALLEL_MIN_TRIALS
 
 HOLD = np.array([0.228, -0.999, -1.0, -0.999, 0.342], dtype=np.float32)  # a stable island at the centre
 HOLD_LIMIT = load_system("5coil").current_limit  # A: HOLD is in units of it
@@ -160,11 +162,25 @@ def reset_cost(n_envs: int = 256, rows: int = 8, repeats: int = 200) -> tuple[fl
     return t_reset, t_step
 
 
-def main_resets(p8: float) -> None:
-    rate, frac = random_actions(256)
+def main_resets(p8: float, rounds: int = 5) -> None:
+    """The batched env under random actions against SyncVectorEnv(8 x Pendulum-v1), alternated
+    ``rounds`` times (this VM's speed drifts within a minute): each round's ratio and the median."""
+    sync = gym.vector.SyncVectorEnv([lambda: gym.make("Pendulum-v1") for _ in range(8)])
+    ratios = []
+    for k in range(rounds):
+        pend = p8 if k == 0 else vector(sync, np.full((8, 1), 0.5, np.float32), n=3000)
+        rate, frac = random_actions(256)
+        ratios.append(rate / pend)
+        print(
+            f"batched EddySphere-5coil-v0 x256 under random actions, round {k + 1}: {rate:,.0f} env-steps/s "
+            f"({256e6 / rate:.0f} us per batched step) = {rate / pend:.2f}x SyncVectorEnv(8 x Pendulum-v1) at "
+            f"{pend:,.0f}; {100 * frac:.2f}% of env-steps end an episode"
+        )
     print(
-        f"batched EddySphere-5coil-v0 x256 under random actions: {rate:,.0f} env-steps/s = {rate / p8:.2f}x "
-        f"SyncVectorEnv(8 x Pendulum-v1) (target >= 8x); {100 * frac:.2f}% of env-steps end an episode"
+        f"batched x256 under random actions: median {np.median(ratios):.2f}x SyncVectorEnv(8 x Pendulum-v1) "
+        f"over {rounds} rounds (range {min(ratios):.2f}-{max(ratios):.2f}x; target >= 8x); "
+        f"numba threads: {numba.get_num_threads()} (the batch runs on them from "
+        f"{PARALLEL_MIN_TRIALS} trials on)"
     )
     for rows in (1, 8, 64):
         t_reset, t_step = reset_cost(rows=rows)

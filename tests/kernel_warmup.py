@@ -9,7 +9,8 @@ the coil count, the filter and the record layouts):
 * ``5coil``: the paper's controller, every strategy and observer, on the nominal, randomized and
   rig plants of the five-coil system;
 * ``other``: the same on the four-coil system, the shipped agents of each action level, the
-  open-loop plan and its island search.
+  open-loop plan and its island search, and the env's multi-threaded step (a batch of
+  ``PARALLEL_MIN_TRIALS`` trials or more).
 
 Usage: ``python -m tests.kernel_warmup {5coil,other}``.  It only warms a cache: every number a
 test checks is computed again by the test.
@@ -56,6 +57,18 @@ def _agents_and_open_loop() -> None:
     evaluate(OpenLoopPolicy("5coil", "hold"), "5coil", "hold", trials=1, env_kwargs=SHORT, progress=False)
 
 
+def _parallel_step() -> None:
+    import numpy as np
+
+    from eddy_gym.envs.simulation import PARALLEL_MIN_TRIALS, EddySimulation
+
+    for plant in ({"randomize": "wide"}, {"plant": "rig"}):
+        sim = EddySimulation("5coil", n_envs=PARALLEL_MIN_TRIALS, **plant)
+        rngs = [np.random.default_rng(k) for k in range(sim.n)]
+        sim.reset(np.ones(sim.n, bool), rngs)
+        sim.step(np.zeros((sim.n, 5)), rngs)
+
+
 def warm(group: str) -> None:
     """Run group ``group``'s workload (see the module docstring)."""
     if group == "5coil":
@@ -63,6 +76,7 @@ def warm(group: str) -> None:
     elif group == "other":
         _pid_sqp("4coil", [{}, {"randomize": "wide"}])
         _agents_and_open_loop()
+        _parallel_step()
     else:
         raise SystemExit(f"unknown group {group!r}; choose one of {list(GROUPS)}")
 

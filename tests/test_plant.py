@@ -183,3 +183,28 @@ def test_the_vectorised_currents_equal_the_compiled_closed_form() -> None:
         s = np.broadcast_to(slew, (400,))
         expected = [current_at(a, b, c, d, e) for a, b, c, d, e in zip(i0, target, lag, s, t)]
         np.testing.assert_allclose(currents_at(i0, target, lag, slew, t), expected, rtol=1e-12, atol=1e-12)
+
+
+def test_the_compiled_plant_step_equals_its_python_source_to_the_last_bit() -> None:
+    """The compiled RK4 period and the same source run by the interpreter (IEEE doubles, the same
+    libm) agree bit for bit, walls and randomized plants included: the kernel's arithmetic has
+    no fast-math and no reordering."""
+    from eddy_gym.plant.dynamics import advance
+
+    n = 8
+    sim = EddySimulation("5coil", n_envs=n, randomize="wide")
+    rngs = [np.random.default_rng(k) for k in range(n)]
+    sim.reset(np.ones(n, bool), rngs)
+    compiled, interpreted = sim.plant.copy(), sim.plant.copy().view(np.recarray)
+    episode, const = sim.episode.view(np.recarray), sim.const.view(np.recarray)
+    work = np.zeros((4, 5))
+    rng = np.random.default_rng(1)
+    for _ in range(60):
+        compiled["target"][:] = interpreted["target"][:] = rng.uniform(-100, 100, (n, 5))
+        for e in range(n):
+            advance(e, compiled, sim.episode, sim.const, work)
+            advance.py_func(e, interpreted, episode, const, work)
+    for name in compiled.dtype.names or ():
+        np.testing.assert_array_equal(compiled[name], interpreted[name], err_msg=name)
+    assert compiled["contact"].any() and not compiled["contact"].all()  # the walls were exercised
+    assert np.ptp(compiled["pos"], axis=0).min() > 1e-3  # and the trials moved apart

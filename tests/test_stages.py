@@ -241,3 +241,70 @@ def test_the_usual_latencies_share_one_record_layout() -> None:
     assert len(layouts) == 1
     long = EddySimulation("5coil", camera_noise=CameraNoise(latency_frames=6))
     assert long.sensors["meas_buf"].shape[1] == 7
+
+
+def _driver_run(plant: str, chunks: int | None, threads: int = 2) -> list[np.ndarray]:
+    """40 trials for 150 updates under random actions (some trials held each update, lost trials
+    reset) by the serial driver (``chunks`` None) or the parallel one; everything they wrote."""
+    import numba
+
+    n = 40
+    sim = EddySimulation("5coil", n_envs=n, **({"plant": "rig"} if plant == "rig" else {"randomize": "wide"}))
+    rngs = [np.random.default_rng(k) for k in range(n)]
+    sim.reset(np.ones(n, bool), rngs)
+    rng = np.random.default_rng(9)
+    out: list[np.ndarray] = []
+    before = numba.get_num_threads()
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        for _ in range(150):
+            run = rng.random(n) > 0.2
+            sim._blocks.refill(run, rngs)
+            ref_pos, ref_vel = np.empty((n, 3)), np.empty((n, 3))
+            args = (
+                run, rng.uniform(-0.7, 0.7, (n, 5)), sim._blocks.block, sim._blocks.pos, *sim._ref_tables,
+                sim.plant, sim.episode, sim.sensors, sim.book, sim.const, sim._obs, ref_pos, ref_vel,
+            )  # fmt: skip
+            used = stages.step(*args) if chunks is None else stages.step_parallel(*args, chunks)
+            sim._blocks.used_up = used > 0
+            out += [sim._obs.copy(), ref_pos, ref_vel, sim.plant.copy(), sim.sensors.copy(), sim.book.copy()]
+            out.append(np.array([used]))
+            ended = sim.book["terminated"] | sim.book["truncated"]
+            if ended.any():
+                sim.reset(ended, rngs)
+    finally:
+        numba.set_num_threads(before)
+    return out
+
+
+@pytest.mark.parametrize("plant", ["wide", "rig"])
+def test_the_parallel_driver_equals_the_serial_one_to_the_last_bit(plant: str) -> None:
+    """The trials share nothing, so splitting them into chunks on threads changes no number:
+    observations, references, every state record and the used-up count, for 1-7 chunks."""
+    serial = _driver_run(plant, None)
+    assert any(r["lost"].any() for r in serial[3::7])  # losses and resets were exercised
+    for chunks, threads in [(1, 1), (2, 2), (3, 2), (7, 1)]:
+        parallel = _driver_run(plant, chunks, threads)
+        assert len(parallel) == len(serial)
+        for a, b in zip(serial, parallel, strict=True):
+            for name in a.dtype.names or (None,):  # field by field: NaN equals NaN there
+                np.testing.assert_array_equal(a if name is None else a[name], b if name is None else b[name])
+
+
+def test_the_parallel_driver_refuses_a_non_finite_action_and_changes_nothing() -> None:
+    n = 8
+    sim = EddySimulation("5coil", n_envs=n)
+    rngs = [np.random.default_rng(k) for k in range(n)]
+    sim.reset(np.ones(n, bool), rngs)
+    sim._blocks.refill(None, rngs)
+    actions = np.zeros((n, 5))
+    actions[5, 3] = np.nan
+    before = sim.plant.copy()
+    ref_pos, ref_vel = np.empty((n, 3)), np.empty((n, 3))
+    got = stages.step_parallel(
+        np.ones(n, bool), actions, sim._blocks.block, sim._blocks.pos, *sim._ref_tables, sim.plant, sim.episode,
+        sim.sensors, sim.book, sim.const, sim._obs, ref_pos, ref_vel, 2,
+    )  # fmt: skip
+    assert got == -1 - (5 * 5 + 3)
+    for name in before.dtype.names or ():
+        np.testing.assert_array_equal(sim.plant[name], before[name])

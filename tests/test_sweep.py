@@ -402,3 +402,34 @@ def test_a_sweep_with_extra_validation_scores_every_condition(tmp_path, shared_r
     # the kept evaluation is the one train's rule over both conditions chose
     assert meta["selection"]["steps"] == int(row["selected_steps"])
     assert "over all validation conditions" in meta["selection"]["rule"]
+
+
+def test_each_trial_steps_its_env_on_the_cpus_it_reserves(monkeypatch):
+    """Trials side by side must not share cores: a trial's env gets as many numba threads as the
+    trial reserves CPUs (at least one, at most numba's), set before it trains."""
+    from dataclasses import asdict
+
+    import numba
+
+    import agents.sweep as sweep_module
+    from agents.sweep import run_trial, trial_threads
+
+    most = numba.config.NUMBA_NUM_THREADS
+    assert trial_threads(1.0) == 1 and trial_threads(0.5) == 1 and trial_threads(1.9) == 1
+    assert trial_threads(2.0) == min(2, most) and trial_threads(1000.0) == most
+    seen: list[int] = []
+
+    def fake_train(*args, **kwargs):
+        seen.append(numba.get_num_threads())
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr("agents.train.train", fake_train)
+    monkeypatch.setattr(sweep_module.tune, "get_checkpoint", lambda: None)
+    settings = sweep_module.SweepSettings(algo="ppo", env_id="EddySphere-5coil-v0", action="force", timesteps=256)
+    before = numba.get_num_threads()
+    try:
+        with pytest.raises(RuntimeError, match="stop here"):
+            run_trial({"seed": 0}, asdict(settings), [], 0, cpus=1.0)
+    finally:
+        numba.set_num_threads(before)
+    assert seen == [1]

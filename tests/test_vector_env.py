@@ -8,6 +8,7 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import eddy_gym
+from eddy_gym.envs.simulation import PARALLEL_MIN_TRIALS
 
 
 def make_vec(n: int, **kwargs) -> gym.vector.VectorEnv:
@@ -25,11 +26,12 @@ def test_make_vec_uses_the_batched_env_and_accepts_max_episode_steps() -> None:
     assert truncated.all() and not terminated.any()
 
 
-@pytest.mark.parametrize("randomize", [False, True])
-def test_batched_and_single_envs_give_identical_trajectories(randomize: bool) -> None:
-    """Same seeds and actions: the same observations, rewards and true states, through an autoreset."""
-    n, steps = 3, 160
-    seeds = [10, 11, 12]
+@pytest.mark.parametrize(("randomize", "n"), [(False, 3), (True, 3), (True, PARALLEL_MIN_TRIALS)])
+def test_batched_and_single_envs_give_identical_trajectories(randomize: bool, n: int) -> None:
+    """Same seeds and actions: the same observations, rewards and true states, through an autoreset
+    (at PARALLEL_MIN_TRIALS trials the batch runs on numba's threads; trials 0, 1 and the last checked)."""
+    steps = 160
+    seeds = list(range(10, 10 + n))
     rng = np.random.default_rng(0)
     actions = rng.uniform(-0.3, 0.3, (steps, n, 5)).astype(np.float32)
     actions[:, 1] = 0.0  # trial 1 sinks, is lost and autoresets mid-run
@@ -43,7 +45,8 @@ def test_batched_and_single_envs_give_identical_trajectories(randomize: bool) ->
         v_pos.append(info["position"])
     v_obs, v_rew, v_pos = np.array(v_obs), np.array(v_rew), np.array(v_pos)
     resets = 0
-    for i, seed in enumerate(seeds):
+    for i in (0, 1, n - 1):
+        seed = seeds[i]
         env = gym.make("EddySphere-5coil-v0", randomize=randomize)
         obs, _ = env.reset(seed=seed)
         np.testing.assert_array_equal(obs, v_obs[0, i])
@@ -134,3 +137,28 @@ def test_hostile_trajectory_and_latency_arguments_are_refused() -> None:
             make_vec(2, **kwargs)
     with pytest.raises(ValueError, match=r"latency_frames must be in \[0, 100\]"):
         CameraNoise(latency_frames=10**7)
+
+
+def test_a_threaded_batch_leaves_torch_on_the_threads_it_was_set_to() -> None:
+    """Starting numba's OpenMP pool (the first threaded step) would set torch's thread count too; a
+    fresh process, as a training script is, checks that it stays at 1."""
+    import subprocess
+    import sys
+
+    import numba
+
+    pytest.importorskip("torch")
+    code = (
+        "import numpy as np, torch, numba\n"
+        "torch.set_num_threads(1)\n"
+        "from eddy_gym.envs.simulation import EddySimulation, PARALLEL_MIN_TRIALS\n"
+        "sim = EddySimulation('5coil', n_envs=PARALLEL_MIN_TRIALS)\n"
+        "rngs = [np.random.default_rng(k) for k in range(sim.n)]\n"
+        "sim.reset(np.ones(sim.n, bool), rngs)\n"
+        "sim.step(np.zeros((sim.n, 5)), rngs)\n"
+        "print(torch.get_num_threads(), numba.get_num_threads())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True).stdout
+    torch_threads, numba_threads = (int(v) for v in out.split())
+    assert torch_threads == 1
+    assert numba_threads == numba.config.NUMBA_NUM_THREADS  # while the step itself used all of numba's

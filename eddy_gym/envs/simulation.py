@@ -6,7 +6,10 @@ groups of :mod:`eddy_gym.envs.state` (plant, episode parameters, sensors,
 bookkeeping, constants); one control update is the compiled driver
 :func:`eddy_gym.envs.stages.step`, which runs the stages in order (coil
 targets, plant, weight drift, detections, delay line, tracker, switch
-detector, lost check, reward, observation).
+detector, lost check, reward, observation).  From :data:`PARALLEL_MIN_TRIALS` trials on, the
+trials are split over numba's threads (:func:`eddy_gym.envs.stages.step_parallel`; the same
+numbers to the last bit, whatever the thread count: ``numba.set_num_threads(1)`` or
+``NUMBA_NUM_THREADS=1`` keeps a process on one core).
 
 Randomness: each trial has its own ``numpy.random.Generator`` (the env's
 ``np_random``); a reset draws one fixed-size block of uniforms per trial
@@ -18,9 +21,11 @@ environment.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from typing import Any, NoReturn, cast
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -59,6 +64,7 @@ __all__ = [
     "RewardWeights",
     "StepResult",
     "RANDOM_BLOCK",
+    "PARALLEL_MIN_TRIALS",
     "INFO_KEYS",
     "RESET_OPTIONS",
     "compile_kernels",
@@ -66,6 +72,9 @@ __all__ = [
 
 RANDOM_BLOCK = 64
 """Updates' worth of uniforms drawn per Generator call."""
+
+PARALLEL_MIN_TRIALS = 32
+"""From this many trials on, a step runs on all of numba's threads (``numba.get_num_threads()``)."""
 
 INFO_KEYS = (
     "time",
@@ -639,10 +648,11 @@ class EddySimulation:
             self._refuse(a)
         blocks.refill(None if active is None else run, rngs)
         ref_pos, ref_vel = np.empty((self.n, 3)), np.empty((self.n, 3))
-        used_up = stages.step(
+        args = (
             run, a, blocks.block, blocks.pos, *self._ref_tables, self.plant, self.episode, self.sensors, self.book,
             self.const, self._obs, ref_pos, ref_vel,
         )  # fmt: skip
+        used_up = _step_on_threads(args) if self.n >= PARALLEL_MIN_TRIALS else stages.step(*args)
         if used_up < 0:
             self._refuse(a)
         blocks.used_up = used_up > 0
@@ -736,6 +746,19 @@ _DRAW_OF_PARAMETER = {
     "pixel_std_px": "pixel_std",
 }
 """The :class:`EpisodeDraws` field each ``plant_set`` key fixes (``latency_s`` in control periods)."""
+
+
+def _step_on_threads(args: tuple[Any, ...]) -> int:
+    """:func:`stages.step` on all of numba's threads (:func:`stages.step_parallel`), leaving torch's
+    thread count as it was: starting numba's OpenMP pool (its first ``get_num_threads`` does) sets
+    the process's OpenMP thread count, which is torch's (a training script's
+    ``torch.set_num_threads(1)`` read 2 after it)."""
+    torch = sys.modules.get("torch")
+    before = torch.get_num_threads() if torch is not None else 0
+    threads = numba.get_num_threads()
+    if torch is not None and torch.get_num_threads() != before:
+        torch.set_num_threads(before)
+    return int(stages.step_parallel(*args, threads) if threads > 1 else stages.step(*args))  # type: ignore[call-arg]
 
 
 def compile_kernels(system: Any = "5coil", **kwargs: Any) -> None:

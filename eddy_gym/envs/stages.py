@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from eddy_gym.observation import fill_observation_row
 from eddy_gym.plant.dynamics import advance
@@ -50,6 +50,7 @@ __all__ = [
     "check_lost",
     "score",
     "step",
+    "step_parallel",
     "start_sensors",
     "observe",
     "triangulate_one",
@@ -331,6 +332,77 @@ def score(e, plant, ref_pos, cmd, prev_cmd, lost, const):  # pragma: no cover - 
 
 
 @njit(cache=True)
+def _first_bad_action(actions):  # pragma: no cover - compiled
+    """The flat index of the first action that is not finite, or -1."""
+    n_env, n_coil = actions.shape
+    for e in range(n_env):
+        for j in range(n_coil):
+            if not math.isfinite(actions[e, j]):
+                return e * n_coil + j
+    return -1
+
+
+@njit(cache=True)
+def _step_trial(
+    e, active, actions, blocks, block_pos, ref_table_pos, ref_table_vel, plant, episode, sensors, book, const, obs,
+    ref_pos, ref_vel, meas, px, seen, work, cmd,
+):  # pragma: no cover - compiled  # fmt: skip
+    """One update of trial ``e`` (see :func:`step`) with scratch ``meas`` (3,), ``px`` (C, 2), ``seen``
+    (C,), ``work`` (4, n) and ``cmd`` (n,); returns 1 if the trial's block is used up, else 0.
+    The parallel driver calls this kernel; inlined into its prange loop, numba 0.68 lost the
+    writes to ``plant[e].cmd``."""
+    c = const[0]
+    n_cam = c.projections.shape[0]
+    n_coil = actions.shape[1]
+    b = book[e]
+    pl = plant[e]
+    row = 0 if ref_table_pos.shape[0] == 1 else e
+    k = min(pl.k + 1 if active[e] else pl.k, c.max_steps)  # the reference at the new time
+    for j in range(3):
+        ref_pos[e, j] = ref_table_pos[row, k, j]
+        ref_vel[e, j] = ref_table_vel[row, k, j]
+    if active[e]:
+        for j in range(n_coil):
+            cmd[j] = max(min(actions[e, j], 1.0), -1.0) * c.limit
+        u = blocks[e, block_pos[e]]
+        block_pos[e] += 1
+        mix_targets(e, plant, episode, cmd, const)
+        advance(e, plant, episode, const, work)
+        pl.t += c.dt
+        pl.k += 1
+        z, _ = _box_muller(u[4 * n_cam], u[4 * n_cam + 1])
+        drift_weight(e, plant, episode, const, z)
+        if c.rig:
+            rig_errors(e, plant, episode, sensors, const, u)
+        ok = _detect_into(pl.pos, episode[e], sensors[e], c, u, px, seen, meas)
+        delay(e, sensors, episode, meas, ok)
+        track(e, sensors, pl.t)
+        b.switch = detect_switch(e, book, cmd, c.switch_threshold)
+        lost = check_lost(e, plant, episode, const)
+        pl.lost = pl.lost or lost
+        b.reward = score(e, plant, ref_pos[e], cmd, pl.cmd, lost, const)
+        b.terminated = lost
+        b.truncated = (pl.k >= c.max_steps) and not lost
+        for j in range(n_coil):
+            pl.cmd[j] = cmd[j]
+    else:
+        b.reward = 0.0
+        b.terminated = False
+        b.truncated = False
+        b.switch = False
+    s = sensors[e]
+    fill_observation_row(
+        obs[e], c.obs_off, c.centre, c.limit, s.last, s.vel, ref_pos[e], ref_vel[e], pl.cmd, s.age, s.fresh, pl.t
+    )
+    return 1 if block_pos[e] >= blocks.shape[1] else 0
+
+
+_step_trial_inline = njit(cache=True, inline="always")(_step_trial.py_func)
+"""The same update inlined into the serial driver: a first run then compiles one kernel less (about
+0.7 s of a single-trial run's compile)."""
+
+
+@njit(cache=True)
 def step(
     active,
     actions,
@@ -360,65 +432,50 @@ def step(
     finite; else the number of trials whose block is used up (the caller refills it before their
     next update).
     """
-    n_env = plant.shape[0]
+    bad = _first_bad_action(actions)
+    if bad >= 0:
+        return -1 - bad
+    n_cam = const[0].projections.shape[0]
     n_coil = actions.shape[1]
-    for e in range(n_env):
-        for j in range(n_coil):
-            if not math.isfinite(actions[e, j]):
-                return -1 - (e * n_coil + j)
-    c = const[0]
-    n_cam = c.projections.shape[0]
-    meas = np.empty(3)
-    px = np.empty((n_cam, 2))
-    seen = np.empty(n_cam, dtype=np.bool_)
-    work = np.empty((14, max(10, n_coil)))
-    cmd = np.empty(n_coil)
-    shared = ref_table_pos.shape[0] == 1
+    meas, px, seen = np.empty(3), np.empty((n_cam, 2)), np.empty(n_cam, dtype=np.bool_)
+    work, cmd = np.empty((4, n_coil)), np.empty(n_coil)
     used_up = 0
-    for e in range(n_env):
-        b = book[e]
-        pl = plant[e]
-        row = 0 if shared else e
-        k = min(pl.k + 1 if active[e] else pl.k, c.max_steps)  # the reference at the new time
-        for j in range(3):
-            ref_pos[e, j] = ref_table_pos[row, k, j]
-            ref_vel[e, j] = ref_table_vel[row, k, j]
-        if active[e]:
-            for j in range(n_coil):
-                cmd[j] = max(min(actions[e, j], 1.0), -1.0) * c.limit
-            u = blocks[e, block_pos[e]]
-            block_pos[e] += 1
-            mix_targets(e, plant, episode, cmd, const)
-            advance(e, plant, episode, const, work)
-            pl.t += c.dt
-            pl.k += 1
-            z, _ = _box_muller(u[4 * n_cam], u[4 * n_cam + 1])
-            drift_weight(e, plant, episode, const, z)
-            if c.rig:
-                rig_errors(e, plant, episode, sensors, const, u)
-            ok = _detect_into(pl.pos, episode[e], sensors[e], c, u, px, seen, meas)
-            delay(e, sensors, episode, meas, ok)
-            track(e, sensors, pl.t)
-            b.switch = detect_switch(e, book, cmd, c.switch_threshold)
-            lost = check_lost(e, plant, episode, const)
-            pl.lost = pl.lost or lost
-            b.reward = score(e, plant, ref_pos[e], cmd, pl.cmd, lost, const)
-            b.terminated = lost
-            b.truncated = (pl.k >= c.max_steps) and not lost
-            for j in range(n_coil):
-                pl.cmd[j] = cmd[j]
-        else:
-            b.reward = 0.0
-            b.terminated = False
-            b.truncated = False
-            b.switch = False
-        if block_pos[e] >= blocks.shape[1]:
-            used_up += 1
-        s = sensors[e]
-        fill_observation_row(
-            obs[e], c.obs_off, c.centre, c.limit, s.last, s.vel, ref_pos[e], ref_vel[e], pl.cmd, s.age, s.fresh, pl.t
-        )
+    for e in range(plant.shape[0]):
+        used_up += _step_trial_inline(
+            e, active, actions, blocks, block_pos, ref_table_pos, ref_table_vel, plant, episode, sensors, book,
+            const, obs, ref_pos, ref_vel, meas, px, seen, work, cmd,
+        )  # fmt: skip
     return used_up
+
+
+@njit(cache=True, parallel=True)
+def step_parallel(
+    active, actions, blocks, block_pos, ref_table_pos, ref_table_vel, plant, episode, sensors, book, const, obs,
+    ref_pos, ref_vel, n_chunks,
+):  # pragma: no cover - compiled  # fmt: skip
+    """:func:`step` with the trials split into ``n_chunks`` contiguous chunks run on numba's threads.
+
+    The trials share nothing, so every trial's numbers are those of :func:`step`, to the last bit,
+    whatever the number of chunks or threads.
+    """
+    bad = _first_bad_action(actions)
+    if bad >= 0:
+        return -1 - bad
+    n_cam = const[0].projections.shape[0]
+    n_coil = actions.shape[1]
+    n_env = plant.shape[0]
+    used = np.zeros(n_chunks, dtype=np.int64)
+    for chunk in prange(n_chunks):
+        meas, px, seen = np.empty(3), np.empty((n_cam, 2)), np.empty(n_cam, dtype=np.bool_)
+        work, cmd = np.empty((4, n_coil)), np.empty(n_coil)
+        here = 0  # summed locally: one shared counter written per trial would bounce between the cores
+        for e in range(chunk * n_env // n_chunks, (chunk + 1) * n_env // n_chunks):
+            here += _step_trial(
+                e, active, actions, blocks, block_pos, ref_table_pos, ref_table_vel, plant, episode, sensors,
+                book, const, obs, ref_pos, ref_vel, meas, px, seen, work, cmd,
+            )  # fmt: skip
+        used[chunk] = here
+    return used.sum()
 
 
 @njit(cache=True)

@@ -9,6 +9,7 @@ SI units:
 
 * :func:`actuation_at`: the 8 x n actuation matrix ``[B; G5]`` per ampere;
 * :func:`field_gradient_hessian_at`: per-coil B (3, n), G (3, 3, n), H (3, 3, 3, n);
+* :func:`force_xyz` (scalars, inlined) and :func:`force_into`: the force at given currents, no allocation;
 * :func:`force_at`: the force ``scale * G B`` at given currents (scale = alpha x convention);
 * :func:`force_and_stiffness_at`: the force and ``dF/dp`` at given currents.
 
@@ -26,6 +27,7 @@ from eddy_gym.kernels.small_linalg import matvec
 from eddy_gym.physics import MU0
 
 __all__ = [
+    "force_xyz",
     "force_into",
     "actuation_at",
     "field_gradient_hessian_at",
@@ -141,9 +143,10 @@ def field_gradient_hessian_at(p, src_pos, src_mom, src_coil, n_coils):
     return b, g, h
 
 
-@njit(cache=True)
-def force_into(p, src_pos, src_mom, src_coil, currents, scale, out):
-    """Write into ``out`` (3,) the force (N) at p (3,) from sources (S, 3) driven by currents (n,): ``scale * G B``."""
+@njit(cache=True, inline="always")
+def force_xyz(px, py, pz, src_pos, src_mom, src_coil, currents, scale):
+    """The force (fx, fy, fz) (N) at (px, py, pz) (m) from sources (S, 3) driven by currents (n,) (A):
+    ``scale * G B``, as scalars (inlined into its callers: no arrays in or out)."""
     bx = by = bz = 0.0
     gxx = gxy = gxz = gyy = gyz = 0.0
     for s in range(src_pos.shape[0]):
@@ -151,7 +154,7 @@ def force_into(p, src_pos, src_mom, src_coil, currents, scale, out):
         if cur == 0.0:
             continue
         b0, b1, b2, g0, g1, g2, g3, g4 = _dipole_bg(
-            p[0] - src_pos[s, 0], p[1] - src_pos[s, 1], p[2] - src_pos[s, 2],
+            px - src_pos[s, 0], py - src_pos[s, 1], pz - src_pos[s, 2],
             src_mom[s, 0] * cur, src_mom[s, 1] * cur, src_mom[s, 2] * cur,
         )  # fmt: skip
         bx += b0
@@ -163,9 +166,17 @@ def force_into(p, src_pos, src_mom, src_coil, currents, scale, out):
         gyy += g3
         gyz += g4
     gzz = -(gxx + gyy)
-    out[0] = scale * (gxx * bx + gxy * by + gxz * bz)
-    out[1] = scale * (gxy * bx + gyy * by + gyz * bz)
-    out[2] = scale * (gxz * bx + gyz * by + gzz * bz)
+    return (
+        scale * (gxx * bx + gxy * by + gxz * bz),
+        scale * (gxy * bx + gyy * by + gyz * bz),
+        scale * (gxz * bx + gyz * by + gzz * bz),
+    )
+
+
+@njit(cache=True)
+def force_into(p, src_pos, src_mom, src_coil, currents, scale, out):
+    """Write into ``out`` (3,) the force (N) at p (3,) from sources (S, 3) driven by currents (n,): ``scale * G B``."""
+    out[0], out[1], out[2] = force_xyz(p[0], p[1], p[2], src_pos, src_mom, src_coil, currents, scale)
 
 
 @njit(cache=True)

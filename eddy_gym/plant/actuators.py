@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from eddy_gym.renamed import renamed_fields, renamed_keywords
 
-__all__ = ["ActuatorParams", "current_at", "currents_at", "coil_targets", "cross_coupling"]
+__all__ = ["ActuatorParams", "current_at", "current_from", "currents_at", "coil_targets", "cross_coupling"]
 
 
 @renamed_fields(slew_rate="slew")
@@ -51,21 +51,28 @@ class ActuatorParams:
             raise ValueError(f"slew must be > 0 (A/s), got {self.slew!r}")
 
 
+@njit(cache=True, inline="always")
+def current_from(i0: float, target: float, lag: float, slew: float, t: float, decay: float) -> float:
+    """:func:`current_at` given ``decay = exp(-t / lag)``: coils that share a lag share it, so a
+    caller evaluating several coils at one time computes one exponential, not one per coil."""
+    e0 = target - i0
+    band = slew * lag
+    if abs(e0) <= band:
+        return target - e0 * decay
+    sign = 1.0 if e0 > 0 else -1.0
+    t_ramp = (abs(e0) - band) / slew
+    if t <= t_ramp:
+        return i0 + sign * slew * t
+    return target - sign * band * math.exp(-(t - t_ramp) / lag)
+
+
 @njit(cache=True)
 def current_at(i0: float, target: float, lag: float, slew: float, t: float) -> float:
     """Actual current (A) a time ``t`` (s) after the target changed, from ``i0`` (A).
 
     Exact solution of ``di/dt = clip((target - i)/lag, -slew, slew)`` for constant target.
     """
-    e0 = target - i0
-    band = slew * lag
-    if abs(e0) <= band:
-        return target - e0 * math.exp(-t / lag)
-    sign = 1.0 if e0 > 0 else -1.0
-    t_ramp = (abs(e0) - band) / slew
-    if t <= t_ramp:
-        return i0 + sign * slew * t
-    return target - sign * band * math.exp(-(t - t_ramp) / lag)
+    return current_from(i0, target, lag, slew, t, math.exp(-t / lag))
 
 
 @renamed_keywords(tau="lag")
