@@ -217,7 +217,7 @@ def trial_threads(cpus_per_trial: float) -> int:
     reserves (at least 1, at most numba's), so that trials running side by side do not share cores."""
     import numba
 
-    return max(1, min(int(cpus_per_trial), numba.config.NUMBA_NUM_THREADS))
+    return max(1, min(int(cpus_per_trial), int(getattr(numba.config, "NUMBA_NUM_THREADS", 1))))
 
 
 def run_trial(

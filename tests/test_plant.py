@@ -185,25 +185,49 @@ def test_the_vectorised_currents_equal_the_compiled_closed_form() -> None:
         np.testing.assert_allclose(currents_at(i0, target, lag, slew, t), expected, rtol=1e-12, atol=1e-12)
 
 
-def test_the_compiled_plant_step_equals_its_python_source_to_the_last_bit() -> None:
-    """The compiled RK4 period and the same source run by the interpreter (IEEE doubles, the same
-    libm) agree bit for bit, walls and randomized plants included: the kernel's arithmetic has
-    no fast-math and no reordering."""
+_INTERPRET = """
+import sys
+import numpy as np
+from eddy_gym.plant.dynamics import advance
+d = np.load(sys.argv[1])
+plant, episode, const, targets = (d[k] for k in ("plant", "episode", "const", "targets"))
+plant, episode, const = (a.view(np.recarray) for a in (plant, episode, const))
+work = np.zeros((4, targets.shape[2]))
+for step in targets:
+    plant["target"][:] = step
+    for e in range(plant.shape[0]):
+        advance(e, plant, episode, const, work)
+np.save(sys.argv[2], np.asarray(plant).view(np.ndarray))
+"""
+
+
+def test_the_compiled_plant_step_equals_its_python_source_to_the_last_bit(tmp_path) -> None:
+    """The compiled RK4 period and the same source run by the interpreter with numba off
+    (``NUMBA_DISABLE_JIT=1``: every callee in Python too, IEEE doubles and the same libm) agree
+    bit for bit over 60 periods of 8 wide-level trials, walls included: the kernels' arithmetic
+    has no fast-math and no reordering."""
+    import os
+    import subprocess
+    import sys
+
     from eddy_gym.plant.dynamics import advance
 
     n = 8
     sim = EddySimulation("5coil", n_envs=n, randomize="wide")
-    rngs = [np.random.default_rng(k) for k in range(n)]
-    sim.reset(np.ones(n, bool), rngs)
-    compiled, interpreted = sim.plant.copy(), sim.plant.copy().view(np.recarray)
-    episode, const = sim.episode.view(np.recarray), sim.const.view(np.recarray)
-    work = np.zeros((4, 5))
-    rng = np.random.default_rng(1)
-    for _ in range(60):
-        compiled["target"][:] = interpreted["target"][:] = rng.uniform(-100, 100, (n, 5))
+    sim.reset(np.ones(n, bool), [np.random.default_rng(k) for k in range(n)])
+    targets = np.random.default_rng(1).uniform(-100, 100, (60, n, 5))
+    np.savez(tmp_path / "in.npz", plant=sim.plant, episode=sim.episode, const=sim.const, targets=targets)
+    compiled, work = sim.plant.copy(), np.zeros((4, 5))
+    for step in targets:
+        compiled["target"][:] = step
         for e in range(n):
             advance(e, compiled, sim.episode, sim.const, work)
-            advance.py_func(e, interpreted, episode, const, work)
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    subprocess.run(
+        [sys.executable, "-c", _INTERPRET, str(tmp_path / "in.npz"), str(tmp_path / "out.npy")],
+        env=env, check=True, timeout=300,
+    )  # fmt: skip
+    interpreted = np.load(tmp_path / "out.npy")
     for name in compiled.dtype.names or ():
         np.testing.assert_array_equal(compiled[name], interpreted[name], err_msg=name)
     assert compiled["contact"].any() and not compiled["contact"].all()  # the walls were exercised

@@ -299,12 +299,14 @@ def test_the_parallel_driver_refuses_a_non_finite_action_and_changes_nothing() -
     sim._blocks.refill(None, rngs)
     actions = np.zeros((n, 5))
     actions[5, 3] = np.nan
-    before = sim.plant.copy()
+    before = [sim.plant.copy(), sim.sensors.copy(), sim.book.copy(), sim._blocks.pos.copy(), sim._obs.copy()]
     ref_pos, ref_vel = np.empty((n, 3)), np.empty((n, 3))
     got = stages.step_parallel(
         np.ones(n, bool), actions, sim._blocks.block, sim._blocks.pos, *sim._ref_tables, sim.plant, sim.episode,
         sim.sensors, sim.book, sim.const, sim._obs, ref_pos, ref_vel, 2,
     )  # fmt: skip
     assert got == -1 - (5 * 5 + 3)
-    for name in before.dtype.names or ():
-        np.testing.assert_array_equal(sim.plant[name], before[name])
+    after = [sim.plant, sim.sensors, sim.book, sim._blocks.pos, sim._obs]
+    for a, b in zip(before, after, strict=True):
+        for name in a.dtype.names or (None,):
+            np.testing.assert_array_equal(a if name is None else a[name], b if name is None else b[name])

@@ -428,8 +428,10 @@ def test_each_trial_steps_its_env_on_the_cpus_it_reserves(monkeypatch):
     settings = sweep_module.SweepSettings(algo="ppo", env_id="EddySphere-5coil-v0", action="force", timesteps=256)
     before = numba.get_num_threads()
     try:
-        with pytest.raises(RuntimeError, match="stop here"):
-            run_trial({"seed": 0}, asdict(settings), [], 0, cpus=1.0)
+        for cpus in (1.0, 2.0):
+            numba.set_num_threads(most)  # a trial must set its count, not inherit one
+            with pytest.raises(RuntimeError, match="stop here"):
+                run_trial({"seed": 0}, asdict(settings), [], 0, cpus=cpus)
     finally:
         numba.set_num_threads(before)
-    assert seen == [1]
+    assert seen == [1, min(2, most)]

@@ -8,8 +8,8 @@ bookkeeping, constants); one control update is the compiled driver
 targets, plant, weight drift, detections, delay line, tracker, switch
 detector, lost check, reward, observation).  From :data:`PARALLEL_MIN_TRIALS` trials on, the
 trials are split over numba's threads (:func:`eddy_gym.envs.stages.step_parallel`; the same
-numbers to the last bit, whatever the thread count: ``numba.set_num_threads(1)`` or
-``NUMBA_NUM_THREADS=1`` keeps a process on one core).
+numbers to the last bit, whatever the thread count: ``NUMBA_NUM_THREADS=1`` keeps a process on
+one core).
 
 Randomness: each trial has its own ``numpy.random.Generator`` (the env's
 ``np_random``); a reset draws one fixed-size block of uniforms per trial
@@ -20,6 +20,8 @@ environment.
 
 from __future__ import annotations
 
+import functools
+import importlib
 import math
 import sys
 from dataclasses import dataclass
@@ -74,7 +76,8 @@ RANDOM_BLOCK = 64
 """Updates' worth of uniforms drawn per Generator call."""
 
 PARALLEL_MIN_TRIALS = 32
-"""From this many trials on, a step runs on all of numba's threads (``numba.get_num_threads()``)."""
+"""From this many trials on, a step runs on numba's threads (``numba.get_num_threads()``), where numba
+has an OpenMP or TBB threading layer."""
 
 INFO_KEYS = (
     "time",
@@ -748,11 +751,29 @@ _DRAW_OF_PARAMETER = {
 """The :class:`EpisodeDraws` field each ``plant_set`` key fixes (``latency_s`` in control periods)."""
 
 
+@functools.cache
+def _threads_pay() -> bool:
+    """Whether numba has a threading layer that pays here: OpenMP or TBB.  Its fallback, the
+    workqueue layer (or ``NUMBA_THREADING_LAYER=workqueue``), ran the step 4x slower than one thread."""
+    if str(getattr(numba.config, "THREADING_LAYER", "default")) == "workqueue":
+        return False
+    for layer in ("numba.np.ufunc.omppool", "numba.np.ufunc.tbbpool"):
+        try:
+            importlib.import_module(layer)
+            return True
+        except ImportError:
+            continue
+    return False
+
+
 def _step_on_threads(args: tuple[Any, ...]) -> int:
-    """:func:`stages.step` on all of numba's threads (:func:`stages.step_parallel`), leaving torch's
-    thread count as it was: starting numba's OpenMP pool (its first ``get_num_threads`` does) sets
-    the process's OpenMP thread count, which is torch's (a training script's
-    ``torch.set_num_threads(1)`` read 2 after it)."""
+    """:func:`stages.step` on numba's threads (:func:`stages.step_parallel` with
+    ``numba.get_num_threads()`` chunks: ``NUMBA_NUM_THREADS`` unless ``numba.set_num_threads`` changed
+    it in this thread), leaving torch's thread count as it was: starting numba's OpenMP pool (its
+    first ``get_num_threads`` does) sets the process's OpenMP thread count, which is torch's (a
+    training script's ``torch.set_num_threads(1)`` read 2 after it)."""
+    if not _threads_pay():
+        return int(stages.step(*args))
     torch = sys.modules.get("torch")
     before = torch.get_num_threads() if torch is not None else 0
     threads = numba.get_num_threads()

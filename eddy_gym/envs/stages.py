@@ -397,7 +397,7 @@ def _step_trial(
     return 1 if block_pos[e] >= blocks.shape[1] else 0
 
 
-_step_trial_inline = njit(cache=True, inline="always")(_step_trial.py_func)
+_step_trial_inline = njit(inline="always")(_step_trial.py_func)  # never compiled alone: nothing to cache
 """The same update inlined into the serial driver: a first run then compiles one kernel less (about
 0.7 s of a single-trial run's compile)."""
 

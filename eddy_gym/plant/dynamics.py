@@ -2,8 +2,8 @@
 
 Compiled with numba (``cache=True``), like the field kernels of :mod:`eddy_gym.kernels`, the
 env's step stages (:mod:`eddy_gym.envs.stages`) and the controller's kernels in ``baselines``;
-docs/benchmarks.md shows why: the plant needs 4-8 force evaluations per
-control step, and numpy's per-call overhead made one evaluation of a single
+docs/benchmarks.md shows why: the plant needs 9 force evaluations per
+control step (two RK4 substeps of four, and the end state's), and numpy's per-call overhead made one evaluation of a single
 sphere cost ~20 us, which alone exceeds the single-env step budget.  Both the
 single and the batched environment call :func:`advance` from the step driver of
 :mod:`eddy_gym.envs.stages` (N = 1 and N >= 1): one code path.  ``tests/test_plant.py`` checks them against
