@@ -115,7 +115,7 @@ def main() -> None:
         f"batched x256, hold, rig plant: {rig:,.0f} env-steps/s = {rig / nominal:.2f}x the nominal plant's "
         f"{nominal:,.0f} (its camera bias, outlier bursts and bath flow per update)"
     )
-    main_resets(p8)
+    main_resets(sync, p8)
 
 
 def _vec(n_envs: int, **kwargs: object) -> gym.vector.VectorEnv:
@@ -162,10 +162,10 @@ def reset_cost(n_envs: int = 256, rows: int = 8, repeats: int = 200) -> tuple[fl
     return t_reset, t_step
 
 
-def main_resets(p8: float, rounds: int = 5) -> None:
-    """The batched env under random actions against SyncVectorEnv(8 x Pendulum-v1), alternated
-    ``rounds`` times (this VM's speed drifts within a minute): each round's ratio and the median."""
-    sync = gym.vector.SyncVectorEnv([lambda: gym.make("Pendulum-v1") for _ in range(8)])
+def main_resets(sync: gym.vector.VectorEnv, p8: float, rounds: int = 5) -> None:
+    """The batched env under random actions against ``sync``, the SyncVectorEnv(8 x Pendulum-v1) that
+    read ``p8`` env-steps/s, alternated ``rounds`` times (this VM's speed drifts within a minute):
+    each round's ratio and the median."""
     ratios = []
     for k in range(rounds):
         pend = p8 if k == 0 else vector(sync, np.full((8, 1), 0.5, np.float32), n=3000)

@@ -58,15 +58,10 @@ def _agents_and_open_loop() -> None:
 
 
 def _parallel_step() -> None:
-    import numpy as np
-
-    from eddy_gym.envs.simulation import PARALLEL_MIN_TRIALS, EddySimulation
+    from eddy_gym.envs.simulation import PARALLEL_MIN_TRIALS, compile_kernels
 
     for plant in ({"randomize": "wide"}, {"plant": "rig"}):
-        sim = EddySimulation("5coil", n_envs=PARALLEL_MIN_TRIALS, **plant)
-        rngs = [np.random.default_rng(k) for k in range(sim.n)]
-        sim.reset(np.ones(sim.n, bool), rngs)
-        sim.step(np.zeros((sim.n, 5)), rngs)
+        compile_kernels("5coil", n_envs=PARALLEL_MIN_TRIALS, **plant)
 
 
 def warm(group: str) -> None:

@@ -782,19 +782,22 @@ def _step_on_threads(args: tuple[Any, ...]) -> int:
     return int(stages.step_parallel(*args, threads) if threads > 1 else stages.step(*args))  # type: ignore[call-arg]
 
 
-def compile_kernels(system: Any = "5coil", **kwargs: Any) -> None:
+def compile_kernels(system: Any = "5coil", n_envs: int = 1, **kwargs: Any) -> None:
     """Compile (or load from numba's cache) the kernels a simulation with these arguments runs,
-    by resetting and stepping a throwaway one-trial :class:`EddySimulation` once (zero currents,
-    its own generator): the record layouts, and so the kernels' signatures, depend on the arguments,
-    not on the number of trials.  Nothing else is touched.
+    by resetting and stepping a throwaway :class:`EddySimulation` once (zero currents, its own
+    generators): the record layouts, and so the kernels' signatures, depend on the arguments, and
+    the number of trials picks the driver (threaded from :data:`PARALLEL_MIN_TRIALS` on).  Nothing
+    else is touched.
 
     :param system: the coil system (a name, calibration file or :class:`~eddy_gym.CoilSystem`)
+    :param n_envs: the run's number of trials (1 and any number below :data:`PARALLEL_MIN_TRIALS`
+        compile the same kernels)
     :param kwargs: the simulation's other arguments (``trajectory``, ``randomize``, ...)
     """
-    sim = EddySimulation(system=system, n_envs=1, **kwargs)
-    rngs = [np.random.default_rng(0)]
-    sim.reset(np.ones(1, dtype=bool), rngs)
-    sim.step(np.zeros((1, sim.system.n_coils)), rngs)
+    sim = EddySimulation(system=system, n_envs=n_envs, **kwargs)
+    rngs = [np.random.default_rng(k) for k in range(sim.n)]
+    sim.reset(np.ones(sim.n, dtype=bool), rngs)
+    sim.step(np.zeros((sim.n, sim.system.n_coils)), rngs)
 
 
 def _rig_plant(plant: Any, n_coils: int) -> RigPlant | None:
